@@ -1,0 +1,82 @@
+"""Action checking and stacking, shared by the env and every wrapper that edits actions.
+
+Actions are normalized commanded velocities in [-1, 1] per axis: a UAV's 3-D velocity divided by
+``v_max``, a UGV's 2-D NID offset-point velocity divided by ``v_ugv_max``. Values outside [-1, 1]
+are clipped (and flagged); anything else that is wrong raises ``ValueError`` naming the agent.
+Actions for agents that already finished this episode (docked or done) are ignored, so that the
+usual loop ``env.step(policy.act(observations))`` works on the step after an agent leaves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class ActionBatch:
+    """Actions stacked in ``possible_agents`` order.
+
+    uav (N, 3) and ugv (N, 2) normalized actions after clipping (rows of agents without an
+    action are 0); given (2N,) bool which agents acted; clipped (2N,) bool which were clipped.
+    """
+
+    uav: Array
+    ugv: Array
+    given: Array
+    clipped: Array
+
+
+def agent_names(n_pairs: int) -> list[str]:
+    """``possible_agents``: uav_0..uav_{N-1}, then ugv_0..ugv_{N-1}."""
+    return [f"uav_{i}" for i in range(n_pairs)] + [f"ugv_{i}" for i in range(n_pairs)]
+
+
+def stack_actions(
+    actions: Mapping[str, Any],
+    live: Sequence[str],
+    index: Mapping[str, int],
+    n_pairs: int,
+) -> ActionBatch:
+    """Check and stack a parallel-env action dict.
+
+    Parameters
+    ----------
+    actions : agent name -> array-like action.
+    live : the agents that must act this step (``env.agents``).
+    index : agent name -> row in ``possible_agents``.
+    """
+    if not isinstance(actions, Mapping):
+        raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+    live_set = set(live)
+    for name in actions:
+        if name not in index:
+            raise ValueError(f"unknown agent {name!r} in actions; agents are {list(index)[:4]}...")
+    missing = [name for name in live if name not in actions]
+    if missing:
+        raise ValueError(f"missing actions for active agents: {missing[:8]}")
+    raw = np.zeros((2 * n_pairs, 3))
+    given = np.zeros(2 * n_pairs, dtype=bool)
+    for name, value in actions.items():
+        if name not in live_set:
+            continue
+        row = index[name]
+        dim = 3 if row < n_pairs else 2
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"action of {name!r} is not numeric: {value!r}") from err
+        if arr.shape != (dim,):
+            raise ValueError(f"action of {name!r} must have shape ({dim},), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"action of {name!r} is not finite: {arr}")
+        raw[row, :dim] = arr
+        given[row] = True
+    clipped = np.any(np.abs(raw) > 1.0, axis=1)
+    raw = np.clip(raw, -1.0, 1.0)
+    return ActionBatch(raw[:n_pairs], raw[n_pairs:, :2], given, clipped)

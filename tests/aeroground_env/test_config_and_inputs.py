@@ -1,0 +1,158 @@
+"""Config validation and bad inputs: every error names the field or the agent."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import aeroground_env
+from aeroground_env import EnvConfig, QuadrotorParams, RewardWeights
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"n_pairs": 0}, "n_pairs"),
+        ({"n_pairs": 2.5}, "n_pairs"),
+        ({"dt": -0.05}, "dt"),
+        ({"dt": float("nan")}, "dt"),
+        ({"max_cycles": 0}, "max_cycles"),
+        ({"uav_model": "helicopter"}, "uav_model"),
+        ({"s_a": 0.8}, "s_ag must exceed s_a"),  # paper Assumption 1
+        ({"s_g": 0.9}, "s_g - 2*offset must exceed s_ag"),  # Assumption 1 in offset space
+        ({"v_ugv_max": 0.9}, "v_ugv_max"),  # paper Assumption 2
+        ({"uav_radius": 0.3}, "s_a"),  # the radius no longer covers the bodies
+        ({"gamma": 0.1}, "gamma"),
+        ({"room_size": (3.0, 3.0), "n_pairs": 4}, "room_size"),
+        ({"cell_size": 1.5}, "cell_size"),
+        ({"uav_altitude": (0.5, 1.0)}, "uav_altitude"),
+        ({"landing_time": -1.0}, "landing_time"),
+        ({"offset": 0.0}, "offset"),
+    ],
+)
+def test_invalid_config_names_the_field(changes: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field.replace("*", r"\*")):
+        dataclasses.replace(EnvConfig(), **changes)
+
+
+def test_nested_configs_are_validated() -> None:
+    with pytest.raises(ValueError, match="quad.mass"):
+        QuadrotorParams(mass=-1.0)
+    with pytest.raises(ValueError, match="quad.max_thrust"):
+        QuadrotorParams(max_thrust=0.9)
+    with pytest.raises(ValueError, match="reward.landing_bonus"):
+        RewardWeights(landing_bonus=-1.0)
+
+
+def test_unknown_keyword_is_a_type_error_listing_the_fields() -> None:
+    with pytest.raises(TypeError, match="n_pairz"):
+        aeroground_env.parallel_env(n_pairz=3)
+    with pytest.raises(ValueError, match="render_mode"):
+        aeroground_env.parallel_env(render_mode="ascii")
+
+
+def test_config_keyword_and_overrides_combine() -> None:
+    cfg = EnvConfig(n_pairs=2, uav_model="kinematic")
+    env = aeroground_env.parallel_env(config=cfg, max_cycles=7)
+    assert env.config.n_pairs == 2 and env.config.max_cycles == 7 and cfg.max_cycles != 7
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 50, 1000])
+def test_room_grows_with_n_at_constant_density(n: int) -> None:
+    cfg = EnvConfig(n_pairs=n)
+    lx, ly = cfg.room_extent
+    cols, rows = cfg.grid_shape
+    assert cols * rows >= n
+    assert lx * ly <= (n + cols) * cfg.cell_size**2  # at most one partly empty row
+
+
+def _env(**kw):
+    env = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic", **kw)
+    env.reset(seed=0)
+    return env
+
+
+def _zero_actions(env):
+    return {a: np.zeros(env.action_space(a).shape) for a in env.agents}
+
+
+@pytest.mark.parametrize(
+    ("agent", "value", "message"),
+    [
+        ("uav_0", [np.nan, 0.0, 0.0], "uav_0.*not finite"),
+        ("ugv_1", [np.inf, 0.0], "ugv_1.*not finite"),
+        ("uav_1", [0.0, 0.0], r"uav_1.*shape \(3,\)"),
+        ("ugv_0", [0.0, 0.0, 0.0], r"ugv_0.*shape \(2,\)"),
+        ("uav_0", "fast", "uav_0.*not numeric"),
+    ],
+)
+def test_bad_action_raises_naming_the_agent(agent: str, value, message: str) -> None:
+    env = _env()
+    actions = _zero_actions(env)
+    actions[agent] = value
+    with pytest.raises(ValueError, match=message):
+        env.step(actions)
+
+
+def test_unknown_and_missing_agents() -> None:
+    env = _env()
+    actions = _zero_actions(env)
+    actions["uav_9"] = np.zeros(3)
+    with pytest.raises(ValueError, match="uav_9"):
+        env.step(actions)
+    actions = _zero_actions(env)
+    del actions["ugv_1"]
+    with pytest.raises(ValueError, match="ugv_1"):
+        env.step(actions)
+    with pytest.raises(ValueError, match="dict"):
+        env.step([np.zeros(3)])
+
+
+def test_out_of_range_actions_are_clipped_and_flagged() -> None:
+    env = _env()
+    actions = _zero_actions(env)
+    actions["uav_0"] = np.array([5.0, 0.0, 0.0])
+    before = env.world_state().uav_pos[0].copy()
+    _, _, _, _, infos = env.step(actions)
+    assert infos["uav_0"]["clipped"] and not infos["uav_1"]["clipped"]
+    moved = env.world_state().uav_pos[0] - before
+    np.testing.assert_allclose(moved, [env.config.v_max * env.config.dt, 0, 0])
+
+
+def test_step_before_reset_and_after_the_end() -> None:
+    env = aeroground_env.parallel_env(n_pairs=1, max_cycles=2, uav_model="kinematic")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    env.reset(seed=0)
+    for _ in range(2):
+        env.step(_zero_actions(env))
+    assert env.agents == []
+    with pytest.raises(RuntimeError, match="episode is over"):
+        env.step({})
+
+
+def test_actions_of_finished_agents_are_ignored() -> None:
+    env = _env(landing_time=0.0)
+    env.step(_zero_actions(env))
+    # pretend uav_0 docked: finished agents may still appear in a policy's output
+    env.agents.remove("uav_0")
+    env.step({**_zero_actions(env), "uav_0": np.zeros(3)})
+
+
+def test_reset_options_landing() -> None:
+    env = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic", landing_time=100.0)
+    obs, _ = env.reset(seed=0, options={"landing_time": 0.1})
+    assert obs["uav_0"][1] == 0.0
+    obs, *_ = env.step(_zero_actions(env))
+    obs, *_ = env.step(_zero_actions(env))
+    assert obs["uav_0"][1] == 1.0 and obs["ugv_1"][1] == 1.0
+    obs, _ = env.reset(seed=0, options={"landing_signal": True})
+    assert obs["uav_0"][1] == 1.0
+    env.reset(seed=0)
+    env.trigger_landing()
+    obs, *_ = env.step(_zero_actions(env))
+    assert obs["uav_0"][1] == 1.0
+    with pytest.raises(ValueError, match="landing_time"):
+        env.reset(options={"landing_time": -2})

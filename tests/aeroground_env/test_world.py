@@ -1,0 +1,160 @@
+"""Scenario and bookkeeping: tasks, initial safety, collisions, observations, rewards, docking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import aeroground_env
+from aeroground_env import EnvConfig, tasks
+from aeroground_env.collisions import KINDS, body_points, detect_contacts
+from aeroground_env.observations import BASE_DIM
+
+
+@pytest.mark.parametrize("n", [1, 4, 25, 200])
+def test_task_paths_stay_in_the_room_and_start_at_home(n: int) -> None:
+    cfg = EnvConfig(n_pairs=n)
+    task = tasks.make_tasks(cfg, np.random.default_rng(n))
+    x_lo, x_hi, y_lo, y_hi = cfg.ugv_box
+    for t in np.linspace(0.0, 120.0, 241):
+        p, v = tasks.ugv_setpoint(task, t)
+        assert np.all((p[:, 0] >= x_lo - 1e-9) & (p[:, 0] <= x_hi + 1e-9))
+        assert np.all((p[:, 1] >= y_lo - 1e-9) & (p[:, 1] <= y_hi + 1e-9))
+        assert np.linalg.norm(v, axis=1).max() <= cfg.ugv_task_speed + 1e-9
+        q, w = tasks.uav_setpoint(task, t)
+        ub = cfg.uav_box
+        assert np.all((q[:, 0] >= ub[0]) & (q[:, 0] <= ub[1]) & (q[:, 2] <= ub[4]))
+        assert np.linalg.norm(w, axis=1).max() <= cfg.uav_task_speed * 1.001
+    p0, _ = tasks.ugv_setpoint(task, 0.0)
+    np.testing.assert_allclose(p0, task.home, atol=1e-12)
+
+
+def test_task_velocity_is_the_derivative_of_the_position() -> None:
+    task = tasks.make_tasks(EnvConfig(n_pairs=9), np.random.default_rng(1))
+    for fn in (tasks.ugv_setpoint, tasks.uav_setpoint):
+        for t in (0.3, 7.1, 33.3):
+            h = 1e-5
+            numeric = (fn(task, t + h)[0] - fn(task, t - h)[0]) / (2 * h)
+            np.testing.assert_allclose(fn(task, t)[1], numeric, atol=1e-5)
+
+
+def test_paths_of_different_pairs_cross() -> None:
+    """Safety matters: UGV loops of neighbouring pairs come within s_g of each other."""
+    cfg = EnvConfig(n_pairs=9)
+    task = tasks.make_tasks(cfg, np.random.default_rng(0))
+    pts = np.concatenate([tasks.ugv_setpoint(task, t)[0] for t in np.linspace(0, 80, 400)])
+    owner = np.tile(np.arange(cfg.n_pairs), 400)
+    pairs = cKDTree(pts).query_pairs(0.2, output_type="ndarray")
+    crossing = {tuple(sorted(p)) for p in owner[pairs] if p[0] != p[1]}
+    assert len(crossing) >= 3
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_every_episode_starts_safely(seed: int) -> None:
+    env = aeroground_env.parallel_env(n_pairs=30)
+    env.reset(seed=seed)
+    ws, cfg = env.world_state(), env.config
+    d_aa = np.linalg.norm(ws.uav_pos[:, None] - ws.uav_pos[None], axis=2)
+    d_gg = np.linalg.norm(ws.ugv_offset_pos[:, None] - ws.ugv_offset_pos[None], axis=2)
+    np.fill_diagonal(d_aa, np.inf)
+    np.fill_diagonal(d_gg, np.inf)
+    assert d_aa.min() > 2 * cfg.s_a and d_gg.min() > 2 * cfg.s_g
+    rel = ws.uav_pos - np.column_stack([ws.ugv_pose[:, :2], np.full(30, cfg.platform_height)])
+    assert np.all(rel[:, 2] > cfg.gamma + cfg.beta / np.e)
+
+
+def _contacts(uav, ugv_pose, docked=None):
+    cfg = EnvConfig(n_pairs=len(uav), room_size=(6.0, 6.0))
+    pts = body_points(np.asarray(uav, float), np.asarray(ugv_pose, float), cfg.platform_height)
+    docked = np.zeros(len(uav), bool) if docked is None else np.asarray(docked)
+    return detect_contacts(cKDTree(pts), pts, docked, cfg)
+
+
+def test_collisions_are_counted_per_kind_at_body_radii() -> None:
+    far = [[1.5, 1.5, 2.0], [4.5, 1.5, 2.0]]
+    ugvs = [[1.5, 4.5, 0.0], [4.5, 4.5, 0.0]]
+    c = _contacts(far, ugvs)
+    assert c.counts.sum() == 0
+    c = _contacts([[1.5, 1.5, 2.0], [1.5, 1.78, 2.0]], ugvs)  # 0.28 < 2 * 0.15
+    assert c.counts[:2, KINDS.index("AA")].tolist() == [1, 1]
+    c = _contacts(far, [[1.5, 4.5, 0.0], [1.5, 4.95, 0.0]])  # 0.45 < 2 * 0.25
+    assert c.counts[2:, KINDS.index("GG")].tolist() == [1, 1]
+    c = _contacts([[1.5, 4.5, 0.35], [4.5, 1.5, 2.0]], [[4.5, 4.5, 0.0], [1.5, 4.5, 0.0]])
+    assert c.counts[0, KINDS.index("AG")] == 1 and c.counts[3, KINDS.index("AG")] == 1
+    c = _contacts([[0.1, 1.5, 2.0], [4.5, 1.5, 2.95]], ugvs)
+    assert c.counts[:2, KINDS.index("wall")].tolist() == [1, 1]
+
+
+def test_docked_uav_is_not_in_contact_with_its_own_platform() -> None:
+    on_top = [[1.5, 4.5, 0.25 + 0.2], [4.5, 1.5, 2.0]]
+    ugvs = [[1.5, 4.5, 0.0], [4.5, 4.5, 0.0]]
+    assert _contacts(on_top, ugvs, docked=[True, False]).counts.sum() == 0
+    hard = [[1.5, 4.5, 0.3], [4.5, 1.5, 2.0]]  # 5 cm above the platform, body radius 15 cm
+    assert _contacts(hard, ugvs).counts[0, KINDS.index("AG")] == 1
+
+
+def test_observation_layout_matches_the_world() -> None:
+    env = aeroground_env.parallel_env(n_pairs=4, uav_model="kinematic")
+    obs, _ = env.reset(seed=2)
+    ws, cfg = env.world_state(), env.config
+    uav, ugv = obs["uav_1"], obs["ugv_1"]
+    assert uav[0] == 1 and ugv[0] == 0
+    np.testing.assert_allclose(uav[2:5], ws.uav_pos[1], atol=1e-6)
+    np.testing.assert_allclose(ugv[2:4], ws.ugv_offset_pos[1], atol=1e-6)
+    platform = np.r_[ws.ugv_pose[1, :2], cfg.platform_height]
+    np.testing.assert_allclose(uav[16:19], platform - ws.uav_pos[1], atol=1e-5)
+    np.testing.assert_allclose(ugv[16:19], ws.uav_pos[1] - platform, atol=1e-5)
+    np.testing.assert_allclose(ugv[8:10], [np.cos(ws.ugv_pose[1, 2]), np.sin(ws.ugv_pose[1, 2])],
+                               atol=1e-6)
+    # neighbours: nearest first, partner excluded, all present with 8 agents and K = 4
+    slots = uav[BASE_DIM:].reshape(cfg.n_neighbors, 8)
+    dist = np.linalg.norm(slots[:, :3], axis=1)
+    assert np.all(np.diff(dist) >= -1e-6) and np.all(slots[:, 7] == 1)
+    assert not np.any(np.all(np.isclose(slots[:, :3], uav[16:19], atol=1e-6), axis=1))
+
+
+def test_neighbour_slots_are_zero_padded_when_few_agents() -> None:
+    env = aeroground_env.parallel_env(n_pairs=1, n_neighbors=3)
+    obs, _ = env.reset(seed=0)
+    assert np.all(obs["uav_0"][BASE_DIM:] == 0)
+
+
+def test_docking_terminates_the_uav_and_pays_the_bonus() -> None:
+    env = aeroground_env.parallel_env(n_pairs=1, uav_model="kinematic", landing_time=0.0,
+                                      stop_when_landed=False)
+    env.reset(seed=0)
+    cfg = env.config
+    for step in range(400):
+        rel = env.world_state().uav_pos[0] - np.r_[env.world_state().ugv_pose[0, :2],
+                                                    cfg.platform_height + cfg.gamma]
+        ugv_v = env.world_state().ugv_vel[0]
+        u = np.clip(np.r_[ugv_v, 0.0] - 2.0 * rel, -1, 1)
+        _, rewards, terminated, _, infos = env.step({"uav_0": u, "ugv_0": np.zeros(2)})
+        if terminated.get("uav_0"):
+            break
+    assert terminated["uav_0"] and infos["uav_0"]["landed"]
+    assert rewards["uav_0"] > cfg.reward.landing_bonus - 1.0
+    assert infos["uav_0"]["landing_time"] == pytest.approx((step + 1) * cfg.dt)
+    assert env.agents == ["ugv_0"]
+    docked = env.world_state().uav_pos[0].copy()
+    _, _, _, _, infos = env.step({"ugv_0": np.array([1.0, 0.0])})
+    assert infos["ugv_0"]["collisions"]["AG"] == 0
+    ws = env.world_state()
+    assert np.linalg.norm(ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]) <= cfg.land_tol_xy
+    assert not np.allclose(ws.uav_pos[0], docked)  # it rides along
+
+
+def test_collision_penalty_in_reward_and_cost() -> None:
+    env = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic")
+    env.reset(seed=0)
+    for _ in range(200):
+        d = env.world_state().uav_pos[1] - env.world_state().uav_pos[0]
+        actions = {a: np.zeros(env.action_space(a).shape) for a in env.agents}
+        actions["uav_0"] = d / max(np.abs(d).max(), 1e-9)
+        _, rewards, _, _, infos = env.step(actions)
+        if infos["uav_0"]["collisions"]["AA"]:
+            break
+    assert infos["uav_0"]["cost"] >= 1 and infos["uav_1"]["collisions"]["AA"] == 1
+    assert rewards["uav_0"] < -env.config.reward.collision_penalty + 0.5
+    assert env.last_step.new_contacts[KINDS.index("AA")] == 1
