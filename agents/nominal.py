@@ -1,0 +1,98 @@
+"""The paper's nominal position controller (section "Distributed Control Units").
+
+``u' = -K (p - p_des) + p_des'`` for UAVs and, in NID offset space, for UGVs, computed from the
+observations only (so that it is interchangeable with a learned policy). After the landing signal
+a UAV tracks its own UGV's platform with the UGV's velocity as feed-forward, at a height that
+follows the landing funnel of ``eq:lcbf`` from above: it stays over the funnel's ridge while far
+away and descends only as it comes over the platform, to ``gamma`` above it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from aeroground_env.config import EnvConfig
+from agents.base import Array, split_actions, stack_observations
+
+
+@dataclass(frozen=True)
+class NominalGains:
+    """Gains of the nominal controller (diagonal K matrices), 1/s, and the approach clearance."""
+
+    k_uav: float = 1.2
+    """K_a of the task tracking, UAV."""
+    k_ugv: float = 1.0
+    """K_g of the task tracking, UGV (offset point)."""
+    k_land_xy: float = 1.5
+    """Horizontal gain towards the platform after the landing signal."""
+    k_land_z: float = 1.2
+    """Vertical gain towards the funnel-following height."""
+    clearance: float = 0.25
+    """Height kept above the funnel surface while approaching, m (vanishes over the platform)."""
+    clearance_radius: float = 0.3
+    """Horizontal distance over which the clearance shrinks to 0 at the platform centre, m."""
+
+
+class NominalPolicy:
+    """Vectorized nominal controller for every agent of an AeroGround env.
+
+    Parameters
+    ----------
+    env : an AeroGround env or any wrapper of one (only ``env.unwrapped.config`` is read).
+    gains : controller gains.
+    """
+
+    def __init__(self, env: object, gains: NominalGains | None = None) -> None:
+        config = env.unwrapped.config  # type: ignore[attr-defined]
+        if not isinstance(config, EnvConfig):
+            raise TypeError("NominalPolicy needs an AeroGround env (env.unwrapped.config)")
+        self.config = config
+        self.gains = gains or NominalGains()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Stateless: nothing to reset."""
+
+    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
+        names, obs = stack_observations(observations)
+        if not names:
+            return {}
+        return split_actions(names, obs, self.act_matrix(obs))
+
+    def act_matrix(self, obs: Array) -> Array:
+        """Normalized actions (n, 3) for stacked observations (n, D); UGV rows use 2 columns."""
+        cfg, g = self.config, self.gains
+        is_uav = obs[:, 0] > 0.5
+        landing = obs[:, 1] > 0.5
+        sp_rel, sp_vel = obs[:, 10:13], obs[:, 13:16]
+        gain = np.where(is_uav, g.k_uav, g.k_ugv)[:, None]
+        u = gain * sp_rel + sp_vel
+        land = is_uav & landing
+        if land.any():
+            u[land] = self._landing_velocity(obs[land])
+        scale = np.where(is_uav, cfg.v_max, cfg.v_ugv_max)[:, None]
+        u[~is_uav, 2] = 0.0
+        return np.clip(u / scale, -1.0, 1.0)
+
+    def _landing_velocity(self, obs: Array) -> Array:
+        """Track the own platform and descend along the funnel. obs (m, D) -> velocity (m, 3)."""
+        cfg, g = self.config, self.gains
+        to_platform = obs[:, 16:19]  # platform-top centre - UAV centre
+        platform_vel = obs[:, 19:22]
+        d = np.hypot(to_platform[:, 0], to_platform[:, 1])
+        height = -to_platform[:, 2]
+        target = cfg.gamma + funnel_envelope(d, cfg.alpha, cfg.beta) + g.clearance * np.minimum(
+            1.0, d / g.clearance_radius)
+        u = np.empty_like(to_platform)
+        u[:, :2] = g.k_land_xy * to_platform[:, :2] + platform_vel[:, :2]
+        u[:, 2] = g.k_land_z * (target - height)
+        return u
+
+
+def funnel_envelope(d: Array, alpha: float, beta: float) -> Array:
+    """Non-decreasing envelope of the funnel height beta alpha l exp(-alpha l), l = d^2: the
+    funnel itself inside the ridge (d < 1/sqrt(alpha)), the ridge height beta/e outside."""
+    l = np.minimum(d * d, 1.0 / alpha)
+    return beta * alpha * l * np.exp(-alpha * l)
