@@ -38,11 +38,11 @@ def test_invalid_config_names_the_field(changes: dict, field: str) -> None:
 
 
 def test_nested_configs_are_validated() -> None:
-    with pytest.raises(ValueError, match="quad.mass"):
+    with pytest.raises(ValueError, match=r"quad\.mass"):
         QuadrotorParams(mass=-1.0)
-    with pytest.raises(ValueError, match="quad.max_thrust"):
+    with pytest.raises(ValueError, match=r"quad\.max_thrust"):
         QuadrotorParams(max_thrust=0.9)
-    with pytest.raises(ValueError, match="reward.landing_bonus"):
+    with pytest.raises(ValueError, match=r"reward\.landing_bonus"):
         RewardWeights(landing_bonus=-1.0)
 
 

@@ -70,7 +70,7 @@ def _rollout(seed: int, steps: int) -> list[np.ndarray]:
         if not env.agents:
             env.reset(seed=seed + 1)
         actions = {a: rng.uniform(-1, 1, env.action_space(a).shape) for a in env.agents}
-        obs, rewards, *_ = env.step(actions)
+        _, rewards, *_ = env.step(actions)
         trace.append(np.concatenate([env.state(), [sum(rewards.values())]]))
     return trace
 

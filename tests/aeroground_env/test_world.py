@@ -125,7 +125,7 @@ def test_docking_terminates_the_uav_and_pays_the_bonus() -> None:
                                       stop_when_landed=False)
     env.reset(seed=0)
     cfg = env.config
-    for step in range(400):
+    for step in range(400):  # noqa: B007 - used after the loop
         rel = env.world_state().uav_pos[0] - np.r_[env.world_state().ugv_pose[0, :2],
                                                     cfg.platform_height + cfg.gamma]
         ugv_v = env.world_state().ugv_vel[0]

@@ -1,0 +1,21 @@
+"""The safety layer: barrier functions, the Watcher, batched CBF-QP filters and ``CBFShield``.
+
+>>> import aeroground_env
+>>> from shields import CBFShield, ShieldConfig
+>>> env = CBFShield(aeroground_env.parallel_env(n_pairs=3), ShieldConfig(backend="fast"))
+"""
+
+from shields.config import BACKENDS, ShieldConfig
+from shields.watcher import ConstraintSet, RowBlock, Watcher
+from shields.wrapper import CBFShield, FilterResult, ShieldSummary
+
+__all__ = [
+    "BACKENDS",
+    "CBFShield",
+    "ConstraintSet",
+    "FilterResult",
+    "RowBlock",
+    "ShieldConfig",
+    "ShieldSummary",
+    "Watcher",
+]

@@ -1,0 +1,136 @@
+"""Control barrier functions of the paper, as pure vectorized functions.
+
+Each family returns, for P agent-constraint pairs at once, the barrier value ``h``, its gradient
+with respect to the filtered agent's own position (``dh/dx``, the row of ``A``) and its time
+derivative through the *other* agent's motion (``dh/dt``). The CBF-QP row (``eq:qp``) is then
+
+    A u >= -b,   A = dh/dx,   b = xi(h) + dh/dt.
+
+| family | h                                        | dh/dx             | dh/dt                    |
+|--------|------------------------------------------|-------------------|--------------------------|
+| AA     | abs(p_ai - p_aj)^2 - s_a^2               | 2 r               | -2 r . p_aj'             |
+| AGO    | abs(p_ai - p_gj)^2 - s_ag^2              | 2 r               | -2 r . p_gj'             |
+| GG     | abs(rho_oi - rho_oj)^2 - s_g^2           | 2 r               | -2 r . rho_oj'           |
+| AGC    | r_z - beta alpha l exp(-alpha l) - gamma | [k r_x, k r_y, 1] | -k (r_x x_g' + r_y y_g') |
+| box    | upper - x, x - lower (per axis)          | -e, +e            | 0                        |
+
+with ``r`` the relative position of the filtered agent to the other one (``eq:sph_cbf``),
+``l = r_x^2 + r_y^2`` and ``k = 2 beta alpha (alpha l - 1) exp(-alpha l)`` (``eq:lcbf``).
+UAV boxes have 5 rows (no floor: AGC keeps the UAV up), UGV boxes 4 rows on the offset point
+(``eq:box_cbf``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+Array = np.ndarray
+ClassK = Callable[[Array], Array]
+
+
+@dataclass(frozen=True)
+class Barrier:
+    """Values of one barrier family over P rows: h (P,), grad (P, d) = dh/dx, dh_dt (P,)."""
+
+    h: Array
+    grad: Array
+    dh_dt: Array
+
+    def rows(self, xi: ClassK) -> tuple[Array, Array]:
+        """The QP rows (A (P, d), b (P,)) of ``A u >= -b``."""
+        return self.grad, xi(self.h) + self.dh_dt
+
+
+def linear_class_k(kappa: float) -> ClassK:
+    """xi(h) = kappa h, the default extended class-K function."""
+
+    def xi(h: Array) -> Array:
+        return kappa * h
+
+    return xi
+
+
+def sphere(r: Array, other_vel: Array, radius: float | Array) -> Barrier:
+    """Spherical / circular barrier ``|r|^2 - s^2`` (AA, AGO, GG: ``eq:sph_cbf``).
+
+    Parameters
+    ----------
+    r : (P, d) filtered agent's point minus the other agent's point.
+    other_vel : (P, d) velocity of the other agent's point.
+    radius : safety radius s (scalar or (P,)).
+    """
+    h = np.einsum("pd,pd->p", r, r) - np.square(radius)
+    return Barrier(h, 2.0 * r, -2.0 * np.einsum("pd,pd->p", r, other_vel))
+
+
+def landing_funnel(r: Array, ugv_vel: Array, alpha: float, beta: float, gamma: float) -> Barrier:
+    """Time-varying landing CBF of ``eq:lcbf`` (AGC).
+
+    Parameters
+    ----------
+    r : (P, 3) UAV centre minus its own UGV's platform-top centre.
+    ugv_vel : (P, 2) the UGV centre's horizontal velocity (x_g', y_g').
+    """
+    l = r[:, 0] ** 2 + r[:, 1] ** 2
+    e = np.exp(-alpha * l)
+    h = r[:, 2] - beta * alpha * l * e - gamma
+    k = 2.0 * beta * alpha * (alpha * l - 1.0) * e
+    grad = np.column_stack([k * r[:, 0], k * r[:, 1], np.ones_like(k)])
+    dh_dt = -k * (r[:, 0] * ugv_vel[:, 0] + r[:, 1] * ugv_vel[:, 1])
+    return Barrier(h, grad, dh_dt)
+
+
+def box(x: Array, lower: Array, upper: Array) -> Barrier:
+    """Box barriers of ``eq:box_cbf`` for N agents, two rows per bounded axis.
+
+    Parameters
+    ----------
+    x : (N, d) the agents' points.
+    lower, upper : (d,) bounds; use -inf / +inf for an axis side without a wall (those rows are
+        dropped, e.g. the UAV floor).
+
+    Returns
+    -------
+    Barrier with h (N, R), grad (R, d) shared by all agents, dh_dt (N, R) zeros, where the R rows
+    are ordered (upper_0, lower_0, upper_1, lower_1, ...) over the finite bounds.
+    """
+    d = x.shape[1]
+    h_cols, grads = [], []
+    for axis in range(d):
+        e = np.zeros(d)
+        e[axis] = 1.0
+        if np.isfinite(upper[axis]):
+            h_cols.append(upper[axis] - x[:, axis])
+            grads.append(-e)
+        if np.isfinite(lower[axis]):
+            h_cols.append(x[:, axis] - lower[axis])
+            grads.append(e)
+    h = np.column_stack(h_cols)
+    return Barrier(h, np.array(grads), np.zeros_like(h))
+
+
+def redundancy_distance(radius: float, speed_sum: float, xi: ClassK) -> float:
+    """Smallest distance d at which a spherical barrier row is redundant for every input.
+
+    The row ``2 r.u_i - 2 r.v_j >= -xi(|r|^2 - s^2)`` holds for all ``|u_i| + |v_j| <= V`` iff
+    ``xi(d^2 - s^2) >= 2 d V``. For a class-K xi the left side grows faster than the right beyond
+    some d; found by bisection (exact to 1e-9 m), so any class-K function works, not only
+    kappa h (for which ``d = (V + sqrt(V^2 + kappa^2 s^2)) / kappa``).
+    """
+    def slack(d: float) -> float:
+        return float(xi(np.array([d * d - radius * radius]))[0]) - 2.0 * d * speed_sum
+
+    lo, hi = radius, max(2.0 * radius, 1.0)
+    while slack(hi) < 0:
+        hi *= 2.0
+        if hi > 1e6:
+            raise ValueError("class-K function grows too slowly to bound the activation distance")
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if slack(mid) < 0 else (lo, mid)
+        if hi - lo < 1e-9:
+            break
+    return hi

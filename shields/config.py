@@ -1,0 +1,93 @@
+"""Configuration of the safety shield (frozen; variants via ``dataclasses.replace``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from aeroground_env.config import EnvConfig
+from shields.barriers import ClassK, linear_class_k
+
+BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy")
+PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Parameters of the Watcher and of every agent's CBF-QP filter."""
+
+    backend: str = "fast"
+    """QP solver: 'fast' (exact, all agents in one vectorized call), 'clarabel' or 'cvxpy'."""
+    enabled: bool = True
+    """False: pass the policy's actions through unchanged but still compute and report
+    everything (an unshielded baseline with identical telemetry)."""
+    kappa: float = 5.0
+    """Gain of the linear class-K function xi(h) = kappa h, 1/s (kappa dt <= 1 is required so
+    that the linear box barriers stay invariant in discrete time)."""
+    class_k: Callable[[np.ndarray], np.ndarray] | None = None
+    """Custom extended class-K function xi(h) (vectorized); None uses kappa h."""
+    pairwise: str = "shared"
+    """How a pair of agents that *both* run a filter (two flying UAVs, two UGVs) share a
+    barrier. "paper": each row uses the neighbour's measured velocity, b = xi(h) + dh/dt, as
+    the paper prescribes; with one-step-old velocities two agents then take turns escaping
+    (chatter, infeasible QPs). "shared": each takes half, b = xi(h) / 2, the reciprocal form of
+    Wang et al. (2017); the two rows sum to the paper's condition and keep h >= 0 exactly in
+    discrete time for first-order agents. Rows against agents that do not avoid this one (UGVs
+    for a UAV's AGO rows, docked UAVs, the landing funnel) always use the paper's form."""
+    margin: float = 0.1
+    """Added to the env's safety radii s_a, s_ag, s_g and to the box insets, m: the shield
+    enforces slightly larger sets so that discrete time and the dynamic UAV's tracking lag keep
+    the env's own safe sets (and, inside them, the bodies) intact (as Robotarium does)."""
+    landing_margin: float = 0.04
+    """Added to the landing funnel's gamma, m (must stay below the env's land_tol_z so that a
+    UAV held on the funnel can still touch down)."""
+    capacity: int = 16
+    """C, constraint rows per agent sent by the Watcher (box and AGC rows included); the
+    nearest-critical neighbours are kept when more are proximal, and the overflow is counted."""
+    slack_weight: float = 1e4
+    """rho of the relaxed QP min |u - u'|^2 + rho t^2 used only when the hard QP is infeasible."""
+    intervention_penalty: float = 0.0
+    """lambda: subtract lambda * |u_safe - u_nominal|^2 (normalized actions) from each reward."""
+    watcher_period: int = 1
+    """The Watcher recomputes the constraint rows every this many control steps."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.pairwise not in PAIRWISE_MODES:
+            raise ValueError(f"pairwise must be one of {PAIRWISE_MODES}, got {self.pairwise!r}")
+        for name in ("kappa", "slack_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("margin", "landing_margin", "intervention_penalty"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name, minimum in (("capacity", 6), ("watcher_period", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if self.class_k is not None and not callable(self.class_k):
+            raise ValueError("class_k must be a callable xi(h) or None")
+
+    @property
+    def xi(self) -> ClassK:
+        """The class-K function in use."""
+        return self.class_k if self.class_k is not None else linear_class_k(self.kappa)
+
+    def check_against(self, env: EnvConfig) -> None:
+        """Validate the parts that depend on the environment (ValueError naming the field)."""
+        if self.class_k is None and self.kappa * env.dt > 1.0:
+            raise ValueError(
+                f"kappa * dt must be <= 1 (got kappa={self.kappa}, dt={env.dt}): a larger gain "
+                f"overshoots the box barriers in discrete time"
+            )
+        if self.landing_margin >= env.land_tol_z:
+            raise ValueError(
+                f"landing_margin={self.landing_margin} must be below the env's land_tol_z="
+                f"{env.land_tol_z}, or no UAV can touch down under the shield"
+            )

@@ -1,0 +1,212 @@
+"""Pieces shared by every QP backend: input checks, fallback handling and the result.
+
+A backend computes ``u``, ``status`` and ``slack`` for the agents it could solve and
+hands them to :func:`finalize`, which substitutes the fallback control, clips into the
+box, computes the ``active`` mask and guarantees a NaN-free :class:`~shields.qp.QPSolution`.
+Per-agent backends (Clarabel, cvxpy) additionally share the loop :func:`solve_agentwise`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+from typing import NamedTuple
+
+import numpy as np
+
+from shields.qp import QPProblem, QPSolution, Status
+
+ACTIVE_TOL = 1e-7
+"""A row is reported active when ``A u + b <= ACTIVE_TOL`` at the returned ``u``."""
+
+_TIGHT_CLARABEL: Mapping[str, float | int] = MappingProxyType(
+    {
+        "tol_gap_abs": 1e-14,
+        "tol_gap_rel": 1e-14,
+        "tol_feas": 1e-10,
+        "tol_infeas_abs": 1e-10,
+        "tol_infeas_rel": 1e-10,
+        "tol_ktratio": 1e-10,
+        "max_iter": 400,
+    }
+)
+
+CLARABEL_SETTINGS: tuple[Mapping[str, float | int], ...] = (_TIGHT_CLARABEL, MappingProxyType({}))
+"""Clarabel settings tried in turn by the ``clarabel`` and ``cvxpy`` backends until one ends
+in a solved or infeasible status.  The objective is a squared distance, so a gap tolerance
+``eps`` only pins ``u`` to about ``sqrt(eps)`` when the optimum is (nearly) ``u_nom``: the
+tight tier (1e-14) makes the backends accurate to about 1e-8, as a 1e-6 reference needs.  It
+occasionally stalls (``InsufficientProgress``); Clarabel's defaults are the second tier."""
+
+
+class AgentResult(NamedTuple):
+    """Outcome of one agent's QP in a per-agent backend."""
+
+    status: Status
+    u: np.ndarray
+    """Control, shape (n,)."""
+    slack: float
+
+
+AgentSolver = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], AgentResult
+]
+"""``solve_one(u_nom, A, b, lo, hi, slack_weight)`` with shapes (n,), (m, n), (m,), (n,), (n,)."""
+
+
+def check_slack_weight(slack_weight: float) -> float:
+    """Return ``slack_weight`` as a float, or raise ``ValueError`` unless finite and > 0."""
+    rho = float(slack_weight)
+    if not (np.isfinite(rho) and rho > 0.0):
+        raise ValueError(f"slack_weight must be finite and > 0, got {slack_weight!r}")
+    return rho
+
+
+def invalid_agents(problem: QPProblem) -> np.ndarray:
+    """Agents whose data cannot be solved: any non-finite entry, or ``lo > hi``.
+
+    Returns
+    -------
+    np.ndarray, shape (B,), bool
+    """
+    arrays = (problem.u_nom, problem.A, problem.b, problem.lo, problem.hi)
+    with np.errstate(invalid="ignore"):
+        ordered = (problem.lo <= problem.hi).all(axis=1)
+    if all(np.isfinite(x).all() for x in arrays):  # common case: one pass per array
+        return ~ordered
+    finite = np.ones(problem.batch_size, dtype=bool)
+    for x in arrays:
+        finite &= np.isfinite(x).reshape(x.shape[0], -1).all(axis=1)
+    return ~(finite & ordered)
+
+
+def fallback_controls(problem: QPProblem, fallback: np.ndarray | None) -> np.ndarray:
+    """The fallback control of every agent, made finite and clipped into its box.
+
+    Parameters
+    ----------
+    problem : QPProblem
+        The batch (``B`` agents, ``n`` variables).
+    fallback : np.ndarray, shape (B, n) or (n,), optional
+        Caller's fallback; zeros when ``None``.  Non-finite entries become 0.
+
+    Returns
+    -------
+    np.ndarray, shape (B, n)
+        Finite controls.  Non-finite bounds are ignored for the clip; where
+        ``lo > hi`` the result is clipped to ``hi``.
+
+    Raises
+    ------
+    ValueError
+        If ``fallback`` has neither shape (B, n) nor (n,).
+    """
+    B, n = problem.u_nom.shape
+    if fallback is None:
+        fb = np.zeros((B, n))
+    else:
+        fb = np.asarray(fallback, dtype=np.float64)
+        if fb.shape == (n,):
+            fb = np.broadcast_to(fb, (B, n))
+        elif fb.shape != (B, n):
+            raise ValueError(f"fallback: expected shape {(B, n)} or ({n},), got {fb.shape}")
+        fb = np.where(np.isfinite(fb), fb, 0.0)
+    lo = np.where(np.isfinite(problem.lo), problem.lo, -np.inf)
+    hi = np.where(np.isfinite(problem.hi), problem.hi, np.inf)
+    return np.minimum(np.maximum(fb, lo), hi)
+
+
+def finalize(
+    problem: QPProblem,
+    u: np.ndarray,
+    status: np.ndarray,
+    slack: np.ndarray,
+    fallback_u: np.ndarray,
+) -> QPSolution:
+    """Assemble a :class:`~shields.qp.QPSolution` that honours every documented guarantee.
+
+    Parameters
+    ----------
+    problem : QPProblem
+        The batch that was solved.
+    u : np.ndarray, shape (B, n)
+        Backend controls (ignored where ``status`` is ``FALLBACK``).
+    status : np.ndarray, shape (B,)
+        Backend statuses.
+    slack : np.ndarray, shape (B,)
+        Backend slacks (used only where ``status`` is ``RELAXED``).
+    fallback_u : np.ndarray, shape (B, n)
+        Output of :func:`fallback_controls`.
+
+    Returns
+    -------
+    QPSolution
+        ``u`` clipped into the box; agents with a non-finite ``u`` or slack demoted to
+        ``FALLBACK``; ``slack`` zero except for ``RELAXED``; ``active`` per
+        :data:`ACTIVE_TOL`, padding rows excluded.
+
+    Notes
+    -----
+    Agents flagged by :func:`invalid_agents` must already carry ``FALLBACK`` in ``status``
+    (the backends never solve them).
+    """
+    status = np.asarray(status, dtype=np.int8).copy()
+    relaxed = status == Status.RELAXED
+    broken = ~np.isfinite(u).all(axis=1) | (relaxed & ~np.isfinite(slack))
+    status[broken & (status != Status.FALLBACK)] = Status.FALLBACK
+    use_fallback = status == Status.FALLBACK
+    u_out = np.where(use_fallback[:, None], fallback_u, u)
+    u_out = np.where(use_fallback[:, None], u_out, np.clip(u_out, problem.lo, problem.hi))
+    slack_out = np.where(status == Status.RELAXED, np.maximum(slack, 0.0), 0.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        values = np.matmul(problem.A, u_out[..., None])[..., 0] + problem.b
+    padding = problem.b == 0.0
+    for i in range(problem.n_vars):  # column by column: much faster than .all(axis=2)
+        padding &= problem.A[..., i] == 0.0
+    active = (values <= ACTIVE_TOL) & ~padding  # NaN compares False
+    return QPSolution(u=u_out, status=status, slack=slack_out, active=active)
+
+
+def solve_agentwise(
+    problem: QPProblem,
+    solve_one: AgentSolver,
+    *,
+    slack_weight: float,
+    fallback: np.ndarray | None,
+    recoverable: tuple[type[Exception], ...],
+) -> QPSolution:
+    """Run a per-agent solver over the valid agents of a batch.
+
+    Parameters
+    ----------
+    problem : QPProblem
+        The batch.
+    solve_one : AgentSolver
+        Solves one agent (hard problem, then the relaxed one if infeasible).
+    slack_weight : float
+        ``rho`` of the relaxed problem.
+    fallback : np.ndarray, shape (B, n) or (n,), optional
+        Fallback controls.
+    recoverable : tuple of exception types
+        Exceptions of ``solve_one`` that mean "this agent failed" and give
+        ``FALLBACK`` for it; any other exception propagates.
+
+    Returns
+    -------
+    QPSolution
+    """
+    rho = check_slack_weight(slack_weight)
+    fallback_u = fallback_controls(problem, fallback)
+    B, n = problem.u_nom.shape
+    u = np.zeros((B, n))
+    status = np.full(B, Status.FALLBACK, dtype=np.int8)
+    slack = np.zeros(B)
+    for k in np.flatnonzero(~invalid_agents(problem)):
+        try:
+            result = solve_one(
+                problem.u_nom[k], problem.A[k], problem.b[k], problem.lo[k], problem.hi[k], rho
+            )
+        except recoverable:
+            result = AgentResult(Status.FALLBACK, fallback_u[k], 0.0)
+        status[k], u[k], slack[k] = result.status, result.u, result.slack
+    return finalize(problem, u, status, slack, fallback_u)

@@ -1,0 +1,338 @@
+"""``CBFShield``: a PettingZoo parallel wrapper that filters any policy's velocity actions.
+
+One step through the shield (DESIGN.md section 2):
+
+1. stack the policy's actions in ``possible_agents`` order (same checks and errors as the env);
+2. the rows of every agent come from the Watcher's selection at the current state, computed at
+   the end of the previous step (or at reset);
+3. one batched QP per agent kind returns the closest safe velocity ``u*`` (``eq:qp``);
+4. ``env.step`` with the safe actions (or, with ``enabled=False``, the policy's own actions);
+5. the Watcher reads the new state: its rows serve the next step and its barrier values measure
+   this step's outcome (violations, ``h_min``); ``infos[agent]["shield"]`` and ``["cost"]`` are
+   filled in and ``last_summary`` holds the step's aggregate for loggers.
+
+``infos[agent]["shield"]`` keys:
+
+| key          | meaning                                                                  |
+|--------------|--------------------------------------------------------------------------|
+| n_active     | constraint rows the agent's QP had (box and AGC rows included)           |
+| active       | those rows per kind: AA, AGO, AGC, GG, box                               |
+| n_full       | rows of the unpruned problem: 2N + 4 (UAV), N + 3 (UGV)                  |
+| overflow     | proximal rows dropped because the capacity C was full                     |
+| binding      | rows binding at the solution                                             |
+| intervention | abs(u_safe - u_nominal), m/s                                                |
+| h_min        | smallest barrier value after the step at the env's radii (< 0: violation) |
+| violations   | rows with h < 0 after the step (env radii)                               |
+| status       | "optimal", "relaxed" (infeasible: slack used) or "fallback"              |
+| slack        | the relaxed problem's slack (0 otherwise)                                |
+| u_nominal    | the policy's velocity command, m/s                                       |
+| u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
+| age          | age of the constraint data used, steps (0 on the ideal link)             |
+
+``infos[agent]["cost"]`` (Safety-Gymnasium convention) = the env's collision count plus
+``violations``: > 0 when the agent is in collision or outside the paper's safe set.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from aeroground_env.actions import stack_actions
+from aeroground_env.env import AeroGroundEnv
+from shields.config import ShieldConfig
+from shields.fallback import fallback_velocity
+from shields.qp import QPProblem, QPSolution, Status, solve
+from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSet, RowBlock, Watcher
+
+Array = np.ndarray
+
+STATUS_NAMES = {Status.OPTIMAL: "optimal", Status.RELAXED: "relaxed", Status.FALLBACK: "fallback"}
+_REPORTED_KINDS = ((AA, "AA"), (AGO, "AGO"), (AGC, "AGC"), (GG, "GG"), (BOX, "box"))
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What the filters did on one step, in ``possible_agents`` order (2N rows).
+
+    u_nominal, u_safe (2N, 3) m/s (UGV rows use 2 columns); intervention (2N,); status (2N,)
+    int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP.
+    """
+
+    u_nominal: Array
+    u_safe: Array
+    intervention: Array
+    status: Array
+    slack: Array
+    binding: Array
+    filtered: Array
+
+
+@dataclass(frozen=True)
+class ShieldSummary:
+    """Aggregate of one shield step, for loggers (``CBFShield.last_summary``)."""
+
+    step: int
+    n_filtered: int
+    n_intervened: int
+    intervention_mean: float
+    intervention_max: float
+    n_relaxed: int
+    n_fallback: int
+    rows_mean_uav: float
+    rows_max_uav: int
+    rows_mean_ugv: float
+    rows_max_ugv: int
+    full_rows_uav: int
+    full_rows_ugv: int
+    overflow: int
+    h_min: dict[str, float]
+    violations: dict[str, int]
+    watcher_seconds: float
+    qp_seconds: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class CBFShield(BaseParallelWrapper):
+    """Wrap an AeroGround parallel env so that every action goes through the CBF-QP filter.
+
+    Parameters
+    ----------
+    env : an AeroGround parallel env (or a wrapper of one whose ``unwrapped`` is).
+    config : the shield's parameters.
+    """
+
+    def __init__(self, env: Any, config: ShieldConfig | None = None) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, AeroGroundEnv):
+            raise TypeError(f"CBFShield needs an AeroGround env, got {type(base).__name__}")
+        self._base: AeroGroundEnv = base
+        self.config = config or ShieldConfig()
+        self.watcher = Watcher(base.config, self.config)
+        self.last_summary: ShieldSummary | None = None
+        self.last_filter: FilterResult | None = None
+        self._selection: ConstraintSet | None = None
+        n = base.config.n_pairs
+        self._v_scale = np.concatenate([np.full(n, base.config.v_max),
+                                        np.full(n, base.config.v_ugv_max)])
+
+    # explicit forwards (no reliance on the wrapper's __getattr__)
+    @property
+    def possible_agents(self) -> list[str]:  # type: ignore[override]
+        return self._base.possible_agents
+
+    @property
+    def agents(self) -> list[str]:  # type: ignore[override]
+        return self._base.agents
+
+    @property
+    def selection(self) -> ConstraintSet | None:
+        """The Watcher's rows at the current state (used by the next step)."""
+        return self._selection
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self._selection = self._select()
+        n2 = 2 * self._base.config.n_pairs
+        zeros = np.zeros((n2, 3))
+        idle = FilterResult(zeros, zeros, np.zeros(n2), np.zeros(n2, dtype=np.int8),
+                            np.zeros(n2), np.zeros(n2, dtype=int), np.zeros(n2, dtype=bool))
+        self.last_filter = idle
+        self._annotate(infos, idle, self._selection, self._selection, collisions=None)
+        return obs, infos
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if self._selection is None:
+            raise RuntimeError("call reset() before step()")
+        base = self._base
+        if not base.agents:
+            raise RuntimeError("the episode is over (no active agents): call reset()")
+        n = base.config.n_pairs
+        batch = stack_actions(actions, base.agents, base.agent_index, n)
+        before = self._selection
+        t0 = time.perf_counter()
+        result = self._filter(batch.uav * base.config.v_max, batch.ugv * base.config.v_ugv_max,
+                              before)
+        qp_seconds = time.perf_counter() - t0
+        applied = result.u_safe if self.config.enabled else result.u_nominal
+        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0)
+        env_actions = {}
+        for name in base.agents:
+            i = base.agent_index[name]
+            env_actions[name] = normalized[i, : 3 if i < n else 2].astype(np.float32)
+        obs, rewards, terminated, truncated, infos = self.env.step(env_actions)
+        t1 = time.perf_counter()
+        self._selection = self._select()
+        watcher_seconds = time.perf_counter() - t1
+        for name in infos:
+            infos[name]["clipped"] = bool(batch.clipped[base.agent_index[name]])
+        self.last_filter = result
+        self._annotate(infos, result, before, self._selection,
+                       collisions=base.last_step.contacts.counts.sum(axis=1)
+                       if base.last_step is not None else None)
+        if self.config.intervention_penalty > 0:
+            lam = self.config.intervention_penalty
+            for name in rewards:
+                rewards[name] -= lam * float(result.intervention[base.agent_index[name]]) ** 2
+        self.last_summary = self._summary(result, before, self._selection, watcher_seconds,
+                                          qp_seconds)
+        return obs, rewards, terminated, truncated, infos
+
+    def render(self) -> Array | None:
+        highlight = None
+        if self.last_filter is not None:
+            highlight = self.last_filter.intervention > 1e-6
+        frame = self._base.render_frame(highlight=highlight)
+        return frame if self._base.render_mode == "rgb_array" else None
+
+    # ---------------------------------------------------------------------------------------------
+    def _select(self) -> ConstraintSet:
+        return self.watcher.select(self._base.world_state())
+
+    def _filter(self, u_uav: Array, u_ugv: Array, sel: ConstraintSet) -> FilterResult:
+        """Solve every filtered agent's QP. u_uav (N, 3), u_ugv (N, 2) nominal velocities."""
+        cfg = self._base.config
+        n = cfg.n_pairs
+        u_nominal = np.zeros((2 * n, 3))
+        u_nominal[:n], u_nominal[n:, :2] = u_uav, u_ugv
+        u_safe = u_nominal.copy()
+        status = np.zeros(2 * n, dtype=np.int8)
+        slack = np.zeros(2 * n)
+        binding = np.zeros(2 * n, dtype=int)
+        filtered = np.zeros(2 * n, dtype=bool)
+        ws = self._base.world_state()
+        fallback_uav = fallback_velocity(ws.uav_pos, cfg, self.config.margin)
+        for block, limit, dim, fallback in (
+            (sel.uav, cfg.v_max, 3, fallback_uav),
+            (sel.ugv, cfg.v_ugv_max, 2, np.zeros((n, 2))),
+        ):
+            rows = block.agents
+            if len(rows) == 0:
+                continue
+            local = rows % n
+            problem = QPProblem(u_nominal[rows, :dim], block.A, block.b,
+                                np.full(dim, -limit), np.full(dim, limit))
+            sol: QPSolution = solve(problem, self.config.backend,
+                                    slack_weight=self.config.slack_weight,
+                                    fallback=fallback[local])
+            u_safe[rows, :dim] = sol.u
+            status[rows] = sol.status
+            slack[rows] = sol.slack
+            binding[rows] = sol.active.sum(axis=1)
+            filtered[rows] = True
+        intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
+        return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered)
+
+    def _annotate(
+        self, infos: dict[str, dict[str, Any]], result: FilterResult, before: ConstraintSet,
+        after: ConstraintSet, collisions: Array | None,
+    ) -> None:
+        """Add ``infos[agent]["shield"]`` and ``["cost"]`` for the agents in ``infos``."""
+        base = self._base
+        n = base.config.n_pairs
+        rows_before = _per_agent(before, 2 * n)
+        rows_after = _per_agent(after, 2 * n)
+        h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
+        h_min = np.where(np.isfinite(h_min), h_min, 0.0)
+        status_names = [STATUS_NAMES[Status(s)] for s in result.status.tolist()]
+        for name, info in infos.items():
+            i = base.agent_index[name]
+            violations = int(rows_after.violations[i])
+            info["shield"] = {
+                "n_active": int(rows_before.n_active[i]),
+                "active": {label: int(rows_before.per_kind[i, kind])
+                           for kind, label in _REPORTED_KINDS},
+                "n_full": before.full_rows_uav if i < n else before.full_rows_ugv,
+                "overflow": int(rows_before.overflow[i]),
+                "binding": int(result.binding[i]),
+                "intervention": float(result.intervention[i]),
+                "h_min": float(h_min[i]),
+                "violations": violations,
+                "status": status_names[i],
+                "slack": float(result.slack[i]),
+                "u_nominal": result.u_nominal[i, : 3 if i < n else 2].copy(),
+                "u_safe": result.u_safe[i, : 3 if i < n else 2].copy(),
+                "age": 0,
+            }
+            hits = 0.0 if collisions is None else float(collisions[i])
+            info["cost"] = hits + violations
+
+    def _summary(
+        self, result: FilterResult, before: ConstraintSet, after: ConstraintSet,
+        watcher_seconds: float, qp_seconds: float,
+    ) -> ShieldSummary:
+        filtered = result.filtered
+        inter = result.intervention[filtered]
+        uav_rows, ugv_rows = before.uav.n_active, before.ugv.n_active
+        h_min, violations = {}, {}
+        for kind, label in _REPORTED_KINDS:
+            values = np.concatenate([b.h_true[b.kind == kind] for b in (after.uav, after.ugv)])
+            h_min[label] = float(values.min()) if len(values) else float("inf")
+            violations[label] = int(np.count_nonzero(values < 0))
+        return ShieldSummary(
+            step=after.step,
+            n_filtered=int(filtered.sum()),
+            n_intervened=int(np.count_nonzero(inter > 1e-9)),
+            intervention_mean=float(inter.mean()) if len(inter) else 0.0,
+            intervention_max=float(inter.max(initial=0.0)),
+            n_relaxed=int(np.count_nonzero(result.status == Status.RELAXED)),
+            n_fallback=int(np.count_nonzero(result.status == Status.FALLBACK)),
+            rows_mean_uav=float(uav_rows.mean()) if len(uav_rows) else 0.0,
+            rows_max_uav=int(uav_rows.max(initial=0)),
+            rows_mean_ugv=float(ugv_rows.mean()) if len(ugv_rows) else 0.0,
+            rows_max_ugv=int(ugv_rows.max(initial=0)),
+            full_rows_uav=before.full_rows_uav,
+            full_rows_ugv=before.full_rows_ugv,
+            overflow=int(before.uav.overflow.sum() + before.ugv.overflow.sum()),
+            h_min=h_min,
+            violations=violations,
+            watcher_seconds=watcher_seconds,
+            qp_seconds=qp_seconds,
+        )
+
+
+@dataclass(frozen=True)
+class _AgentRows:
+    """Row statistics scattered to ``possible_agents`` order (2N,): n_active, per_kind (2N, 6),
+    overflow, h_min (inf without rows), violations."""
+
+    n_active: Array
+    per_kind: Array
+    overflow: Array
+    h_min: Array
+    violations: Array
+
+
+def _per_agent(sel: ConstraintSet, n_agents: int) -> _AgentRows:
+    n_active = np.zeros(n_agents, dtype=int)
+    per_kind = np.zeros((n_agents, len(KIND_NAMES)), dtype=int)
+    overflow = np.zeros(n_agents, dtype=int)
+    h_min = np.full(n_agents, np.inf)
+    violations = np.zeros(n_agents, dtype=int)
+    for block in (sel.uav, sel.ugv):
+        _scatter_block(block, n_active, per_kind, overflow, h_min, violations)
+    return _AgentRows(n_active, per_kind, overflow, h_min, violations)
+
+
+def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: Array,
+                   h_min: Array, violations: Array) -> None:
+    rows = block.agents
+    if len(rows) == 0:
+        return
+    real = block.kind != PAD
+    n_active[rows] = real.sum(axis=1)
+    for kind in range(1, len(KIND_NAMES)):
+        per_kind[rows, kind] = np.count_nonzero(block.kind == kind, axis=1)
+    overflow[rows] = block.overflow
+    h_min[rows] = np.where(real, block.h_true, np.inf).min(axis=1)
+    violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)

@@ -1,0 +1,94 @@
+"""Finite-difference checks of every barrier family: dh/dx and dh/dt at random states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shields import barriers
+
+RNG = np.random.default_rng(42)
+H = 1e-6
+
+
+def _fd_grad(fn, x: np.ndarray) -> np.ndarray:
+    """Central differences of a (P,)-valued fn of x (P, d), column by column."""
+    grad = np.zeros_like(x)
+    for k in range(x.shape[1]):
+        e = np.zeros(x.shape[1])
+        e[k] = H
+        grad[:, k] = (fn(x + e) - fn(x - e)) / (2 * H)
+    return grad
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_sphere_gradient_and_time_derivative(dim: int) -> None:
+    own, other = RNG.normal(size=(200, dim)), RNG.normal(size=(200, dim))
+    other_vel, s = RNG.normal(size=(200, dim)), 0.7
+    bar = barriers.sphere(own - other, other_vel, s)
+    grad = _fd_grad(lambda p: barriers.sphere(p - other, other_vel, s).h, own)
+    np.testing.assert_allclose(bar.grad, grad, atol=1e-6)
+    # dh/dt: the other agent moves with other_vel, the filtered one stands still
+    dt_num = (barriers.sphere(own - (other + H * other_vel), other_vel, s).h
+              - barriers.sphere(own - (other - H * other_vel), other_vel, s).h) / (2 * H)
+    np.testing.assert_allclose(bar.dh_dt, dt_num, atol=1e-6)
+
+
+def test_landing_funnel_gradient_and_time_derivative() -> None:
+    alpha, beta, gamma = 4.0, 1.5, 0.2
+    uav = RNG.uniform(-1.0, 1.0, (300, 3))
+    ugv = np.column_stack([RNG.uniform(-1.0, 1.0, (300, 2)), np.full(300, 0.25)])
+    ugv_vel = RNG.normal(size=(300, 2))
+    bar = barriers.landing_funnel(uav - ugv, ugv_vel, alpha, beta, gamma)
+
+    def h_of_uav(p: np.ndarray) -> np.ndarray:
+        return barriers.landing_funnel(p - ugv, ugv_vel, alpha, beta, gamma).h
+
+    np.testing.assert_allclose(bar.grad, _fd_grad(h_of_uav, uav), atol=1e-6)
+    np.testing.assert_allclose(bar.grad[:, 2], 1.0)
+    v3 = np.column_stack([ugv_vel, np.zeros(300)])
+    dt_num = (barriers.landing_funnel(uav - (ugv + H * v3), ugv_vel, alpha, beta, gamma).h
+              - barriers.landing_funnel(uav - (ugv - H * v3), ugv_vel, alpha, beta, gamma).h) / (
+                  2 * H)
+    np.testing.assert_allclose(bar.dh_dt, dt_num, atol=1e-6)
+    # the paper's closed form: k = 2 beta alpha (alpha l - 1) exp(-alpha l)
+    r = uav - ugv
+    l = r[:, 0] ** 2 + r[:, 1] ** 2
+    k = 2 * beta * alpha * (alpha * l - 1) * np.exp(-alpha * l)
+    np.testing.assert_allclose(bar.grad[:, :2], k[:, None] * r[:, :2])
+    # over the platform centre the funnel keeps the UAV exactly gamma above it
+    centre = barriers.landing_funnel(np.array([[0.0, 0.0, gamma]]), np.zeros((1, 2)), alpha,
+                                     beta, gamma)
+    assert centre.h[0] == pytest.approx(0.0)
+
+
+def test_box_rows() -> None:
+    x = RNG.uniform(0.0, 5.0, (50, 3))
+    lower, upper = np.array([0.5, 0.5, -np.inf]), np.array([4.5, 4.5, 2.8])
+    bar = barriers.box(x, lower, upper)
+    assert bar.h.shape == (50, 5) and bar.grad.shape == (5, 3)  # no floor row
+    for k in range(5):
+        grad = _fd_grad(lambda p, k=k: barriers.box(p, lower, upper).h[:, k], x)
+        np.testing.assert_allclose(grad, np.broadcast_to(bar.grad[k], grad.shape), atol=1e-8)
+    np.testing.assert_array_equal(bar.dh_dt, 0.0)
+    np.testing.assert_allclose(bar.h[:, 0], 4.5 - x[:, 0])
+    ugv = barriers.box(x[:, :2], lower[:2], upper[:2])
+    assert ugv.h.shape == (50, 4)
+
+
+def test_rows_are_the_papers_form() -> None:
+    bar = barriers.sphere(np.array([[1.0, 0.0]]), np.array([[0.5, 0.0]]), 0.5)
+    A, b = bar.rows(barriers.linear_class_k(2.0))
+    np.testing.assert_allclose(A, [[2.0, 0.0]])
+    np.testing.assert_allclose(b, [2.0 * 0.75 - 2.0 * 0.5])
+
+
+@pytest.mark.parametrize("kappa", [1.0, 5.0, 20.0])
+def test_redundancy_distance_closed_form_and_meaning(kappa: float) -> None:
+    s, v = 0.6, 2.5
+    d = barriers.redundancy_distance(s, v, barriers.linear_class_k(kappa))
+    assert d == pytest.approx((v + np.sqrt(v * v + kappa * kappa * s * s)) / kappa, abs=1e-8)
+    # at that distance the worst admissible approach exactly meets the row
+    assert kappa * (d * d - s * s) == pytest.approx(2 * d * v, rel=1e-7)
+    cubic = barriers.redundancy_distance(s, v, lambda h: kappa * h**3)
+    assert kappa * (cubic**2 - s * s) ** 3 == pytest.approx(2 * cubic * v, rel=1e-6)
