@@ -157,6 +157,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self._t = 0.0
         self._steps = 0
         self._landing_signal = bool(options.get("landing_signal", False)) or self._landing_time <= 0
+        self._signal_at = 0.0 if self._landing_signal else float("nan")
         self._contact_keys = np.zeros(0, dtype=np.int64)
         self.agents = self.possible_agents[:]
         points, tree = self._body_tree()
@@ -186,6 +187,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self._steps += 1
         if not self._landing_signal and self._t >= self._landing_time - 1e-9:
             self._landing_signal = True
+            self._signal_at = self._t
         just_docked = self._touchdown()
         self._ride_docked()
 
@@ -253,7 +255,14 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         """Give the landing signal now (it takes effect in the next observation)."""
         if self._tasks is None:
             raise RuntimeError("call reset() before trigger_landing()")
-        self._landing_signal = True
+        if not self._landing_signal:
+            self._landing_signal = True
+            self._signal_at = self._t
+
+    @property
+    def signal_time(self) -> float:
+        """When the landing signal was given this episode, s (NaN: not yet)."""
+        return self._signal_at
 
     @property
     def landing_times(self) -> Array:

@@ -1,0 +1,35 @@
+"""Policies by name: what the command line's ``--policy`` accepts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from agents.base import Policy
+from agents.baselines import AdversarialPolicy, RandomPolicy
+from agents.nominal import NominalPolicy
+
+BUILTIN: tuple[str, ...] = ("nominal", "random", "adversarial", "ppo")
+SHIPPED_CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo_pairs3.zip"
+"""The small PPO policy that ships with the package (see its JSON sidecar for the command)."""
+
+
+def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
+    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint) or the path of a
+    PPO checkpoint ``.zip`` saved by ``aeroground train``.
+
+    Raises ValueError for an unknown name and FileNotFoundError for a missing checkpoint.
+    """
+    if spec == "nominal":
+        return NominalPolicy(env)
+    if spec == "random":
+        return RandomPolicy(env, seed=seed)
+    if spec == "adversarial":
+        return AdversarialPolicy(env)
+    if spec == "ppo" or spec.endswith(".zip"):
+        path = SHIPPED_CHECKPOINT if spec == "ppo" else Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"no PPO checkpoint at {path}")
+        from agents.learned import PPOPolicy
+
+        return PPOPolicy.load(path)
+    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN} or a checkpoint path (.zip)")

@@ -1,0 +1,89 @@
+"""The paper's scenario end to end: the nominal controller really lands, and the CLI works."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import aeroground_env
+from agents import NominalPolicy
+from shields import CBFShield, ShieldConfig
+from train.cli import main
+from train.rollout import run_episode
+
+
+@pytest.mark.parametrize(("n", "model", "seed"), [(4, "dynamic", 0), (10, "kinematic", 1),
+                                                  (6, "dynamic", 2)])
+def test_nominal_policy_lands_every_uav_safely(n: int, model: str, seed: int) -> None:
+    """A VMAS-style behaviour test: all UAVs touch down on their moving UGVs, no collision."""
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=n, uav_model=model, landing_time=8.0))
+    m = run_episode(env, NominalPolicy(env), seed)
+    assert m.landed == n
+    assert sum(m.collisions.values()) == 0 and sum(m.violations.values()) == 0
+    assert m.time_to_land < 10.0
+    # the UGVs kept moving while the UAVs landed on them
+    speeds = np.linalg.norm(env.unwrapped.world_state().ugv_vel, axis=1)
+    assert speeds.mean() > 0.05
+
+
+def test_nominal_tracks_its_tasks_before_the_signal() -> None:
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=4, landing_time=30.0, max_cycles=300))
+    m = run_episode(env, NominalPolicy(env), 0)
+    assert m.tracking_error < 0.15 and m.landed == 0
+
+
+def test_without_the_shield_the_crossing_paths_collide() -> None:
+    hits = 0
+    for seed in range(3):
+        env = CBFShield(aeroground_env.parallel_env(n_pairs=10, uav_model="kinematic"),
+                        ShieldConfig(enabled=False))
+        hits += sum(run_episode(env, NominalPolicy(env), seed).collisions.values())
+    assert hits > 0
+
+
+def test_cli_run_json_record_and_plots(tmp_path, capsys) -> None:
+    gif, plots = tmp_path / "demo.gif", tmp_path / "plots"
+    code = main(["run", "--pairs", "2", "--uav-model", "kinematic", "--landing-time", "3",
+                 "--max-cycles", "160", "--record", str(gif), "--record-every", "8",
+                 "--plots", str(plots), "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    summary = out["summary"]
+    assert summary["landed"] == 2 and summary["collisions"]["AA"] == 0
+    assert set(summary["statuses"]) == {"optimal", "relaxed", "fallback"}
+    assert gif.stat().st_size > 10_000 and gif.read_bytes()[:3] == b"GIF"
+    names = {p.name for p in plots.iterdir()}
+    assert names == {"h_min.png", "intervention.png", "active_rows.png", "landing_3d.png"}
+
+
+def test_cli_table_output(capsys) -> None:
+    assert main(["run", "--pairs", "2", "--uav-model", "kinematic", "--max-cycles", "20",
+                 "--policy", "random", "--shield", "off"]) == 0
+    out = capsys.readouterr().out
+    for label in ("UAVs landed", "collisions (events)", "intervention", "QP statuses"):
+        assert label in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--pairs", "0"], "--pairs"),
+        (["run", "--shield", "maybe"], "'on' or 'off'"),
+        (["run", "--uav-model", "jet"], "--uav-model"),
+        (["run", "--policy", "genius"], "unknown policy"),
+        (["run", "--policy", "missing.zip"], "no PPO checkpoint"),
+        (["run", "--landing-time", "-3"], "landing_time"),
+        (["run", "--record", "movie.avi", "--max-cycles", "2"], ".gif or .mp4"),
+        (["fly"], "invalid choice"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_exit_2(argv, message, capsys) -> None:
+    try:
+        code = main(argv)
+    except SystemExit as exit_:
+        code = exit_.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert message in err and "Traceback" not in err and len(err.splitlines()) == 1

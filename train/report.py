@@ -1,0 +1,262 @@
+"""Summaries, plots and animations of episodes measured by :mod:`train.rollout`."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from train.rollout import FAMILIES, EpisodeMetrics
+
+Array = np.ndarray
+
+
+def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
+    """Episode metrics combined: totals for counts, means for rates and errors, extremes for
+    minima and maxima."""
+    if not episodes:
+        raise ValueError("no episodes to aggregate")
+    first = episodes[0]
+    steps = sum(m.steps for m in episodes)
+
+    def total(key: str) -> dict[str, int]:
+        return {k: int(sum(getattr(m, key)[k] for m in episodes)) for k in getattr(first, key)}
+
+    def weighted(key: str) -> float:
+        return float(sum(getattr(m, key) * m.steps for m in episodes) / max(steps, 1))
+
+    times = [t for m in episodes for t in m.landing_times if np.isfinite(t)]
+    after = [t - m.signal_time for m in episodes for t in m.landing_times if np.isfinite(t)]
+    return {
+        "episodes": len(episodes),
+        "n_pairs": first.n_pairs,
+        "steps": steps,
+        "landed": int(sum(m.landed for m in episodes)),
+        "uavs": int(sum(m.n_pairs for m in episodes)),
+        "landing_rate": float(np.mean([m.landing_rate for m in episodes])),
+        "landing_times": times,
+        "time_to_land": float(np.mean(after)) if after else None,
+        "tracking_error": weighted("tracking_error"),
+        "collisions": total("collisions"),
+        "collision_steps": total("collision_steps"),
+        "violations": total("violations"),
+        "min_separation": {k: min(m.min_separation[k] for m in episodes)
+                           for k in first.min_separation},
+        "radius": first.radius,
+        "min_h": {k: min(m.min_h[k] for m in episodes) for k in FAMILIES},
+        "intervention_mean": weighted("intervention_mean"),
+        "intervention_max": max(m.intervention_max for m in episodes),
+        "intervened_share": weighted("intervened_share"),
+        "rows_mean": weighted("rows_mean"),
+        "rows_max": max(m.rows_max for m in episodes),
+        "full_rows_uav": first.full_rows_uav,
+        "full_rows_ugv": first.full_rows_ugv,
+        "statuses": total("statuses"),
+        "shield_ms_per_step": 1e3 * weighted("shield_seconds_per_step"),
+        "env_ms_per_step": 1e3 * weighted("env_seconds_per_step"),
+        "return_per_agent": float(np.mean([m.total_reward / (2 * m.n_pairs) for m in episodes])),
+    }
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` with NumPy scalars as Python numbers and non-finite floats as None (strict
+    JSON), recursively through dicts and lists."""
+    if isinstance(value, dict):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def _kinds(counts: dict[str, int]) -> str:
+    return "  ".join(f"{k} {v}" for k, v in counts.items())
+
+
+def summary_table(agg: dict[str, Any], title: str = "") -> str:
+    """The human-readable summary of ``aggregate`` (one metric per line)."""
+    sep = agg["min_separation"]
+    rad = agg["radius"]
+    seps = "  ".join(
+        f"{k} {'-' if not np.isfinite(sep[k]) else f'{sep[k]:.2f}'} m (radius {rad[k]:.2f})"
+        for k in sep)
+    min_h = agg["min_h"]
+    heights = "  ".join(f"{k} {'-' if not np.isfinite(min_h[k]) else f'{min_h[k]:.3f}'}"
+                        for k in ("AGC", "box"))
+    ttl = agg["time_to_land"]
+    statuses = agg["statuses"]
+    rows = [
+        ("UAVs landed", f"{agg['landed']}/{agg['uavs']}  ({100 * agg['landing_rate']:.0f}%)"),
+        ("time to land", "-" if ttl is None else f"{ttl:.1f} s after the signal (mean)"),
+        ("task tracking error", f"{agg['tracking_error']:.3f} m (mean)"),
+        ("collisions (events)", _kinds(agg["collisions"])),
+        ("safety violations h<0", _kinds(agg["violations"]) + "  (agent-rows)"),
+        ("min separation", seps),
+        ("min h (m)", heights),
+        ("intervention", f"mean {agg['intervention_mean']:.3f} m/s  max "
+                         f"{agg['intervention_max']:.2f} m/s  on "
+                         f"{100 * agg['intervened_share']:.1f}% of agent-steps"),
+        ("active rows per agent", f"mean {agg['rows_mean']:.1f}  max {agg['rows_max']}  (full: "
+                                  f"UAV 2N+4 = {agg['full_rows_uav']}, UGV N+3 = "
+                                  f"{agg['full_rows_ugv']})"),
+        ("QP statuses", f"optimal {statuses['optimal']}  relaxed {statuses['relaxed']}  "
+                        f"fallback {statuses['fallback']}"),
+        ("time per step", f"shield {agg['shield_ms_per_step']:.2f} ms  env "
+                          f"{agg['env_ms_per_step']:.2f} ms"),
+        ("return per agent", f"{agg['return_per_agent']:.2f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    lines = [title] if title else []
+    lines += [f"{k:<{width}}  {v}" for k, v in rows]
+    return "\n".join(lines)
+
+
+def _figure(width: float = 7.0, height: float = 3.2, rows: int = 1, cols: int = 1):
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    return fig, axes
+
+
+def save_plots(episode: EpisodeMetrics, directory: str | Path) -> list[Path]:
+    """PNG plots of one traced episode: barrier minima per family, intervention norm, active
+    rows, and the 3-D trajectories of landings. Returns the paths written."""
+    trace = episode.trace
+    if trace is None or len(trace.t) == 0:
+        raise ValueError("the episode has no trace: run it with keep_trace=True")
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    fig, axes = _figure(9.0, 5.0, 2, 3)
+    for ax, k, fam in zip(axes.ravel(), range(len(FAMILIES)), FAMILIES, strict=False):
+        h = np.where(np.isfinite(trace.h_min[:, k]), trace.h_min[:, k], np.nan)
+        ax.plot(trace.t, h, lw=1.2)
+        if np.all(np.isnan(h)):
+            ax.text(0.5, 0.5, "no row of this kind\nwas ever active", ha="center",
+                    va="center", transform=ax.transAxes, fontsize=9)
+        ax.axhline(0.0, color="r", lw=0.8, ls="--")
+        ax.set_title(f"min h, {fam}" + (" (m^2)" if fam in ("AA", "AGO", "GG") else " (m)"),
+                     fontsize=9)
+        ax.set_xlabel("t [s]", fontsize=8)
+    axes[1, 2].axis("off")
+    fig.suptitle("smallest barrier value per family (env radii; < 0 is a violation)")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "h_min.png"))
+
+    fig, axes = _figure()
+    ax = axes[0, 0]
+    ax.plot(trace.t, trace.intervention_mean, label="mean over agents")
+    ax.plot(trace.t, trace.intervention_max, label="max over agents", alpha=0.7)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("|u_safe - u_nominal| [m/s]")
+    ax.legend()
+    ax.set_title("shield intervention")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "intervention.png"))
+
+    fig, axes = _figure()
+    ax = axes[0, 0]
+    ax.plot(trace.t, trace.rows_mean, label="mean per agent")
+    ax.plot(trace.t, trace.rows_max, label="max per agent")
+    ax.axhline(episode.full_rows_uav, color="k", ls=":", label="full UAV rows 2N+4")
+    ax.axhline(episode.full_rows_ugv, color="grey", ls=":", label="full UGV rows N+3")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("constraint rows")
+    ax.legend(fontsize=8)
+    ax.set_title("rows the Watcher activates")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "active_rows.png"))
+
+    paths.append(_landing_plot(episode, out / "landing_3d.png"))
+    return paths
+
+
+def _landing_plot(episode: EpisodeMetrics, path: Path, pairs: int = 3) -> Path:
+    trace = episode.trace
+    assert trace is not None
+    fig = Figure(figsize=(6.5, 5.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(projection="3d")
+    order = np.argsort([t if np.isfinite(t) else np.inf for t in episode.landing_times])
+    signal = np.searchsorted(trace.t, episode.signal_time) if np.isfinite(
+        episode.signal_time) else 0
+    for rank, i in enumerate(order[:pairs]):
+        colour = f"C{rank}"
+        uav, ugv = trace.uav_pos[signal:, i], trace.ugv_pose[signal:, i]
+        ax.plot(uav[:, 0], uav[:, 1], uav[:, 2], color=colour, lw=1.5, label=f"uav_{i}")
+        ax.plot(ugv[:, 0], ugv[:, 1], np.zeros(len(ugv)), color=colour, lw=1.0, ls="--",
+                label=f"ugv_{i}")
+        landed = np.flatnonzero(trace.landed[signal:, i])
+        if len(landed):
+            k = landed[0]
+            ax.scatter(*uav[k], color=colour, marker="v", s=50)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title("landing on moving UGVs (from the signal; v: touchdown)")
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path)
+    return path
+
+
+class FrameRecorder:
+    """Collects rendered frames every ``every`` steps and writes a GIF (Pillow) or MP4
+    (imageio-ffmpeg, the ``video`` extra)."""
+
+    def __init__(self, path: str | Path, every: int = 2, width: int = 640, fps: int = 10) -> None:
+        self.path = Path(path)
+        if self.path.suffix.lower() not in (".gif", ".mp4"):
+            raise ValueError(f"--record must end in .gif or .mp4, got {self.path.name!r}")
+        if self.path.suffix.lower() == ".mp4":
+            try:
+                import imageio_ffmpeg  # noqa: F401
+            except ImportError as err:
+                raise ValueError("MP4 needs imageio-ffmpeg: pip install 'aeroground[video]' "
+                                 "(or record a .gif)") from err
+        self.every, self.width, self.fps = every, width, fps
+        self.frames: list[Array] = []
+        self._count = 0
+
+    def __call__(self, env: Any) -> None:
+        if self._count % self.every == 0:
+            self.frames.append(self._resize(env.render()))
+        self._count += 1
+
+    def _resize(self, frame: Array) -> Array:
+        from PIL import Image
+
+        h, w = frame.shape[:2]
+        if w <= self.width:
+            return frame
+        image = Image.fromarray(frame).resize((self.width, round(h * self.width / w)),
+                                              Image.Resampling.LANCZOS)
+        return np.asarray(image)
+
+    def save(self) -> Path:
+        if not self.frames:
+            raise ValueError("no frames recorded")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.suffix.lower() == ".gif":
+            from PIL import Image
+
+            images = [Image.fromarray(f).quantize(colors=64, dither=Image.Dither.NONE)
+                      for f in self.frames]
+            images[0].save(self.path, save_all=True, append_images=images[1:],
+                           duration=round(1000 / self.fps), loop=0, optimize=True)
+        else:
+            import imageio.v2 as imageio
+
+            imageio.mimwrite(self.path, self.frames, fps=self.fps)
+        return self.path
