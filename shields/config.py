@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from aeroground_env.config import EnvConfig
 from shields.barriers import ClassK, linear_class_k
+from shields.link import LinkConfig
 
 BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy")
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
@@ -51,8 +52,8 @@ class ShieldConfig:
     """rho of the relaxed QP min |u - u'|^2 + rho t^2 used only when the hard QP is infeasible."""
     intervention_penalty: float = 0.0
     """lambda: subtract lambda * |u_safe - u_nominal|^2 (normalized actions) from each reward."""
-    watcher_period: int = 1
-    """The Watcher recomputes the constraint rows every this many control steps."""
+    link: LinkConfig = field(default_factory=lambda: LinkConfig())
+    """The network between the Watcher and the agents (default: ideal, every step, no delay)."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -67,7 +68,7 @@ class ShieldConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name, minimum in (("capacity", 6), ("watcher_period", 1)):
+        for name, minimum in (("capacity", 6),):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")

@@ -1,19 +1,32 @@
-"""The Watcher: the edge node that picks, for every agent, the constraint rows that matter now.
+"""The Watcher: the edge node that picks, for every agent, the constraints that matter now.
 
-For each agent it sends the paper's constraint matrix ``A`` (C x d) and vector ``b`` (C), padded
-with zero rows to the capacity C: first the agent's box rows, then (UAVs) its own landing-funnel
-row, then the AA / AGO (UAV) or GG (UGV) rows of its *proximal* neighbours only.
+What it sends an agent is *constraint data*: for each proximal neighbour (and, for a UAV, its
+own UGV) the kind of barrier, the neighbour's point and velocity at the Watcher's snapshot, and
+whether that neighbour runs a filter of its own. The agent's filter turns it into the paper's
+rows ``A u >= -b`` with its own current state (:meth:`Watcher.rows`), adding its box rows, which
+need no data; on the ideal link the rows equal the Watcher's own (:meth:`Watcher.select`).
+Rows come padded with zero rows to the capacity C: box rows first, then (UAVs) the landing
+funnel, then the AA / AGO (UAV) or GG (UGV) rows, most critical (lowest h) first.
 
 Proximity bound. A neighbour row ``2 r.u_i - 2 r.v_j >= -xi(|r|^2 - s^2)`` is satisfied by every
 admissible input once ``xi(d^2 - s^2) >= 2 d (V_i + V_j)``, where V_i bounds the agent's command
 (sqrt(n) times its per-axis limit) and V_j is the largest speed of any agent of the neighbour's
-kind *in the current snapshot*; call that distance d*(V) (:func:`~shields.barriers.
-redundancy_distance`). The Watcher activates every neighbour within ``d* + (V_i + V_j) (k - 1) dt``,
-k the Watcher period: beyond it the row is redundant for every step until the next update, so
-pruning never changes the filtered action (the tests check this against the all-pairs set).
-Candidates come from k-d trees (``scipy.spatial.cKDTree``), O(N log N); no all-pairs distances.
-When more neighbours are proximal than the capacity allows, the most critical (lowest h) are kept
-and the overflow is counted.
+kind in the snapshot; call that distance d*(V) (:func:`~shields.barriers.redundancy_distance`).
+The Watcher activates every neighbour within ``d* + (V_i + V_j) a dt``, where a is the oldest age
+its data is meant to be used at (0 on the ideal link; ``LinkConfig.design_age`` otherwise):
+beyond it the row stays redundant for as long as the data is used, so pruning never changes the
+filtered action (the tests check this against the all-pairs set). Candidates come
+from k-d trees (``scipy.spatial.cKDTree``), O(N log N); no all-pairs distances. When more
+neighbours are proximal than the capacity allows, the most critical are kept and the overflow
+is counted.
+
+Stale data. When an agent's data is ``age`` steps old (a slow or lossy link), each neighbour
+may have moved up to ``V_j age dt`` since: :meth:`Watcher.rows` can inflate every pairwise
+safety radius by that much (the age-aware margin; sound, since the agent knows its own state).
+The landing funnel cannot take that worst case (a platform that may be anywhere within
+``V age dt`` leaves no room to land), so the filter dead-reckons its own UGV with the velocity it
+last reported instead: exact while the UGV keeps its velocity, as it does when it follows its
+task.
 """
 
 from __future__ import annotations
@@ -34,8 +47,43 @@ Array = np.ndarray
 #: row kind codes (``RowBlock.kind``); 0 is a padding row
 PAD, BOX, AGC, AA, AGO, GG = range(6)
 KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
-UAV_FIXED_ROWS = 6  # 5 box rows + the AGC row
-UGV_FIXED_ROWS = 4
+UAV_BOX_ROWS, UGV_BOX_ROWS = 5, 4
+UAV_FIXED_ROWS = UAV_BOX_ROWS + 1  # box rows + the landing funnel
+
+
+@dataclass(frozen=True)
+class ConstraintData:
+    """The Watcher's message, one row per agent of ``possible_agents`` (2N), D slots each.
+
+    kind (2N, D) int8 barrier kind per slot (PAD where empty); other (2N, D) the other agent's
+    index (-1 when empty); point, vel (2N, D, 3) the other agent's point (UAV centre, platform-top
+    centre, or UGV offset point with z = 0) and velocity at the snapshot; shared (2N, D) the other
+    agent runs a filter of its own; overflow (2N,) proximal neighbours left out for capacity;
+    limit (2N,) slots each agent may use (its capacity left after its box rows); stamp (2N,)
+    the env step each agent's data was taken at (agents can hold data of different ages).
+    """
+
+    kind: Array
+    other: Array
+    point: Array
+    vel: Array
+    shared: Array
+    overflow: Array
+    limit: Array
+    stamp: Array
+
+    def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
+        """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
+        def mix(mine: Array, theirs: Array) -> Array:
+            out = mine.copy()
+            out[rows] = theirs[rows]
+            return out
+
+        return ConstraintData(mix(self.kind, source.kind), mix(self.other, source.other),
+                              mix(self.point, source.point), mix(self.vel, source.vel),
+                              mix(self.shared, source.shared),
+                              mix(self.overflow, source.overflow), self.limit,
+                              mix(self.stamp, source.stamp))
 
 
 @dataclass(frozen=True)
@@ -45,8 +93,7 @@ class RowBlock:
     agents (M,) indices into ``possible_agents``; A (M, C, d), b (M, C) rows of ``A u >= -b``;
     h (M, C) barrier values at the shield's radii, h_true (M, C) at the env's radii (< 0: the
     paper's safe set is violated); kind (M, C) int8 codes (see :data:`KIND_NAMES`); other (M, C)
-    the other agent of a pairwise row (-1 otherwise); overflow (M,) proximal rows dropped for
-    capacity.
+    the other agent of a row (-1 otherwise); overflow (M,) proximal rows dropped for capacity.
     """
 
     agents: Array
@@ -66,17 +113,17 @@ class RowBlock:
 
 @dataclass(frozen=True)
 class ConstraintSet:
-    """The Watcher's message to every agent at one instant (``t``, ``step``).
+    """Every agent's rows at one instant (env step ``step``), with the data they came from.
 
-    uav covers the flying UAVs (docked ones are not filtered), ugv every UGV. The scalability
-    figures of the paper: ``full_rows_uav = 2N + 4``, ``full_rows_ugv = N + 3`` rows per agent
+    uav covers the flying UAVs (docked ones are not filtered), ugv every UGV. The paper's
+    scalability figures: ``full_rows_uav = 2N + 4`` and ``full_rows_ugv = N + 3`` rows per agent
     without pruning; ``links_star = 2N`` links to the Watcher versus ``links_full = 2N (2N - 1)``
     in a fully connected network.
     """
 
     uav: RowBlock
     ugv: RowBlock
-    t: float
+    data: ConstraintData
     step: int
     n_pairs: int
 
@@ -97,40 +144,26 @@ class ConstraintSet:
         return 2 * self.n_pairs * (2 * self.n_pairs - 1)
 
 
-@dataclass(frozen=True)
-class _Rows:
-    """Rows before capacity selection: agent (P,) row owner in its block's numbering, other (P,)
-    index into possible_agents, kind (P,), A (P, d), b (P,), h (P,), h_true (P,)."""
-
-    agent: Array
-    other: Array
-    kind: Array
-    A: Array
-    b: Array
-    h: Array
-    h_true: Array
-
-
 class Watcher:
-    """Builds every agent's constraint rows from a :class:`WorldState`.
+    """Selects every agent's constraint data from a :class:`WorldState` and builds its rows.
 
     Parameters
     ----------
     env_config : the world (radii, bounds, speeds, funnel).
-    config : the shield (margins, class-K function, capacity, Watcher period).
+    config : the shield (margins, class-K function, capacity, pairwise mode, link period).
     """
 
     def __init__(self, env_config: EnvConfig, config: ShieldConfig | None = None) -> None:
         config = config or ShieldConfig()
         config.check_against(env_config)
-        if config.capacity < UAV_FIXED_ROWS:
-            raise ValueError(f"capacity must be >= {UAV_FIXED_ROWS}, got {config.capacity}")
         self.env_config = env_config
         self.config = config
         self.xi = config.xi
         cfg, m = env_config, config.margin
-        self.radius = {AA: cfg.s_a + m, AGO: cfg.s_ag + m, GG: cfg.s_g + m}
-        self.true_radius = {AA: cfg.s_a, AGO: cfg.s_ag, GG: cfg.s_g}
+        self.radius = np.zeros(len(KIND_NAMES))
+        self.true_radius = np.zeros(len(KIND_NAMES))
+        self.radius[[AA, AGO, GG]] = cfg.s_a + m, cfg.s_ag + m, cfg.s_g + m
+        self.true_radius[[AA, AGO, GG]] = cfg.s_a, cfg.s_ag, cfg.s_g
         self.gamma = cfg.gamma + config.landing_margin
         ub, gb = cfg.uav_box, cfg.ugv_box
         self.uav_lower = np.array([ub[0] + m, ub[2] + m, -np.inf])
@@ -139,17 +172,20 @@ class Watcher:
         self.ugv_upper = np.array([gb[1] - m, gb[3] - m])
         self.uav_speed = math.sqrt(3.0) * cfg.v_max
         self.ugv_speed = math.sqrt(2.0) * cfg.v_ugv_max
+        # worst speed of the other agent of each pairwise kind, for the age-aware margin
+        self.other_speed = np.zeros(len(KIND_NAMES))
+        self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.ugv_speed, self.ugv_speed
         self._grid: dict[int, tuple[Array, Array]] = {}
 
     # ---------------------------------------------------------------------------------------------
     def activation_distance(self, kind: int, own_speed: float, other_speed: float) -> float:
         """Distance beyond which a neighbour of this kind needs no row (see module docstring)."""
         speed = own_speed + other_speed
-        slack_steps = (self.config.watcher_period - 1) * self.env_config.dt
-        return self._redundancy(kind, speed) + speed * slack_steps
+        horizon = self.config.link.design_age * self.env_config.dt
+        return self._redundancy(kind, speed) + speed * horizon
 
     def _redundancy(self, kind: int, speed: float) -> float:
-        s = self.radius[kind]
+        s = float(self.radius[kind])
         if self.config.class_k is None:
             kappa = self.config.kappa
             return (speed + math.sqrt(speed * speed + kappa * kappa * s * s)) / kappa
@@ -165,88 +201,132 @@ class Watcher:
 
     # ---------------------------------------------------------------------------------------------
     def select(self, state: WorldState, prune: bool = True) -> ConstraintSet:
-        """The rows of every agent at this snapshot.
+        """Every agent's data and rows at this snapshot.
 
         ``prune=False`` keeps every pair (all-pairs candidates, unlimited capacity): the reference
         used by the tests; O(N^2), for small N only.
         """
         cfg = self.env_config
         n = state.n_pairs
-        platform = np.column_stack([state.ugv_pose[:, :2], np.full(n, cfg.platform_height)])
-        ugv_vel3 = np.column_stack([state.ugv_vel, np.zeros(n)])
+        points = _points(state, cfg.platform_height)
+        speeds = {kind: float(np.linalg.norm(v, axis=1).max(initial=0.0)) for kind, v in
+                  (("uav", state.uav_vel), ("ugv", state.ugv_vel),
+                   ("offset", state.ugv_offset_vel))}
+        landed = state.landed
+        # candidate pairs (i, j) in possible_agents numbering, kind, shared
+        groups = []
+        i, j = self._pairs(state.uav_pos, state.uav_pos, AA, self.uav_speed, speeds["uav"],
+                           prune, same=True)
+        groups.append((i, j, AA, ~landed[j]))
+        i, j = self._pairs(state.uav_pos, points.platform, AGO, self.uav_speed, speeds["ugv"],
+                           prune, same=False)
+        groups.append((i, j + n, AGO, np.zeros(len(i), dtype=bool)))
+        i, j = self._pairs(state.ugv_offset_pos, state.ugv_offset_pos, GG, self.ugv_speed,
+                           speeds["offset"], prune, same=True)
+        groups.append((i + n, j + n, GG, np.ones(len(i), dtype=bool)))
+        agent = np.concatenate([g[0] for g in groups])
+        other = np.concatenate([g[1] for g in groups])
+        kind = np.concatenate([np.full(len(g[0]), g[2], dtype=np.int8) for g in groups])
+        shared = np.concatenate([g[3] for g in groups])
+        valid = (other != agent) & ~((agent < n) & landed[agent % n])  # docked: no filter
+        valid &= ~((kind == AGO) & (other - n == agent))  # own UGV: the funnel row, not AGO
+        agent, other, kind, shared = agent[valid], other[valid], kind[valid], shared[valid]
+        # the landing funnel of every flying UAV against its own UGV, most critical of all
+        flying = np.flatnonzero(~landed)
+        agent = np.concatenate([flying, agent])
+        other = np.concatenate([flying + n, other])
+        kind = np.concatenate([np.full(len(flying), AGC, dtype=np.int8), kind])
+        shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
+        point, vel = points.of(other, kind)
+        h = self._values(points.own(agent), point, kind)
+        h[kind == AGC] = -np.inf  # always kept, always first
+        if prune:
+            limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS),
+                                    np.full(n, self.config.capacity - UGV_BOX_ROWS)])
+        else:
+            limit = np.bincount(agent, minlength=2 * n)
+        data = _pack(agent, other, kind, shared, point, vel, h, limit, state.step)
+        return self.rows(state, data, np.zeros(2 * n))
+
+    def rows(self, state: WorldState, data: ConstraintData, age: Array,
+             age_margin: bool = False) -> ConstraintSet:
+        """The rows of every filtered agent from its own current state and its (possibly stale)
+        data. age (2N,) steps since each agent's data was taken; with ``age_margin`` the pairwise
+        radii and the funnel grow with it (module docstring)."""
+        cfg = self.env_config
+        n = state.n_pairs
+        points = _points(state, cfg.platform_height)
         flying = np.flatnonzero(~state.landed)
-        uav_speed = float(np.linalg.norm(state.uav_vel, axis=1).max(initial=0.0))
-        ugv_speed = float(np.linalg.norm(state.ugv_vel, axis=1).max(initial=0.0))
-        offset_speed = float(np.linalg.norm(state.ugv_offset_vel, axis=1).max(initial=0.0))
-
-        # --- UAV rows: box, own landing funnel, AA and AGO neighbours --------------------------
-        block_of_uav = np.full(n, -1)
-        block_of_uav[flying] = np.arange(len(flying))
-        aa_i, aa_j = self._pairs(state.uav_pos, state.uav_pos, AA, self.uav_speed, uav_speed,
-                                 prune, same=True)
-        keep = ~state.landed[aa_i]
-        aa_i, aa_j = aa_i[keep], aa_j[keep]
-        ago_i, ago_j = self._pairs(state.uav_pos, platform, AGO, self.uav_speed, ugv_speed,
-                                   prune, same=False)
-        keep = ~state.landed[ago_i] & (ago_i != ago_j)
-        ago_i, ago_j = ago_i[keep], ago_j[keep]
-        uav_cands = self._sphere_candidates(
-            [(AA, aa_i, aa_j, state.uav_pos, state.uav_pos, state.uav_vel, 0,
-              ~state.landed[aa_j]),
-             (AGO, ago_i, ago_j, state.uav_pos, platform, ugv_vel3, n,
-              np.zeros(len(ago_i), dtype=bool))],
-            block_of_uav,
-        )
-        pos = state.uav_pos[flying]
-        box_u = barriers.box(pos, self.uav_lower, self.uav_upper)
-        funnel = barriers.landing_funnel(pos - platform[flying], state.ugv_vel[flying],
-                                         cfg.alpha, cfg.beta, self.gamma)
-        m = len(flying)
-        fixed_h = np.column_stack([box_u.h, funnel.h])
-        fixed = _Rows(
-            agent=np.repeat(np.arange(m), UAV_FIXED_ROWS),
-            other=np.column_stack([np.full((m, 5), -1), flying + n]).ravel(),
-            kind=np.tile(np.array([BOX] * 5 + [AGC], dtype=np.int8), m),
-            A=np.concatenate([np.broadcast_to(box_u.grad, (m, 5, 3)), funnel.grad[:, None]],
-                             axis=1).reshape(-1, 3),
-            b=(self.xi(fixed_h) + np.column_stack([box_u.dh_dt, funnel.dh_dt])).ravel(),
-            h=fixed_h.ravel(),
-            h_true=(fixed_h + np.array([self.config.margin] * 4 + [0.0]
-                                       + [self.config.landing_margin])).ravel(),
-        )
-        uav_block = self._assemble(flying, fixed, UAV_FIXED_ROWS, uav_cands, prune)
-
-        # --- UGV rows: box on the offset point, GG neighbours ----------------------------------
-        rho, rho_vel = state.ugv_offset_pos, state.ugv_offset_vel
-        gg_i, gg_j = self._pairs(rho, rho, GG, self.ugv_speed, offset_speed, prune, same=True)
-        ugv_cands = self._sphere_candidates(
-            [(GG, gg_i, gg_j, rho, rho, rho_vel, n, np.ones(len(gg_i), dtype=bool))],
-            np.arange(n))
-        box_g = barriers.box(rho, self.ugv_lower, self.ugv_upper)
-        fixed = _Rows(
-            agent=np.repeat(np.arange(n), UGV_FIXED_ROWS),
-            other=np.full(n * UGV_FIXED_ROWS, -1),
-            kind=np.full(n * UGV_FIXED_ROWS, BOX, dtype=np.int8),
-            A=np.broadcast_to(box_g.grad, (n, 4, 2)).reshape(-1, 2),
-            b=(self.xi(box_g.h) + box_g.dh_dt).ravel(),
-            h=box_g.h.ravel(),
-            h_true=(box_g.h + self.config.margin).ravel(),
-        )
-        ugv_block = self._assemble(np.arange(n) + n, fixed, UGV_FIXED_ROWS, ugv_cands, prune)
-        return ConstraintSet(uav_block, ugv_block, state.t, state.step, n)
+        uav = self._block(flying, state.uav_pos[flying], points, data, age, age_margin,
+                          self.uav_lower, self.uav_upper)
+        ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, points, data, age, age_margin,
+                          self.ugv_lower, self.ugv_upper)
+        return ConstraintSet(uav, ugv, data, state.step, n)
 
     # ---------------------------------------------------------------------------------------------
+    def _block(self, agents: Array, own: Array, points: _Points, data: ConstraintData,
+               age: Array, age_margin: bool, lower: Array, upper: Array) -> RowBlock:
+        """Box rows from the agents' own points (M, d), then rows from their data slots."""
+        m, d = own.shape
+        box = barriers.box(own, lower, upper)
+        n_box = box.h.shape[1]
+        slots = int(data.limit[agents].max(initial=0))
+        kind = data.kind[agents, :slots]
+        point, vel = data.point[agents, :slots, :d], data.vel[agents, :slots, :d]
+        shared = data.shared[agents, :slots]
+        real = kind != PAD
+        funnel = kind == AGC
+        elapsed = age[agents][:, None] * self.env_config.dt
+        point = np.where(funnel[..., None], point + vel * elapsed[..., None], point)
+        rel = own[:, None, :] - point
+        radius = self.radius[kind]
+        if age_margin:
+            radius = radius + self.other_speed[kind] * elapsed
+        flat = rel.reshape(-1, d)
+        sph = barriers.sphere(flat, vel.reshape(-1, d), radius.ravel())
+        h = sph.h.reshape(m, slots)
+        grad = sph.grad.reshape(m, slots, d)
+        dh_dt = sph.dh_dt.reshape(m, slots)
+        if funnel.any():
+            cfg = self.env_config
+            fun = barriers.landing_funnel(rel[funnel], vel[funnel][:, :2], cfg.alpha, cfg.beta,
+                                          self.gamma)
+            h[funnel], grad[funnel], dh_dt[funnel] = fun.h, fun.grad, fun.dh_dt
+        b = self.xi(h) + dh_dt
+        if self.config.pairwise == "shared":
+            b = np.where(shared, 0.5 * self.xi(h), b)
+        true_h = h + np.where(funnel, self.config.landing_margin,
+                              radius**2 - self.true_radius[kind] ** 2)
+        real3 = real[..., None]
+        A = np.concatenate([np.broadcast_to(box.grad, (m, n_box, d)),
+                            np.where(real3, grad, 0.0)], axis=1)
+        return RowBlock(
+            agents=agents,
+            A=A,
+            b=np.concatenate([self.xi(box.h), np.where(real, b, 0.0)], axis=1),
+            h=np.concatenate([box.h, np.where(real, h, 0.0)], axis=1),
+            h_true=np.concatenate([box.h + self.config.margin, np.where(real, true_h, 0.0)],
+                                  axis=1),
+            kind=np.concatenate([np.full((m, n_box), BOX, dtype=np.int8), kind], axis=1),
+            other=np.concatenate([np.full((m, n_box), -1), data.other[agents, :slots]], axis=1),
+            overflow=data.overflow[agents],
+        )
+
+    def _values(self, own: Array, point: Array, kind: Array) -> Array:
+        """Barrier values (ranking only) of candidate rows: own, point (P, 3)."""
+        rel = own - point
+        return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
+
     def _pairs(
         self, points: Array, others: Array, kind: int, own_speed: float, other_speed: float,
         prune: bool, same: bool,
     ) -> tuple[Array, Array]:
-        """Candidate (i, j) index pairs, both orders for ``same`` point sets (i != j)."""
+        """Candidate (i, j) index pairs within the activation distance, both orders for
+        ``same`` point sets."""
         n_i, n_j = len(points), len(others)
         if not prune:
             i, j = np.meshgrid(np.arange(n_i), np.arange(n_j), indexing="ij")
-            i, j = i.ravel(), j.ravel()
-            keep = i != j if same else np.ones(len(i), dtype=bool)
-            return i[keep], j[keep]
+            return i.ravel(), j.ravel()
         radius = self.activation_distance(kind, own_speed, other_speed)
         tree = cKDTree(points)
         if same:
@@ -256,52 +336,70 @@ class Watcher:
         found = tree.sparse_distance_matrix(cKDTree(others), radius, output_type="ndarray")
         return found["i"].astype(np.intp), found["j"].astype(np.intp)
 
-    def _sphere_candidates(
-        self,
-        groups: list[tuple[int, Array, Array, Array, Array, Array, int, Array]],
-        block_of: Array,
-    ) -> _Rows:
-        """Spherical rows for each (kind, i, j, own points, other points, other velocities,
-        offset of j in possible_agents, shared (P,) bool: j runs a filter of its own)."""
-        parts = []
-        for kind, i, j, own, other, other_vel, j_offset, shared in groups:
-            bar = barriers.sphere(own[i] - other[j], other_vel[j], self.radius[kind])
-            b = self.xi(bar.h) + bar.dh_dt
-            if self.config.pairwise == "shared":
-                b = np.where(shared, 0.5 * self.xi(bar.h), b)
-            delta = self.radius[kind] ** 2 - self.true_radius[kind] ** 2
-            parts.append(_Rows(block_of[i], j + j_offset, np.full(len(i), kind, dtype=np.int8),
-                               bar.grad, b, bar.h, bar.h + delta))
-        return _Rows(*(np.concatenate([getattr(p, f) for p in parts])
-                       for f in ("agent", "other", "kind", "A", "b", "h", "h_true")))
 
-    def _assemble(
-        self, agents: Array, fixed: _Rows, n_fixed: int, cands: _Rows, prune: bool
-    ) -> RowBlock:
-        """Fixed rows (n_fixed per agent, agent-major in ``fixed``) first, then up to the
-        capacity of candidate rows, lowest h first."""
-        m = len(agents)
-        d = fixed.A.shape[1]
-        per_agent = np.bincount(cands.agent, minlength=m)
-        slots = self.config.capacity - n_fixed
-        if not prune:
-            slots = int(per_agent.max(initial=0))
-        order = np.lexsort((cands.h, cands.agent))
-        start = np.cumsum(per_agent) - per_agent
-        owner = cands.agent[order]
-        rank = np.arange(len(order)) - start[owner]
-        kept = rank < slots
-        sel, owner, col = order[kept], owner[kept], n_fixed + rank[kept]
-        cap = n_fixed + slots
-        A = np.zeros((m, cap, d))
-        b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
-        kind = np.zeros((m, cap), dtype=np.int8)
-        other = np.full((m, cap), -1, dtype=np.int64)
-        for dest, rows in ((A, fixed.A), (b, fixed.b), (h, fixed.h), (h_true, fixed.h_true),
-                           (kind, fixed.kind), (other, fixed.other)):
-            dest[:, :n_fixed] = rows.reshape(m, n_fixed, *rows.shape[1:])
-        for dest, rows in ((A, cands.A), (b, cands.b), (h, cands.h), (h_true, cands.h_true),
-                           (kind, cands.kind), (other, cands.other)):
-            dest[owner, col] = rows[sel]
-        overflow = per_agent - np.bincount(owner, minlength=m)
-        return RowBlock(agents, A, b, h, h_true, kind, other, overflow)
+@dataclass(frozen=True)
+class _Points:
+    """The points barriers are taken between, in ``possible_agents`` numbering: UAV centres,
+    UGV platform-top centres (seen by UAVs) and UGV offset points (seen by UGVs)."""
+
+    uav: Array
+    uav_vel: Array
+    platform: Array
+    platform_vel: Array
+    offset: Array
+    offset_vel: Array
+
+    def of(self, other: Array, kind: Array) -> tuple[Array, Array]:
+        """Point and velocity (P, 3) of each ``other`` agent in a row of ``kind``: a UAV's
+        centre (AA), a UGV's platform-top centre (AGO, AGC) or offset point (GG)."""
+        idx = other % len(self.uav)
+        choice = np.select([kind == AA, kind == GG], [0, 2], 1)[:, None]
+        point = np.choose(choice, [self.uav[idx], self.platform[idx], self.offset[idx]])
+        vel = np.choose(choice, [self.uav_vel[idx], self.platform_vel[idx],
+                                 self.offset_vel[idx]])
+        return point, vel
+
+    def own(self, agent: Array) -> Array:
+        """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""
+        n = len(self.uav)
+        idx = agent % n
+        return np.where((agent < n)[:, None], self.uav[idx], self.offset[idx])
+
+
+def _points(state: WorldState, platform_height: float) -> _Points:
+    n = state.n_pairs
+    zeros = np.zeros((n, 1))
+    return _Points(
+        uav=state.uav_pos, uav_vel=state.uav_vel,
+        platform=np.column_stack([state.ugv_pose[:, :2], np.full(n, platform_height)]),
+        platform_vel=np.column_stack([state.ugv_vel, zeros]),
+        offset=np.column_stack([state.ugv_offset_pos, zeros]),
+        offset_vel=np.column_stack([state.ugv_offset_vel, zeros]),
+    )
+
+
+def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
+          h: Array, limit: Array, step: int) -> ConstraintData:
+    """Candidate rows into per-agent slots, lowest h first, at most ``limit[agent]`` each."""
+    n_agents = len(limit)
+    slots = int(limit.max(initial=0))
+    per_agent = np.bincount(agent, minlength=n_agents)
+    order = np.lexsort((h, agent))
+    start = np.cumsum(per_agent) - per_agent
+    owner = agent[order]
+    rank = np.arange(len(order)) - start[owner]
+    kept = rank < limit[owner]
+    sel, owner, col = order[kept], owner[kept], rank[kept]
+    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
+    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
+    out_point = np.zeros((n_agents, slots, 3))
+    out_vel = np.zeros((n_agents, slots, 3))
+    out_shared = np.zeros((n_agents, slots), dtype=bool)
+    out_kind[owner, col] = kind[sel]
+    out_other[owner, col] = other[sel]
+    out_point[owner, col] = point[sel]
+    out_vel[owner, col] = vel[sel]
+    out_shared[owner, col] = shared[sel]
+    overflow = per_agent - np.bincount(owner, minlength=n_agents)
+    return ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, overflow, limit,
+                          np.full(n_agents, step))

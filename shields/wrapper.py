@@ -4,7 +4,9 @@ One step through the shield (DESIGN.md section 2):
 
 1. stack the policy's actions in ``possible_agents`` order (same checks and errors as the env);
 2. the rows of every agent come from the Watcher's selection at the current state, computed at
-   the end of the previous step (or at reset);
+   the end of the previous step (or at reset); with a non-ideal link
+   (``ShieldConfig.link``) each agent instead builds them from the freshest data it has received,
+   with its own current state, and past ``max_age`` its command becomes the safe behaviour;
 3. one batched QP per agent kind returns the closest safe velocity ``u*`` (``eq:qp``);
 4. ``env.step`` with the safe actions (or, with ``enabled=False``, the policy's own actions);
 5. the Watcher reads the new state: its rows serve the next step and its barrier values measure
@@ -28,6 +30,7 @@ One step through the shield (DESIGN.md section 2):
 | u_nominal    | the policy's velocity command, m/s                                       |
 | u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
 | age          | age of the constraint data used, steps (0 on the ideal link)             |
+| watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
 
 ``infos[agent]["cost"]`` (Safety-Gymnasium convention) = the env's collision count plus
 ``violations``: > 0 when the agent is in collision or outside the paper's safe set.
@@ -47,6 +50,7 @@ from aeroground_env.actions import stack_actions
 from aeroground_env.env import AeroGroundEnv
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
+from shields.link import Link
 from shields.qp import QPProblem, QPSolution, Status, solve
 from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSet, RowBlock, Watcher
 
@@ -61,7 +65,8 @@ class FilterResult:
     """What the filters did on one step, in ``possible_agents`` order (2N rows).
 
     u_nominal, u_safe (2N, 3) m/s (UGV rows use 2 columns); intervention (2N,); status (2N,)
-    int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP.
+    int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP;
+    age (2N,) steps of the data used; watchdog (2N,) bool the safe behaviour replaced the policy.
     """
 
     u_nominal: Array
@@ -71,6 +76,8 @@ class FilterResult:
     slack: Array
     binding: Array
     filtered: Array
+    age: Array
+    watchdog: Array
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,9 @@ class ShieldSummary:
     overflow: int
     h_min: dict[str, float]
     violations: dict[str, int]
+    age_mean: float
+    age_max: int
+    n_watchdog: int
     watcher_seconds: float
     qp_seconds: float
 
@@ -121,6 +131,7 @@ class CBFShield(BaseParallelWrapper):
         self.last_filter: FilterResult | None = None
         self._selection: ConstraintSet | None = None
         n = base.config.n_pairs
+        self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
         self._v_scale = np.concatenate([np.full(n, base.config.v_max),
                                         np.full(n, base.config.v_ugv_max)])
 
@@ -143,10 +154,13 @@ class CBFShield(BaseParallelWrapper):
     ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
         obs, infos = self.env.reset(seed=seed, options=options)
         self._selection = self._select()
+        if self.link is not None:
+            self.link.reset(self._selection.data, seed)
         n2 = 2 * self._base.config.n_pairs
-        zeros = np.zeros((n2, 3))
+        zeros, no = np.zeros((n2, 3)), np.zeros(n2, dtype=bool)
         idle = FilterResult(zeros, zeros, np.zeros(n2), np.zeros(n2, dtype=np.int8),
-                            np.zeros(n2), np.zeros(n2, dtype=int), np.zeros(n2, dtype=bool))
+                            np.zeros(n2), np.zeros(n2, dtype=int), no, np.zeros(n2, dtype=int),
+                            no)
         self.last_filter = idle
         self._annotate(infos, idle, self._selection, self._selection, collisions=None)
         return obs, infos
@@ -159,10 +173,10 @@ class CBFShield(BaseParallelWrapper):
             raise RuntimeError("the episode is over (no active agents): call reset()")
         n = base.config.n_pairs
         batch = stack_actions(actions, base.agents, base.agent_index, n)
-        before = self._selection
         t0 = time.perf_counter()
+        before, age = self._rows_in_use()
         result = self._filter(batch.uav * base.config.v_max, batch.ugv * base.config.v_ugv_max,
-                              before)
+                              before, age)
         qp_seconds = time.perf_counter() - t0
         applied = result.u_safe if self.config.enabled else result.u_nominal
         normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0)
@@ -173,6 +187,8 @@ class CBFShield(BaseParallelWrapper):
         obs, rewards, terminated, truncated, infos = self.env.step(env_actions)
         t1 = time.perf_counter()
         self._selection = self._select()
+        if self.link is not None and self.link.due(self._selection.step):
+            self.link.send(self._selection.data, self._selection.step)
         watcher_seconds = time.perf_counter() - t1
         for name in infos:
             infos[name]["clipped"] = bool(batch.clipped[base.agent_index[name]])
@@ -199,19 +215,37 @@ class CBFShield(BaseParallelWrapper):
     def _select(self) -> ConstraintSet:
         return self.watcher.select(self._base.world_state())
 
-    def _filter(self, u_uav: Array, u_ugv: Array, sel: ConstraintSet) -> FilterResult:
-        """Solve every filtered agent's QP. u_uav (N, 3), u_ugv (N, 2) nominal velocities."""
+    def _rows_in_use(self) -> tuple[ConstraintSet, Array]:
+        """The rows each agent's filter has now, and the age (2N,) of the data behind them."""
+        assert self._selection is not None
+        n2 = 2 * self._base.config.n_pairs
+        if self.link is None:
+            return self._selection, np.zeros(n2, dtype=int)
+        state = self._base.world_state()
+        held, _ = self.link.deliver(state.step)
+        age = state.step - held.stamp  # type: ignore[attr-defined]
+        rows = self.watcher.rows(state, held, age, self.config.link.age_margin)  # type: ignore[arg-type]
+        return rows, age
+
+    def _filter(self, u_uav: Array, u_ugv: Array, sel: ConstraintSet, age: Array) -> FilterResult:
+        """Solve every filtered agent's QP. u_uav (N, 3), u_ugv (N, 2) nominal velocities;
+        agents whose data is older than the watchdog's limit filter the safe behaviour instead."""
         cfg = self._base.config
         n = cfg.n_pairs
         u_nominal = np.zeros((2 * n, 3))
         u_nominal[:n], u_nominal[n:, :2] = u_uav, u_ugv
+        u_target = u_nominal.copy()
+        ws = self._base.world_state()
+        fallback_uav = fallback_velocity(ws.uav_pos, cfg, self.config.margin)
+        watchdog = age > self.config.link.max_age
+        if watchdog.any():
+            u_target[:n][watchdog[:n]] = fallback_uav[watchdog[:n]]
+            u_target[n:][watchdog[n:]] = 0.0
         u_safe = u_nominal.copy()
         status = np.zeros(2 * n, dtype=np.int8)
         slack = np.zeros(2 * n)
         binding = np.zeros(2 * n, dtype=int)
         filtered = np.zeros(2 * n, dtype=bool)
-        ws = self._base.world_state()
-        fallback_uav = fallback_velocity(ws.uav_pos, cfg, self.config.margin)
         for block, limit, dim, fallback in (
             (sel.uav, cfg.v_max, 3, fallback_uav),
             (sel.ugv, cfg.v_ugv_max, 2, np.zeros((n, 2))),
@@ -220,7 +254,7 @@ class CBFShield(BaseParallelWrapper):
             if len(rows) == 0:
                 continue
             local = rows % n
-            problem = QPProblem(u_nominal[rows, :dim], block.A, block.b,
+            problem = QPProblem(u_target[rows, :dim], block.A, block.b,
                                 np.full(dim, -limit), np.full(dim, limit))
             sol: QPSolution = solve(problem, self.config.backend,
                                     slack_weight=self.config.slack_weight,
@@ -231,7 +265,8 @@ class CBFShield(BaseParallelWrapper):
             binding[rows] = sol.active.sum(axis=1)
             filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
-        return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered)
+        return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
+                            age, watchdog)
 
     def _annotate(
         self, infos: dict[str, dict[str, Any]], result: FilterResult, before: ConstraintSet,
@@ -262,7 +297,8 @@ class CBFShield(BaseParallelWrapper):
                 "slack": float(result.slack[i]),
                 "u_nominal": result.u_nominal[i, : 3 if i < n else 2].copy(),
                 "u_safe": result.u_safe[i, : 3 if i < n else 2].copy(),
-                "age": 0,
+                "age": int(result.age[i]),
+                "watchdog": bool(result.watchdog[i]),
             }
             hits = 0.0 if collisions is None else float(collisions[i])
             info["cost"] = hits + violations
@@ -296,6 +332,9 @@ class CBFShield(BaseParallelWrapper):
             overflow=int(before.uav.overflow.sum() + before.ugv.overflow.sum()),
             h_min=h_min,
             violations=violations,
+            age_mean=float(result.age[filtered].mean()) if filtered.any() else 0.0,
+            age_max=int(result.age[filtered].max(initial=0)),
+            n_watchdog=int(np.count_nonzero(result.watchdog & filtered)),
             watcher_seconds=watcher_seconds,
             qp_seconds=qp_seconds,
         )

@@ -9,6 +9,7 @@ import pytest
 
 from aeroground_env import EnvConfig
 from shields import ShieldConfig, Watcher
+from shields.link import LinkConfig
 from shields.qp import QPProblem, Status, solve
 from shields.watcher import AA, AGC, AGO, BOX, GG, PAD
 
@@ -100,7 +101,8 @@ def test_activation_distance_bound() -> None:
     d = w.activation_distance(AA, np.sqrt(3), np.sqrt(3))
     s, v, k = cfg.s_a + 0.1, 2 * np.sqrt(3), 5.0
     assert d == pytest.approx((v + np.sqrt(v * v + k * k * s * s)) / k)
-    slower = Watcher(cfg, ShieldConfig(watcher_period=3)).activation_distance(AA, 1.0, 1.0)
+    slow = ShieldConfig(link=LinkConfig(period=3, age_margin=False))
+    slower = Watcher(cfg, slow).activation_distance(AA, 1.0, 1.0)
     assert slower == pytest.approx(w.activation_distance(AA, 1.0, 1.0) + 2.0 * 2 * cfg.dt)
     cubic = Watcher(cfg, ShieldConfig(class_k=lambda h: 5.0 * h**3))
     assert cubic.activation_distance(GG, 0.5, 0.5) > cfg.s_g
@@ -109,10 +111,13 @@ def test_activation_distance_bound() -> None:
 def test_invalid_shield_config_names_the_field() -> None:
     for changes, field in (({"kappa": 0.0}, "kappa"), ({"backend": "osqp"}, "backend"),
                            ({"capacity": 3}, "capacity"), ({"margin": -0.1}, "margin"),
-                           ({"pairwise": "x"}, "pairwise"), ({"watcher_period": 0},
-                                                             "watcher_period")):
+                           ({"pairwise": "x"}, "pairwise")):
         with pytest.raises(ValueError, match=field):
             dataclasses.replace(ShieldConfig(), **changes)
+    with pytest.raises(ValueError, match=r"link\.period"):
+        LinkConfig(period=0)
+    with pytest.raises(ValueError, match=r"link\.loss"):
+        LinkConfig(loss=1.0)
     with pytest.raises(ValueError, match="kappa"):
         Watcher(EnvConfig(), ShieldConfig(kappa=30.0))
     with pytest.raises(ValueError, match="landing_margin"):

@@ -1,0 +1,152 @@
+"""The network between the Watcher (edge node) and the agents' onboard filters.
+
+Every ``period`` control steps the Watcher sends each agent its constraint data
+(:class:`~shields.watcher.ConstraintData`), stamped with a sequence number and the snapshot's
+step. Each message is delayed by ``latency`` plus a uniform random ``0..jitter`` steps (so
+messages can overtake each other), lost with probability ``loss`` and delivered a second time
+with probability ``duplicate``. An agent keeps the freshest message it has received: one whose
+sequence number is not newer than the held one (stale, reordered or duplicated) is discarded.
+The filter then uses that data with its own current state, and knows its age in steps.
+
+All randomness comes from a generator seeded by ``LinkConfig.seed`` and the episode's seed.
+The ideal link (the default) delivers every step's data at once and is bypassed entirely.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """A seeded model of the Watcher-to-agent link (steps are control steps of the env)."""
+
+    period: int = 1
+    """The Watcher sends new data every this many steps."""
+    latency: int = 0
+    """Delay of every message, steps."""
+    jitter: int = 0
+    """Extra delay drawn uniformly from 0..jitter steps per message (reorders messages)."""
+    loss: float = 0.0
+    """Probability that a message is lost."""
+    duplicate: float = 0.0
+    """Probability that a message arrives a second time (with its own delay)."""
+    age_margin: bool = True
+    """Inflate each neighbour's safety radius by its worst speed times the data's age."""
+    max_age: int = 20
+    """Watchdog: data older than this many steps replaces the policy's command by the safe
+    behaviour (UAV: climb to the safe altitude, no horizontal motion; UGV: stop), still filtered
+    with the freshest data."""
+    seed: int = 0
+    """Seed of the link's randomness, combined with the episode's seed."""
+
+    def __post_init__(self) -> None:
+        for name, minimum in (("period", 1), ("latency", 0), ("jitter", 0), ("max_age", 0),
+                              ("seed", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"link.{name} must be an integer >= {minimum}, got {value!r}")
+        for name in ("loss", "duplicate"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and 0.0 <= value < 1.0):
+                raise ValueError(f"link.{name} must be a probability in [0, 1), got {value!r}")
+
+    @property
+    def ideal(self) -> bool:
+        """Every step's data arrives at once: the shield skips the link."""
+        return (self.period == 1 and self.latency == 0 and self.jitter == 0
+                and self.loss == 0.0 and self.duplicate == 0.0)
+
+    @property
+    def design_age(self) -> int:
+        """The oldest data (steps) the Watcher's proximity bound covers: the largest age of data
+        when no message is lost (0 on the ideal link). A lost message makes data older than
+        that; neighbours that come from beyond the bound in the extra time are unseen until
+        fresh data arrives (the campaign measures the effect)."""
+        return self.period - 1 + self.latency + self.jitter
+
+
+@dataclass
+class LinkStats:
+    """Counters since reset: messages sent, lost, delivered, and discarded on arrival because
+    not newer than the held one (stale, reordered or duplicated)."""
+
+    sent: int = 0
+    lost: int = 0
+    delivered: int = 0
+    discarded: int = 0
+
+
+@dataclass
+class Link:
+    """State of the link for one episode. Payloads are any objects with a per-agent ``take``.
+
+    ``send(payload, step)`` queues one message per agent; ``deliver(step)`` hands the agents
+    what has arrived and returns the held payload and each agent's sequence number.
+    """
+
+    config: LinkConfig
+    n_agents: int
+    rng: np.random.Generator = field(init=False)
+    stats: LinkStats = field(default_factory=LinkStats)
+
+    def reset(self, payload: object, seed: int | None) -> None:
+        """Start an episode with every agent holding ``payload`` (sequence 0)."""
+        entropy = [self.config.seed] if seed is None else [self.config.seed, int(seed)]
+        self.rng = np.random.default_rng(entropy)
+        self.stats = LinkStats()
+        self.held = payload
+        self.held_seq = np.zeros(self.n_agents, dtype=np.int64)
+        self._seq = 0
+        self._payloads: dict[int, object] = {}
+        self._agent = np.zeros(0, dtype=np.int64)
+        self._msg_seq = np.zeros(0, dtype=np.int64)
+        self._arrival = np.zeros(0, dtype=np.int64)
+
+    def due(self, step: int) -> bool:
+        """Whether the Watcher sends at this step."""
+        return step % self.config.period == 0
+
+    def send(self, payload: object, step: int) -> None:
+        """Queue ``payload`` for every agent (some copies lost, some duplicated)."""
+        cfg = self.config
+        self._seq += 1
+        agents = np.arange(self.n_agents)
+        copies = [agents, agents[self.rng.random(self.n_agents) < cfg.duplicate]]
+        agent = np.concatenate(copies)
+        kept = self.rng.random(len(agent)) >= cfg.loss
+        self.stats.sent += self.n_agents
+        self.stats.lost += int(np.count_nonzero(~kept[: self.n_agents]))
+        agent = agent[kept]
+        delay = cfg.latency + self.rng.integers(0, cfg.jitter + 1, len(agent))
+        self._payloads[self._seq] = payload
+        self._agent = np.concatenate([self._agent, agent])
+        self._msg_seq = np.concatenate([self._msg_seq, np.full(len(agent), self._seq)])
+        self._arrival = np.concatenate([self._arrival, step + delay])
+
+    def deliver(self, step: int) -> tuple[object, Array]:
+        """Messages due by ``step`` arrive; returns (held payload, held sequence numbers)."""
+        due = self._arrival <= step
+        if due.any():
+            agent, seq = self._agent[due], self._msg_seq[due]
+            self._agent, self._msg_seq = self._agent[~due], self._msg_seq[~due]
+            self._arrival = self._arrival[~due]
+            # the newest arrival per agent; older or repeated ones are discarded
+            best = np.zeros(self.n_agents, dtype=np.int64)
+            np.maximum.at(best, agent, seq)
+            fresh = best > self.held_seq
+            self.stats.delivered += len(agent)
+            self.stats.discarded += len(agent) - int(np.count_nonzero(fresh))
+            for s in np.unique(best[fresh]):
+                rows = np.flatnonzero(fresh & (best == s))
+                self.held = self.held.take(rows, self._payloads[int(s)])  # type: ignore[attr-defined]
+            self.held_seq = np.where(fresh, best, self.held_seq)
+        live = set(np.unique(self._msg_seq).tolist())
+        self._payloads = {s: p for s, p in self._payloads.items() if s in live}
+        return self.held, self.held_seq
