@@ -47,7 +47,7 @@ class QuadrotorParams:
     """Thrust limit as a multiple of the weight m g."""
     max_tilt: float = 0.6
     """Largest roll/pitch the controller commands, rad."""
-    k_vel: float = 6.0
+    k_vel: float = 8.0
     """Velocity-loop gain, 1/s: desired acceleration = k_vel (u_cmd - v)."""
     att_freq: float = 30.0
     """Natural frequency of the attitude loop, rad/s (critically damped)."""

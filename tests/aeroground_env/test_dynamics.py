@@ -68,7 +68,7 @@ def test_dynamic_uav_holds_hover() -> None:
 
 def test_dynamic_uav_tracks_a_constant_velocity_command() -> None:
     """Measured: from rest to (1, -1, 0.5) m/s, the speed error is below 5 % of the command after
-    0.45 s and below 1 % after 0.8 s; after 3 s it is below 1e-4 m/s with no tilt left."""
+    0.35 s and below 1 % after 0.65 s; after 3 s it is below 1e-4 m/s with no tilt left."""
     params = QuadrotorParams()
     command = np.array([[1.0, -1.0, 0.5]])
     state = dynamics.QuadState.hover(np.array([[0.0, 0.0, 1.0]]))
@@ -79,8 +79,8 @@ def test_dynamic_uav_tracks_a_constant_velocity_command() -> None:
     size = float(np.linalg.norm(command))
     settle_5 = next(k for k, e in enumerate(errors) if e < 0.05 * size) + 1
     settle_1 = next(k for k, e in enumerate(errors) if e < 0.01 * size) + 1
-    assert settle_5 * 0.05 <= 0.5
-    assert settle_1 * 0.05 <= 0.9
+    assert settle_5 * 0.05 <= 0.4
+    assert settle_1 * 0.05 <= 0.7
     assert errors[-1] < 1e-4
     # a steady velocity needs no tilt (no drag): the attitude settles back to level
     np.testing.assert_allclose(state.att[:, :2], 0.0, atol=1e-3)
