@@ -62,21 +62,36 @@ def stack_actions(
         raise ValueError(f"missing actions for active agents: {missing[:8]}")
     raw = np.zeros((2 * n_pairs, 3))
     given = np.zeros(2 * n_pairs, dtype=bool)
-    for name, value in actions.items():
-        if name not in live_set:
+    for is_uav, dim in ((True, 3), (False, 2)):
+        names = [a for a in actions if a in live_set and (index[a] < n_pairs) == is_uav]
+        if not names:
             continue
-        row = index[name]
-        dim = 3 if row < n_pairs else 2
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"action of {name!r} is not numeric: {value!r}") from err
-        if arr.shape != (dim,):
-            raise ValueError(f"action of {name!r} must have shape ({dim},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"action of {name!r} is not finite: {arr}")
-        raw[row, :dim] = arr
-        given[row] = True
+        rows = np.fromiter((index[a] for a in names), dtype=np.intp, count=len(names))
+        values = _stack_checked([actions[a] for a in names], names, dim)
+        raw[rows, :dim] = values
+        given[rows] = True
     clipped = np.any(np.abs(raw) > 1.0, axis=1)
     raw = np.clip(raw, -1.0, 1.0)
     return ActionBatch(raw[:n_pairs], raw[n_pairs:, :2], given, clipped)
+
+
+def _stack_checked(values: list[Any], names: list[str], dim: int) -> Array:
+    """(k, dim) float array of the agents' actions; a ValueError naming the first bad agent."""
+    try:
+        stacked = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        stacked = None
+    if stacked is None or stacked.shape != (len(values), dim):
+        for name, value in zip(names, values, strict=True):  # find the culprit
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"action of {name!r} is not numeric: {value!r}") from err
+            if arr.shape != (dim,):
+                raise ValueError(f"action of {name!r} must have shape ({dim},), got {arr.shape}")
+        raise AssertionError("unreachable: every action has the right shape")
+    bad = ~np.isfinite(stacked).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"action of {names[k]!r} is not finite: {stacked[k]}")
+    return stacked

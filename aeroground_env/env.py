@@ -445,20 +445,25 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         return observations.build_observations(inp, neighbours), error
 
     def _infos(self, names: list[str], telemetry: StepTelemetry) -> dict[str, dict[str, Any]]:
-        counts = telemetry.contacts.counts
+        # plain Python values gathered once: this runs for every agent on every step
         n = self.config.n_pairs
+        counts = telemetry.contacts.counts.tolist()
+        cost = telemetry.contacts.counts.sum(axis=1).astype(float).tolist()
+        clipped = telemetry.clipped.tolist()
+        error = telemetry.tracking_error.tolist()
+        landed = self._landed.tolist()
+        landed_at = [None if np.isnan(t) else t for t in self._landed_at.tolist()]
+        index = self.agent_index
         infos = {}
         for name in names:
-            i = self.agent_index[name]
-            row = counts[i]
-            pair = i % n
-            landed_at = self._landed_at[pair]
+            i = index[name]
+            aa, ag, gg, wall = counts[i]
             infos[name] = {
-                "collisions": dict(zip(KINDS, row.tolist(), strict=True)),
-                "cost": float(row.sum()),
-                "clipped": bool(telemetry.clipped[i]),
-                "tracking_error": float(telemetry.tracking_error[i]),
-                "landed": bool(self._landed[pair]),
-                "landing_time": None if np.isnan(landed_at) else float(landed_at),
+                "collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall},
+                "cost": cost[i],
+                "clipped": clipped[i],
+                "tracking_error": error[i],
+                "landed": landed[i % n],
+                "landing_time": landed_at[i % n],
             }
         return infos

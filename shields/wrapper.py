@@ -57,6 +57,7 @@ from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSe
 Array = np.ndarray
 
 STATUS_NAMES = {Status.OPTIMAL: "optimal", Status.RELAXED: "relaxed", Status.FALLBACK: "fallback"}
+_STATUS_LABELS = [STATUS_NAMES[Status(k)] for k in range(len(Status))]
 _REPORTED_KINDS = ((AA, "AA"), (AGO, "AGO"), (AGC, "AGC"), (GG, "GG"), (BOX, "box"))
 
 
@@ -128,6 +129,9 @@ class CBFShield(BaseParallelWrapper):
         self.config = config or ShieldConfig()
         self.watcher = Watcher(base.config, self.config)
         self.last_summary: ShieldSummary | None = None
+        self.last_h_min: Array | None = None
+        """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
+        rows, e.g. docked)."""
         self.last_filter: FilterResult | None = None
         self._selection: ConstraintSet | None = None
         n = base.config.n_pairs
@@ -190,8 +194,9 @@ class CBFShield(BaseParallelWrapper):
         if self.link is not None and self.link.due(self._selection.step):
             self.link.send(self._selection.data, self._selection.step)
         watcher_seconds = time.perf_counter() - t1
-        for name in infos:
-            infos[name]["clipped"] = bool(batch.clipped[base.agent_index[name]])
+        clipped = batch.clipped.tolist()
+        for name, info in infos.items():
+            info["clipped"] = clipped[base.agent_index[name]]
         self.last_filter = result
         self._annotate(infos, result, before, self._selection,
                        collisions=base.last_step.contacts.counts.sum(axis=1)
@@ -277,31 +282,39 @@ class CBFShield(BaseParallelWrapper):
         n = base.config.n_pairs
         rows_before = _per_agent(before, 2 * n)
         rows_after = _per_agent(after, 2 * n)
+        self.last_h_min = rows_after.h_min
         h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
         h_min = np.where(np.isfinite(h_min), h_min, 0.0)
-        status_names = [STATUS_NAMES[Status(s)] for s in result.status.tolist()]
+        # plain Python values gathered once: this runs for every agent on every step
+        status = [_STATUS_LABELS[s] for s in result.status.tolist()]
+        per_kind = rows_before.per_kind[:, [k for k, _ in _REPORTED_KINDS]].tolist()
+        labels = [label for _, label in _REPORTED_KINDS]
+        n_active, overflow = rows_before.n_active.tolist(), rows_before.overflow.tolist()
+        binding, age = result.binding.tolist(), result.age.tolist()
+        watchdog, violations = result.watchdog.tolist(), rows_after.violations.tolist()
+        inter, slack, h_list = result.intervention.tolist(), result.slack.tolist(), h_min.tolist()
+        hits = [0.0] * (2 * n) if collisions is None else collisions.astype(float).tolist()
+        full = (before.full_rows_uav, before.full_rows_ugv)
         for name, info in infos.items():
             i = base.agent_index[name]
-            violations = int(rows_after.violations[i])
+            dim = 3 if i < n else 2
             info["shield"] = {
-                "n_active": int(rows_before.n_active[i]),
-                "active": {label: int(rows_before.per_kind[i, kind])
-                           for kind, label in _REPORTED_KINDS},
-                "n_full": before.full_rows_uav if i < n else before.full_rows_ugv,
-                "overflow": int(rows_before.overflow[i]),
-                "binding": int(result.binding[i]),
-                "intervention": float(result.intervention[i]),
-                "h_min": float(h_min[i]),
-                "violations": violations,
-                "status": status_names[i],
-                "slack": float(result.slack[i]),
-                "u_nominal": result.u_nominal[i, : 3 if i < n else 2].copy(),
-                "u_safe": result.u_safe[i, : 3 if i < n else 2].copy(),
-                "age": int(result.age[i]),
-                "watchdog": bool(result.watchdog[i]),
+                "n_active": n_active[i],
+                "active": dict(zip(labels, per_kind[i], strict=True)),
+                "n_full": full[i >= n],
+                "overflow": overflow[i],
+                "binding": binding[i],
+                "intervention": inter[i],
+                "h_min": h_list[i],
+                "violations": violations[i],
+                "status": status[i],
+                "slack": slack[i],
+                "u_nominal": result.u_nominal[i, :dim],
+                "u_safe": result.u_safe[i, :dim],
+                "age": age[i],
+                "watchdog": watchdog[i],
             }
-            hits = 0.0 if collisions is None else float(collisions[i])
-            info["cost"] = hits + violations
+            info["cost"] = hits[i] + violations[i]
 
     def _summary(
         self, result: FilterResult, before: ConstraintSet, after: ConstraintSet,

@@ -7,8 +7,10 @@ Every subcommand documents itself (``aeroground <cmd> --help``) and prints one J
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS, EnvConfig
@@ -33,6 +35,38 @@ def on_off(text: str) -> bool:
     if text not in ("on", "off"):
         raise argparse.ArgumentTypeError(f"must be 'on' or 'off', got {text!r}")
     return text == "on"
+
+
+def int_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 0,2,5, got {text!r}") from None
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
+def float_list(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0,0.1, got {text!r}") from None
+
+
+def word_list(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
+    def parse(text: str) -> tuple[str, ...]:
+        values = tuple(text.split(","))
+        bad = [v for v in values if v not in choices]
+        if bad:
+            raise argparse.ArgumentTypeError(f"{bad} not in {tuple(choices)}")
+        return values
+
+    return parse
+
+
+def on_off_list(text: str) -> tuple[bool, ...]:
+    return tuple(on_off(x) for x in text.split(","))
 
 
 def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None:
@@ -86,6 +120,28 @@ def build_parser() -> argparse.ArgumentParser:
                            "agent, through the shield (on or off).")
     train.set_defaults(func=_train)
     _add_train_arguments(train)
+
+    stress = sub.add_parser("stress", help="fault campaign of the Watcher's lossy, late link",
+                            description="Run a grid of link faults x policies x N, with and "
+                            "without the age-aware margin, and report safety per cell.")
+    stress.add_argument("--latency", type=int_list, default=(0, 1, 2, 5, 10),
+                        help="latencies in steps, comma-separated (default 0,1,2,5,10)")
+    stress.add_argument("--loss", type=float_list, default=(0.0, 0.1, 0.3, 0.5),
+                        help="loss probabilities (default 0,0.1,0.3,0.5)")
+    stress.add_argument("--policies", type=word_list(("nominal", "random", "adversarial")),
+                        default=("nominal", "random", "adversarial"), help="policies")
+    stress.add_argument("--pairs", type=int_list, default=(2, 5, 10), help="values of N")
+    stress.add_argument("--margin", type=on_off_list, default=(True, False),
+                        help="age-aware margin: on,off (default both)")
+    stress.add_argument("--uav-model", type=word_list(UAV_MODELS), default=("kinematic",),
+                        help="UAV models, comma-separated")
+    stress.add_argument("--seeds", type=positive_int, default=2, help="episodes per cell")
+    stress.add_argument("--max-cycles", type=positive_int, default=300, help="steps/episode")
+    stress.add_argument("--landing-time", type=float, default=7.5, help="landing signal, s")
+    stress.add_argument("--jobs", type=positive_int, default=2, help="worker processes")
+    stress.add_argument("--out", default="stress", help="directory for CSV, Markdown, heat map")
+    stress.add_argument("--json", action="store_true", help="print one JSON object")
+    stress.set_defaults(func=_stress)
     return parser
 
 
@@ -116,6 +172,32 @@ def _train(args: argparse.Namespace) -> int:
 
     result = train(config_from_args(args))
     _emit(args, result.as_dict(), str(result))
+    return 0
+
+
+def _stress(args: argparse.Namespace) -> int:
+    from benchmarks.stress import StressConfig, group, markdown, run_campaign, write_outputs
+
+    if any(p < 1 for p in args.pairs):
+        raise ValueError(f"--pairs must be positive, got {args.pairs}")
+    config = StressConfig(latencies=args.latency, losses=args.loss, policies=args.policies,
+                          pairs=args.pairs, margins=args.margin, uav_models=args.uav_model,
+                          seeds=args.seeds, max_cycles=args.max_cycles,
+                          landing_time=args.landing_time, jobs=args.jobs)
+    from shields.link import LinkConfig
+
+    for latency, loss in itertools.product(config.latencies, config.losses):
+        LinkConfig(latency=latency, loss=loss)  # a clear error before the campaign starts
+    results = run_campaign(config)
+    files = write_outputs(results, args.out)
+    rows = group(results, ("margin", "latency", "loss"))
+    payload = {"command": "stress", "config": dataclasses.asdict(config),
+               "cells": [dataclasses.asdict(r) for r in results], "files": [str(f) for f in files]}
+    from train.report import json_ready
+
+    text = markdown(rows, ("margin", "latency", "loss")) + "\n" + "\n".join(
+        f"wrote {f}" for f in files)
+    _emit(args, json_ready(payload), text)
     return 0
 
 

@@ -79,6 +79,11 @@ class EpisodeMetrics:
     full_rows_uav: int
     full_rows_ugv: int
     statuses: dict[str, int]
+    safety_rate: float
+    h_floor: list[float]
+    age_mean: float
+    age_max: int
+    watchdog_steps: int
     shield_seconds_per_step: float
     env_seconds_per_step: float
     total_reward: float
@@ -96,7 +101,7 @@ class EpisodeMetrics:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly view (no trace; NaN as None)."""
-        out = {k: v for k, v in self.__dict__.items() if k != "trace"}
+        out = {k: v for k, v in self.__dict__.items() if k not in ("trace", "h_floor")}
         out["landing_times"] = [None if not np.isfinite(t) else t for t in self.landing_times]
         out["landing_rate"] = self.landing_rate
         out["time_to_land"] = None if np.isnan(self.time_to_land) else self.time_to_land
@@ -135,6 +140,9 @@ def run_episode(
     intervened = filtered = 0
     rows_sum, rows_max = 0.0, 0
     statuses = np.zeros(3, dtype=np.int64)
+    ever_violated = np.zeros(2 * n, dtype=bool)
+    h_floor: list[float] = []
+    age_sum, age_max, watchdog = 0.0, 0, 0
     shield_time = env_time = 0.0
     total_reward = 0.0
     series: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__}
@@ -169,6 +177,13 @@ def run_episode(
         rows_sum += summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n
         rows_max = max(rows_max, summary.rows_max_uav, summary.rows_max_ugv)
         statuses += np.bincount(result.status[f], minlength=3)[:3]
+        h_agents = env.last_h_min
+        assert h_agents is not None
+        ever_violated |= h_agents < 0
+        h_floor.append(float(h_agents.min()))
+        age_sum += float(result.age[f].sum())
+        age_max = max(age_max, int(result.age[f].max(initial=0)))
+        watchdog += int(np.count_nonzero(result.watchdog & f))
         if keep_trace:
             ws = base.world_state()
             series["t"].append(ws.t)
@@ -213,6 +228,11 @@ def run_episode(
         statuses={"optimal": int(statuses[Status.OPTIMAL]),
                   "relaxed": int(statuses[Status.RELAXED]),
                   "fallback": int(statuses[Status.FALLBACK])},
+        safety_rate=float(1.0 - ever_violated.mean()),
+        h_floor=h_floor,
+        age_mean=age_sum / max(filtered, 1),
+        age_max=age_max,
+        watchdog_steps=watchdog,
         shield_seconds_per_step=shield_time / max(steps, 1),
         env_seconds_per_step=env_time / max(steps, 1),
         total_reward=total_reward,

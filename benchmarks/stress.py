@@ -1,0 +1,243 @@
+"""``aeroground stress``: the fault campaign of the Watcher's link.
+
+A grid of latency x loss x policy x N x (age-aware margin on / off) x UAV model, several seeds per
+cell, every episode through the shield (see :mod:`shields.link`). Per cell it reports collisions,
+the safety rate (share of agents never in violation), min h and its 1st percentile over steps,
+the shares of relaxed / fallback QPs and of watchdog steps, landing success and the data's age.
+Writes a CSV of every cell, a Markdown summary and a heat map. Episodes run in worker processes
+(``jobs``).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BASE_SEED = 10_000  # campaign seeds are BASE_SEED + k, apart from the demo's small seeds
+
+
+@dataclass(frozen=True)
+class StressConfig:
+    """The campaign grid and episode settings."""
+
+    latencies: tuple[int, ...] = (0, 1, 2, 5, 10)
+    """Link latency values, steps."""
+    losses: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5)
+    """Message loss probabilities."""
+    policies: tuple[str, ...] = ("nominal", "random", "adversarial")
+    """Policies (any name ``--policy`` accepts)."""
+    pairs: tuple[int, ...] = (2, 5, 10)
+    """Numbers N of UAV-UGV pairs."""
+    margins: tuple[bool, ...] = (True, False)
+    """With and without the age-aware margin."""
+    uav_models: tuple[str, ...] = ("kinematic",)
+    """UAV models."""
+    seeds: int = 2
+    """Episodes per cell (seeds BASE_SEED .. BASE_SEED + seeds - 1)."""
+    jitter: int = 1
+    """Extra random delay 0..jitter steps on links with latency > 0 (reorders messages)."""
+    max_cycles: int = 300
+    """Steps per episode."""
+    landing_time: float = 7.5
+    """Landing signal, s."""
+    jobs: int = max(1, min(2, os.cpu_count() or 1))
+    """Worker processes."""
+
+    def cells(self) -> list[tuple[Any, ...]]:
+        return list(itertools.product(self.uav_models, self.pairs, self.policies, self.margins,
+                                      self.latencies, self.losses))
+
+
+@dataclass(frozen=True)
+class CellResult:
+    """Aggregate of the episodes of one grid cell."""
+
+    uav_model: str
+    pairs: int
+    policy: str
+    margin: bool
+    latency: int
+    loss: float
+    episodes: int
+    collisions: int
+    safety_rate: float
+    min_h: float
+    h_p1: float
+    relaxed_share: float
+    fallback_share: float
+    watchdog_share: float
+    landing_rate: float
+    age_mean: float
+    age_max: int
+
+
+def _episode(task: tuple[Any, ...]) -> dict[str, Any]:
+    """One episode of one cell (runs in a worker process)."""
+    import aeroground_env
+    from agents.registry import make_policy
+    from shields import CBFShield, ShieldConfig
+    from shields.link import LinkConfig
+    from train.rollout import run_episode
+
+    (uav_model, pairs, policy_name, margin, latency, loss), seed, config = task
+    link = LinkConfig(latency=latency, loss=loss, jitter=config.jitter if latency else 0,
+                      age_margin=margin)
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=pairs, uav_model=uav_model,
+                                                landing_time=config.landing_time,
+                                                max_cycles=config.max_cycles),
+                    ShieldConfig(link=link))
+    m = run_episode(env, make_policy(policy_name, env, seed=seed), seed)
+    agent_steps = max(sum(m.statuses.values()), 1)
+    return {
+        "collisions": sum(m.collisions.values()),
+        "safety_rate": m.safety_rate,
+        "h_floor": m.h_floor,
+        "relaxed": m.statuses["relaxed"] / agent_steps,
+        "fallback": m.statuses["fallback"] / agent_steps,
+        "watchdog": m.watchdog_steps / agent_steps,
+        "landing_rate": m.landing_rate,
+        "age_mean": m.age_mean,
+        "age_max": m.age_max,
+        "steps": m.steps,
+    }
+
+
+def run_campaign(config: StressConfig) -> list[CellResult]:
+    """Every cell, ``config.seeds`` episodes each."""
+    cells = config.cells()
+    tasks = [(cell, BASE_SEED + k, config) for cell in cells for k in range(config.seeds)]
+    if config.jobs > 1:
+        with ProcessPoolExecutor(config.jobs) as pool:
+            outcomes = list(pool.map(_episode, tasks, chunksize=4))
+    else:
+        outcomes = [_episode(t) for t in tasks]
+    results = []
+    for c, cell in enumerate(cells):
+        eps = outcomes[c * config.seeds:(c + 1) * config.seeds]
+        floors = np.array([h for e in eps for h in e["h_floor"] if np.isfinite(h)])
+        weights = np.array([e["steps"] for e in eps], dtype=float)
+
+        def mean(key: str, eps: list[dict[str, Any]] = eps, w: np.ndarray = weights) -> float:
+            return float(np.average([e[key] for e in eps], weights=w))
+
+        results.append(CellResult(
+            *cell, episodes=len(eps), collisions=int(sum(e["collisions"] for e in eps)),
+            safety_rate=float(np.mean([e["safety_rate"] for e in eps])),
+            min_h=float(floors.min()) if len(floors) else float("inf"),
+            h_p1=float(np.percentile(floors, 1)) if len(floors) else float("inf"),
+            relaxed_share=mean("relaxed"), fallback_share=mean("fallback"),
+            watchdog_share=mean("watchdog"),
+            landing_rate=float(np.mean([e["landing_rate"] for e in eps])),
+            age_mean=mean("age_mean"), age_max=int(max(e["age_max"] for e in eps)),
+        ))
+    return results
+
+
+def group(results: Sequence[CellResult], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """Combine cells that share ``keys`` (sums of episodes and collisions, episode-weighted
+    means, minima of min h and of the 1st percentile)."""
+    out: dict[tuple[Any, ...], list[CellResult]] = {}
+    for r in results:
+        out.setdefault(tuple(getattr(r, k) for k in keys), []).append(r)
+    rows = []
+    for key, cells in out.items():
+        w = np.array([c.episodes for c in cells], dtype=float)
+
+        def avg(name: str, cells: list[CellResult] = cells, w: np.ndarray = w) -> float:
+            return float(np.average([getattr(c, name) for c in cells], weights=w))
+
+        rows.append({
+            **dict(zip(keys, key, strict=True)),
+            "episodes": int(w.sum()), "collisions": sum(c.collisions for c in cells),
+            "safety_rate": avg("safety_rate"), "min_h": min(c.min_h for c in cells),
+            "h_p1": min(c.h_p1 for c in cells), "relaxed_share": avg("relaxed_share"),
+            "fallback_share": avg("fallback_share"), "watchdog_share": avg("watchdog_share"),
+            "landing_rate": avg("landing_rate"), "age_mean": avg("age_mean"),
+            "age_max": max(c.age_max for c in cells),
+        })
+    return rows
+
+
+def markdown(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
+    """A Markdown table of grouped rows."""
+    cols = [*keys, "episodes", "collisions", "safety_rate", "min_h", "h_p1", "relaxed_share",
+            "fallback_share", "watchdog_share", "landing_rate", "age_mean", "age_max"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in rows:
+        cells = []
+        for c in cols:
+            v = row[c]
+            if isinstance(v, bool):
+                cells.append("on" if v else "off")
+            elif isinstance(v, float):
+                cells.append(f"{100 * v:.1f}%" if c.endswith(("rate", "share")) else f"{v:.3f}")
+            else:
+                cells.append(str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_outputs(results: Sequence[CellResult], out_dir: str | Path) -> list[Path]:
+    """stress_cells.csv (every cell), stress_summary.md (latency x loss per margin, and per
+    policy) and stress_heatmap.png. Returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cells_csv = out / "stress_cells.csv"
+    with cells_csv.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(asdict(results[0])))
+        writer.writeheader()
+        writer.writerows(asdict(r) for r in results)
+    by_link = group(results, ("margin", "latency", "loss"))
+    by_policy = group(results, ("margin", "policy"))
+    summary = out / "stress_summary.md"
+    summary.write_text(
+        "## Link faults: latency x loss (all policies, N and seeds pooled)\n\n"
+        + markdown(by_link, ("margin", "latency", "loss"))
+        + "\n\n## Per policy (all link settings pooled)\n\n"
+        + markdown(by_policy, ("margin", "policy")) + "\n")
+    heat = out / "stress_heatmap.png"
+    _heatmap(results, heat)
+    return [cells_csv, summary, heat]
+
+
+def _heatmap(results: Sequence[CellResult], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    latencies = sorted({r.latency for r in results})
+    losses = sorted({r.loss for r in results})
+    margins = sorted({r.margin for r in results}, reverse=True)
+    metrics = (("collisions", "collisions (sum)"), ("safety_rate", "safety rate"),
+               ("landing_rate", "landing rate"))
+    fig = Figure(figsize=(4.0 * len(metrics), 3.3 * len(margins)), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(margins), len(metrics), squeeze=False)
+    rows = group(results, ("margin", "latency", "loss"))
+    for r, margin in enumerate(margins):
+        for c, (metric, title) in enumerate(metrics):
+            grid = np.full((len(latencies), len(losses)), np.nan)
+            for row in rows:
+                if row["margin"] == margin:
+                    grid[latencies.index(row["latency"]), losses.index(row["loss"])] = row[metric]
+            ax = axes[r, c]
+            image = ax.imshow(grid, cmap="viridis_r" if metric == "collisions" else "viridis",
+                              aspect="auto", origin="lower")
+            for (i, j), v in np.ndenumerate(grid):
+                label = f"{v:.0f}" if metric == "collisions" else f"{100 * v:.0f}%"
+                ax.text(j, i, label, ha="center", va="center", color="w", fontsize=8)
+            ax.set_xticks(range(len(losses)), [f"{100 * x:.0f}%" for x in losses])
+            ax.set_yticks(range(len(latencies)), [str(x) for x in latencies])
+            ax.set_xlabel("message loss")
+            ax.set_ylabel("latency [steps]")
+            ax.set_title(f"{title}, age margin {'on' if margin else 'off'}", fontsize=9)
+            fig.colorbar(image, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path)
