@@ -115,20 +115,27 @@ class Link:
 
     def send(self, payload: object, step: int) -> None:
         """Queue ``payload`` for every agent (some copies lost, some duplicated)."""
-        cfg = self.config
         self._seq += 1
-        agents = np.arange(self.n_agents)
-        copies = [agents, agents[self.rng.random(self.n_agents) < cfg.duplicate]]
-        agent = np.concatenate(copies)
-        kept = self.rng.random(len(agent)) >= cfg.loss
+        agent, delay, lost = self.draw_fate()
         self.stats.sent += self.n_agents
-        self.stats.lost += int(np.count_nonzero(~kept[: self.n_agents]))
-        agent = agent[kept]
-        delay = cfg.latency + self.rng.integers(0, cfg.jitter + 1, len(agent))
+        self.stats.lost += lost
         self._payloads[self._seq] = payload
         self._agent = np.concatenate([self._agent, agent])
         self._msg_seq = np.concatenate([self._msg_seq, np.full(len(agent), self._seq)])
         self._arrival = np.concatenate([self._arrival, step + delay])
+
+    def draw_fate(self) -> tuple[Array, Array, int]:
+        """What happens to one update's messages: the receiving agent of every copy that
+        survives (duplicates included), its delay in steps, and how many originals were lost.
+        (Tests replace this to script drops, delays, duplicates and reordering.)"""
+        cfg = self.config
+        agents = np.arange(self.n_agents)
+        agent = np.concatenate([agents, agents[self.rng.random(self.n_agents) < cfg.duplicate]])
+        kept = self.rng.random(len(agent)) >= cfg.loss
+        lost = int(np.count_nonzero(~kept[: self.n_agents]))
+        agent = agent[kept]
+        delay = cfg.latency + self.rng.integers(0, cfg.jitter + 1, len(agent))
+        return agent, delay, lost
 
     def deliver(self, step: int) -> tuple[object, Array]:
         """Messages due by ``step`` arrive; returns (held payload, held sequence numbers)."""

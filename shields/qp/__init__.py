@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import enum
 import importlib
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -232,7 +233,9 @@ def solve(
     Returns
     -------
     QPSolution
-        One entry per agent; failures are reported in ``status``, never raised.
+        One entry per agent; failures are reported in ``status``, never raised: if the
+        backend itself raises (a solver bug or crash), every agent of the batch gets
+        :attr:`Status.FALLBACK` and a ``RuntimeWarning`` names the error.
 
     Raises
     ------
@@ -242,5 +245,16 @@ def solve(
     """
     if backend not in _BACKEND_MODULES:
         raise ValueError(f"unknown QP backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    from shields.qp import _common
+
+    _common.check_slack_weight(slack_weight)
+    fallback_u = _common.fallback_controls(problem, fallback)
     module = importlib.import_module(_BACKEND_MODULES[backend])
-    return module.solve(problem, slack_weight=slack_weight, fallback=fallback)
+    try:
+        return module.solve(problem, slack_weight=slack_weight, fallback=fallback)
+    except Exception as err:  # a solver failure must not take the filter down
+        warnings.warn(f"QP backend {backend!r} raised {err!r}; {problem.batch_size} agents get "
+                      f"the fallback control", RuntimeWarning, stacklevel=2)
+        B = problem.batch_size
+        return _common.finalize(problem, fallback_u, np.full(B, Status.FALLBACK, np.int8),
+                                np.zeros(B), fallback_u)
