@@ -175,12 +175,50 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     ) -> tuple[
         dict[str, Array], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
     ]:
+        self._check_running()
+        return self._advance(stack_actions(actions, self.agents, self.agent_index,
+                                           self.config.n_pairs))
+
+    def step_arrays(
+        self, uav: Array, ugv: Array
+    ) -> tuple[
+        dict[str, Array], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
+    ]:
+        """``step`` with the actions as arrays in ``possible_agents`` order: uav (N, 3), ugv
+        (N, 2) normalized commands (rows of finished agents are ignored). For wrappers that
+        already hold their actions as arrays; the same checks (finite, clipped and flagged)."""
+        self._check_running()
+        n = self.config.n_pairs
+        uav, ugv = np.asarray(uav, dtype=float), np.asarray(ugv, dtype=float)
+        if uav.shape != (n, 3) or ugv.shape != (n, 2):
+            raise ValueError(f"step_arrays needs uav ({n}, 3) and ugv ({n}, 2), got "
+                             f"{uav.shape} and {ugv.shape}")
+        given = np.zeros(2 * n, dtype=bool)
+        given[[self.agent_index[a] for a in self.agents]] = True
+        raw = np.zeros((2 * n, 3))
+        raw[:n], raw[n:, :2] = uav, ugv
+        raw[~given] = 0.0
+        bad = ~np.isfinite(raw).all(axis=1)
+        if bad.any():
+            name = self.possible_agents[int(np.argmax(bad))]
+            raise ValueError(f"action of {name!r} is not finite: {raw[bad][0]}")
+        clipped = np.any(np.abs(raw) > 1.0, axis=1)
+        raw = np.clip(raw, -1.0, 1.0)
+        return self._advance(ActionBatch(raw[:n], raw[n:, :2], given, clipped))
+
+    def _check_running(self) -> None:
         if self._tasks is None:
             raise RuntimeError("call reset() before step()")
         if not self.agents:
             raise RuntimeError("the episode is over (no active agents): call reset()")
+
+    def _advance(
+        self, batch: ActionBatch
+    ) -> tuple[
+        dict[str, Array], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
+    ]:
+        """Physics, bookkeeping and the five dicts of one step."""
         cfg, n = self.config, self.config.n_pairs
-        batch = stack_actions(actions, self.agents, self.agent_index, n)
         ugv = self._move_ugvs(batch)
         self._move_uavs(batch)
         self._t = (self._steps + 1) * cfg.dt

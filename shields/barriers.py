@@ -83,33 +83,41 @@ def landing_funnel(r: Array, ugv_vel: Array, alpha: float, beta: float, gamma: f
     return Barrier(h, grad, dh_dt)
 
 
+@dataclass(frozen=True)
+class BoxBarrier:
+    """The box barriers of ``eq:box_cbf`` for fixed bounds, two rows per bounded axis, ordered
+    (upper_0, lower_0, upper_1, lower_1, ...) over the finite bounds (an infinite bound has no
+    row, e.g. the UAV floor). ``keep`` indexes the finite rows of [upper - x, x - lower];
+    ``grad`` (R, d) is shared by all agents."""
+
+    lower: Array
+    upper: Array
+    keep: Array
+    grad: Array
+
+    @classmethod
+    def make(cls, lower: Array, upper: Array) -> BoxBarrier:
+        lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        d = len(lower)
+        order = np.ravel(np.column_stack([np.arange(d), np.arange(d) + d]))
+        keep = order[np.isfinite(np.concatenate([upper, lower])[order])]
+        return cls(lower, upper, keep, np.concatenate([-np.eye(d), np.eye(d)])[keep])
+
+    def of(self, x: Array) -> Barrier:
+        """h (N, R), grad (R, d), dh_dt (N, R) zeros for the agents' points x (N, d)."""
+        h = np.concatenate([self.upper - x, x - self.lower], axis=1)[:, self.keep]
+        return Barrier(h, self.grad, np.zeros_like(h))
+
+
 def box(x: Array, lower: Array, upper: Array) -> Barrier:
-    """Box barriers of ``eq:box_cbf`` for N agents, two rows per bounded axis.
+    """Box barriers of ``eq:box_cbf`` for N agents (see :class:`BoxBarrier`).
 
     Parameters
     ----------
     x : (N, d) the agents' points.
-    lower, upper : (d,) bounds; use -inf / +inf for an axis side without a wall (those rows are
-        dropped, e.g. the UAV floor).
-
-    Returns
-    -------
-    Barrier with h (N, R), grad (R, d) shared by all agents, dh_dt (N, R) zeros, where the R rows
-    are ordered (upper_0, lower_0, upper_1, lower_1, ...) over the finite bounds.
+    lower, upper : (d,) bounds; use -inf / +inf for an axis side without a wall.
     """
-    d = x.shape[1]
-    h_cols, grads = [], []
-    for axis in range(d):
-        e = np.zeros(d)
-        e[axis] = 1.0
-        if np.isfinite(upper[axis]):
-            h_cols.append(upper[axis] - x[:, axis])
-            grads.append(-e)
-        if np.isfinite(lower[axis]):
-            h_cols.append(x[:, axis] - lower[axis])
-            grads.append(e)
-    h = np.column_stack(h_cols)
-    return Barrier(h, np.array(grads), np.zeros_like(h))
+    return BoxBarrier.make(lower, upper).of(x)
 
 
 def redundancy_distance(radius: float, speed_sum: float, xi: ClassK) -> float:

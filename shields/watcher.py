@@ -49,6 +49,7 @@ PAD, BOX, AGC, AA, AGO, GG = range(6)
 KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
 UAV_BOX_ROWS, UGV_BOX_ROWS = 5, 4
 UAV_FIXED_ROWS = UAV_BOX_ROWS + 1  # box rows + the landing funnel
+_KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as
 
 
 @dataclass(frozen=True)
@@ -166,10 +167,9 @@ class Watcher:
         self.true_radius[[AA, AGO, GG]] = cfg.s_a, cfg.s_ag, cfg.s_g
         self.gamma = cfg.gamma + config.landing_margin
         ub, gb = cfg.uav_box, cfg.ugv_box
-        self.uav_lower = np.array([ub[0] + m, ub[2] + m, -np.inf])
-        self.uav_upper = np.array([ub[1] - m, ub[3] - m, ub[4] - m])
-        self.ugv_lower = np.array([gb[0] + m, gb[2] + m])
-        self.ugv_upper = np.array([gb[1] - m, gb[3] - m])
+        self.uav_box = barriers.BoxBarrier.make([ub[0] + m, ub[2] + m, -np.inf],
+                                                [ub[1] - m, ub[3] - m, ub[4] - m])
+        self.ugv_box = barriers.BoxBarrier.make([gb[0] + m, gb[2] + m], [gb[1] - m, gb[3] - m])
         self.uav_speed = math.sqrt(3.0) * cfg.v_max
         self.ugv_speed = math.sqrt(2.0) * cfg.v_ugv_max
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
@@ -213,21 +213,20 @@ class Watcher:
                   (("uav", state.uav_vel), ("ugv", state.ugv_vel),
                    ("offset", state.ugv_offset_vel))}
         landed = state.landed
-        # candidate pairs (i, j) in possible_agents numbering, kind, shared
-        groups = []
-        i, j = self._pairs(state.uav_pos, state.uav_pos, AA, self.uav_speed, speeds["uav"],
-                           prune, same=True)
-        groups.append((i, j, AA, ~landed[j]))
-        i, j = self._pairs(state.uav_pos, points.platform, AGO, self.uav_speed, speeds["ugv"],
-                           prune, same=False)
-        groups.append((i, j + n, AGO, np.zeros(len(i), dtype=bool)))
-        i, j = self._pairs(state.ugv_offset_pos, state.ugv_offset_pos, GG, self.ugv_speed,
-                           speeds["offset"], prune, same=True)
-        groups.append((i + n, j + n, GG, np.ones(len(i), dtype=bool)))
-        agent = np.concatenate([g[0] for g in groups])
-        other = np.concatenate([g[1] for g in groups])
-        kind = np.concatenate([np.full(len(g[0]), g[2], dtype=np.int8) for g in groups])
-        shared = np.concatenate([g[3] for g in groups])
+        radius = {AA: self.activation_distance(AA, self.uav_speed, speeds["uav"]),
+                  AGO: self.activation_distance(AGO, self.uav_speed, speeds["ugv"]),
+                  GG: self.activation_distance(GG, self.ugv_speed, speeds["offset"])}
+        i, j = self._candidates(points, radius, prune)
+        uav_i, uav_j = i < n, j < n
+        kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
+        i, j, kind = i[kind != PAD], j[kind != PAD], kind[kind != PAD]  # UGVs ignore UAVs
+        if prune:
+            dist = np.linalg.norm(points.own(i) - points.of(j, kind)[0], axis=1)
+            reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]])
+            near = dist <= reach[kind]
+            i, j, kind = i[near], j[near], kind[near]
+        agent, other = i, j
+        shared = np.where(kind == AA, ~landed[j % n], kind == GG)
         valid = (other != agent) & ~((agent < n) & landed[agent % n])  # docked: no filter
         valid &= ~((kind == AGO) & (other - n == agent))  # own UGV: the funnel row, not AGO
         agent, other, kind, shared = agent[valid], other[valid], kind[valid], shared[valid]
@@ -253,88 +252,84 @@ class Watcher:
         """The rows of every filtered agent from its own current state and its (possibly stale)
         data. age (2N,) steps since each agent's data was taken; with ``age_margin`` the pairwise
         radii and the funnel grow with it (module docstring)."""
-        cfg = self.env_config
         n = state.n_pairs
-        points = _points(state, cfg.platform_height)
         flying = np.flatnonzero(~state.landed)
-        uav = self._block(flying, state.uav_pos[flying], points, data, age, age_margin,
-                          self.uav_lower, self.uav_upper)
-        ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, points, data, age, age_margin,
-                          self.ugv_lower, self.ugv_upper)
+        uav = self._block(flying, state.uav_pos[flying], data, age, age_margin, self.uav_box)
+        ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, data, age, age_margin,
+                          self.ugv_box)
         return ConstraintSet(uav, ugv, data, state.step, n)
 
     # ---------------------------------------------------------------------------------------------
-    def _block(self, agents: Array, own: Array, points: _Points, data: ConstraintData,
-               age: Array, age_margin: bool, lower: Array, upper: Array) -> RowBlock:
-        """Box rows from the agents' own points (M, d), then rows from their data slots."""
+    def _block(self, agents: Array, own: Array, data: ConstraintData, age: Array,
+               age_margin: bool, walls: barriers.BoxBarrier) -> RowBlock:
+        """Box rows from the agents' own points (M, d), then rows from their data slots (only
+        the occupied slots are computed; most are padding)."""
         m, d = own.shape
-        box = barriers.box(own, lower, upper)
+        box = walls.of(own)
         n_box = box.h.shape[1]
         slots = int(data.limit[agents].max(initial=0))
-        kind = data.kind[agents, :slots]
-        point, vel = data.point[agents, :slots, :d], data.vel[agents, :slots, :d]
-        shared = data.shared[agents, :slots]
-        real = kind != PAD
-        funnel = kind == AGC
-        elapsed = age[agents][:, None] * self.env_config.dt
-        point = np.where(funnel[..., None], point + vel * elapsed[..., None], point)
-        rel = own[:, None, :] - point
-        radius = self.radius[kind]
+        cap = n_box + slots
+        A = np.zeros((m, cap, d))
+        b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
+        kind = np.zeros((m, cap), dtype=np.int8)
+        other = np.full((m, cap), -1, dtype=np.int64)
+        A[:, :n_box] = box.grad
+        b[:, :n_box] = self.xi(box.h)
+        h[:, :n_box] = box.h
+        h_true[:, :n_box] = box.h + self.config.margin
+        kind[:, :n_box] = BOX
+        row, col = np.nonzero(data.kind[agents, :slots])
+        src = agents[row]
+        k = data.kind[src, col]
+        point, vel = data.point[src, col, :d], data.vel[src, col, :d]
+        elapsed = age[src] * self.env_config.dt
+        funnel = k == AGC
+        if elapsed.any():  # dead-reckon the own UGV's platform (module docstring)
+            point = np.where(funnel[:, None], point + vel * elapsed[:, None], point)
+        rel = own[row] - point
+        radius = self.radius[k]
         if age_margin:
-            radius = radius + self.other_speed[kind] * elapsed
-        flat = rel.reshape(-1, d)
-        sph = barriers.sphere(flat, vel.reshape(-1, d), radius.ravel())
-        h = sph.h.reshape(m, slots)
-        grad = sph.grad.reshape(m, slots, d)
-        dh_dt = sph.dh_dt.reshape(m, slots)
+            radius = radius + self.other_speed[k] * elapsed
+        bar = barriers.sphere(rel, vel, radius)
+        hv, grad, dh_dt = bar.h, bar.grad, bar.dh_dt
         if funnel.any():
             cfg = self.env_config
-            fun = barriers.landing_funnel(rel[funnel], vel[funnel][:, :2], cfg.alpha, cfg.beta,
+            fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
                                           self.gamma)
-            h[funnel], grad[funnel], dh_dt[funnel] = fun.h, fun.grad, fun.dh_dt
-        b = self.xi(h) + dh_dt
+            hv[funnel], grad[funnel], dh_dt[funnel] = fun.h, fun.grad, fun.dh_dt
+        bv = self.xi(hv) + dh_dt
         if self.config.pairwise == "shared":
-            b = np.where(shared, 0.5 * self.xi(h), b)
-        true_h = h + np.where(funnel, self.config.landing_margin,
-                              radius**2 - self.true_radius[kind] ** 2)
-        real3 = real[..., None]
-        A = np.concatenate([np.broadcast_to(box.grad, (m, n_box, d)),
-                            np.where(real3, grad, 0.0)], axis=1)
-        return RowBlock(
-            agents=agents,
-            A=A,
-            b=np.concatenate([self.xi(box.h), np.where(real, b, 0.0)], axis=1),
-            h=np.concatenate([box.h, np.where(real, h, 0.0)], axis=1),
-            h_true=np.concatenate([box.h + self.config.margin, np.where(real, true_h, 0.0)],
-                                  axis=1),
-            kind=np.concatenate([np.full((m, n_box), BOX, dtype=np.int8), kind], axis=1),
-            other=np.concatenate([np.full((m, n_box), -1), data.other[agents, :slots]], axis=1),
-            overflow=data.overflow[agents],
-        )
+            bv = np.where(data.shared[src, col], 0.5 * self.xi(hv), bv)
+        col = col + n_box
+        A[row, col] = grad
+        b[row, col] = bv
+        h[row, col] = hv
+        h_true[row, col] = hv + np.where(funnel, self.config.landing_margin,
+                                         radius**2 - self.true_radius[k] ** 2)
+        kind[row, col] = k
+        other[row, col] = data.other[src, col - n_box]
+        return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents])
 
     def _values(self, own: Array, point: Array, kind: Array) -> Array:
         """Barrier values (ranking only) of candidate rows: own, point (P, 3)."""
         rel = own - point
         return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
 
-    def _pairs(
-        self, points: Array, others: Array, kind: int, own_speed: float, other_speed: float,
-        prune: bool, same: bool,
-    ) -> tuple[Array, Array]:
-        """Candidate (i, j) index pairs within the activation distance, both orders for
-        ``same`` point sets."""
-        n_i, n_j = len(points), len(others)
+    def _candidates(self, points: _Points, radius: dict[int, float],
+                    prune: bool) -> tuple[Array, Array]:
+        """Ordered (agent, other) pairs that may need a row: one k-d tree over every UAV centre
+        and UGV platform point, queried once with the largest activation distance (GG pairs are
+        found through their platforms: offset points are ``offset`` from them). The caller
+        keeps the pairs within each kind's own distance. ``prune=False``: every pair."""
+        n = len(points.uav)
         if not prune:
-            i, j = np.meshgrid(np.arange(n_i), np.arange(n_j), indexing="ij")
+            i, j = np.meshgrid(np.arange(2 * n), np.arange(2 * n), indexing="ij")
             return i.ravel(), j.ravel()
-        radius = self.activation_distance(kind, own_speed, other_speed)
-        tree = cKDTree(points)
-        if same:
-            pairs = tree.query_pairs(radius, output_type="ndarray").reshape(-1, 2)
-            return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
-                    np.concatenate([pairs[:, 1], pairs[:, 0]]))
-        found = tree.sparse_distance_matrix(cKDTree(others), radius, output_type="ndarray")
-        return found["i"].astype(np.intp), found["j"].astype(np.intp)
+        reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
+        tree = cKDTree(np.concatenate([points.uav, points.platform]))
+        pairs = tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
+        return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
+                np.concatenate([pairs[:, 1], pairs[:, 0]]))
 
 
 @dataclass(frozen=True)
@@ -352,12 +347,11 @@ class _Points:
     def of(self, other: Array, kind: Array) -> tuple[Array, Array]:
         """Point and velocity (P, 3) of each ``other`` agent in a row of ``kind``: a UAV's
         centre (AA), a UGV's platform-top centre (AGO, AGC) or offset point (GG)."""
-        idx = other % len(self.uav)
-        choice = np.select([kind == AA, kind == GG], [0, 2], 1)[:, None]
-        point = np.choose(choice, [self.uav[idx], self.platform[idx], self.offset[idx]])
-        vel = np.choose(choice, [self.uav_vel[idx], self.platform_vel[idx],
-                                 self.offset_vel[idx]])
-        return point, vel
+        n = len(self.uav)
+        table = _KIND_TABLE[kind]  # 0: UAV centres, 1: platforms, 2: offset points
+        row = table * n + other % n
+        return (np.concatenate([self.uav, self.platform, self.offset])[row],
+                np.concatenate([self.uav_vel, self.platform_vel, self.offset_vel])[row])
 
     def own(self, agent: Array) -> Array:
         """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""

@@ -128,7 +128,8 @@ class CBFShield(BaseParallelWrapper):
         self._base: AeroGroundEnv = base
         self.config = config or ShieldConfig()
         self.watcher = Watcher(base.config, self.config)
-        self.last_summary: ShieldSummary | None = None
+        self._summary_inputs: tuple | None = None
+        self._summary_cache: ShieldSummary | None = None
         self.last_h_min: Array | None = None
         """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
         rows, e.g. docked)."""
@@ -136,6 +137,7 @@ class CBFShield(BaseParallelWrapper):
         self._selection: ConstraintSet | None = None
         n = base.config.n_pairs
         self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
+        self._row_cache: list[tuple[ConstraintSet, _AgentRows]] = []
         self._v_scale = np.concatenate([np.full(n, base.config.v_max),
                                         np.full(n, base.config.v_ugv_max)])
 
@@ -183,12 +185,16 @@ class CBFShield(BaseParallelWrapper):
                               before, age)
         qp_seconds = time.perf_counter() - t0
         applied = result.u_safe if self.config.enabled else result.u_nominal
-        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0)
-        env_actions = {}
-        for name in base.agents:
-            i = base.agent_index[name]
-            env_actions[name] = normalized[i, : 3 if i < n else 2].astype(np.float32)
-        obs, rewards, terminated, truncated, infos = self.env.step(env_actions)
+        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
+        if self.env is base:  # no wrapper in between: hand the arrays over directly
+            obs, rewards, terminated, truncated, infos = base.step_arrays(normalized[:n],
+                                                                          normalized[n:, :2])
+        else:
+            env_actions = {}
+            for name in base.agents:
+                i = base.agent_index[name]
+                env_actions[name] = normalized[i, : 3 if i < n else 2]
+            obs, rewards, terminated, truncated, infos = self.env.step(env_actions)
         t1 = time.perf_counter()
         self._selection = self._select()
         if self.link is not None and self.link.due(self._selection.step):
@@ -205,9 +211,16 @@ class CBFShield(BaseParallelWrapper):
             lam = self.config.intervention_penalty
             for name in rewards:
                 rewards[name] -= lam * float(result.intervention[base.agent_index[name]]) ** 2
-        self.last_summary = self._summary(result, before, self._selection, watcher_seconds,
-                                          qp_seconds)
+        self._summary_inputs = (result, before, self._selection, watcher_seconds, qp_seconds)
+        self._summary_cache = None
         return obs, rewards, terminated, truncated, infos
+
+    @property
+    def last_summary(self) -> ShieldSummary | None:
+        """Aggregate of the last step (computed on first access)."""
+        if self._summary_cache is None and self._summary_inputs is not None:
+            self._summary_cache = self._summary(*self._summary_inputs)
+        return self._summary_cache
 
     def render(self) -> Array | None:
         highlight = None
@@ -218,7 +231,18 @@ class CBFShield(BaseParallelWrapper):
 
     # ---------------------------------------------------------------------------------------------
     def _select(self) -> ConstraintSet:
-        return self.watcher.select(self._base.world_state())
+        self._state = self._base.world_state()
+        return self.watcher.select(self._state)
+
+    def _agent_rows(self, sel: ConstraintSet) -> _AgentRows:
+        """Row statistics per agent, cached for the last two sets (on the ideal link this
+        step's 'before' is the previous step's 'after')."""
+        for cached, rows in self._row_cache:
+            if cached is sel:
+                return rows
+        rows = _per_agent(sel, 2 * self._base.config.n_pairs)
+        self._row_cache = [*self._row_cache[-1:], (sel, rows)]
+        return rows
 
     def _rows_in_use(self) -> tuple[ConstraintSet, Array]:
         """The rows each agent's filter has now, and the age (2N,) of the data behind them."""
@@ -226,49 +250,48 @@ class CBFShield(BaseParallelWrapper):
         n2 = 2 * self._base.config.n_pairs
         if self.link is None:
             return self._selection, np.zeros(n2, dtype=int)
-        state = self._base.world_state()
+        state = self._state
         held, _ = self.link.deliver(state.step)
         age = state.step - held.stamp  # type: ignore[attr-defined]
         rows = self.watcher.rows(state, held, age, self.config.link.age_margin)  # type: ignore[arg-type]
         return rows, age
 
     def _filter(self, u_uav: Array, u_ugv: Array, sel: ConstraintSet, age: Array) -> FilterResult:
-        """Solve every filtered agent's QP. u_uav (N, 3), u_ugv (N, 2) nominal velocities;
-        agents whose data is older than the watchdog's limit filter the safe behaviour instead."""
+        """Solve every filtered agent's QP in one batched call (UGV rows padded to 3 variables,
+        the third fixed at 0). u_uav (N, 3), u_ugv (N, 2) nominal velocities; agents whose data
+        is older than the watchdog's limit filter the safe behaviour instead."""
         cfg = self._base.config
         n = cfg.n_pairs
         u_nominal = np.zeros((2 * n, 3))
         u_nominal[:n], u_nominal[n:, :2] = u_uav, u_ugv
         u_target = u_nominal.copy()
-        ws = self._base.world_state()
-        fallback_uav = fallback_velocity(ws.uav_pos, cfg, self.config.margin)
+        fallback = np.zeros((2 * n, 3))
+        fallback[:n] = fallback_velocity(self._state.uav_pos, cfg, self.config.margin)
         watchdog = age > self.config.link.max_age
-        if watchdog.any():
-            u_target[:n][watchdog[:n]] = fallback_uav[watchdog[:n]]
-            u_target[n:][watchdog[n:]] = 0.0
+        u_target[watchdog] = fallback[watchdog]
+        rows = np.concatenate([sel.uav.agents, sel.ugv.agents])
+        width = max(sel.uav.A.shape[1], sel.ugv.A.shape[1])
+        A = np.zeros((len(rows), width, 3))
+        b = np.zeros((len(rows), width))
+        limit = np.zeros((len(rows), 3))
+        start = 0
+        for block, speed in ((sel.uav, cfg.v_max), (sel.ugv, cfg.v_ugv_max)):
+            m, c, d = block.A.shape
+            A[start:start + m, :c, :d] = block.A
+            b[start:start + m, :c] = block.b
+            limit[start:start + m, :d] = speed
+            start += m
+        sol: QPSolution = solve(QPProblem(u_target[rows], A, b, -limit, limit),
+                                self.config.backend, slack_weight=self.config.slack_weight,
+                                fallback=fallback[rows])
         u_safe = u_nominal.copy()
         status = np.zeros(2 * n, dtype=np.int8)
         slack = np.zeros(2 * n)
         binding = np.zeros(2 * n, dtype=int)
         filtered = np.zeros(2 * n, dtype=bool)
-        for block, limit, dim, fallback in (
-            (sel.uav, cfg.v_max, 3, fallback_uav),
-            (sel.ugv, cfg.v_ugv_max, 2, np.zeros((n, 2))),
-        ):
-            rows = block.agents
-            if len(rows) == 0:
-                continue
-            local = rows % n
-            problem = QPProblem(u_target[rows, :dim], block.A, block.b,
-                                np.full(dim, -limit), np.full(dim, limit))
-            sol: QPSolution = solve(problem, self.config.backend,
-                                    slack_weight=self.config.slack_weight,
-                                    fallback=fallback[local])
-            u_safe[rows, :dim] = sol.u
-            status[rows] = sol.status
-            slack[rows] = sol.slack
-            binding[rows] = sol.active.sum(axis=1)
-            filtered[rows] = True
+        u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
+        binding[rows] = sol.active.sum(axis=1)
+        filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
                             age, watchdog)
@@ -280,27 +303,28 @@ class CBFShield(BaseParallelWrapper):
         """Add ``infos[agent]["shield"]`` and ``["cost"]`` for the agents in ``infos``."""
         base = self._base
         n = base.config.n_pairs
-        rows_before = _per_agent(before, 2 * n)
-        rows_after = _per_agent(after, 2 * n)
+        rows_before = self._agent_rows(before)
+        rows_after = self._agent_rows(after)
         self.last_h_min = rows_after.h_min
         h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
         h_min = np.where(np.isfinite(h_min), h_min, 0.0)
         # plain Python values gathered once: this runs for every agent on every step
         status = [_STATUS_LABELS[s] for s in result.status.tolist()]
         per_kind = rows_before.per_kind[:, [k for k, _ in _REPORTED_KINDS]].tolist()
-        labels = [label for _, label in _REPORTED_KINDS]
         n_active, overflow = rows_before.n_active.tolist(), rows_before.overflow.tolist()
         binding, age = result.binding.tolist(), result.age.tolist()
         watchdog, violations = result.watchdog.tolist(), rows_after.violations.tolist()
         inter, slack, h_list = result.intervention.tolist(), result.slack.tolist(), h_min.tolist()
         hits = [0.0] * (2 * n) if collisions is None else collisions.astype(float).tolist()
         full = (before.full_rows_uav, before.full_rows_ugv)
+        u_nom = [*result.u_nominal[:n], *result.u_nominal[n:, :2]]  # row views, UGVs 2-D
+        u_safe = [*result.u_safe[:n], *result.u_safe[n:, :2]]
         for name, info in infos.items():
             i = base.agent_index[name]
-            dim = 3 if i < n else 2
+            aa, ago, agc, gg, box = per_kind[i]
             info["shield"] = {
                 "n_active": n_active[i],
-                "active": dict(zip(labels, per_kind[i], strict=True)),
+                "active": {"AA": aa, "AGO": ago, "AGC": agc, "GG": gg, "box": box},
                 "n_full": full[i >= n],
                 "overflow": overflow[i],
                 "binding": binding[i],
@@ -309,8 +333,8 @@ class CBFShield(BaseParallelWrapper):
                 "violations": violations[i],
                 "status": status[i],
                 "slack": slack[i],
-                "u_nominal": result.u_nominal[i, :dim],
-                "u_safe": result.u_safe[i, :dim],
+                "u_nominal": u_nom[i],
+                "u_safe": u_safe[i],
                 "age": age[i],
                 "watchdog": watchdog[i],
             }
@@ -383,8 +407,9 @@ def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: 
         return
     real = block.kind != PAD
     n_active[rows] = real.sum(axis=1)
-    for kind in range(1, len(KIND_NAMES)):
-        per_kind[rows, kind] = np.count_nonzero(block.kind == kind, axis=1)
+    m, kinds = len(rows), len(KIND_NAMES)
+    codes = (np.arange(m)[:, None] * kinds + block.kind).ravel()
+    per_kind[rows] = np.bincount(codes, minlength=m * kinds).reshape(m, kinds)
     overflow[rows] = block.overflow
     h_min[rows] = np.where(real, block.h_true, np.inf).min(axis=1)
     violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)

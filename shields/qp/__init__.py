@@ -247,12 +247,12 @@ def solve(
         raise ValueError(f"unknown QP backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
     from shields.qp import _common
 
-    _common.check_slack_weight(slack_weight)
-    fallback_u = _common.fallback_controls(problem, fallback)
     module = importlib.import_module(_BACKEND_MODULES[backend])
     try:
         return module.solve(problem, slack_weight=slack_weight, fallback=fallback)
     except Exception as err:  # a solver failure must not take the filter down
+        _common.check_slack_weight(slack_weight)  # ... but bad arguments are the caller's
+        fallback_u = _common.fallback_controls(problem, fallback)
         warnings.warn(f"QP backend {backend!r} raised {err!r}; {problem.batch_size} agents get "
                       f"the fallback control", RuntimeWarning, stacklevel=2)
         B = problem.batch_size
