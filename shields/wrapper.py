@@ -181,8 +181,7 @@ class CBFShield(BaseParallelWrapper):
         batch = stack_actions(actions, base.agents, base.agent_index, n)
         t0 = time.perf_counter()
         before, age = self._rows_in_use()
-        result = self._filter(batch.uav * base.config.v_max, batch.ugv * base.config.v_ugv_max,
-                              before, age)
+        result = self._filter(self._nominal(batch.uav, batch.ugv), before, age)
         qp_seconds = time.perf_counter() - t0
         applied = result.u_safe if self.config.enabled else result.u_nominal
         normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
@@ -256,19 +255,38 @@ class CBFShield(BaseParallelWrapper):
         rows = self.watcher.rows(state, held, age, self.config.link.age_margin)  # type: ignore[arg-type]
         return rows, age
 
-    def _filter(self, u_uav: Array, u_ugv: Array, sel: ConstraintSet, age: Array) -> FilterResult:
-        """Solve every filtered agent's QP in one batched call (UGV rows padded to 3 variables,
-        the third fixed at 0). u_uav (N, 3), u_ugv (N, 2) nominal velocities; agents whose data
-        is older than the watchdog's limit filter the safe behaviour instead."""
+    def qp_problem(self, actions: Mapping[str, Any]) -> tuple[Array, QPProblem, Array]:
+        """The batched QP the filters would solve for ``actions`` at the current state:
+        (agents (M,) rows in ``possible_agents``, the problem, fallback controls (M, 3)).
+        For benchmarks and analysis; ``step`` does the same internally."""
+        if self._selection is None:
+            raise RuntimeError("call reset() first")
+        base = self._base
+        batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs)
+        sel, age = self._rows_in_use()
+        u_nominal = self._nominal(batch.uav, batch.ugv)
+        return self._problem(u_nominal, sel, age)
+
+    def _nominal(self, uav: Array, ugv: Array) -> Array:
+        """Normalized actions -> nominal velocities (2N, 3) in m/s (UGV rows: third entry 0)."""
         cfg = self._base.config
         n = cfg.n_pairs
         u_nominal = np.zeros((2 * n, 3))
-        u_nominal[:n], u_nominal[n:, :2] = u_uav, u_ugv
-        u_target = u_nominal.copy()
+        u_nominal[:n], u_nominal[n:, :2] = uav * cfg.v_max, ugv * cfg.v_ugv_max
+        return u_nominal
+
+    def _problem(
+        self, u_nominal: Array, sel: ConstraintSet, age: Array
+    ) -> tuple[Array, QPProblem, Array]:
+        """One batched problem for every filtered agent: UGV rows padded to 3 variables with the
+        third fixed at 0; agents whose data is older than the watchdog's limit target the safe
+        behaviour instead of their nominal command."""
+        cfg = self._base.config
+        n = cfg.n_pairs
         fallback = np.zeros((2 * n, 3))
         fallback[:n] = fallback_velocity(self._state.uav_pos, cfg, self.config.margin)
         watchdog = age > self.config.link.max_age
-        u_target[watchdog] = fallback[watchdog]
+        target = np.where(watchdog[:, None], fallback, u_nominal)
         rows = np.concatenate([sel.uav.agents, sel.ugv.agents])
         width = max(sel.uav.A.shape[1], sel.ugv.A.shape[1])
         A = np.zeros((len(rows), width, 3))
@@ -281,18 +299,24 @@ class CBFShield(BaseParallelWrapper):
             b[start:start + m, :c] = block.b
             limit[start:start + m, :d] = speed
             start += m
-        sol: QPSolution = solve(QPProblem(u_target[rows], A, b, -limit, limit),
-                                self.config.backend, slack_weight=self.config.slack_weight,
-                                fallback=fallback[rows])
+        return rows, QPProblem(target[rows], A, b, -limit, limit), fallback[rows]
+
+    def _filter(self, u_nominal: Array, sel: ConstraintSet, age: Array) -> FilterResult:
+        """Solve every filtered agent's QP in one batched call. u_nominal (2N, 3) m/s."""
+        n2 = len(u_nominal)
+        rows, problem, fallback = self._problem(u_nominal, sel, age)
+        sol: QPSolution = solve(problem, self.config.backend,
+                                slack_weight=self.config.slack_weight, fallback=fallback)
         u_safe = u_nominal.copy()
-        status = np.zeros(2 * n, dtype=np.int8)
-        slack = np.zeros(2 * n)
-        binding = np.zeros(2 * n, dtype=int)
-        filtered = np.zeros(2 * n, dtype=bool)
+        status = np.zeros(n2, dtype=np.int8)
+        slack = np.zeros(n2)
+        binding = np.zeros(n2, dtype=int)
+        filtered = np.zeros(n2, dtype=bool)
         u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
         binding[rows] = sol.active.sum(axis=1)
         filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
+        watchdog = age > self.config.link.max_age
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
                             age, watchdog)
 

@@ -142,6 +142,17 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--out", default="stress", help="directory for CSV, Markdown, heat map")
     stress.add_argument("--json", action="store_true", help="print one JSON object")
     stress.set_defaults(func=_stress)
+
+    bench = sub.add_parser("bench", help="speed of the env and the shield vs N, and vs mpe2",
+                           description="Measure env, Watcher and QP (fast, clarabel, cvxpy) "
+                           "times side by side for several N, and mpe2 simple_spread.")
+    bench.add_argument("--pairs", type=int_list, default=(2, 10, 50, 100, 1000),
+                       help="values of N (default 2,10,50,100,1000)")
+    bench.add_argument("--models", type=word_list(UAV_MODELS), default=UAV_MODELS,
+                       help="UAV models (default both)")
+    bench.add_argument("--steps", type=positive_int, default=40, help="timed steps per config")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.set_defaults(func=_bench)
     return parser
 
 
@@ -198,6 +209,16 @@ def _stress(args: argparse.Namespace) -> int:
     text = markdown(rows, ("margin", "latency", "loss")) + "\n" + "\n".join(
         f"wrote {f}" for f in files)
     _emit(args, json_ready(payload), text)
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from benchmarks.bench import BenchConfig, run_bench, table
+
+    if any(p < 1 for p in args.pairs):
+        raise ValueError(f"--pairs must be positive, got {args.pairs}")
+    result = run_bench(BenchConfig(pairs=args.pairs, models=args.models, steps=args.steps))
+    _emit(args, result, table(result))
     return 0
 
 

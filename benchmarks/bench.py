@@ -1,0 +1,268 @@
+"""``aeroground bench``: speed of the env and of the shield, side by side in one run.
+
+For every N (pairs) and UAV model, in a fresh worker process (so that peak memory is its own):
+the env's step alone, the shielded step, the Watcher, and the QP per backend (``fast`` on every
+agent; ``clarabel`` and ``cvxpy`` on a sample of agents, one call per agent, as their per-agent
+figures need no more), all on the same states of a nominal-policy episode. Then the growth
+exponent of the shield's time in N, and PettingZoo MPE's ``simple_spread`` (``mpe2``) at the same
+number of agents as a speed peer. Timings are medians over steps; ratios come from one run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import platform
+import resource
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to measure."""
+
+    pairs: tuple[int, ...] = (2, 10, 50, 100, 1000)
+    """Numbers N of UAV-UGV pairs."""
+    models: tuple[str, ...] = ("kinematic", "dynamic")
+    """UAV models."""
+    steps: int = 40
+    """Timed steps per configuration (after a warm-up)."""
+    warmup: int = 15
+    """Untimed steps first (the shield then has rows to work on)."""
+    sample: int = 24
+    """Agents per step given to the slow backends (clarabel, cvxpy)."""
+    slow_steps: int = 4
+    """Steps on which the slow backends run."""
+    mpe_agents_max: int = 200
+    """Largest agent count run with mpe2 (its step is O(N^2) in Python)."""
+
+
+@dataclass(frozen=True)
+class BenchRow:
+    """Figures of one (N, model): times in ms per step unless stated."""
+
+    pairs: int
+    model: str
+    agents: int
+    env_ms: float
+    shielded_ms: float
+    watcher_ms: float
+    fast_ms: float
+    fast_us_per_agent: float
+    fast_us_per_agent_p99: float
+    shield_us_per_agent: float
+    clarabel_us_per_agent: float
+    clarabel_us_per_agent_p99: float
+    cvxpy_us_per_agent: float
+    cvxpy_us_per_agent_p99: float
+    agent_steps_per_s: float
+    agent_steps_per_s_shielded: float
+    peak_mb: float
+    rows_mean: float
+    intervened_share: float
+
+
+def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
+    """One configuration, in its own process."""
+    import aeroground_env
+    from agents import NominalPolicy
+    from shields import CBFShield
+    from shields.qp import solve
+
+    n, model, cfg = args
+    kwargs = dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
+                  max_cycles=10 * (cfg.steps + cfg.warmup))
+    raw = aeroground_env.parallel_env(**kwargs)
+    shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
+    policy = NominalPolicy(raw)
+    obs_raw, _ = raw.reset(seed=0)
+    obs, _ = shielded.reset(seed=0)
+    for _ in range(cfg.warmup):
+        obs_raw, *_ = raw.step(policy.act(obs_raw))
+        obs, *_ = shielded.step(policy.act(obs))
+    env_t, shield_t, watcher_t, fast_t, fast_per, slow = [], [], [], [], [], {}
+    rows, intervened, rng = [], [], np.random.default_rng(0)
+    for k in range(cfg.steps):
+        actions = policy.act(obs_raw)
+        t0 = time.perf_counter()
+        obs_raw, *_ = raw.step(actions)
+        env_t.append(time.perf_counter() - t0)
+        actions = policy.act(obs)
+        agents, problem, fallback = shielded.qp_problem(actions)
+        t0 = time.perf_counter()
+        solve(problem, "fast", fallback=fallback)
+        fast_t.append(time.perf_counter() - t0)
+        fast_per.append(fast_t[-1] / max(len(agents), 1))
+        if k < cfg.slow_steps:
+            pick = rng.choice(len(agents), size=min(cfg.sample, len(agents)), replace=False)
+            for backend in ("clarabel", "cvxpy"):
+                solve(problem.subset(pick[:1]), backend)  # build and cache the problem first
+                for i in pick:
+                    one = problem.subset(np.array([i]))
+                    t0 = time.perf_counter()
+                    solve(one, backend, fallback=fallback[[i]])
+                    slow.setdefault(backend, []).append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        obs, *_ = shielded.step(actions)
+        shield_t.append(time.perf_counter() - t0)
+        summary = shielded.last_summary
+        watcher_t.append(summary.watcher_seconds)
+        rows.append(summary.rows_mean_uav)
+        intervened.append(summary.n_intervened / max(summary.n_filtered, 1))
+    agents_n = 2 * n
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
+    return asdict(BenchRow(
+        pairs=n, model=model, agents=agents_n,
+        env_ms=1e3 * med(env_t), shielded_ms=1e3 * med(shield_t), watcher_ms=1e3 * med(watcher_t),
+        fast_ms=1e3 * med(fast_t), fast_us_per_agent=1e6 * med(fast_per),
+        fast_us_per_agent_p99=1e6 * p99(fast_per),
+        shield_us_per_agent=1e6 * (med(watcher_t) + med(fast_t)) / agents_n,
+        clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
+        clarabel_us_per_agent_p99=1e6 * p99(slow["clarabel"]),
+        cvxpy_us_per_agent=1e6 * med(slow["cvxpy"]),
+        cvxpy_us_per_agent_p99=1e6 * p99(slow["cvxpy"]),
+        agent_steps_per_s=agents_n / med(env_t),
+        agent_steps_per_s_shielded=agents_n / med(shield_t),
+        peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        rows_mean=float(np.mean(rows)), intervened_share=float(np.mean(intervened)),
+    ))
+
+
+def _mpe(agents: int, steps: int) -> dict[str, Any]:
+    """mpe2 simple_spread with ``agents`` agents (continuous actions), median step time."""
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:
+        return {"agents": agents, "mpe_ms": None, "note": "mpe2 not installed"}
+    env = simple_spread_v3.parallel_env(N=agents, max_cycles=steps + 5, continuous_actions=True)
+    env.reset(seed=0)
+    times = []
+    for _ in range(steps):
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        t0 = time.perf_counter()
+        env.step(actions)
+        times.append(time.perf_counter() - t0)
+    return {"agents": agents, "mpe_ms": 1e3 * float(np.median(times))}
+
+
+def _mpe_worker(args: tuple[int, int]) -> dict[str, Any]:
+    return _mpe(*args)
+
+
+def run_bench(config: BenchConfig) -> dict[str, Any]:
+    """Every configuration, each in a fresh process, then the derived ratios."""
+    ctx = mp.get_context("spawn")
+    rows = []
+    for n in config.pairs:
+        for model in config.models:
+            with ctx.Pool(1) as pool:
+                rows.append(pool.apply(_measure, ((n, model, config),)))
+    mpe = []
+    for n in config.pairs:
+        agents = 2 * n
+        if agents > config.mpe_agents_max:
+            mpe.append({"agents": agents, "mpe_ms": None,
+                        "note": f"skipped: O(N^2) Python step, over {config.mpe_agents_max}"})
+            continue
+        with ctx.Pool(1) as pool:
+            mpe.append(pool.apply(_mpe_worker, ((agents, 3 if agents > 50 else 20),)))
+    return {"machine": machine(), "config": asdict(config), "rows": rows, "mpe": mpe,
+            "derived": derived(rows, mpe)}
+
+
+def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
+    """Slope of log(value) against log(N) (1 = linear)."""
+    x, y = np.log(np.asarray(pairs, float)), np.log(np.asarray(values, float))
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The figures the targets are stated in."""
+    out: dict[str, Any] = {}
+    kin = {r["pairs"]: r for r in rows if r["model"] == "kinematic"}
+    for model in sorted({r["model"] for r in rows}):
+        mine = sorted((r for r in rows if r["model"] == model), key=lambda r: r["pairs"])
+        big = [r for r in mine if r["pairs"] >= 10]
+        if len(big) >= 2:
+            out[f"shield_growth_exponent_{model}"] = growth_exponent(
+                [r["pairs"] for r in big], [r["shield_us_per_agent"] * r["agents"] for r in big])
+        for r in mine:
+            peer = next((m for m in mpe if m["agents"] == r["agents"] and m.get("mpe_ms")), None)
+            if peer is not None:
+                out[f"env_vs_mpe2_{model}_N{r['pairs']}"] = peer["mpe_ms"] / r["env_ms"]
+    if 50 in kin:
+        out["fast_vs_cvxpy_N50"] = kin[50]["cvxpy_us_per_agent"] / kin[50]["fast_us_per_agent"]
+    if 1000 in kin:
+        out["shield_us_per_agent_N1000"] = kin[1000]["shield_us_per_agent"]
+        out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
+        if 10 in kin:
+            out["per_agent_N1000_vs_N10"] = (kin[1000]["shield_us_per_agent"]
+                                             / kin[10]["shield_us_per_agent"])
+    if 100 in kin:
+        out["shielded_vs_env_N100"] = kin[100]["shielded_ms"] / kin[100]["env_ms"]
+    return out
+
+
+def machine() -> dict[str, Any]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            names = [line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    import scipy
+
+    return {"cpu": cpu, "cores": mp.cpu_count(), "python": platform.python_version(),
+            "numpy": np.__version__, "scipy": scipy.__version__}
+
+
+TARGETS = (
+    ("fast_vs_cvxpy_N50", ">=", 300.0, "fast vs cvxpy per agent-QP, N = 50"),
+    ("shield_us_per_agent_N1000", "<=", 3.0, "us per agent-QP incl. Watcher, N = 1000"),
+    ("shielded_vs_env_N100", "<=", 2.0, "shielded / unshielded step, N = 100 (kinematic)"),
+    ("per_agent_N1000_vs_N10", "<=", 1.5, "shield time per agent, N = 1000 vs N = 10"),
+    ("peak_mb_N1000", "<=", 500.0, "peak memory at N = 1000, MB"),
+)
+
+
+def table(result: dict[str, Any]) -> str:
+    """Plain-text report: per-configuration figures, mpe2, derived targets."""
+    head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
+            "p99", "shield us/ag", "clarabel us/ag", "cvxpy us/ag", "ag-steps/s",
+            "shielded ag-steps/s", "peak MB")
+    lines = ["  ".join(f"{h:>10}" for h in head)]
+    for r in result["rows"]:
+        vals = (r["pairs"], r["model"], r["env_ms"], r["shielded_ms"], r["watcher_ms"],
+                r["fast_ms"], r["fast_us_per_agent"], r["fast_us_per_agent_p99"],
+                r["shield_us_per_agent"], r["clarabel_us_per_agent"], r["cvxpy_us_per_agent"],
+                r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])
+        lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"
+                               for v in vals))
+    lines.append("")
+    lines.append("mpe2 simple_spread (continuous), same agent count:")
+    for m in result["mpe"]:
+        ms = m.get("mpe_ms")
+        lines.append(f"  {m['agents']:>5} agents: " + (f"{ms:.2f} ms/step" if ms else m["note"]))
+    lines.append("")
+    lines.append(f"slow backends: {result['config']['sample']} sampled agents x "
+                 f"{result['config']['slow_steps']} steps per configuration, one call per agent")
+    lines.append("derived:")
+    d = result["derived"]
+    for key, op, goal, label in TARGETS:
+        if key in d:
+            ok = d[key] >= goal if op == ">=" else d[key] <= goal
+            lines.append(f"  {label:<52} {d[key]:10.2f}  (target {op} {goal:g}: "
+                         f"{'met' if ok else 'NOT met'})")
+    for key, value in d.items():
+        if key not in {t[0] for t in TARGETS}:
+            lines.append(f"  {key:<52} {value:10.2f}")
+    m = result["machine"]
+    lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
+                 f"NumPy {m['numpy']}, SciPy {m['scipy']}")
+    return "\n".join(lines)
