@@ -156,3 +156,23 @@ def test_reset_options_landing() -> None:
     assert obs["uav_0"][1] == 1.0
     with pytest.raises(ValueError, match="landing_time"):
         env.reset(options={"landing_time": -2})
+
+
+def test_step_arrays_is_step_with_arrays() -> None:
+    a, b = (aeroground_env.parallel_env(n_pairs=3, uav_model="dynamic") for _ in range(2))
+    a.reset(seed=4)
+    b.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        uav, ugv = rng.uniform(-1.5, 1.5, (3, 3)), rng.uniform(-1.5, 1.5, (3, 2))
+        out_a = a.step({**{f"uav_{i}": uav[i] for i in range(3)},
+                        **{f"ugv_{i}": ugv[i] for i in range(3)}})
+        out_b = b.step_arrays(uav, ugv)
+        np.testing.assert_array_equal(a.state(), b.state())
+        assert out_a[1] == out_b[1] and out_a[2] == out_b[2]
+        assert [i["clipped"] for i in out_a[4].values()] == [
+            i["clipped"] for i in out_b[4].values()]
+    with pytest.raises(ValueError, match="step_arrays"):
+        b.step_arrays(np.zeros((2, 3)), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="ugv_1"):
+        b.step_arrays(np.zeros((3, 3)), np.array([[0, 0], [np.nan, 0], [0, 0]]))

@@ -155,3 +155,20 @@ def test_dynamic_rollouts_never_collide(n: int, policy_name: str) -> None:
     for seed in range(2):
         _, collisions = _invariant_rollout(n, "dynamic", policy_name, seed)
         assert collisions == 0
+
+
+def test_an_inner_wrapper_changes_nothing() -> None:
+    """Through another PettingZoo wrapper the shield takes the dict path: same outcome."""
+    from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+    direct = _shielded(3)
+    wrapped = CBFShield(BaseParallelWrapper(aeroground_env.parallel_env(n_pairs=3,
+                                                                        uav_model="kinematic")))
+    policy = AdversarialPolicy()
+    obs_a, _ = direct.reset(seed=2)
+    obs_b, _ = wrapped.reset(seed=2)
+    for _ in range(30):
+        obs_a, r_a, *_ = direct.step(policy.act(obs_a))
+        obs_b, r_b, *_ = wrapped.step(policy.act(obs_b))
+        assert r_a == r_b
+    np.testing.assert_array_equal(direct.unwrapped.state(), wrapped.unwrapped.state())

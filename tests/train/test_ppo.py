@@ -1,0 +1,263 @@
+"""Shielded PPO training: SuperSuit fixes, telemetry, a training smoke run, PPOPolicy I/O."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("supersuit")
+
+import aeroground_env
+from agents import AdversarialPolicy, NominalPolicy, PPOPolicy
+from shields import CBFShield, ShieldConfig
+from train.ppo import (
+    EPISODE_KEY,
+    STEP_KEY,
+    TrainConfig,
+    TrainingStats,
+    add_arguments,
+    command_line,
+    config_from_args,
+    make_env,
+    train,
+)
+from train.rollout import run_episode
+from train.vec import BlackDeath, PadActions, make_vec_env
+
+SMOKE = TrainConfig(pairs=2, timesteps=400, n_envs=2, n_steps=32, batch_size=64, n_epochs=2,
+                    max_cycles=30, landing_time=0.5, landing_time_jitter=0.25,
+                    checkpoint_every=128, eval_episodes=1, progress_bar=False)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory):
+    """One in-process training run of a few hundred timesteps with the shield on."""
+    out = tmp_path_factory.mktemp("ppo")
+    return train(dataclasses.replace(SMOKE, out=str(out)))
+
+
+def _observations(n_pairs: int = 2, seed: int = 3, **overrides):
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=n_pairs, **overrides))
+    obs, _ = env.reset(seed=seed)
+    return env, obs
+
+
+# ---- training ------------------------------------------------------------------------------------
+def test_smoke_training_with_the_shield_trains_logs_and_checkpoints(trained) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    assert trained.timesteps >= SMOKE.timesteps
+    assert trained.env_steps * 2 * SMOKE.pairs == trained.timesteps
+    assert trained.episodes >= 1
+    assert trained.collisions_total == 0  # shielded exploration
+    assert set(trained.collisions) == {"AA", "AG", "GG", "wall"}
+    assert Path(trained.model_path).is_file()
+    assert len(trained.checkpoints) >= 2 and all(Path(p).is_file() for p in trained.checkpoints)
+    saved = json.loads((Path(trained.config.out) / "train_result.json").read_text())
+    assert saved == json.loads(json.dumps(trained.as_dict()))
+    assert trained.evaluation is not None and trained.evaluation.uavs == SMOKE.pairs
+
+    events = list(Path(trained.tensorboard_dir).rglob("events.out.tfevents.*"))
+    assert events
+    accumulator = EventAccumulator(str(events[0]))
+    accumulator.Reload()
+    tags = set(accumulator.Tags()["scalars"])
+    assert {"aeroground/collisions/total", "aeroground/episode/return",
+            "aeroground/episode/landing_rate", "aeroground/shield/intervened_share",
+            "aeroground/shield/active_rows_mean"} <= tags
+
+
+def test_ppo_policy_save_load_round_trip_gives_identical_actions(trained, tmp_path) -> None:
+    env, obs = _observations()
+    policy = PPOPolicy.load(trained.model_path, env=env)
+    actions = policy.act(obs)
+    assert set(actions) == set(obs)
+    assert actions["uav_0"].shape == (3,) and actions["ugv_0"].shape == (2,)
+    assert all(np.all(np.abs(a) <= 1.0) for a in actions.values())
+
+    copy = policy.save(tmp_path / "copy")
+    assert copy.suffix == ".zip"
+    again = PPOPolicy.load(copy)
+    for name, action in again.act(obs).items():
+        np.testing.assert_array_equal(action, actions[name])
+    np.testing.assert_array_equal(again.scaling.mean, policy.scaling.mean)
+    assert again.metadata["command"] == command_line(trained.config)
+    # the normalization really is applied (VecNormalize statistics travelled with the model)
+    assert not np.allclose(policy.scaling.var, 1.0)
+
+
+def test_stochastic_actions_are_seeded_by_reset(trained) -> None:
+    _, obs = _observations()
+    policy = PPOPolicy.load(trained.model_path, deterministic=False)
+    policy.reset(7)
+    first = policy.act(obs)
+    policy.reset(7)
+    for name, action in policy.act(obs).items():
+        np.testing.assert_array_equal(action, first[name])
+
+
+def test_ppo_policy_runs_in_the_evaluation_loop(trained) -> None:
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, max_cycles=20))
+    metrics = run_episode(env, PPOPolicy.load(trained.model_path), seed=0)
+    assert metrics.steps == 20 and metrics.n_pairs == 3
+
+
+def test_load_errors_name_the_path_and_the_sizes(trained, tmp_path) -> None:
+    missing = tmp_path / "nope.zip"
+    with pytest.raises(FileNotFoundError, match=r"nope\.zip"):
+        PPOPolicy.load(missing)
+    garbage = tmp_path / "garbage.zip"
+    garbage.write_text("not a zip")
+    with pytest.raises(ValueError, match=r"garbage\.zip"):
+        PPOPolicy.load(garbage)
+
+    other, obs = _observations(n_neighbors=2)
+    dim = len(obs["uav_0"])
+    with pytest.raises(ValueError, match=rf"{dim}.*63|63.*{dim}"):
+        PPOPolicy.load(trained.model_path, env=other)
+    with pytest.raises(ValueError, match=rf"{dim}.*63|63.*{dim}"):
+        PPOPolicy.load(trained.model_path).act(obs)
+
+
+# ---- the vector-env pipeline (SuperSuit 3.11 fixes) ----------------------------------------------
+def test_pad_actions_gives_every_agent_the_uav_box_and_slices_for_ugvs() -> None:
+    env = PadActions(aeroground_env.parallel_env(n_pairs=2))
+    padded = env.action_space("uav_0")
+    assert padded.shape == (3,)
+    assert all(env.action_space(a) is padded for a in env.possible_agents)
+    env.reset(seed=0)  # the env itself rejects a 3-vector for a UGV: PadActions slices it
+    _, _, _, _, infos = env.step({a: np.full(3, 0.5, np.float32) for a in env.agents})
+    assert not any(info["clipped"] for info in infos.values())
+
+
+def test_black_death_keeps_docked_agents_until_the_real_last_step() -> None:
+    inner = CBFShield(aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic",
+                                                  landing_time=0.0, max_cycles=400))
+    env = BlackDeath(inner)
+    policy = NominalPolicy(inner)
+    obs, _ = env.reset(seed=1)
+    steps, dead_seen = 0, False
+    while env.agents:
+        dead = [a for a in env.possible_agents if a not in inner.agents]
+        live = {a: obs[a] for a in inner.agents}
+        obs, rewards, terms, truncs, infos = env.step(
+            policy.act(live) | {a: np.zeros(3, np.float32) for a in dead})
+        steps += 1
+        assert set(obs) == set(env.possible_agents)
+        for a in dead:  # docked before this step: blacked out
+            dead_seen = True
+            assert not obs[a].any() and rewards[a] == 0.0 and infos[a].keys() <= {"final_info"}
+        if inner.agents:  # the episode goes on: nobody is done yet
+            assert not any(terms.values()) and not any(truncs.values())
+        else:  # the real last step: everyone done, all landed so terminated, final infos kept
+            assert all(terms.values()) and not any(truncs.values())
+            assert all("final_info" in infos[a] for a in env.possible_agents)
+            assert not any("TimeLimit.truncated" in info for info in infos.values())
+    assert dead_seen and steps < 400 and inner.unwrapped.world_state().landed.all()
+
+
+def test_time_limit_is_a_truncation_on_the_last_real_step_with_final_infos() -> None:
+    config = dataclasses.replace(SMOKE, max_cycles=12, landing_time=100.0)
+    venv = make_vec_env(lambda: make_env(config), n_copies=2, seed=5)
+    obs = venv.reset()
+    assert obs.shape == (2 * 2 * config.pairs, 63)
+    assert not np.allclose(obs[0], obs[2 * config.pairs])  # copies seeded differently
+    zeros = np.zeros((venv.num_envs, 3), np.float32)
+    for step in range(1, config.max_cycles + 1):
+        _, _, dones, infos = venv.step(zeros)
+        assert dones.all() == (step == config.max_cycles)
+        assert dones.any() == dones.all()
+    assert all(info["TimeLimit.truncated"] and "terminal_observation" in info for info in infos)
+    finals = [info["final_info"] for info in infos]
+    assert all("shield" in f and "cost" in f for f in finals)
+    assert sum(STEP_KEY in f for f in finals) == 2 and sum(EPISODE_KEY in f for f in finals) == 2
+    first = make_vec_env(lambda: make_env(config), n_copies=2, seed=5).reset()
+    np.testing.assert_array_equal(make_vec_env(lambda: make_env(config), 2, 5).reset(), first)
+
+
+def test_team_telemetry_counts_each_collision_event_once() -> None:
+    """Unshielded adversarial agents collide; the training count equals run_episode's."""
+    config = TrainConfig(pairs=2, shield=False, max_cycles=40, landing_time=100.0,
+                         landing_time_jitter=0.0)
+    env = make_env(config)
+    policy = AdversarialPolicy()
+    obs, _ = env.reset(seed=0)
+    stats = TrainingStats()
+    while env.agents:
+        obs, _, _, _, infos = env.step(policy.act(obs))
+        assert sum(STEP_KEY in info for info in infos.values()) == 1
+        done = not env.agents
+        stats.update(list(infos.values()), np.full(len(infos), done))
+    reference = run_episode(CBFShield(aeroground_env.parallel_env(config=config.env_config()),
+                                      ShieldConfig(enabled=False)), policy, seed=0)
+    assert stats.collisions_by_kind() == reference.collisions
+    assert sum(reference.collisions.values()) > 0
+    assert stats.episodes == 1 and stats.landing_rate == reference.landing_rate
+
+
+def test_training_episodes_draw_their_signal_time_from_the_jitter_range() -> None:
+    env = make_env(TrainConfig(pairs=2, landing_time=1.0, landing_time_jitter=0.5))
+
+    def signal_time(seed: int | None) -> float:
+        env.reset(seed=seed)
+        while np.isnan(env.unwrapped.signal_time):
+            env.step({a: np.zeros(3, np.float32) for a in env.agents})
+        return env.unwrapped.signal_time
+
+    first, second = signal_time(0), signal_time(None)
+    assert 0.5 <= first <= 1.5 + 0.05 and 0.5 <= second <= 1.5 + 0.05 and first != second
+    assert signal_time(0) == first
+
+
+# ---- configuration and command line ----------------------------------------------------------
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aeroground train")
+    add_arguments(parser)
+    return parser
+
+
+def test_command_line_round_trips_the_config() -> None:
+    config = TrainConfig(pairs=4, uav_model="dynamic", shield=False, intervention_penalty=0.5,
+                         timesteps=1234, seed=9, out="a dir/x", net_arch=(32, 16))
+    argv = command_line(config).split(" ", 2)[2]
+    assert config_from_args(_parser().parse_args(shlex.split(argv))) == config
+    assert config_from_args(_parser().parse_args([])) == TrainConfig()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--shield", "maybe"], "--shield: expected on or off"),
+    (["--pairs", "0"], "--pairs: pairs must be an integer >= 1, got 0"),
+    (["--intervention-penalty", "-1"], "intervention_penalty must be a finite number >= 0"),
+    (["--timesteps", "lots"], "--timesteps: expected int"),
+    (["--uav-model", "rocket"], "--uav-model: invalid choice"),
+])
+def test_bad_options_are_one_line_parser_errors(argv, message, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        _parser().parse_args(argv)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith("aeroground train: error:") and message in error
+
+
+def test_config_validation_names_the_field() -> None:
+    with pytest.raises(ValueError, match="gamma"):
+        TrainConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="net_arch"):
+        TrainConfig(net_arch=())
+    with pytest.raises(ValueError, match="landing_time_jitter"):
+        TrainConfig(landing_time=2.0, landing_time_jitter=3.0)
+
+
+def test_importing_agents_and_the_config_does_not_import_torch() -> None:
+    code = ("import sys, agents, train.ppo; "
+            "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
