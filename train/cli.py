@@ -112,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--record", metavar="FILE", help="write an animation (.gif or .mp4)")
     run.add_argument("--record-every", type=positive_int, default=2,
                      help="record one frame every this many steps")
+    run.add_argument("--record-width", type=positive_int, default=640,
+                     help="width of the recorded frames, pixels")
     run.add_argument("--plots", metavar="DIR", help="write PNG plots of the first episode")
     run.set_defaults(func=_run)
 
@@ -120,6 +122,20 @@ def build_parser() -> argparse.ArgumentParser:
                            "agent, through the shield (on or off).")
     train.set_defaults(func=_train)
     _add_train_arguments(train)
+
+    comp = sub.add_parser("compare", help="policies with and without the shield, 95% CIs",
+                          description="Evaluate each policy with and without the shield under "
+                          "the identical ShieldConfig and the same seeds; print a table and "
+                          "write CSV, Markdown and a plot.")
+    add_world_arguments(comp, pairs=3)
+    comp.add_argument("--episodes", type=positive_int, default=10, help="episodes per setting")
+    comp.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    comp.add_argument("--policies", type=lambda t: tuple(t.split(",")),
+                      default=("nominal", "ppo"), help="comma-separated (default nominal,ppo)")
+    comp.add_argument("--shield", type=on_off_list, default=(True, False),
+                      help="on,off (default both)")
+    comp.add_argument("--out", default="compare", help="directory for CSV, Markdown and plot")
+    comp.set_defaults(func=_compare)
 
     stress = sub.add_parser("stress", help="fault campaign of the Watcher's lossy, late link",
                             description="Run a grid of link faults x policies x N, with and "
@@ -183,6 +199,23 @@ def _train(args: argparse.Namespace) -> int:
 
     result = train(config_from_args(args))
     _emit(args, result.as_dict(), str(result))
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from train.compare import compare, markdown, write_outputs
+    from train.report import json_ready
+
+    rows = compare(env_config_from_args(args), shield_config_from_args(args), args.policies,
+                   args.shield, args.episodes, args.seed)
+    files = write_outputs(rows, args.out)
+    payload = {"command": "compare", "policies": list(args.policies),
+               "rows": [{"policy": r.policy, "shield": r.shield, "episodes": r.episodes,
+                         **{k: dataclasses.asdict(e) for k, e in r.estimates.items()}}
+                        for r in rows],
+               "files": [str(f) for f in files]}
+    text = markdown(rows) + "\n" + "\n".join(f"wrote {f}" for f in files)
+    _emit(args, json_ready(payload), text)
     return 0
 
 

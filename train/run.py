@@ -21,7 +21,8 @@ from train.rollout import EpisodeMetrics, run_episode
 def run_command(args: argparse.Namespace) -> int:
     """Run ``args.episodes`` episodes and report them (see ``aeroground run --help``)."""
     config = env_config_from_args(args)
-    recorder = FrameRecorder(args.record, every=args.record_every) if args.record else None
+    recorder = (FrameRecorder(args.record, every=args.record_every, width=args.record_width)
+                if args.record else None)
     render_mode = "rgb_array" if recorder else None
     env = CBFShield(aeroground_env.parallel_env(config=config, render_mode=render_mode),
                     shield_config_from_args(args, enabled=args.shield))

@@ -87,3 +87,22 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, message, capsys) -> None:
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert message in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_compare_produces_every_row(tmp_path, capsys) -> None:
+    code = main(["compare", "--pairs", "2", "--episodes", "2", "--policies", "nominal,random",
+                 "--uav-model", "kinematic", "--landing-time", "3", "--max-cycles", "120",
+                 "--out", str(tmp_path), "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    settings = [(r["policy"], r["shield"]) for r in out["rows"]]
+    assert settings == [("nominal", True), ("nominal", False), ("random", True),
+                        ("random", False)]
+    for row in out["rows"]:
+        for key in ("landing_rate", "collisions", "violations", "intervention_mean",
+                    "relaxed_rate", "fallback_rate", "tracking_error", "return_per_agent"):
+            assert row[key]["n"] == 2 and row[key]["mean"] is not None
+    assert out["rows"][0]["landing_rate"]["mean"] == 1.0
+    table = (tmp_path / "compare.md").read_text()
+    assert table.count("\n") == 12 and "± " in table
+    assert (tmp_path / "compare.png").stat().st_size > 10_000
