@@ -91,7 +91,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, message, capsys) -> None:
 
 def test_compare_produces_every_row(tmp_path, capsys) -> None:
     code = main(["compare", "--pairs", "2", "--episodes", "2", "--policies", "nominal,random",
-                 "--uav-model", "kinematic", "--landing-time", "3", "--max-cycles", "120",
+                 "--uav-model", "kinematic", "--landing-time", "3", "--max-cycles", "240",
                  "--out", str(tmp_path), "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
