@@ -128,6 +128,17 @@ def test_load_errors_name_the_path_and_the_sizes(trained, tmp_path) -> None:
         PPOPolicy.load(trained.model_path).act(obs)
 
 
+SHIPPED = Path(__file__).resolve().parents[2] / "agents" / "checkpoints" / "ppo_pairs3.zip"
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped checkpoint")
+def test_the_shipped_policy_lands_under_the_shield() -> None:
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic",
+                                                landing_time=6.0, max_cycles=400))
+    metrics = run_episode(env, PPOPolicy.load(SHIPPED, env=env), seed=0)
+    assert metrics.landed == 3 and sum(metrics.collisions.values()) == 0
+
+
 # ---- the vector-env pipeline (SuperSuit 3.11 fixes) ----------------------------------------------
 def test_pad_actions_gives_every_agent_the_uav_box_and_slices_for_ugvs() -> None:
     env = PadActions(aeroground_env.parallel_env(n_pairs=2))
@@ -210,7 +221,7 @@ def test_training_episodes_draw_their_signal_time_from_the_jitter_range() -> Non
     def signal_time(seed: int | None) -> float:
         env.reset(seed=seed)
         while np.isnan(env.unwrapped.signal_time):
-            env.step({a: np.zeros(3, np.float32) for a in env.agents})
+            env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents})
         return env.unwrapped.signal_time
 
     first, second = signal_time(0), signal_time(None)
@@ -254,7 +265,7 @@ def test_config_validation_names_the_field() -> None:
     with pytest.raises(ValueError, match="net_arch"):
         TrainConfig(net_arch=())
     with pytest.raises(ValueError, match="landing_time_jitter"):
-        TrainConfig(landing_time=2.0, landing_time_jitter=3.0)
+        TrainConfig(landing_time_jitter=-1.0)
 
 
 def test_importing_agents_and_the_config_does_not_import_torch() -> None:
