@@ -59,9 +59,10 @@ class ConstraintData:
     kind (2N, D) int8 barrier kind per slot (PAD where empty); other (2N, D) the other agent's
     index (-1 when empty); point, vel (2N, D, 3) the other agent's point (UAV centre, platform-top
     centre, or UGV offset point with z = 0) and velocity at the snapshot; shared (2N, D) the other
-    agent runs a filter of its own; overflow (2N,) proximal neighbours left out for capacity;
-    limit (2N,) slots each agent may use (its capacity left after its box rows); stamp (2N,)
-    the env step each agent's data was taken at (agents can hold data of different ages).
+    agent runs a filter of its own; count (2N,) occupied slots, the first ``count`` of each row;
+    overflow (2N,) proximal neighbours left out for capacity; limit (2N,) slots each agent may
+    use (its capacity left after its box rows); stamp (2N,) the env step each agent's data was
+    taken at (agents can hold data of different ages).
     """
 
     kind: Array
@@ -69,6 +70,7 @@ class ConstraintData:
     point: Array
     vel: Array
     shared: Array
+    count: Array
     overflow: Array
     limit: Array
     stamp: Array
@@ -82,7 +84,7 @@ class ConstraintData:
 
         return ConstraintData(mix(self.kind, source.kind), mix(self.other, source.other),
                               mix(self.point, source.point), mix(self.vel, source.vel),
-                              mix(self.shared, source.shared),
+                              mix(self.shared, source.shared), mix(self.count, source.count),
                               mix(self.overflow, source.overflow), self.limit,
                               mix(self.stamp, source.stamp))
 
@@ -209,9 +211,9 @@ class Watcher:
         cfg = self.env_config
         n = state.n_pairs
         points = _points(state, cfg.platform_height)
-        speeds = {kind: float(np.linalg.norm(v, axis=1).max(initial=0.0)) for kind, v in
-                  (("uav", state.uav_vel), ("ugv", state.ugv_vel),
-                   ("offset", state.ugv_offset_vel))}
+        speeds = {kind: math.sqrt(float(np.einsum("ij,ij->i", v, v).max(initial=0.0)))
+                  for kind, v in (("uav", state.uav_vel), ("ugv", state.ugv_vel),
+                                  ("offset", state.ugv_offset_vel))}
         landed = state.landed
         radius = {AA: self.activation_distance(AA, self.uav_speed, speeds["uav"]),
                   AGO: self.activation_distance(AGO, self.uav_speed, speeds["ugv"]),
@@ -278,7 +280,9 @@ class Watcher:
         h[:, :n_box] = box.h
         h_true[:, :n_box] = box.h + self.config.margin
         kind[:, :n_box] = BOX
-        row, col = np.nonzero(data.kind[agents, :slots])
+        count = data.count[agents]  # slots fill from the left
+        row = np.repeat(np.arange(m), count)
+        col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         src = agents[row]
         k = data.kind[src, col]
         point, vel = data.point[src, col, :d], data.vel[src, col, :d]
@@ -326,7 +330,7 @@ class Watcher:
             i, j = np.meshgrid(np.arange(2 * n), np.arange(2 * n), indexing="ij")
             return i.ravel(), j.ravel()
         reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
-        tree = cKDTree(np.concatenate([points.uav, points.platform]))
+        tree = cKDTree(np.concatenate([points.uav, points.platform]), balanced_tree=False)
         pairs = tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
@@ -394,6 +398,6 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     out_point[owner, col] = point[sel]
     out_vel[owner, col] = vel[sel]
     out_shared[owner, col] = shared[sel]
-    overflow = per_agent - np.bincount(owner, minlength=n_agents)
-    return ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, overflow, limit,
-                          np.full(n_agents, step))
+    count = np.bincount(owner, minlength=n_agents)
+    return ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
+                          per_agent - count, limit, np.full(n_agents, step))
