@@ -27,6 +27,24 @@ class Policy(Protocol):
     def reset(self, seed: int | None = None) -> None: ...
 
 
+class MatrixPolicy:
+    """Base of the vectorized policies: ``act`` stacks the observations, calls
+    :meth:`act_matrix` once for all agents and hands each agent its slice."""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Stateless by default: nothing to reset."""
+
+    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
+        names, obs = stack_observations(observations)
+        if not names:
+            return {}
+        return split_actions(names, obs, self.act_matrix(obs))
+
+    def act_matrix(self, obs: Array) -> Array:
+        """Normalized actions (n, 3) for stacked observations (n, D); UGV rows use 2 columns."""
+        raise NotImplementedError
+
+
 def stack_observations(observations: Mapping[str, Array]) -> tuple[list[str], Array]:
     """Agent names and the (n, D) float64 matrix of their observations."""
     names = list(observations)

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import numpy as np
 
 from aeroground_env.observations import BASE_DIM, NEIGHBOUR_DIM
-from agents.base import Array, split_actions, stack_observations
+from agents.base import Array, MatrixPolicy
 
 
-class RandomPolicy:
+class RandomPolicy(MatrixPolicy):
     """Uniform random normalized velocity commands in [-1, 1] (seeded via ``reset(seed)``)."""
 
     def __init__(self, env: object | None = None, seed: int | None = None) -> None:
@@ -20,14 +18,11 @@ class RandomPolicy:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
-    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
-        names, obs = stack_observations(observations)
-        if not names:
-            return {}
-        return split_actions(names, obs, self.rng.uniform(-1.0, 1.0, (len(names), 3)))
+    def act_matrix(self, obs: Array) -> Array:
+        return self.rng.uniform(-1.0, 1.0, (len(obs), 3))
 
 
-class AdversarialPolicy:
+class AdversarialPolicy(MatrixPolicy):
     """Drives every agent at full speed at its nearest neighbour, or at the nearest wall when no
     neighbour is in view: the worst case a safety filter should face.
 
@@ -39,15 +34,6 @@ class AdversarialPolicy:
     def __init__(self, env: object | None = None, include_partner: bool = False) -> None:
         """``env`` is accepted for the common policy signature and not used."""
         self.include_partner = include_partner
-
-    def reset(self, seed: int | None = None) -> None:
-        """Stateless: nothing to reset."""
-
-    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
-        names, obs = stack_observations(observations)
-        if not names:
-            return {}
-        return split_actions(names, obs, self.act_matrix(obs))
 
     def act_matrix(self, obs: Array) -> Array:
         """Full-speed actions (n, 3) towards the nearest other body."""

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 
-from agents.base import Array, split_actions, stack_observations
+from agents.base import Array, MatrixPolicy
 
 METADATA_ENTRY = "aeroground.json"
 """Name of the entry that ``PPOPolicy.save`` adds to SB3's zip archive."""
@@ -71,7 +71,7 @@ class ObservationScaling:
                    epsilon=float(data.get("epsilon", 1e-8)))
 
 
-class PPOPolicy:
+class PPOPolicy(MatrixPolicy):
     """A trained PPO policy for every agent of an AeroGround env (same interface as
     :class:`agents.NominalPolicy`).
 
@@ -161,12 +161,6 @@ class PPOPolicy:
         """Reseed the action sampling (used when ``deterministic`` is False)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-
-    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
-        names, obs = stack_observations(observations)
-        if not names:
-            return {}
-        return split_actions(names, obs, self.act_matrix(obs))
 
     def act_matrix(self, obs: Array) -> Array:
         """Normalized actions (n, 3) in [-1, 1] for raw stacked observations (n, D), one forward

@@ -9,13 +9,12 @@ away and descends only as it comes over the platform, to ``gamma`` above it.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from aeroground_env.config import EnvConfig
-from agents.base import Array, split_actions, stack_observations
+from agents.base import Array, MatrixPolicy
 
 
 @dataclass(frozen=True)
@@ -36,7 +35,7 @@ class NominalGains:
     """Horizontal distance over which the clearance shrinks to 0 at the platform centre, m."""
 
 
-class NominalPolicy:
+class NominalPolicy(MatrixPolicy):
     """Vectorized nominal controller for every agent of an AeroGround env.
 
     Parameters
@@ -51,15 +50,6 @@ class NominalPolicy:
             raise TypeError("NominalPolicy needs an AeroGround env (env.unwrapped.config)")
         self.config = config
         self.gains = gains or NominalGains()
-
-    def reset(self, seed: int | None = None) -> None:
-        """Stateless: nothing to reset."""
-
-    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
-        names, obs = stack_observations(observations)
-        if not names:
-            return {}
-        return split_actions(names, obs, self.act_matrix(obs))
 
     def act_matrix(self, obs: Array) -> Array:
         """Normalized actions (n, 3) for stacked observations (n, D); UGV rows use 2 columns."""

@@ -180,6 +180,7 @@ def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
         parser.set_defaults(func=lambda _args: _missing("train", reason))
         return
     add_arguments(parser)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def _missing(command: str, reason: str) -> int:

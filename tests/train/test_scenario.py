@@ -106,3 +106,12 @@ def test_compare_produces_every_row(tmp_path, capsys) -> None:
     table = (tmp_path / "compare.md").read_text()
     assert table.count("\n") == 12 and "± " in table
     assert (tmp_path / "compare.png").stat().st_size > 10_000
+
+
+def test_every_subcommand_has_help_and_json() -> None:
+    from train.cli import build_parser
+
+    parser = build_parser()
+    for command in ("run", "train", "compare", "bench", "stress"):
+        args = parser.parse_args([command, "--json"])
+        assert args.json is True and args.command == command
