@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS, EnvConfig
-from shields.config import BACKENDS, ShieldConfig
+from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
 
 
 class _Parser(argparse.ArgumentParser):
@@ -80,6 +80,8 @@ def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None
     parser.add_argument("--max-cycles", type=positive_int, default=None,
                         help="steps before truncation (default: EnvConfig's 800)")
     parser.add_argument("--backend", choices=BACKENDS, default="fast", help="QP solver")
+    parser.add_argument("--pairwise", choices=PAIRWISE_MODES, default="shared",
+                        help="how two filtered agents share a barrier (ShieldConfig.pairwise)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -93,7 +95,7 @@ def env_config_from_args(args: argparse.Namespace) -> EnvConfig:
 
 
 def shield_config_from_args(args: argparse.Namespace, enabled: bool = True) -> ShieldConfig:
-    return ShieldConfig(backend=args.backend, enabled=enabled)
+    return ShieldConfig(backend=args.backend, enabled=enabled, pairwise=args.pairwise)
 
 
 def build_parser() -> argparse.ArgumentParser:
