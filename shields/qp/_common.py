@@ -167,6 +167,29 @@ def finalize(
     return QPSolution(u=u_out, status=status, slack=slack_out, active=active)
 
 
+Outcome = str
+"""What one solver attempt ended in: ``"solved"``, ``"infeasible"`` or anything else (failed)."""
+Attempt = Callable[[bool, Mapping[str, float | int]], tuple[Outcome, np.ndarray | None, float]]
+"""``attempt(relaxed, settings) -> (outcome, u, slack)`` for one agent and one settings tier."""
+
+
+def hard_then_relaxed(n: int, attempt: Attempt) -> AgentResult:
+    """The per-agent protocol of the Clarabel and cvxpy backends: the hard problem, then (only
+    if it is infeasible) the relaxed one; each tried with every tier of
+    :data:`CLARABEL_SETTINGS` until one ends solved or infeasible."""
+    for relaxed in (False, True):
+        outcome, u, slack = "failed", None, 0.0
+        for settings in CLARABEL_SETTINGS:
+            outcome, u, slack = attempt(relaxed, settings)
+            if outcome in ("solved", "infeasible"):
+                break
+        if outcome == "solved" and u is not None:
+            return AgentResult(Status.RELAXED if relaxed else Status.OPTIMAL, u, slack)
+        if relaxed or outcome != "infeasible":
+            break
+    return AgentResult(Status.FALLBACK, np.zeros(n), 0.0)
+
+
 def solve_agentwise(
     problem: QPProblem,
     solve_one: AgentSolver,

@@ -14,13 +14,14 @@ all in one non-negative cone.  The hard problem is infeasible when Clarabel repo
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
-from shields.qp._common import CLARABEL_SETTINGS, AgentResult, solve_agentwise
+from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution
+from shields.qp._common import AgentResult, hard_then_relaxed, solve_agentwise
 
 __all__ = ["solve"]
 
@@ -87,21 +88,17 @@ def _solve_one(
 ) -> AgentResult:
     """Hard problem, then the relaxed one if Clarabel reports it primal infeasible."""
     n = u_nom.shape[0]
-    for weight in (None, rho):
-        P, q, M, c = _clarabel_data(u_nom, A, b, lo, hi, weight)
+
+    def attempt(relaxed: bool, settings: Mapping[str, float | int]) -> tuple[str, Any, float]:
+        P, q, M, c = _clarabel_data(u_nom, A, b, lo, hi, rho if relaxed else None)
         cones = [clarabel.NonnegativeConeT(M.shape[0])]
-        for settings in CLARABEL_SETTINGS:
-            solution = clarabel.DefaultSolver(P, q, M, c, cones, _settings(settings)).solve()
-            if solution.status in _SOLVED or solution.status in _INFEASIBLE:
-                break
+        solution = clarabel.DefaultSolver(P, q, M, c, cones, _settings(settings)).solve()
         if solution.status in _SOLVED:
             x = np.asarray(solution.x)
-            if weight is None:
-                return AgentResult(Status.OPTIMAL, x, 0.0)
-            return AgentResult(Status.RELAXED, x[:n], float(x[n]))
-        if weight is not None or solution.status not in _INFEASIBLE:
-            break
-    return AgentResult(Status.FALLBACK, np.zeros(n), 0.0)
+            return "solved", x[:n], float(x[n]) if relaxed else 0.0
+        return ("infeasible" if solution.status in _INFEASIBLE else "failed"), None, 0.0
+
+    return hard_then_relaxed(n, attempt)
 
 
 def solve(

@@ -10,13 +10,15 @@ backend is slow (about a millisecond per agent) and serves as the accuracy refer
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
-from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
-from shields.qp._common import CLARABEL_SETTINGS, AgentResult, solve_agentwise
+from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution
+from shields.qp._common import AgentResult, hard_then_relaxed, solve_agentwise
 
 __all__ = ["solve"]
 
@@ -79,25 +81,22 @@ def _solve_one(
     n = u_nom.shape[0]
     if A.shape[0] == 0:  # cvxpy parameters cannot be empty: use one padding row
         A, b = np.zeros((1, n)), np.zeros(1)
-    for relaxed in (False, True):
+
+    def attempt(relaxed: bool, settings: Mapping[str, float | int]) -> tuple[str, Any, float]:
         qp = _cached(n, A.shape[0], relaxed)
         qp.u_nom.value, qp.A.value, qp.b.value = u_nom, A, b
         qp.lo.value, qp.hi.value = lo, hi
         if qp.rho is not None:
             qp.rho.value = rho
-        for settings in CLARABEL_SETTINGS:
-            with warnings.catch_warnings():  # the status is checked explicitly below
-                warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
-                qp.problem.solve(solver=cp.CLARABEL, **settings)
-            status = qp.problem.status
-            if status in _SOLVED or status in _INFEASIBLE:
-                break
+        with warnings.catch_warnings():  # the status is checked explicitly below
+            warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
+            qp.problem.solve(solver=cp.CLARABEL, **settings)
+        status = qp.problem.status
         if status in _SOLVED:
-            slack = 0.0 if qp.t is None else float(qp.t.value)
-            return AgentResult(Status.RELAXED if relaxed else Status.OPTIMAL, qp.u.value, slack)
-        if relaxed or status not in _INFEASIBLE:
-            break
-    return AgentResult(Status.FALLBACK, np.zeros(n), 0.0)
+            return "solved", qp.u.value, 0.0 if qp.t is None else float(qp.t.value)
+        return ("infeasible" if status in _INFEASIBLE else "failed"), None, 0.0
+
+    return hard_then_relaxed(n, attempt)
 
 
 def solve(
