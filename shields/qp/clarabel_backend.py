@@ -107,22 +107,6 @@ def solve(
     slack_weight: float = DEFAULT_SLACK_WEIGHT,
     fallback: np.ndarray | None = None,
 ) -> QPSolution:
-    """Solve every agent with Clarabel directly (see :func:`shields.qp.solve`).
-
-    Parameters
-    ----------
-    problem : QPProblem
-    slack_weight : float
-    fallback : np.ndarray, shape (B, n) or (n,), optional
-
-    Returns
-    -------
-    QPSolution
-    """
-    return solve_agentwise(
-        problem,
-        _solve_one,
-        slack_weight=slack_weight,
-        fallback=fallback,
-        recoverable=(ValueError, ArithmeticError),
-    )
+    """Solve every agent with Clarabel directly (see :func:`shields.qp.solve`)."""
+    return solve_agentwise(problem, _solve_one, slack_weight=slack_weight, fallback=fallback,
+                           recoverable=(ValueError, ArithmeticError))
