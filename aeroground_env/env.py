@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from aeroground_env import dynamics, observations, tasks
 from aeroground_env.actions import ActionBatch, agent_names, stack_actions
-from aeroground_env.collisions import KINDS, Contacts, body_points, detect_contacts
+from aeroground_env.collisions import KINDS, Contacts, detect_contacts
 from aeroground_env.config import EnvConfig
 from aeroground_env.rewards import compute_rewards
 from aeroground_env.state import WorldState
@@ -121,6 +121,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self.last_step: StepTelemetry | None = None
         self.np_random, self.np_random_seed = seeding.np_random()
         self._tasks: tasks.Tasks | None = None
+        self._snapshot: WorldState | None = None
         self._renderer: Any = None
 
     # ---------------------------------------------------------------------------------------------
@@ -143,6 +144,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         if not np.isfinite(self._landing_time) or self._landing_time < 0:
             raise ValueError(f"options['landing_time'] must be >= 0, got {self._landing_time}")
         self._tasks = tasks.make_tasks(cfg, self.np_random)
+        self._snapshot = None
         ugv_pos, ugv_vel = tasks.ugv_setpoint(self._tasks, 0.0)
         heading = np.arctan2(ugv_vel[:, 1], ugv_vel[:, 0])
         centre = ugv_pos - cfg.offset * np.column_stack([np.cos(heading), np.sin(heading)])
@@ -219,6 +221,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     ]:
         """Physics, bookkeeping and the five dicts of one step."""
         cfg, n = self.config, self.config.n_pairs
+        self._snapshot = None  # the world changes from here on
         ugv = self._move_ugvs(batch)
         self._move_uavs(batch)
         self._t = (self._steps + 1) * cfg.dt
@@ -274,9 +277,15 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         return np.concatenate([flat, [float(self._landing_signal), self._progress()]])
 
     def world_state(self) -> WorldState:
-        """Read-only snapshot of the ground truth (see :class:`WorldState`)."""
+        """Read-only snapshot of the ground truth (see :class:`WorldState`); the same object
+        until the world changes."""
         if self._tasks is None:
             raise RuntimeError("call reset() before world_state()")
+        if self._snapshot is None:
+            self._snapshot = self._take_snapshot()
+        return self._snapshot
+
+    def _take_snapshot(self) -> WorldState:
         cfg = self.config
         c, s = np.cos(self._ugv_pose[:, 2]), np.sin(self._ugv_pose[:, 2])
         centre_vel = self._centre_velocity()
@@ -287,6 +296,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             ugv_offset_pos=dynamics.offset_point(self._ugv_pose, cfg.offset),
             ugv_offset_vel=offset_vel, landed=self._landed,
             landing_signal=self._landing_signal, t=self._t, step=self._steps,
+            platform_height=cfg.platform_height,
         )
 
     def trigger_landing(self) -> None:
@@ -296,6 +306,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         if not self._landing_signal:
             self._landing_signal = True
             self._signal_at = self._t
+            self._snapshot = None
 
     @property
     def signal_time(self) -> float:
@@ -429,8 +440,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         return self._steps / self.max_cycles
 
     def _body_tree(self) -> tuple[Array, cKDTree]:
-        points = body_points(self._quad.pos, self._ugv_pose, self.config.platform_height)
-        return points, cKDTree(points)
+        ws = self.world_state()
+        return ws.body_points, ws.body_tree
 
     def _pair_keys(self, contacts: Contacts) -> Array:
         return np.sort(contacts.pairs[:, 0] * (2 * self.config.n_pairs) + contacts.pairs[:, 1])

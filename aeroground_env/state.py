@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from aeroground_env.collisions import body_points
 
 Array = np.ndarray
 
@@ -25,6 +29,7 @@ class WorldState:
     landing_signal : whether the landing signal has been given.
     t : simulated time, s.
     step : env steps since reset.
+    platform_height : height of the UGVs' landing platforms, m.
     """
 
     uav_pos: Array
@@ -39,6 +44,7 @@ class WorldState:
     landing_signal: bool
     t: float
     step: int
+    platform_height: float
 
     def __post_init__(self) -> None:
         for name in ("uav_pos", "uav_vel", "uav_att", "ugv_pose", "ugv_vel", "ugv_omega",
@@ -50,3 +56,16 @@ class WorldState:
     @property
     def n_pairs(self) -> int:
         return len(self.uav_pos)
+
+    @cached_property
+    def body_points(self) -> np.ndarray:
+        """Every body's reference point: UAV centres, then UGV platform-top centres. (2N, 3)"""
+        points = body_points(self.uav_pos, self.ugv_pose, self.platform_height)
+        points.setflags(write=False)
+        return points
+
+    @cached_property
+    def body_tree(self) -> cKDTree:
+        """A k-d tree over :attr:`body_points`, built once per snapshot (the env's collision
+        and neighbour queries and the Watcher share it)."""
+        return cKDTree(self.body_points, balanced_tree=False)

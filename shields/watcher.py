@@ -35,7 +35,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.state import WorldState
@@ -218,7 +217,7 @@ class Watcher:
         radius = {AA: self.activation_distance(AA, self.uav_speed, speeds["uav"]),
                   AGO: self.activation_distance(AGO, self.uav_speed, speeds["ugv"]),
                   GG: self.activation_distance(GG, self.ugv_speed, speeds["offset"])}
-        i, j = self._candidates(points, radius, prune)
+        i, j = self._candidates(state, radius, prune)
         uav_i, uav_j = i < n, j < n
         kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
         i, j, kind = i[kind != PAD], j[kind != PAD], kind[kind != PAD]  # UGVs ignore UAVs
@@ -319,19 +318,19 @@ class Watcher:
         rel = own - point
         return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
 
-    def _candidates(self, points: _Points, radius: dict[int, float],
+    def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
-        """Ordered (agent, other) pairs that may need a row: one k-d tree over every UAV centre
-        and UGV platform point, queried once with the largest activation distance (GG pairs are
-        found through their platforms: offset points are ``offset`` from them). The caller
-        keeps the pairs within each kind's own distance. ``prune=False``: every pair."""
-        n = len(points.uav)
+        """Ordered (agent, other) pairs that may need a row: the snapshot's k-d tree over every
+        UAV centre and UGV platform point (``WorldState.body_tree``, shared with the env),
+        queried once with the largest activation distance (GG pairs are found through their
+        platforms: offset points are ``offset`` from them). The caller keeps the pairs within
+        each kind's own distance. ``prune=False``: every pair."""
+        n = state.n_pairs
         if not prune:
             i, j = np.meshgrid(np.arange(2 * n), np.arange(2 * n), indexing="ij")
             return i.ravel(), j.ravel()
         reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
-        tree = cKDTree(np.concatenate([points.uav, points.platform]), balanced_tree=False)
-        pairs = tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
+        pairs = state.body_tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
 

@@ -288,15 +288,18 @@ class CBFShield(BaseParallelWrapper):
         watchdog = age > self.config.link.max_age
         target = np.where(watchdog[:, None], fallback, u_nominal)
         rows = np.concatenate([sel.uav.agents, sel.ugv.agents])
-        width = max(sel.uav.A.shape[1], sel.ugv.A.shape[1])
+        # real rows come first in every block (box, funnel, then neighbours): the trailing
+        # columns that are padding for every agent (0 >= 0) are left out of the solve
+        width = max(int(block.n_active.max(initial=0)) for block in (sel.uav, sel.ugv))
         A = np.zeros((len(rows), width, 3))
         b = np.zeros((len(rows), width))
         limit = np.zeros((len(rows), 3))
         start = 0
         for block, speed in ((sel.uav, cfg.v_max), (sel.ugv, cfg.v_ugv_max)):
             m, c, d = block.A.shape
-            A[start:start + m, :c, :d] = block.A
-            b[start:start + m, :c] = block.b
+            c = min(c, width)
+            A[start:start + m, :c, :d] = block.A[:, :c]
+            b[start:start + m, :c] = block.b[:, :c]
             limit[start:start + m, :d] = speed
             start += m
         return rows, QPProblem(target[rows], A, b, -limit, limit), fallback[rows]

@@ -34,6 +34,7 @@ def random_state(config: EnvConfig, rng: np.random.Generator, spread: float = 1.
         uav_pos=uav, uav_vel=uav_vel, uav_att=np.zeros((n, 3)), ugv_pose=pose,
         ugv_vel=centre_vel, ugv_omega=omega, ugv_offset_pos=offset_point(pose, config.offset),
         ugv_offset_vel=offset_vel, landed=landed, landing_signal=False, t=0.0, step=0,
+        platform_height=config.platform_height,
     )
 
 
