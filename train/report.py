@@ -92,8 +92,12 @@ def summary_table(agg: dict[str, Any], title: str = "") -> str:
                         for k in ("AGC", "box"))
     ttl = agg["time_to_land"]
     statuses = agg["statuses"]
+    times = sorted(agg["landing_times"])
+    at = ("  at t = " + ", ".join(f"{t:.1f}" for t in times) + " s") if 0 < len(times) <= 8 else ""
+    n = agg["n_pairs"]
     rows = [
-        ("UAVs landed", f"{agg['landed']}/{agg['uavs']}  ({100 * agg['landing_rate']:.0f}%)"),
+        ("UAVs landed",
+         f"{agg['landed']}/{agg['uavs']}  ({100 * agg['landing_rate']:.0f}%){at}"),
         ("time to land", "-" if ttl is None else f"{ttl:.1f} s after the signal (mean)"),
         ("task tracking error", f"{agg['tracking_error']:.3f} m (mean)"),
         ("collisions (events)", _kinds(agg["collisions"])),
@@ -108,6 +112,7 @@ def summary_table(agg: dict[str, Any], title: str = "") -> str:
                                   f"{agg['full_rows_ugv']})"),
         ("QP statuses", f"optimal {statuses['optimal']}  relaxed {statuses['relaxed']}  "
                         f"fallback {statuses['fallback']}"),
+        ("links to the Watcher", f"{2 * n} (star)  vs  {2 * n * (2 * n - 1)} fully connected"),
         ("time per step", f"shield {agg['shield_ms_per_step']:.2f} ms  env "
                           f"{agg['env_ms_per_step']:.2f} ms"),
         ("return per agent", f"{agg['return_per_agent']:.2f}"),
