@@ -15,7 +15,7 @@ import itertools
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -185,6 +185,15 @@ def markdown(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def read_cells(path: str | Path) -> list[CellResult]:
+    """Cells back from a ``stress_cells.csv``."""
+    types = {f.name: f.type for f in fields(CellResult)}
+    parse = {"str": str, "int": int, "float": float, "bool": lambda v: v == "True"}
+    with Path(path).open() as fh:
+        return [CellResult(**{k: parse[types[k]](v) for k, v in row.items()})
+                for row in csv.DictReader(fh)]
+
+
 def write_outputs(results: Sequence[CellResult], out_dir: str | Path) -> list[Path]:
     """stress_cells.csv (every cell), stress_summary.md (latency x loss per margin, and per
     policy) and stress_heatmap.png. Returns the paths."""
@@ -216,11 +225,17 @@ def _heatmap(results: Sequence[CellResult], path: Path) -> None:
     losses = sorted({r.loss for r in results})
     margins = sorted({r.margin for r in results}, reverse=True)
     metrics = (("collisions", "collisions (sum)"), ("safety_rate", "safety rate"),
-               ("landing_rate", "landing rate"))
+               ("landing_rate", "landing rate (nominal policy)"))
     fig = Figure(figsize=(4.0 * len(metrics), 3.3 * len(margins)), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(margins), len(metrics), squeeze=False)
     rows = group(results, ("margin", "latency", "loss"))
+    landers = [r for r in results if r.policy == "nominal"] or list(results)
+    landing = {(row["margin"], row["latency"], row["loss"]): row["landing_rate"]
+               for row in group(landers, ("margin", "latency", "loss"))}
+    for row in rows:
+        row["landing_rate"] = landing.get((row["margin"], row["latency"], row["loss"]),
+                                          float("nan"))
     for r, margin in enumerate(margins):
         for c, (metric, title) in enumerate(metrics):
             grid = np.full((len(latencies), len(losses)), np.nan)
