@@ -132,6 +132,9 @@ class TrainConfig:
     approach_weight: float = 0.1
     """Per-step penalty per metre from the landing point after the signal
     (``RewardWeights.approach``, env default 0.1)."""
+    stop_when_landed: bool = True
+    """End a training episode once every UAV has docked (``EnvConfig.stop_when_landed``); off,
+    the UGVs keep driving (and earning their tracking reward) until max_cycles."""
     checkpoint_every: int = 100_000
     """Save a checkpoint every this many timesteps (0: only the final model)."""
     eval_episodes: int = 10
@@ -156,7 +159,7 @@ class TrainConfig:
                                landing_bonus=self.landing_bonus)
         return EnvConfig(n_pairs=self.pairs, uav_model=self.uav_model,  # type: ignore[arg-type]
                          landing_time=self.landing_time, max_cycles=self.max_cycles,
-                         reward=reward)
+                         reward=reward, stop_when_landed=self.stop_when_landed)
 
     def shield_config(self) -> ShieldConfig:
         return ShieldConfig(enabled=self.shield, intervention_penalty=self.intervention_penalty)
@@ -206,6 +209,7 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("track_weight", _is_float(0.0), "a finite number >= 0"),
     ("landing_bonus", _is_float(0.0), "a finite number >= 0"),
     ("approach_weight", _is_float(0.0), "a finite number >= 0"),
+    ("stop_when_landed", lambda v: isinstance(v, bool), "True or False"),
     ("checkpoint_every", _is_int(0), "an integer >= 0"),
     ("eval_episodes", _is_int(0), "an integer >= 0"),
     ("progress_bar", lambda v: isinstance(v, bool), "True or False"),
