@@ -27,7 +27,8 @@ class StepTelemetry:
     """Array view of the last step for loggers and runners (``possible_agents`` order).
 
     contacts: the bodies in contact (see :class:`~aeroground_env.collisions.Contacts`);
-    new_contacts (4,) pairs per kind that came into contact this step (walls: agents);
+    new_contacts (4,) collision events of this step: pairs per kind that came into contact
+    (walls: agents that reached a wall);
     tracking_error (2N,), clipped (2N,) bool, just_docked (N,) bool, wheel_saturated (N,) bool.
     """
 
@@ -140,9 +141,15 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         options = options or {}
         cfg, n = self.config, self.config.n_pairs
-        self._landing_time = float(options.get("landing_time", cfg.landing_time))
-        if not np.isfinite(self._landing_time) or self._landing_time < 0:
-            raise ValueError(f"options['landing_time'] must be >= 0, got {self._landing_time}")
+        landing_time = options.get("landing_time", cfg.landing_time)
+        signal = options.get("landing_signal", False)
+        if (isinstance(landing_time, bool) or not isinstance(landing_time, (int, float))
+                or not np.isfinite(landing_time) or landing_time < 0):
+            raise ValueError(f"options['landing_time'] must be a number >= 0, got "
+                             f"{landing_time!r}")
+        if not isinstance(signal, (bool, np.bool_)):
+            raise ValueError(f"options['landing_signal'] must be True or False, got {signal!r}")
+        self._landing_time = float(landing_time)
         self._tasks = tasks.make_tasks(cfg, self.np_random)
         self._snapshot = None
         ugv_pos, ugv_vel = tasks.ugv_setpoint(self._tasks, 0.0)
@@ -158,13 +165,14 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self._landed_at = np.full(n, np.nan)
         self._t = 0.0
         self._steps = 0
-        self._landing_signal = bool(options.get("landing_signal", False)) or self._landing_time <= 0
+        self._landing_signal = bool(signal) or self._landing_time <= 0
         self._signal_at = 0.0 if self._landing_signal else float("nan")
         self._contact_keys = np.zeros(0, dtype=np.int64)
         self.agents = self.possible_agents[:]
         points, tree = self._body_tree()
         contacts = detect_contacts(tree, points, self._landed, cfg)
         self._contact_keys = self._pair_keys(contacts)
+        self._at_wall = contacts.counts[:, 3] > 0
         obs, error = self._observe(points, tree)
         zeros2n = np.zeros(2 * n, dtype=bool)
         self.last_step = StepTelemetry(contacts, np.zeros(len(KINDS), dtype=np.int64), error,
@@ -237,8 +245,9 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         keys = self._pair_keys(contacts)
         onset = ~np.isin(keys, self._contact_keys)
         new = np.bincount(contacts.pair_kind[onset], minlength=len(KINDS)).astype(np.int64)
-        new[3] = int(contacts.counts[:, 3].sum())
-        self._contact_keys = keys
+        at_wall = contacts.counts[:, 3] > 0
+        new[3] = int(np.count_nonzero(at_wall & ~self._at_wall))  # agents reaching a wall
+        self._contact_keys, self._at_wall = keys, at_wall
         obs, error = self._observe(points, tree)
         docked_rows = np.concatenate([just_docked, np.zeros(n, dtype=bool)])
         rewards = compute_rewards(
@@ -360,7 +369,6 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             omega_max=cfg.omega_max, dt=cfg.dt, n_substeps=cfg.ugv_substeps,
         )
         self._ugv_pose, self._ugv_v, self._ugv_omega = result.pose, result.v, result.omega
-        self._wheels = (result.r1, result.r2)
         return result
 
     def _move_uavs(self, batch: ActionBatch) -> None:

@@ -11,8 +11,8 @@ import numpy as np
 from aeroground_env.config import EnvConfig
 from shields.barriers import ClassK, linear_class_k
 from shields.link import LinkConfig
+from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT
 
-BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy")
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
 
 
@@ -46,12 +46,15 @@ class ShieldConfig:
     """Added to the landing funnel's gamma, m (must stay below the env's land_tol_z so that a
     UAV held on the funnel can still touch down)."""
     capacity: int = 16
-    """C, constraint rows per agent sent by the Watcher (box and AGC rows included); the
-    nearest-critical neighbours are kept when more are proximal, and the overflow is counted."""
-    slack_weight: float = 1e4
+    """C, constraint rows per agent sent by the Watcher (box and AGC rows included, so at least
+    7: one neighbour row for a UAV); the most critical neighbours are kept when more are
+    proximal, and the overflow is counted."""
+    slack_weight: float = DEFAULT_SLACK_WEIGHT
     """rho of the relaxed QP min |u - u'|^2 + rho t^2 used only when the hard QP is infeasible."""
     intervention_penalty: float = 0.0
-    """lambda: subtract lambda * |u_safe - u_nominal|^2 (normalized actions) from each reward."""
+    """lambda: subtract lambda * |u_safe - u_nominal|^2 (velocities in m/s) from each reward;
+    with ``enabled=False`` it prices what the filter would have done (same reward function for
+    shielded and unshielded runs)."""
     link: LinkConfig = field(default_factory=lambda: LinkConfig())
     """The network between the Watcher and the agents (default: ideal, every step, no delay)."""
 
@@ -68,7 +71,7 @@ class ShieldConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name, minimum in (("capacity", 6),):
+        for name, minimum in (("capacity", 7),):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -86,6 +89,12 @@ class ShieldConfig:
             raise ValueError(
                 f"kappa * dt must be <= 1 (got kappa={self.kappa}, dt={env.dt}): a larger gain "
                 f"overshoots the box barriers in discrete time"
+            )
+        ub, gb = env.uav_box, env.ugv_box
+        if min(ub[1] - ub[0], ub[3] - ub[2], gb[1] - gb[0], gb[3] - gb[2]) <= 2 * self.margin:
+            raise ValueError(
+                f"margin={self.margin} leaves no room inside the walls of a "
+                f"{env.room_extent[0]:g} x {env.room_extent[1]:g} m room"
             )
         if self.landing_margin >= env.land_tol_z:
             raise ValueError(

@@ -96,10 +96,14 @@ class Link:
     rng: np.random.Generator = field(init=False)
     stats: LinkStats = field(default_factory=LinkStats)
 
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng([self.config.seed])
+
     def reset(self, payload: object, seed: int | None) -> None:
-        """Start an episode with every agent holding ``payload`` (sequence 0)."""
-        entropy = [self.config.seed] if seed is None else [self.config.seed, int(seed)]
-        self.rng = np.random.default_rng(entropy)
+        """Start an episode with every agent holding ``payload`` (sequence 0). A seed restarts
+        the link's randomness from (LinkConfig.seed, seed); without one it goes on."""
+        if seed is not None:
+            self.rng = np.random.default_rng([self.config.seed, int(seed)])
         self.stats = LinkStats()
         self.held = payload
         self.held_seq = np.zeros(self.n_agents, dtype=np.int64)

@@ -47,7 +47,6 @@ Array = np.ndarray
 PAD, BOX, AGC, AA, AGO, GG = range(6)
 KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
 UAV_BOX_ROWS, UGV_BOX_ROWS = 5, 4
-UAV_FIXED_ROWS = UAV_BOX_ROWS + 1  # box rows + the landing funnel
 _KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as
 
 
@@ -176,25 +175,41 @@ class Watcher:
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
         self.other_speed = np.zeros(len(KIND_NAMES))
         self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.ugv_speed, self.ugv_speed
-        self._grid: dict[int, tuple[Array, Array]] = {}
+        self._grid: dict[tuple[int, float], tuple[Array, Array]] = {}
 
     # ---------------------------------------------------------------------------------------------
-    def activation_distance(self, kind: int, own_speed: float, other_speed: float) -> float:
-        """Distance beyond which a neighbour of this kind needs no row (see module docstring)."""
-        speed = own_speed + other_speed
-        horizon = self.config.link.design_age * self.env_config.dt
-        return self._redundancy(kind, speed) + speed * horizon
+    def activation_distance(self, kind: int, other_speed: float) -> float:
+        """Distance beyond which a neighbour of this kind needs no row (see module docstring).
 
-    def _redundancy(self, kind: int, speed: float) -> float:
-        s = float(self.radius[kind])
+        ``other_speed``: the largest speed of an agent of the neighbour's kind in the snapshot.
+        A row shared with a filtered neighbour ("shared" pairwise mode) carries only half of
+        xi(h) and no term of the neighbour's velocity, so it is redundant only once
+        ``xi(d^2 - s^2) >= 4 d V_i``; both forms are covered. On a non-ideal link the data may be
+        used ``design_age`` steps later, while the neighbour may speed up to its worst speed and
+        the age-aware margin inflates its radius: the bound takes both into account.
+        """
+        own = self.uav_speed if kind in (AA, AGO) else self.ugv_speed
+        link = self.config.link
+        worst = float(self.other_speed[kind])
+        other = other_speed if link.ideal else max(other_speed, worst)
+        speed = own + other
+        if self.config.pairwise == "shared" and kind in (AA, GG):
+            speed = max(speed, 2.0 * own)
+        horizon = link.design_age * self.env_config.dt
+        inflation = worst * horizon if (link.age_margin and not link.ideal) else 0.0
+        return self._redundancy(kind, speed, inflation) + (own + other) * horizon
+
+    def _redundancy(self, kind: int, speed: float, inflation: float = 0.0) -> float:
+        s = float(self.radius[kind]) + inflation
         if self.config.class_k is None:
             kappa = self.config.kappa
             return (speed + math.sqrt(speed * speed + kappa * kappa * s * s)) / kappa
-        if kind not in self._grid:  # monotone in speed: tabulate once, read conservatively
+        key = (kind, inflation)
+        if key not in self._grid:  # monotone in speed: tabulate once, read conservatively
             speeds = np.linspace(0.0, 4.0 * (self.uav_speed + self.ugv_speed), 65)
             table = np.array([barriers.redundancy_distance(s, v, self.xi) for v in speeds])
-            self._grid[kind] = (speeds, table)
-        speeds, table = self._grid[kind]
+            self._grid[key] = (speeds, table)
+        speeds, table = self._grid[key]
         idx = int(np.searchsorted(speeds, speed))
         if idx >= len(speeds):
             return barriers.redundancy_distance(s, speed, self.xi)
@@ -214,9 +229,9 @@ class Watcher:
                   for kind, v in (("uav", state.uav_vel), ("ugv", state.ugv_vel),
                                   ("offset", state.ugv_offset_vel))}
         landed = state.landed
-        radius = {AA: self.activation_distance(AA, self.uav_speed, speeds["uav"]),
-                  AGO: self.activation_distance(AGO, self.uav_speed, speeds["ugv"]),
-                  GG: self.activation_distance(GG, self.ugv_speed, speeds["offset"])}
+        radius = {AA: self.activation_distance(AA, speeds["uav"]),
+                  AGO: self.activation_distance(AGO, speeds["ugv"]),
+                  GG: self.activation_distance(GG, speeds["offset"])}
         i, j = self._candidates(state, radius, prune)
         uav_i, uav_j = i < n, j < n
         kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
@@ -251,8 +266,8 @@ class Watcher:
     def rows(self, state: WorldState, data: ConstraintData, age: Array,
              age_margin: bool = False) -> ConstraintSet:
         """The rows of every filtered agent from its own current state and its (possibly stale)
-        data. age (2N,) steps since each agent's data was taken; with ``age_margin`` the pairwise
-        radii and the funnel grow with it (module docstring)."""
+        data. age (2N,) steps since each agent's data was taken: with ``age_margin`` the pairwise
+        radii grow with it, and the own UGV's platform is dead-reckoned (module docstring)."""
         n = state.n_pairs
         flying = np.flatnonzero(~state.landed)
         uav = self._block(flying, state.uav_pos[flying], data, age, age_margin, self.uav_box)
@@ -387,6 +402,10 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     rank = np.arange(len(order)) - start[owner]
     kept = rank < limit[owner]
     sel, owner, col = order[kept], owner[kept], rank[kept]
+    # a shared row takes half of the pair's barrier: it stays shared only if the neighbour kept
+    # its own half (capacity may have dropped it), else this agent takes the whole barrier
+    forward = agent[sel] * n_agents + other[sel]
+    shared_kept = shared[sel] & np.isin(other[sel] * n_agents + agent[sel], forward)
     out_kind = np.zeros((n_agents, slots), dtype=np.int8)
     out_other = np.full((n_agents, slots), -1, dtype=np.int64)
     out_point = np.zeros((n_agents, slots, 3))
@@ -396,7 +415,7 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     out_other[owner, col] = other[sel]
     out_point[owner, col] = point[sel]
     out_vel[owner, col] = vel[sel]
-    out_shared[owner, col] = shared[sel]
+    out_shared[owner, col] = shared_kept
     count = np.bincount(owner, minlength=n_agents)
     return ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
                           per_agent - count, limit, np.full(n_agents, step))

@@ -23,7 +23,7 @@ One step through the shield (DESIGN.md section 2):
 | overflow     | proximal rows dropped because the capacity C was full                     |
 | binding      | rows binding at the solution                                             |
 | intervention | abs(u_safe - u_nominal), m/s                                                |
-| h_min        | smallest barrier value after the step at the env's radii (< 0: violation) |
+| h_min        | smallest barrier value after the step, env radii (< 0: violation; None: no rows) |
 | violations   | rows with h < 0 after the step (env radii)                               |
 | status       | "optimal", "relaxed" (infeasible: slack used) or "fallback"              |
 | slack        | the relaxed problem's slack (0 otherwise)                                |
@@ -33,7 +33,9 @@ One step through the shield (DESIGN.md section 2):
 | watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
 
 ``infos[agent]["cost"]`` (Safety-Gymnasium convention) = the env's collision count plus
-``violations``: > 0 when the agent is in collision or outside the paper's safe set.
+``violations``: > 0 when the agent is in collision or outside the paper's safe set. ``h_min``
+takes the minimum over the agent's rows of every family (m^2 for the spheres, m for the box and
+the funnel: its sign is what it tells); ``last_summary.h_min`` has it per family.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from aeroground_env.actions import stack_actions
 from aeroground_env.env import AeroGroundEnv
+from aeroground_env.state import WorldState
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
 from shields.link import Link
@@ -59,6 +62,10 @@ Array = np.ndarray
 STATUS_NAMES = {Status.OPTIMAL: "optimal", Status.RELAXED: "relaxed", Status.FALLBACK: "fallback"}
 _STATUS_LABELS = [STATUS_NAMES[Status(k)] for k in range(len(Status))]
 _REPORTED_KINDS = ((AA, "AA"), (AGO, "AGO"), (AGC, "AGC"), (GG, "GG"), (BOX, "box"))
+FAMILIES: tuple[str, ...] = tuple(label for _, label in _REPORTED_KINDS)
+"""The barrier families reported per step (``ShieldSummary.h_min``, ``violations``)."""
+INTERVENED_TOL = 1e-6
+"""An agent counts as corrected when abs(u_safe - u_nominal) exceeds this, m/s."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +142,7 @@ class CBFShield(BaseParallelWrapper):
         rows, e.g. docked)."""
         self.last_filter: FilterResult | None = None
         self._selection: ConstraintSet | None = None
+        self._state: WorldState | None = None
         n = base.config.n_pairs
         self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
         self._row_cache: list[tuple[ConstraintSet, _AgentRows]] = []
@@ -160,6 +168,7 @@ class CBFShield(BaseParallelWrapper):
     ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
         obs, infos = self.env.reset(seed=seed, options=options)
         self._selection = self._select()
+        self._summary_inputs, self._summary_cache = None, None
         if self.link is not None:
             self.link.reset(self._selection.data, seed)
         n2 = 2 * self._base.config.n_pairs
@@ -168,7 +177,7 @@ class CBFShield(BaseParallelWrapper):
                             np.zeros(n2), np.zeros(n2, dtype=int), no, np.zeros(n2, dtype=int),
                             no)
         self.last_filter = idle
-        self._annotate(infos, idle, self._selection, self._selection, collisions=None)
+        self._annotate(infos, idle, self._selection, self._selection, collisions=self._hits())
         return obs, infos
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -180,6 +189,7 @@ class CBFShield(BaseParallelWrapper):
         n = base.config.n_pairs
         batch = stack_actions(actions, base.agents, base.agent_index, n)
         t0 = time.perf_counter()
+        self._refresh()
         before, age = self._rows_in_use()
         result = self._filter(self._nominal(batch.uav, batch.ugv), before, age)
         qp_seconds = time.perf_counter() - t0
@@ -203,9 +213,7 @@ class CBFShield(BaseParallelWrapper):
         for name, info in infos.items():
             info["clipped"] = clipped[base.agent_index[name]]
         self.last_filter = result
-        self._annotate(infos, result, before, self._selection,
-                       collisions=base.last_step.contacts.counts.sum(axis=1)
-                       if base.last_step is not None else None)
+        self._annotate(infos, result, before, self._selection, collisions=self._hits())
         if self.config.intervention_penalty > 0:
             lam = self.config.intervention_penalty
             for name in rewards:
@@ -222,9 +230,13 @@ class CBFShield(BaseParallelWrapper):
         return self._summary_cache
 
     def render(self) -> Array | None:
+        """The env's frame with the agents the shield is correcting marked (None without a
+        render_mode, or in "human" mode where it is shown)."""
+        if self._base.render_mode is None:
+            return self._base.render()
         highlight = None
         if self.last_filter is not None:
-            highlight = self.last_filter.intervention > 1e-6
+            highlight = self.last_filter.intervention > INTERVENED_TOL
         frame = self._base.render_frame(highlight=highlight)
         return frame if self._base.render_mode == "rgb_array" else None
 
@@ -232,6 +244,17 @@ class CBFShield(BaseParallelWrapper):
     def _select(self) -> ConstraintSet:
         self._state = self._base.world_state()
         return self.watcher.select(self._state)
+
+    def _refresh(self) -> None:
+        """Reselect if the world changed behind the shield's back (e.g. ``env.unwrapped.reset``
+        or ``trigger_landing``): the env's snapshot is one object per state, so this is free."""
+        if self._state is not self._base.world_state():
+            self._selection = self._select()
+
+    def _hits(self) -> Array | None:
+        """Bodies each agent overlaps after the last step or reset (2N,)."""
+        step = self._base.last_step
+        return None if step is None else step.contacts.counts.sum(axis=1)
 
     def _agent_rows(self, sel: ConstraintSet) -> _AgentRows:
         """Row statistics per agent, cached for the last two sets (on the ideal link this
@@ -243,14 +266,16 @@ class CBFShield(BaseParallelWrapper):
         self._row_cache = [*self._row_cache[-1:], (sel, rows)]
         return rows
 
-    def _rows_in_use(self) -> tuple[ConstraintSet, Array]:
-        """The rows each agent's filter has now, and the age (2N,) of the data behind them."""
+    def _rows_in_use(self, deliver: bool = True) -> tuple[ConstraintSet, Array]:
+        """The rows each agent's filter has now, and the age (2N,) of the data behind them;
+        ``deliver`` first hands over the messages due (False: look without changing the
+        link)."""
         assert self._selection is not None
         n2 = 2 * self._base.config.n_pairs
         if self.link is None:
             return self._selection, np.zeros(n2, dtype=int)
         state = self._state
-        held, _ = self.link.deliver(state.step)
+        held = self.link.deliver(state.step)[0] if deliver else self.link.held
         age = state.step - held.stamp  # type: ignore[attr-defined]
         rows = self.watcher.rows(state, held, age, self.config.link.age_margin)  # type: ignore[arg-type]
         return rows, age
@@ -263,7 +288,8 @@ class CBFShield(BaseParallelWrapper):
             raise RuntimeError("call reset() first")
         base = self._base
         batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs)
-        sel, age = self._rows_in_use()
+        self._refresh()
+        sel, age = self._rows_in_use(deliver=False)
         u_nominal = self._nominal(batch.uav, batch.ugv)
         return self._problem(u_nominal, sel, age)
 
@@ -285,8 +311,7 @@ class CBFShield(BaseParallelWrapper):
         n = cfg.n_pairs
         fallback = np.zeros((2 * n, 3))
         fallback[:n] = fallback_velocity(self._state.uav_pos, cfg, self.config.margin)
-        watchdog = age > self.config.link.max_age
-        target = np.where(watchdog[:, None], fallback, u_nominal)
+        target = np.where(self._watchdog(age)[:, None], fallback, u_nominal)
         rows = np.concatenate([sel.uav.agents, sel.ugv.agents])
         # real rows come first in every block (box, funnel, then neighbours): the trailing
         # columns that are padding for every agent (0 >= 0) are left out of the solve
@@ -319,9 +344,12 @@ class CBFShield(BaseParallelWrapper):
         binding[rows] = sol.active.sum(axis=1)
         filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
-        watchdog = age > self.config.link.max_age
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
-                            age, watchdog)
+                            age, self._watchdog(age))
+
+    def _watchdog(self, age: Array) -> Array:
+        """Agents whose data is too old to follow their policy (2N,) bool."""
+        return age > self.config.link.max_age
 
     def _annotate(
         self, infos: dict[str, dict[str, Any]], result: FilterResult, before: ConstraintSet,
@@ -334,14 +362,15 @@ class CBFShield(BaseParallelWrapper):
         rows_after = self._agent_rows(after)
         self.last_h_min = rows_after.h_min
         h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
-        h_min = np.where(np.isfinite(h_min), h_min, 0.0)
+        h_min = np.where(np.isfinite(h_min), h_min, np.nan)
         # plain Python values gathered once: this runs for every agent on every step
         status = [_STATUS_LABELS[s] for s in result.status.tolist()]
         per_kind = rows_before.per_kind[:, [k for k, _ in _REPORTED_KINDS]].tolist()
         n_active, overflow = rows_before.n_active.tolist(), rows_before.overflow.tolist()
         binding, age = result.binding.tolist(), result.age.tolist()
         watchdog, violations = result.watchdog.tolist(), rows_after.violations.tolist()
-        inter, slack, h_list = result.intervention.tolist(), result.slack.tolist(), h_min.tolist()
+        inter, slack = result.intervention.tolist(), result.slack.tolist()
+        h_list = [None if h != h else h for h in h_min.tolist()]  # None: no rows at all
         hits = [0.0] * (2 * n) if collisions is None else collisions.astype(float).tolist()
         full = (before.full_rows_uav, before.full_rows_ugv)
         u_nom = [*result.u_nominal[:n], *result.u_nominal[n:, :2]]  # row views, UGVs 2-D
@@ -382,7 +411,7 @@ class CBFShield(BaseParallelWrapper):
         return ShieldSummary(
             step=after.step,
             n_filtered=int(filtered.sum()),
-            n_intervened=int(np.count_nonzero(inter > 1e-9)),
+            n_intervened=int(np.count_nonzero(inter > INTERVENED_TOL)),
             intervention_mean=float(inter.mean()) if len(inter) else 0.0,
             intervention_max=float(inter.max(initial=0.0)),
             n_relaxed=int(np.count_nonzero(result.status == Status.RELAXED)),

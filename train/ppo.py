@@ -64,6 +64,7 @@ from aeroground_env.collisions import KINDS
 from aeroground_env.config import UAV_MODELS, EnvConfig, RewardWeights
 from agents.base import Policy
 from shields import CBFShield, ShieldConfig
+from shields.wrapper import INTERVENED_TOL
 from train.rollout import EpisodeMetrics, run_episode
 
 Array = np.ndarray
@@ -279,7 +280,7 @@ class TeamTelemetry(BaseParallelWrapper):
         first[STEP_KEY] = {
             "collisions": new,
             "agents": len(acting),
-            "intervened": sum(s["intervention"] > 1e-6 for s in shield),
+            "intervened": sum(s["intervention"] > INTERVENED_TOL for s in shield),
             "intervention": float(sum(s["intervention"] for s in shield)),
             "rows": sum(s["n_active"] for s in shield),
             "relaxed": sum(s["status"] == "relaxed" for s in shield),

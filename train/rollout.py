@@ -19,10 +19,9 @@ from aeroground_env.collisions import KINDS
 from agents.base import Policy
 from shields import CBFShield
 from shields.qp import Status
+from shields.wrapper import FAMILIES, INTERVENED_TOL
 
 Array = np.ndarray
-
-FAMILIES: tuple[str, ...] = ("AA", "AGO", "AGC", "GG", "box")
 
 
 @dataclass(frozen=True)
@@ -172,7 +171,7 @@ def run_episode(
         inter = result.intervention[f]
         inter_sum += float(inter.sum())
         inter_max = max(inter_max, float(inter.max(initial=0.0)))
-        intervened += int(np.count_nonzero(inter > 1e-6))
+        intervened += int(np.count_nonzero(inter > INTERVENED_TOL))
         filtered += int(f.sum())
         rows_sum += summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n
         rows_max = max(rows_max, summary.rows_max_uav, summary.rows_max_ugv)

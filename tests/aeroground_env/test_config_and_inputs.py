@@ -156,6 +156,10 @@ def test_reset_options_landing() -> None:
     assert obs["uav_0"][1] == 1.0
     with pytest.raises(ValueError, match="landing_time"):
         env.reset(options={"landing_time": -2})
+    with pytest.raises(ValueError, match="landing_time"):
+        env.reset(options={"landing_time": "soon"})
+    with pytest.raises(ValueError, match="landing_signal"):
+        env.reset(options={"landing_signal": "no"})
 
 
 def test_step_arrays_is_step_with_arrays() -> None:

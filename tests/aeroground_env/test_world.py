@@ -158,3 +158,15 @@ def test_collision_penalty_in_reward_and_cost() -> None:
     assert infos["uav_0"]["cost"] >= 1 and infos["uav_1"]["collisions"]["AA"] == 1
     assert rewards["uav_0"] < -env.config.reward.collision_penalty + 0.5
     assert env.last_step.new_contacts[KINDS.index("AA")] == 1
+
+
+def test_a_body_pressed_on_a_wall_is_one_wall_event() -> None:
+    env = aeroground_env.parallel_env(n_pairs=1, uav_model="kinematic", landing_time=100.0)
+    env.reset(seed=0)
+    events = steps_at_wall = 0
+    for _ in range(80):
+        _, _, _, _, infos = env.step({"uav_0": np.array([-1.0, 0.0, 0.0]),
+                                      "ugv_0": np.zeros(2)})
+        events += int(env.last_step.new_contacts[KINDS.index("wall")])
+        steps_at_wall += infos["uav_0"]["collisions"]["wall"]
+    assert steps_at_wall > 10 and events == 1

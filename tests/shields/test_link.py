@@ -256,3 +256,31 @@ class LinkMachine(RuleBasedStateMachine):
 LinkMachine.TestCase.settings = settings(max_examples=15, stateful_step_count=25, deadline=None,
                                          suppress_health_check=[HealthCheck.too_slow])
 TestLinkMachine = LinkMachine.TestCase
+
+
+def test_unseeded_resets_continue_the_link_randomness() -> None:
+    link = Link(LinkConfig(loss=0.5), 20)
+    patterns = []
+    for _ in range(3):
+        link.reset(_tag(0, 20), seed=None)
+        link.send(_tag(1, 20), 1)
+        patterns.append(link.deliver(1)[1].copy())
+    assert not np.array_equal(patterns[0], patterns[1])
+    link.reset(_tag(0, 20), seed=4)
+    link.send(_tag(1, 20), 1)
+    again = link.deliver(1)[1].copy()
+    link.reset(_tag(0, 20), seed=4)
+    link.send(_tag(1, 20), 1)
+    np.testing.assert_array_equal(link.deliver(1)[1], again)
+
+
+def test_qp_problem_looks_without_changing_the_link() -> None:
+    env = _shielded(LinkConfig(latency=3), n=2)
+    obs, _ = env.reset(seed=0)
+    policy = NominalPolicy(env)
+    for _ in range(6):
+        obs, *_ = env.step(policy.act(obs))
+    before = (env.link.held_seq.copy(), env.link.stats.delivered)
+    env.qp_problem(policy.act(obs))
+    assert np.array_equal(env.link.held_seq, before[0])
+    assert env.link.stats.delivered == before[1]

@@ -172,3 +172,28 @@ def test_an_inner_wrapper_changes_nothing() -> None:
         obs_b, r_b, *_ = wrapped.step(policy.act(obs_b))
         assert r_a == r_b
     np.testing.assert_array_equal(direct.unwrapped.state(), wrapped.unwrapped.state())
+
+
+def test_the_shield_follows_a_reset_behind_its_back() -> None:
+    env = _shielded(3)
+    obs, _ = env.reset(seed=0)
+    policy = AdversarialPolicy()
+    for _ in range(5):
+        obs, *_ = env.step(policy.act(obs))
+    obs, _ = env.unwrapped.reset(seed=1)  # not through the wrapper
+    env.step(policy.act(obs))
+    assert env.selection.step == 1
+    fresh = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic"))
+    obs_f, _ = fresh.reset(seed=1)
+    fresh.step(policy.act(obs_f))
+    np.testing.assert_array_equal(env.last_filter.u_safe, fresh.last_filter.u_safe)
+
+
+def test_render_without_a_mode_draws_nothing() -> None:
+    env = _shielded(2)
+    env.reset(seed=0)
+    assert env.render() is None
+    drawn = CBFShield(aeroground_env.parallel_env(n_pairs=2, render_mode="rgb_array"))
+    drawn.reset(seed=0)
+    frame = drawn.render()
+    assert frame.ndim == 3 and frame.dtype == np.uint8

@@ -73,7 +73,7 @@ def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> 
     """With Watcher-selected rows, the filtered action satisfies the full all-pairs set (and
     equals the all-pairs solution)."""
     cfg = EnvConfig(n_pairs=20)
-    watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=40))
+    watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=64))
     rng = np.random.default_rng(int(spread * 100))
     checked = 0
     for _ in range(25):
@@ -95,22 +95,70 @@ def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> 
     assert checked > 200  # filtered actions checked against every all-pairs row
 
 
+def _linear(s: float, v: float, k: float = 5.0) -> float:
+    return (v + np.sqrt(v * v + k * k * s * s)) / k
+
+
 def test_activation_distance_bound() -> None:
     cfg = EnvConfig()
-    w = Watcher(cfg)
-    d = w.activation_distance(AA, np.sqrt(3), np.sqrt(3))
-    s, v, k = cfg.s_a + 0.1, 2 * np.sqrt(3), 5.0
-    assert d == pytest.approx((v + np.sqrt(v * v + k * k * s * s)) / k)
-    slow = ShieldConfig(link=LinkConfig(period=3, age_margin=False))
-    slower = Watcher(cfg, slow).activation_distance(AA, 1.0, 1.0)
-    assert slower == pytest.approx(w.activation_distance(AA, 1.0, 1.0) + 2.0 * 2 * cfg.dt)
+    s, own = cfg.s_a + 0.1, np.sqrt(3) * cfg.v_max
+    paper = Watcher(cfg, ShieldConfig(pairwise="paper"))
+    assert paper.activation_distance(AA, 0.2) == pytest.approx(_linear(s, own + 0.2))
+    # a shared row has no neighbour-velocity term: redundant only once xi >= 4 d V_i
+    shared = Watcher(cfg)
+    assert shared.activation_distance(AA, 0.2) == pytest.approx(_linear(s, 2 * own))
+    assert shared.activation_distance(AA, 3.0) == pytest.approx(_linear(s, own + 3.0))
+    # a late link: the data is used up to design_age steps later, with inflated radii
+    slow = Watcher(cfg, ShieldConfig(link=LinkConfig(period=3, age_margin=False)))
+    horizon = 2 * cfg.dt
+    assert slow.activation_distance(AA, 0.2) == pytest.approx(
+        _linear(s, 2 * own) + 2 * own * horizon)
+    margin = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=2)))
+    assert margin.activation_distance(AA, 0.2) == pytest.approx(
+        _linear(s + own * horizon, 2 * own) + 2 * own * horizon)
     cubic = Watcher(cfg, ShieldConfig(class_k=lambda h: 5.0 * h**3))
-    assert cubic.activation_distance(GG, 0.5, 0.5) > cfg.s_g
+    assert cubic.activation_distance(GG, 0.5) > cfg.s_g
+
+
+def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
+    """Shared rows need no neighbour velocity: a slow snapshot must not shrink the bound."""
+    import dataclasses as dc
+
+    cfg = EnvConfig(n_pairs=20)
+    for pairwise in ("shared", "paper"):
+        watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=64))
+        rng = np.random.default_rng(7)
+        for _ in range(10):
+            ws = make_state(cfg, rng, spread=0.5)
+            ws = dc.replace(ws, uav_vel=np.zeros((20, 3)), ugv_vel=np.zeros((20, 2)),
+                            ugv_offset_vel=np.zeros((20, 2)), ugv_omega=np.zeros(20))
+            pruned, full = watcher.select(ws), watcher.select(ws, prune=False)
+            for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
+                                         (pruned.ugv, full.ugv, cfg.v_ugv_max)):
+                dim = block.A.shape[2]
+                u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
+                np.testing.assert_allclose(_solve(block, u_nom, limit).u,
+                                           _solve(fblock, u_nom, limit).u, atol=1e-9)
+
+
+def test_a_shared_row_without_its_partner_takes_the_whole_barrier(make_state) -> None:
+    cfg = EnvConfig(n_pairs=30)
+    ws = make_state(cfg, np.random.default_rng(1), spread=0.15)
+    sel = Watcher(cfg, ShieldConfig(capacity=8)).select(ws)
+    data = sel.data
+    rows = [(i, int(data.other[i, c]), bool(data.shared[i, c]))
+            for i in range(60) for c in range(int(data.count[i]))
+            if data.kind[i, c] in (AA, GG)]
+    kept = {(i, j) for i, j, _ in rows}
+    assert any(not shared for _, _, shared in rows)  # overflow left some rows one-sided
+    for i, j, shared in rows:
+        assert shared == ((j, i) in kept and (i < 30) == (j < 30) and (j >= 30 or
+                                                                      not ws.landed[j]))
 
 
 def test_invalid_shield_config_names_the_field() -> None:
     for changes, field in (({"kappa": 0.0}, "kappa"), ({"backend": "osqp"}, "backend"),
-                           ({"capacity": 3}, "capacity"), ({"margin": -0.1}, "margin"),
+                           ({"capacity": 6}, "capacity"), ({"margin": -0.1}, "margin"),
                            ({"pairwise": "x"}, "pairwise")):
         with pytest.raises(ValueError, match=field):
             dataclasses.replace(ShieldConfig(), **changes)
@@ -122,3 +170,5 @@ def test_invalid_shield_config_names_the_field() -> None:
         Watcher(EnvConfig(), ShieldConfig(kappa=30.0))
     with pytest.raises(ValueError, match="landing_margin"):
         Watcher(EnvConfig(), ShieldConfig(landing_margin=0.2))
+    with pytest.raises(ValueError, match=r"margin=1\.5"):
+        Watcher(EnvConfig(n_pairs=1), ShieldConfig(margin=1.5))
