@@ -33,7 +33,7 @@ class StressConfig:
     losses: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5)
     """Message loss probabilities."""
     policies: tuple[str, ...] = ("nominal", "random", "adversarial")
-    """Policies (any name ``--policy`` accepts)."""
+    """Policies: nominal, random, adversarial or ppo (the shipped checkpoint)."""
     pairs: tuple[int, ...] = (2, 5, 10)
     """Numbers N of UAV-UGV pairs."""
     margins: tuple[bool, ...] = (True, False)

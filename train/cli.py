@@ -146,8 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="latencies in steps, comma-separated (default 0,1,2,5,10)")
     stress.add_argument("--loss", type=float_list, default=(0.0, 0.1, 0.3, 0.5),
                         help="loss probabilities (default 0,0.1,0.3,0.5)")
-    stress.add_argument("--policies", type=word_list(("nominal", "random", "adversarial")),
-                        default=("nominal", "random", "adversarial"), help="policies")
+    stress.add_argument("--policies", type=word_list(("nominal", "random", "adversarial", "ppo")),
+                        default=("nominal", "random", "adversarial"),
+                        help="nominal,random,adversarial (default) and/or ppo")
     stress.add_argument("--pairs", type=int_list, default=(2, 5, 10), help="values of N")
     stress.add_argument("--margin", type=on_off_list, default=(True, False),
                         help="age-aware margin: on,off (default both)")
