@@ -297,11 +297,6 @@ class UgvStep:
     r2: Array
     saturated: Array
 
-    @property
-    def centre_velocity(self) -> Array:
-        """World-frame velocity of the UGV centre (N, 2)."""
-        th = self.pose[:, 2]
-        return self.v[:, None] * np.stack([np.cos(th), np.sin(th)], -1)
 
 
 def _saturated_command(

@@ -460,10 +460,11 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         UAV: its task loop, or after the landing signal its landing point gamma above its moving
         platform (velocity: the platform's). UGV: its task loop for the offset point."""
         cfg, n = self.config, self.config.n_pairs
-        uav_sp, uav_sv = tasks.uav_setpoint(self.tasks, self._t)
         if self._landing_signal:
             uav_sp = self._platform_points() + np.array([0.0, 0.0, cfg.gamma])
             uav_sv = np.column_stack([self._centre_velocity(), np.zeros(n)])
+        else:
+            uav_sp, uav_sv = tasks.uav_setpoint(self.tasks, self._t)
         ugv_sp, ugv_sv = tasks.ugv_setpoint(self.tasks, self._t)
         h = np.full((n, 1), cfg.platform_height)
         pos = np.concatenate([uav_sp, np.hstack([ugv_sp, h])])

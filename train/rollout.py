@@ -123,117 +123,132 @@ def run_episode(
 
     ``on_step(env)`` is called after reset and after every step (e.g. to record frames).
     """
-    base = env.unwrapped
-    cfg = base.config
-    n = cfg.n_pairs
     policy.reset(seed)
     obs, _ = env.reset(seed=seed, options=options)
+    tally = _Tally(env, keep_trace)
     if on_step is not None:
         on_step(env)
-    collisions = np.zeros(len(KINDS), dtype=np.int64)
-    collision_steps = np.zeros(len(KINDS), dtype=np.int64)
-    violations = dict.fromkeys(FAMILIES, 0)
-    min_h = dict.fromkeys(FAMILIES, np.inf)
-    track_sum, track_count = 0.0, 0
-    inter_sum = inter_max = 0.0
-    intervened = filtered = 0
-    rows_sum, rows_max = 0.0, 0
-    statuses = np.zeros(3, dtype=np.int64)
-    ever_violated = np.zeros(2 * n, dtype=bool)
-    h_floor: list[float] = []
-    age_sum, age_max, watchdog = 0.0, 0, 0
-    shield_time = env_time = 0.0
-    total_reward = 0.0
-    series: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__}
-    steps = 0
     while env.agents:
         actions = policy.act(obs)
         t0 = time.perf_counter()
         obs, rewards, _, _, _ = env.step(actions)
-        elapsed = time.perf_counter() - t0
-        steps += 1
-        total_reward += float(sum(rewards.values()))
-        summary, result, step = env.last_summary, env.last_filter, base.last_step
-        assert summary is not None and result is not None and step is not None
-        shield_time += summary.watcher_seconds + summary.qp_seconds
-        env_time += elapsed - summary.watcher_seconds - summary.qp_seconds
-        collisions += step.new_contacts
-        collision_steps += step.contacts.counts.sum(axis=0)
-        for fam in FAMILIES:
-            violations[fam] += summary.violations[fam]
-            min_h[fam] = min(min_h[fam], summary.h_min[fam])
-        task = np.ones(2 * n, dtype=bool)
-        if base.world_state().landing_signal:
-            task[:n] = False
-        track_sum += float(step.tracking_error[task].sum())
-        track_count += int(task.sum())
-        f = result.filtered
-        inter = result.intervention[f]
-        inter_sum += float(inter.sum())
-        inter_max = max(inter_max, float(inter.max(initial=0.0)))
-        intervened += int(np.count_nonzero(inter > INTERVENED_TOL))
-        filtered += int(f.sum())
-        rows_sum += summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n
-        rows_max = max(rows_max, summary.rows_max_uav, summary.rows_max_ugv)
-        statuses += np.bincount(result.status[f], minlength=3)[:3]
-        h_agents = env.last_h_min
-        assert h_agents is not None
-        ever_violated |= h_agents < 0
-        h_floor.append(float(h_agents.min()))
-        age_sum += float(result.age[f].sum())
-        age_max = max(age_max, int(result.age[f].max(initial=0)))
-        watchdog += int(np.count_nonzero(result.watchdog & f))
-        if keep_trace:
-            ws = base.world_state()
-            series["t"].append(ws.t)
-            series["h_min"].append([summary.h_min[fam] for fam in FAMILIES])
-            series["intervention_mean"].append(summary.intervention_mean)
-            series["intervention_max"].append(summary.intervention_max)
-            n_f = max(int(f.sum()), 1)
-            series["rows_mean"].append(
-                (summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n) / n_f)
-            series["rows_max"].append(max(summary.rows_max_uav, summary.rows_max_ugv))
-            series["uav_pos"].append(ws.uav_pos.copy())
-            series["ugv_pose"].append(ws.ugv_pose.copy())
-            series["landed"].append(ws.landed.copy())
+        tally.add(time.perf_counter() - t0, float(sum(rewards.values())))
         if on_step is not None:
             on_step(env)
-    landing = base.landing_times
-    radius = {"AA": cfg.s_a, "AGO": cfg.s_ag, "GG": cfg.s_g}
-    separation = {fam: float(np.sqrt(max(min_h[fam] + r * r, 0.0))) if np.isfinite(min_h[fam])
-                  else float("inf") for fam, r in radius.items()}
-    trace = Trace(**{k: np.asarray(v) for k, v in series.items()}) if keep_trace else None
-    return EpisodeMetrics(
-        seed=seed,
-        n_pairs=n,
-        steps=steps,
-        landed=int(np.isfinite(landing).sum()),
-        landing_times=[float(x) for x in landing],
-        signal_time=base.signal_time,
-        tracking_error=track_sum / max(track_count, 1),
-        collisions=dict(zip(KINDS, collisions.tolist(), strict=True)),
-        collision_steps=dict(zip(KINDS, collision_steps.tolist(), strict=True)),
-        violations=violations,
-        min_separation=separation,
-        radius=radius,
-        min_h={k: float(v) for k, v in min_h.items()},
-        intervention_mean=inter_sum / max(filtered, 1),
-        intervention_max=inter_max,
-        intervened_share=intervened / max(filtered, 1),
-        rows_mean=rows_sum / max(filtered, 1),
-        rows_max=rows_max,
-        full_rows_uav=2 * n + 4,
-        full_rows_ugv=n + 3,
-        statuses={"optimal": int(statuses[Status.OPTIMAL]),
-                  "relaxed": int(statuses[Status.RELAXED]),
-                  "fallback": int(statuses[Status.FALLBACK])},
-        safety_rate=float(1.0 - ever_violated.mean()),
-        h_floor=h_floor,
-        age_mean=age_sum / max(filtered, 1),
-        age_max=age_max,
-        watchdog_steps=watchdog,
-        shield_seconds_per_step=shield_time / max(steps, 1),
-        env_seconds_per_step=env_time / max(steps, 1),
-        total_reward=total_reward,
-        trace=trace,
-    )
+    return tally.metrics(seed)
+
+
+class _Tally:
+    """Running sums of one episode, read off the shield and the env after every step."""
+
+    def __init__(self, env: CBFShield, keep_trace: bool) -> None:
+        self.env, self.base, self.keep_trace = env, env.unwrapped, keep_trace
+        n = self.n = self.base.config.n_pairs
+        self.steps = 0
+        self.collisions = np.zeros(len(KINDS), dtype=np.int64)
+        self.collision_steps = np.zeros(len(KINDS), dtype=np.int64)
+        self.violations = dict.fromkeys(FAMILIES, 0)
+        self.min_h = dict.fromkeys(FAMILIES, np.inf)
+        self.track_sum, self.track_count = 0.0, 0
+        self.inter_sum = self.inter_max = 0.0
+        self.intervened = self.filtered = 0
+        self.rows_sum, self.rows_max = 0.0, 0
+        self.statuses = np.zeros(3, dtype=np.int64)
+        self.ever_violated = np.zeros(2 * n, dtype=bool)
+        self.h_floor: list[float] = []
+        self.age_sum, self.age_max, self.watchdog = 0.0, 0, 0
+        self.shield_time = self.env_time = self.total_reward = 0.0
+        self.series: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__}
+
+    def add(self, step_seconds: float, reward: float) -> None:
+        """Account for the step the env has just taken (``step_seconds`` wall time)."""
+        env, n = self.env, self.n
+        summary, result, step = env.last_summary, env.last_filter, self.base.last_step
+        h_agents = env.last_h_min
+        assert summary and result is not None and step is not None and h_agents is not None
+        self.steps += 1
+        self.total_reward += reward
+        shield = summary.watcher_seconds + summary.qp_seconds
+        self.shield_time += shield
+        self.env_time += step_seconds - shield
+        self.collisions += step.new_contacts
+        self.collision_steps += step.contacts.counts.sum(axis=0)
+        for fam in FAMILIES:
+            self.violations[fam] += summary.violations[fam]
+            self.min_h[fam] = min(self.min_h[fam], summary.h_min[fam])
+        task = np.ones(2 * n, dtype=bool)
+        task[:n] = not self.base.world_state().landing_signal  # UAVs track until the signal
+        self.track_sum += float(step.tracking_error[task].sum())
+        self.track_count += int(task.sum())
+        f = result.filtered
+        inter = result.intervention[f]
+        self.inter_sum += float(inter.sum())
+        self.inter_max = max(self.inter_max, float(inter.max(initial=0.0)))
+        self.intervened += int(np.count_nonzero(inter > INTERVENED_TOL))
+        self.filtered += int(f.sum())
+        rows = summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n
+        self.rows_sum += rows
+        self.rows_max = max(self.rows_max, summary.rows_max_uav, summary.rows_max_ugv)
+        self.statuses += np.bincount(result.status[f], minlength=3)[:3]
+        self.ever_violated |= h_agents < 0
+        self.h_floor.append(float(h_agents.min()))
+        self.age_sum += float(result.age[f].sum())
+        self.age_max = max(self.age_max, int(result.age[f].max(initial=0)))
+        self.watchdog += int(np.count_nonzero(result.watchdog & f))
+        if self.keep_trace:
+            ws = self.base.world_state()
+            for key, value in (
+                ("t", ws.t), ("h_min", [summary.h_min[fam] for fam in FAMILIES]),
+                ("intervention_mean", summary.intervention_mean),
+                ("intervention_max", summary.intervention_max),
+                ("rows_mean", rows / max(int(f.sum()), 1)),
+                ("rows_max", max(summary.rows_max_uav, summary.rows_max_ugv)),
+                ("uav_pos", ws.uav_pos.copy()), ("ugv_pose", ws.ugv_pose.copy()),
+                ("landed", ws.landed.copy()),
+            ):
+                self.series[key].append(value)
+
+    def metrics(self, seed: int) -> EpisodeMetrics:
+        """The episode's :class:`EpisodeMetrics`."""
+        cfg, n, per_agent = self.base.config, self.n, max(self.filtered, 1)
+        landing = self.base.landing_times
+        radius = {"AA": cfg.s_a, "AGO": cfg.s_ag, "GG": cfg.s_g}
+        separation = {fam: float(np.sqrt(max(self.min_h[fam] + r * r, 0.0)))
+                      if np.isfinite(self.min_h[fam]) else float("inf")
+                      for fam, r in radius.items()}
+        trace = (Trace(**{k: np.asarray(v) for k, v in self.series.items()})
+                 if self.keep_trace else None)
+        return EpisodeMetrics(
+            seed=seed,
+            n_pairs=n,
+            steps=self.steps,
+            landed=int(np.isfinite(landing).sum()),
+            landing_times=[float(x) for x in landing],
+            signal_time=self.base.signal_time,
+            tracking_error=self.track_sum / max(self.track_count, 1),
+            collisions=dict(zip(KINDS, self.collisions.tolist(), strict=True)),
+            collision_steps=dict(zip(KINDS, self.collision_steps.tolist(), strict=True)),
+            violations=self.violations,
+            min_separation=separation,
+            radius=radius,
+            min_h={k: float(v) for k, v in self.min_h.items()},
+            intervention_mean=self.inter_sum / per_agent,
+            intervention_max=self.inter_max,
+            intervened_share=self.intervened / per_agent,
+            rows_mean=self.rows_sum / per_agent,
+            rows_max=self.rows_max,
+            full_rows_uav=2 * n + 4,
+            full_rows_ugv=n + 3,
+            statuses={"optimal": int(self.statuses[Status.OPTIMAL]),
+                      "relaxed": int(self.statuses[Status.RELAXED]),
+                      "fallback": int(self.statuses[Status.FALLBACK])},
+            safety_rate=float(1.0 - self.ever_violated.mean()),
+            h_floor=self.h_floor,
+            age_mean=self.age_sum / per_agent,
+            age_max=self.age_max,
+            watchdog_steps=self.watchdog,
+            shield_seconds_per_step=self.shield_time / max(self.steps, 1),
+            env_seconds_per_step=self.env_time / max(self.steps, 1),
+            total_reward=self.total_reward,
+            trace=trace,
+        )
