@@ -543,6 +543,7 @@ def train(config: TrainConfig) -> TrainResult:
     # heavy imports here, so that the CLI and the config work without the rl extras
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -570,6 +571,9 @@ def train(config: TrainConfig) -> TrainResult:
         tensorboard_log=str(out / "tb") if config.tensorboard else None,
         seed=config.seed, device="cpu", verbose=0,
     )
+    if not config.tensorboard:
+        # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
+        model.set_logger(Logger(folder=None, output_formats=[]))
     metadata = {
         "command": command_line(config),
         "train_config": config.as_dict(),

@@ -76,6 +76,19 @@ def test_smoke_training_with_the_shield_trains_logs_and_checkpoints(trained) -> 
             "aeroground/shield/active_rows_mean"} <= tags
 
 
+def test_training_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch) -> None:
+    import tempfile
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's default logger would write
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    result = train(dataclasses.replace(SMOKE, out=str(tmp_path / "out"), timesteps=64,
+                                       checkpoint_every=0, eval_episodes=0, tensorboard=False))
+    assert result.timesteps >= 64 and result.tensorboard_dir is None
+    assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
+
+
 def test_ppo_policy_save_load_round_trip_gives_identical_actions(trained, tmp_path) -> None:
     env, obs = _observations()
     policy = PPOPolicy.load(trained.model_path, env=env)
