@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 BASE_SEED = 10_000  # campaign seeds are BASE_SEED + k, apart from the demo's small seeds
 
@@ -114,11 +115,12 @@ def run_campaign(config: StressConfig) -> list[CellResult]:
     """Every cell, ``config.seeds`` episodes each."""
     cells = config.cells()
     tasks = [(cell, BASE_SEED + k, config) for cell in cells for k in range(config.seeds)]
+    bar = {"total": len(tasks), "unit": "episode", "disable": None}  # a bar on a terminal only
     if config.jobs > 1:
         with ProcessPoolExecutor(config.jobs) as pool:
-            outcomes = list(pool.map(_episode, tasks, chunksize=4))
+            outcomes = list(tqdm(pool.map(_episode, tasks, chunksize=4), **bar))
     else:
-        outcomes = [_episode(t) for t in tasks]
+        outcomes = [_episode(t) for t in tqdm(tasks, **bar)]
     results = []
     for c, cell in enumerate(cells):
         eps = outcomes[c * config.seeds:(c + 1) * config.seeds]
