@@ -192,7 +192,8 @@ def test_the_shield_follows_a_reset_behind_its_back() -> None:
 def test_render_without_a_mode_draws_nothing() -> None:
     env = _shielded(2)
     env.reset(seed=0)
-    assert env.render() is None
+    with pytest.warns(UserWarning, match="without a render_mode"):
+        assert env.render() is None
     drawn = CBFShield(aeroground_env.parallel_env(n_pairs=2, render_mode="rgb_array"))
     drawn.reset(seed=0)
     frame = drawn.render()
