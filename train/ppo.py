@@ -30,11 +30,12 @@ return (all agents summed), landing rate, episode collisions and length, the sha
 the shield corrected, the mean correction and the mean active constraint rows per agent.
 
 *Defaults* are the recipe of the shipped ``agents/checkpoints/ppo_pairs3.zip`` (trained with
-``--intervention-penalty 0.3``; the exact command and figures are in ``ppo_pairs3.json``): a
-shorter episode (signal at 6 s, 400 steps), landing bonus 30 instead of 10, initial action std
-e^-1. Known limitation of that recipe: the policy learns to land, not to do the tasks (it waits
-over its UGV before the signal); ``--landing-time-jitter`` and ``--track-weight`` remove that
-shortcut but then need more than a few hundred thousand steps to learn to land.
+``--intervention-penalty 0.3 --eval-episodes 20``; the exact command and figures are in
+``ppo_pairs3.json``): 1.5M agent-steps (about 23 min on 2 cores), a shorter episode (signal at
+3-9 s, 400 steps) in which the UGVs keep driving after every UAV has docked, tracking weight 0.3,
+landing bonus 30 instead of 10, initial action std e^-1. With a fixed signal time and episodes
+that end at the last dock, the policy learns to skip its task and wait over its UGV instead;
+with this recipe it learns to land only after about 1M steps (see the sidecar's experiments).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class TrainConfig:
     intervention_penalty: float = 0.0
     """lambda: each reward loses lambda * |u_safe - u_nominal|^2 (teaches the policy to need the
     shield less)."""
-    timesteps: int = 300_000
+    timesteps: int = 1_500_000
     """Training budget in agent-steps (one env step of N pairs counts 2N)."""
     seed: int = 0
     """Seed of PPO and of the envs (env copy i starts from seed + i)."""
@@ -119,13 +120,13 @@ class TrainConfig:
     """Scale rewards by a running estimate of the return's standard deviation (VecNormalize)."""
     landing_time: float = 6.0
     """Time of the landing signal in the training envs, s (the env's default is 15)."""
-    landing_time_jitter: float = 0.0
+    landing_time_jitter: float = 3.0
     """Each training episode draws its signal time uniformly from [max(0, landing_time - this),
     landing_time + this], s (the policy cannot anticipate the signal; the evaluation uses
     landing_time)."""
     max_cycles: int = 400
     """Episode length limit of the training envs, steps of dt = 0.05 s (env default 800)."""
-    track_weight: float = 0.1
+    track_weight: float = 0.3
     """Per-step penalty per metre of task tracking error (``RewardWeights.track``: UAVs before
     the signal, UGVs always; env default 0.1)."""
     landing_bonus: float = 30.0
@@ -133,10 +134,10 @@ class TrainConfig:
     approach_weight: float = 0.1
     """Per-step penalty per metre from the landing point after the signal
     (``RewardWeights.approach``, env default 0.1)."""
-    stop_when_landed: bool = True
+    stop_when_landed: bool = False
     """End a training episode once every UAV has docked (``EnvConfig.stop_when_landed``); off,
     the UGVs keep driving (and earning their tracking reward) until max_cycles."""
-    checkpoint_every: int = 100_000
+    checkpoint_every: int = 300_000
     """Save a checkpoint every this many timesteps (0: only the final model)."""
     eval_episodes: int = 10
     """Episodes (seeds 0, 1, ...) of the final evaluation under the shield, at the training env

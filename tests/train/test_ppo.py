@@ -146,10 +146,13 @@ SHIPPED = Path(__file__).resolve().parents[2] / "agents" / "checkpoints" / "ppo_
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped checkpoint")
 def test_the_shipped_policy_lands_under_the_shield() -> None:
+    # the acceptance figure (>= 80 % landed, no collision) on 4 of the README's 20 seeds
     env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic",
                                                 landing_time=6.0, max_cycles=400))
-    metrics = run_episode(env, PPOPolicy.load(SHIPPED, env=env), seed=0)
-    assert metrics.landed == 3 and sum(metrics.collisions.values()) == 0
+    policy = PPOPolicy.load(SHIPPED, env=env)
+    episodes = [run_episode(env, policy, seed=seed) for seed in range(4)]
+    assert sum(m.landed for m in episodes) >= 10  # of 12 UAVs
+    assert all(sum(m.collisions.values()) == 0 for m in episodes)
 
 
 # ---- the vector-env pipeline (SuperSuit 3.11 fixes) ----------------------------------------------
