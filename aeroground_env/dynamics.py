@@ -298,7 +298,6 @@ class UgvStep:
     saturated: Array
 
 
-
 def _saturated_command(
     u: Array, theta: Array, offset: float, half_track: float, wheel_speed_max: float,
     omega_max: float,
