@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from numbers import Real
 from typing import Any, ClassVar
 
 import gymnasium
@@ -143,7 +144,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         cfg, n = self.config, self.config.n_pairs
         landing_time = options.get("landing_time", cfg.landing_time)
         signal = options.get("landing_signal", False)
-        if (isinstance(landing_time, bool) or not isinstance(landing_time, (int, float))
+        if (isinstance(landing_time, (bool, np.bool_)) or not isinstance(landing_time, Real)
                 or not np.isfinite(landing_time) or landing_time < 0):
             raise ValueError(f"options['landing_time'] must be a number >= 0, got "
                              f"{landing_time!r}")
@@ -515,9 +516,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         infos = {}
         for name in names:
             i = index[name]
-            aa, ag, gg, wall = counts[i]
             infos[name] = {
-                "collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall},
+                "collisions": dict(zip(KINDS, counts[i], strict=True)),
                 "cost": cost[i],
                 "clipped": clipped[i],
                 "tracking_error": error[i],

@@ -160,6 +160,11 @@ def test_reset_options_landing() -> None:
         env.reset(options={"landing_time": "soon"})
     with pytest.raises(ValueError, match="landing_signal"):
         env.reset(options={"landing_signal": "no"})
+    with pytest.raises(ValueError, match="landing_time"):
+        env.reset(options={"landing_time": True})
+    for value in (np.float32(2.5), np.int64(2)):  # NumPy scalars are numbers too
+        env.reset(seed=0, options={"landing_time": value})
+        assert env._landing_time == float(value)
 
 
 def test_step_arrays_is_step_with_arrays() -> None:
