@@ -247,9 +247,13 @@ class CBFShield(BaseParallelWrapper):
 
     def _refresh(self) -> None:
         """Reselect if the world changed behind the shield's back (e.g. ``env.unwrapped.reset``
-        or ``trigger_landing``): the env's snapshot is one object per state, so this is free."""
+        or ``trigger_landing``): the env's snapshot is one object per state, so this is free.
+        A reset (back at step 0) also restarts the link: the old episode's data and messages
+        would otherwise be used, with negative ages."""
         if self._state is not self._base.world_state():
             self._selection = self._select()
+            if self.link is not None and self._state.step == 0:
+                self.link.reset(self._selection.data, None)
 
     def _hits(self) -> Array | None:
         """Bodies each agent overlaps after the last step or reset (2N,)."""

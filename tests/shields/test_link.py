@@ -284,3 +284,17 @@ def test_qp_problem_looks_without_changing_the_link() -> None:
     env.qp_problem(policy.act(obs))
     assert np.array_equal(env.link.held_seq, before[0])
     assert env.link.stats.delivered == before[1]
+
+
+def test_a_reset_behind_the_shields_back_restarts_the_link() -> None:
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic"),
+                    ShieldConfig(link=LinkConfig(latency=2, seed=0)))
+    obs, _ = env.reset(seed=0)
+    policy = NominalPolicy(env)
+    for _ in range(10):
+        obs, *_ = env.step(policy.act(obs))
+    assert env.last_filter.age.min() >= 2
+    obs, _ = env.unwrapped.reset(seed=1)  # not through the wrapper
+    env.step(policy.act(obs))
+    # the new episode's data, not the old one's (whose stamps lie in this episode's future)
+    np.testing.assert_array_equal(env.last_filter.age, 0)
