@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import itertools
 import sys
 from collections.abc import Callable, Sequence
@@ -15,6 +16,8 @@ from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS, EnvConfig
 from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
+
+RL_MODULES = ("stable_baselines3", "supersuit", "torch")  # what `train` needs (the rl extra)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -176,12 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    try:
-        from train.ppo import add_arguments
-    except ImportError as err:  # the rl extra is missing
-        reason = str(err)
-        parser.set_defaults(func=lambda _args: _missing("train", reason))
-        return
+    from train.ppo import add_arguments  # light: the rl imports happen in train()
+
     add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -201,8 +200,12 @@ def _run(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from train.ppo import config_from_args, train
 
-    result = train(config_from_args(args))
-    _emit(args, result.as_dict(), str(result))
+    config = config_from_args(args)
+    absent = [m for m in RL_MODULES if importlib.util.find_spec(m) is None]
+    if absent:
+        return _missing("train", f"no module {', '.join(absent)}")
+    result = train(config)
+    _emit(args, result.as_dict(), result.summary())
     return 0
 
 

@@ -524,6 +524,25 @@ class TrainResult:
     def collisions_total(self) -> int:
         return sum(self.collisions.values())
 
+    def summary(self) -> str:
+        """A few lines for the terminal (``as_dict`` has everything)."""
+        kinds = "  ".join(f"{k} {v}" for k, v in self.collisions.items())
+        lines = [
+            f"trained {self.timesteps} agent-steps ({self.episodes} episodes) in "
+            f"{self.wall_seconds:.0f} s; landing rate, last 100 episodes: {self.landing_rate:.0%}",
+            f"collisions during training (events)  {kinds}",
+            f"model         {self.model_path}",
+        ]
+        if self.tensorboard_dir is not None:
+            lines.append(f"tensorboard   {self.tensorboard_dir}")
+        if self.evaluation is not None:
+            e = self.evaluation
+            lines.append(
+                f"evaluation    {e.landed}/{e.uavs} UAVs landed over {len(e.seeds)} episodes "
+                f"under the shield, {e.collisions_total} collisions, tracking error "
+                f"{e.tracking_error:.2f} m")
+        return "\n".join(lines)
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly view (NaN as None)."""
         out = {f.name: getattr(self, f.name) for f in fields(self)}

@@ -89,6 +89,25 @@ def test_training_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch
     assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
 
 
+def test_train_result_summary_names_the_model_and_the_evaluation(trained) -> None:
+    text = trained.summary()
+    assert trained.model_path in text and "landing rate" in text
+    assert f"{trained.evaluation.landed}/{trained.evaluation.uavs} UAVs landed" in text
+
+
+def test_train_without_the_rl_extra_is_a_one_line_error(monkeypatch, capsys) -> None:
+    import importlib.util
+
+    from train import cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "supersuit" else real(name, *a))
+    assert cli.main(["train", "--timesteps", "64", "--out", "unused"]) == 2
+    err = capsys.readouterr().err
+    assert "needs the 'rl' extra" in err and "supersuit" in err
+
+
 def test_ppo_policy_save_load_round_trip_gives_identical_actions(trained, tmp_path) -> None:
     env, obs = _observations()
     policy = PPOPolicy.load(trained.model_path, env=env)
