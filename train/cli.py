@@ -68,6 +68,17 @@ def word_list(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
     return parse
 
 
+def policy_list(text: str) -> tuple[str, ...]:
+    """Built-in policy names or checkpoint paths (``.zip``), checked before anything runs."""
+    from agents.registry import BUILTIN
+
+    values = tuple(text.split(","))
+    bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip")]
+    if bad:
+        raise argparse.ArgumentTypeError(f"{bad}: use {BUILTIN} or checkpoint paths (.zip)")
+    return values
+
+
 def on_off_list(text: str) -> tuple[bool, ...]:
     return tuple(on_off(x) for x in text.split(","))
 
@@ -135,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_world_arguments(comp, pairs=3)
     comp.add_argument("--episodes", type=positive_int, default=10, help="episodes per setting")
     comp.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    comp.add_argument("--policies", type=lambda t: tuple(t.split(",")),
+    comp.add_argument("--policies", type=policy_list,
                       default=("nominal", "ppo"), help="comma-separated (default nominal,ppo)")
     comp.add_argument("--shield", type=on_off_list, default=(True, False),
                       help="on,off (default both)")

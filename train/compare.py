@@ -102,6 +102,7 @@ def compare(
             env = CBFShield(aeroground_env.parallel_env(config=env_config), config)
             policy = make_policy(spec, env, seed=seed)
             values = [episode_values(run_episode(env, policy, seed + k)) for k in range(episodes)]
+            env.close()
             estimates = {key: Estimate.of([v[key] for v in values]) for key, _ in METRICS}
             rows.append(CompareRow(spec, on, episodes, estimates))
     return rows

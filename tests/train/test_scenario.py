@@ -76,6 +76,7 @@ def test_cli_table_output(capsys) -> None:
         (["run", "--policy", "missing.zip"], "no PPO checkpoint"),
         (["run", "--landing-time", "-3"], "landing_time"),
         (["run", "--record", "movie.avi", "--max-cycles", "2"], ".gif or .mp4"),
+        (["compare", "--policies", "nominal,genius"], "--policies"),
         (["fly"], "invalid choice"),
     ],
 )
