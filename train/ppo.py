@@ -252,14 +252,6 @@ class TeamTelemetry(BaseParallelWrapper):
         self._return = 0.0
         self._length = 0
 
-    @property
-    def possible_agents(self) -> list[str]:  # type: ignore[override]
-        return self.shield.possible_agents
-
-    @property
-    def agents(self) -> list[str]:  # type: ignore[override]
-        return self.shield.agents
-
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
@@ -307,17 +299,8 @@ class RandomLandingTime(BaseParallelWrapper):
         super().__init__(env)
         if not 0.0 <= low <= high:
             raise ValueError(f"need 0 <= low <= high, got [{low}, {high}]")
-        self.inner = env
         self.low, self.high = low, high
         self._rng = np.random.default_rng()
-
-    @property
-    def possible_agents(self) -> list[str]:  # type: ignore[override]
-        return self.inner.possible_agents
-
-    @property
-    def agents(self) -> list[str]:  # type: ignore[override]
-        return self.inner.agents
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
@@ -326,10 +309,7 @@ class RandomLandingTime(BaseParallelWrapper):
             self._rng = np.random.default_rng(seed)
         options = {**(options or {}), "landing_time": float(self._rng.uniform(self.low,
                                                                               self.high))}
-        return self.inner.reset(seed=seed, options=options)
-
-    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        return self.inner.step(actions)
+        return self.env.reset(seed=seed, options=options)
 
 
 def make_env(config: TrainConfig) -> BaseParallelWrapper:

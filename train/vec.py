@@ -76,14 +76,6 @@ class PadActions(BaseParallelWrapper):
         self._padded = gymnasium.spaces.Box(low, high, (dim,), dtype)
         self._dims = {a: s.shape[0] for a, s in zip(env.possible_agents, spaces, strict=True)}
 
-    @property
-    def possible_agents(self) -> list[str]:  # type: ignore[override]
-        return self.env.possible_agents
-
-    @property
-    def agents(self) -> list[str]:  # type: ignore[override]
-        return self.env.agents
-
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         return self._padded
 
