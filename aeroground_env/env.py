@@ -67,7 +67,10 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     :mod:`aeroground_env.rewards`.
 
     Episode end: a UAV terminates when it docks; with ``stop_when_landed`` the UGVs terminate once
-    every UAV has docked; everyone still active is truncated after ``max_cycles`` steps.
+    every UAV has docked; on the step that reaches ``max_cycles`` every agent still active is
+    truncated, including one that terminates on that very step (it is then ``terminated`` and
+    ``truncated``, as PettingZoo allows), so that clients that end an episode when all agents
+    are truncated (RLlib) or read the time limit from the flags (TorchRL) see it end.
 
     ``reset(options=...)`` keys: ``"landing_time"`` (float, this episode's signal time) and
     ``"landing_signal"`` (bool, start with the signal given). Other keys are ignored, as in
@@ -266,7 +269,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             i = self.agent_index[name]
             done = bool(self._landed[i]) if i < n else (cfg.stop_when_landed and all_landed)
             terminated[name] = done
-            truncated[name] = truncate and not done
+            truncated[name] = truncate  # also when it terminates on that step (RLlib, TorchRL)
         self.agents = [a for a in acting if not (terminated[a] or truncated[a])]
         obs_d = {a: obs[self.agent_index[a]] for a in acting}
         rew_d = {a: float(rewards[self.agent_index[a]]) for a in acting}

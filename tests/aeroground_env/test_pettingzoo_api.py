@@ -58,6 +58,10 @@ def test_render() -> None:
 def test_aec_api_with_warnings_as_errors() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # pettingzoo >= 1.28 warns about heterogeneous action spaces, which this env has by
+        # design (UAV (3,), UGV (2,)); that one warning only stays a warning
+        warnings.filterwarnings("ignore", "Agents have different action space sizes",
+                                UserWarning)
         api_test(aeroground_env.env(n_pairs=2, uav_model="kinematic"), num_cycles=200)
 
 
@@ -94,3 +98,35 @@ def test_spaces_are_the_same_objects_and_shared_layout() -> None:
     assert all(o.dtype == np.float32 and env.observation_space(a).contains(o)
                for a, o in obs.items())
     assert env.state().shape == env.state_space.shape
+
+
+def _first_dock_step(env, seed: int) -> int:
+    from agents import NominalPolicy
+
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=seed, options={"landing_signal": True})
+    while env.agents:
+        obs, _, terminated, _, _ = env.step(policy.act(obs))
+        if any(terminated[a] for a in terminated if a.startswith("uav")):
+            return env.unwrapped.world_state().step
+    raise AssertionError("no UAV docked")
+
+
+def test_time_limit_truncates_everyone_also_an_agent_docking_on_that_step() -> None:
+    """On the step that reaches max_cycles every agent still running is truncated, also one that
+    terminates (docks) on that very step: RLlib ends an episode only when all agents are
+    truncated (or all terminated), TorchRL reads the time limit from the flags."""
+    from agents import NominalPolicy
+
+    kw = dict(n_pairs=2, uav_model="kinematic", stop_when_landed=False)
+    last = _first_dock_step(aeroground_env.parallel_env(**kw), seed=1)
+    env = aeroground_env.parallel_env(**kw, max_cycles=last)
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=1, options={"landing_signal": True})
+    for _ in range(last):
+        acting = list(env.agents)
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+    docked = [a for a in acting if a.startswith("uav") and terminated[a]]
+    assert docked, "the scenario must dock a UAV on the last step"
+    assert all(truncated[a] for a in acting)  # the docking one included
+    assert not env.agents
