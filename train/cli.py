@@ -139,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
     _add_train_arguments(train)
 
-    comp = sub.add_parser("compare", help="policies with and without the shield, 95% CIs",
+    comp = sub.add_parser("compare", help="policies with and without the shield, 95%% CIs",
                           description="Evaluate each policy with and without the shield under "
                           "the identical ShieldConfig and the same seeds; print a table and "
                           "write CSV, Markdown and a plot.")

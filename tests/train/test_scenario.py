@@ -116,3 +116,14 @@ def test_every_subcommand_has_help_and_json() -> None:
     for command in ("run", "train", "compare", "bench", "stress"):
         args = parser.parse_args([command, "--json"])
         assert args.json is True and args.command == command
+
+
+@pytest.mark.parametrize("command", [None, "run", "train", "compare", "bench", "stress"])
+def test_every_help_renders(command: str | None, capsys) -> None:
+    """``aeroground --help`` and each subcommand's help (argparse %-formats help strings)."""
+    argv = ["--help"] if command is None else [command, "--help"]
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: aeroground") and (command is None or command in out)
