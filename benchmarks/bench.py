@@ -10,6 +10,9 @@ number of agents as a speed peer. Timings are medians over steps; ratios come fr
 
 from __future__ import annotations
 
+import importlib
+import importlib.metadata
+import importlib.util
 import multiprocessing as mp
 import platform
 import resource
@@ -133,13 +136,35 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     ))
 
 
+MPE_SPREAD = "simple_spread_v4"
+"""The mpe2 module of the speed peer (mpe2 1.2 ships v4 only; v3 went with 1.1)."""
+
+
+def mpe_simple_spread() -> Any:
+    """The mpe2 ``simple_spread`` module, or None when mpe2 is not installed.
+
+    Raises
+    ------
+    RuntimeError
+        mpe2 is installed but has no :data:`MPE_SPREAD`: its API changed (a renamed env must not
+        look like a missing extra).
+    """
+    if importlib.util.find_spec("mpe2") is None:
+        return None
+    try:
+        return importlib.import_module(f"mpe2.{MPE_SPREAD}")
+    except ModuleNotFoundError as err:
+        version = importlib.metadata.version("mpe2")
+        raise RuntimeError(f"mpe2 {version} has no {MPE_SPREAD} (its API changed: {err}); "
+                           f"update benchmarks.bench.MPE_SPREAD") from err
+
+
 def _mpe(agents: int, steps: int) -> dict[str, Any]:
     """mpe2 simple_spread with ``agents`` agents (continuous actions), median step time."""
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+    spread = mpe_simple_spread()
+    if spread is None:
         return {"agents": agents, "mpe_ms": None, "note": "mpe2 not installed"}
-    env = simple_spread_v3.parallel_env(N=agents, max_cycles=steps + 5, continuous_actions=True)
+    env = spread.parallel_env(N=agents, max_cycles=steps + 5, continuous_actions=True)
     env.reset(seed=0)
     times = []
     for _ in range(steps):

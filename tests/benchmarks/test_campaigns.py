@@ -6,6 +6,8 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
+
 from benchmarks.bench import growth_exponent
 from train.cli import main
 
@@ -59,3 +61,18 @@ def test_campaign_bad_arguments(capsys) -> None:
             code = exit_.code
         assert code == 2
         assert message in capsys.readouterr().err
+
+
+def test_mpe_peer_tells_a_missing_module_from_a_changed_api(monkeypatch) -> None:
+    import importlib.util
+
+    import benchmarks.bench as bench
+
+    assert bench.mpe_simple_spread() is not None  # the bench extra is installed by `make test`
+    monkeypatch.setattr(bench, "MPE_SPREAD", "simple_spread_v99")
+    with pytest.raises(RuntimeError, match="API changed"):
+        bench.mpe_simple_spread()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "mpe2" else real(name, *a))
+    assert bench.mpe_simple_spread() is None
