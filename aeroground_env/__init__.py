@@ -12,12 +12,13 @@ from typing import Any
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from aeroground_env.config import EnvConfig, QuadrotorParams, RewardWeights
-from aeroground_env.env import AeroGroundEnv, StepTelemetry
+from aeroground_env.env import AeroGroundEnv, NonFiniteStateError, StepTelemetry
 from aeroground_env.state import WorldState
 
 __all__ = [
     "AeroGroundEnv",
     "EnvConfig",
+    "NonFiniteStateError",
     "QuadrotorParams",
     "RewardWeights",
     "StepTelemetry",

@@ -29,6 +29,8 @@ from typing import Literal
 UavModel = Literal["dynamic", "kinematic"]
 UAV_MODELS: tuple[str, ...] = ("dynamic", "kinematic")
 
+#: largest (rate x sub-step) of the quadrotor's loops the Euler integrator is allowed
+SUBSTEP_LIMIT = 0.5
 #: bound on a UGV centre velocity component when the offset point moves inside the speed box
 UGV_CENTRE_SPEED_FACTOR = (1.0 + math.sqrt(2.0)) / 2.0
 
@@ -200,6 +202,24 @@ class EnvConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         self._check_assumptions()
         self._check_geometry()
+        if self.uav_model == "dynamic":
+            self._check_integrator()
+
+    def _check_integrator(self) -> None:
+        """The quadrotor's semi-implicit Euler sub-steps must resolve its loops: the attitude
+        loop's frequency and the velocity loop's gain times the sub-step stay within
+        :data:`SUBSTEP_LIMIT` (the scheme goes unstable near 1: dt = 0.18 s with 5 sub-steps
+        diverged to NaN)."""
+        q = self.quad
+        h = self.dt / q.n_substeps
+        for name, rate in (("quad.att_freq", q.att_freq), ("quad.k_vel", q.k_vel)):
+            if rate * h > SUBSTEP_LIMIT:
+                need = math.ceil(rate * self.dt / SUBSTEP_LIMIT)
+                raise ValueError(
+                    f"dt={self.dt} with quad.n_substeps={q.n_substeps} gives sub-steps of "
+                    f"{h:.4f} s, too long for {name}={rate} ({name} x sub-step = {rate * h:.2f} "
+                    f"> {SUBSTEP_LIMIT}): use quad.n_substeps >= {need} or a smaller dt"
+                )
 
     def _check_assumptions(self) -> None:
         if not self.s_ag > self.s_a:

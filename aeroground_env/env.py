@@ -41,6 +41,10 @@ class StepTelemetry:
     wheel_saturated: Array
 
 
+class NonFiniteStateError(FloatingPointError):
+    """The simulated state became NaN or infinite (the message names the agents and the step)."""
+
+
 class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     """N UAV-UGV pairs in a walled room ("Barriers on the EDGE", PettingZoo parallel API).
 
@@ -243,6 +247,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             self._signal_at = self._t
         just_docked = self._touchdown()
         self._ride_docked()
+        self._check_finite()
 
         points, tree = self._body_tree()
         contacts = detect_contacts(tree, points, self._landed, cfg)
@@ -391,6 +396,22 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             moved = dynamics.step_quadrotor(sub, u, cfg.quad, cfg.dt)
         for name in ("pos", "vel", "att", "att_rate"):
             getattr(q, name)[flying] = getattr(moved, name)
+
+    def _check_finite(self) -> None:
+        """Raise at once if the physics produced a non-finite state (naming the agent and the
+        step), instead of letting NaN reach the observations, the k-d trees or a policy."""
+        q = self._quad
+        uav = np.isfinite(np.hstack([q.pos, q.vel, q.att, q.att_rate])).all(axis=1)
+        ugv = np.isfinite(self._ugv_pose).all(axis=1)
+        if uav.all() and ugv.all():
+            return
+        bad = [f"uav_{i}" for i in np.flatnonzero(~uav)] + [f"ugv_{i}"
+                                                              for i in np.flatnonzero(~ugv)]
+        raise NonFiniteStateError(
+            f"the simulation diverged at step {self._steps} (t = {self._t:.2f} s): non-finite "
+            f"state of {', '.join(bad[:6])}{' ...' if len(bad) > 6 else ''}; check dt and "
+            f"quad.n_substeps against the quadrotor's gains"
+        )
 
     def _touchdown(self) -> Array:
         """Dock the flying UAVs that meet the touchdown conditions. -> just docked (N,) bool."""

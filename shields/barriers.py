@@ -16,8 +16,11 @@ derivative through the *other* agent's motion (``dh/dt``). The CBF-QP row (``eq:
 
 with ``r`` the relative position of the filtered agent to the other one (``eq:sph_cbf``),
 ``l = r_x^2 + r_y^2`` and ``k = 2 beta alpha (alpha l - 1) exp(-alpha l)`` (``eq:lcbf``).
-UAV boxes have 5 rows (no floor: AGC keeps the UAV up), UGV boxes 4 rows on the offset point
-(``eq:box_cbf``).
+UAV boxes have 6 rows (the paper's 5 and a floor just above the platforms' height, which keeps a
+UAV off every UGV's body whatever the funnel does), UGV boxes 4 rows on the offset point
+(``eq:box_cbf``). Sampled-data forms (rows that hold after a step of ``dt``, the funnel's curvature
+term, the quadrotor's second-order rows) are built by :mod:`shields.watcher` from these pieces;
+``docs/shield.md`` derives them.
 """
 
 from __future__ import annotations
@@ -81,6 +84,71 @@ def landing_funnel(r: Array, ugv_vel: Array, alpha: float, beta: float, gamma: f
     grad = np.column_stack([k * r[:, 0], k * r[:, 1], np.ones_like(k)])
     dh_dt = -k * (r[:, 0] * ugv_vel[:, 0] + r[:, 1] * ugv_vel[:, 1])
     return Barrier(h, grad, dh_dt)
+
+
+def funnel_curvature(r_xy: Array, w_xy: Array, alpha: float, beta: float) -> Array:
+    """``w^T (d^2 g / d rho^2) w`` for the funnel height ``g(rho) = beta alpha l exp(-alpha l)``,
+    ``l = |rho|^2`` (so ``h = r_z - g - gamma``): with ``f = 2 beta alpha (1 - alpha l)
+    exp(-alpha l)``, ``grad^2 g = f I - 4 beta alpha^2 (2 - alpha l) exp(-alpha l) rho rho^T``.
+    r_xy, w_xy (P, 2) -> (P,)."""
+    l = np.einsum("pd,pd->p", r_xy, r_xy)
+    e = np.exp(-alpha * l)
+    f = 2.0 * beta * alpha * (1.0 - alpha * l) * e
+    radial = np.einsum("pd,pd->p", r_xy, w_xy)
+    return f * np.einsum("pd,pd->p", w_xy, w_xy) - 4.0 * beta * alpha**2 * (2.0 - alpha * l) * e * (
+        radial * radial)
+
+
+def funnel_convexity(d: Array, alpha: float, beta: float) -> Array:
+    """Largest eigenvalue of ``grad^2 g`` at horizontal distance d from the platform centre,
+    clipped at 0 (where g is concave the funnel row's linearization is conservative). (P,)."""
+    x = alpha * np.square(d)
+    e = np.exp(-x)
+    tangential = 2.0 * beta * alpha * (1.0 - x) * e
+    radial = 2.0 * beta * alpha * (1.0 - 5.0 * x + 2.0 * x * x) * e
+    return np.maximum(0.0, np.maximum(tangential, radial))
+
+
+@dataclass(frozen=True)
+class ConvexityTable:
+    """``M(d)``: the largest ``funnel_convexity`` within ``reach`` of the distance d, tabulated
+    once (conservatively: each cell holds the maximum over its interval widened by ``reach``).
+    Bounds the second-order term of ``g`` over one step whose horizontal relative displacement
+    is at most ``reach``: ``g(rho + w) <= g(rho) + grad g . w + M(|rho|) |w|^2 / 2``."""
+
+    step: float
+    values: Array
+
+    @classmethod
+    def make(cls, alpha: float, beta: float, reach: float, step: float = 0.005) -> ConvexityTable:
+        extent = 6.0 / np.sqrt(alpha) + 2.0 * reach  # exp(-36): no curvature left
+        fine = np.arange(0.0, extent + 2 * step, step / 8.0)
+        m = funnel_convexity(fine, alpha, beta)
+        window = int(np.ceil((reach + step) / (step / 8.0)))
+        padded = np.concatenate([np.full(window, m[0]), m, np.zeros(window)])
+        sliding = np.lib.stride_tricks.sliding_window_view(padded, 2 * window + 1).max(axis=1)
+        cells = sliding[: len(fine) - len(fine) % 8].reshape(-1, 8).max(axis=1)
+        return cls(step, np.append(cells, 0.0))
+
+    def __call__(self, d: Array) -> Array:
+        """M at distances d (P,): the cell of d (beyond the table: 0)."""
+        idx = np.minimum((np.asarray(d) / self.step).astype(np.intp), len(self.values) - 1)
+        return self.values[idx]
+
+
+def hocbf_offset(grad: Array, own_vel: Array, h: Array, h_dot: Array, curvature: Array,
+                 rate: float, k_vel: float, share: Array | float = 1.0) -> Array:
+    """b of the second-order (exponential) CBF row of an agent whose velocity v follows its
+    command u through ``v' = k_vel (u - v)`` (the quadrotor's velocity loop).
+
+    With ``h'' = grad . v' + curvature`` (curvature: the part of h'' that does not depend on the
+    accelerations, e.g. ``2 |v_i - v_j|^2`` for a sphere), the condition
+    ``h'' + 2 rate h' + rate^2 h >= 0`` (both poles at -rate) is the row
+    ``grad . u + b >= 0`` with ``b = -grad . v + share (curvature + 2 rate h' + rate^2 h) / k_vel``
+    (``share`` 1/2 when a filtered neighbour takes the other half). grad (P, d), own_vel (P, d),
+    the others (P,) -> (P,)."""
+    drive = curvature + 2.0 * rate * h_dot + rate * rate * h
+    return -np.einsum("pd,pd->p", grad, own_vel) + share * drive / k_vel
 
 
 @dataclass(frozen=True)

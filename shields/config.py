@@ -14,6 +14,11 @@ from shields.link import LinkConfig
 from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT
 
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
+MIN_CAPACITY = 11
+"""A UAV's own rows (6 box, 4 funnel) and one neighbour."""
+ACCELERATION_SHARE = 0.6
+"""Share of the quadrotor's acceleration limits the second-order rows may ask for at full speed
+(the rest absorbs the attitude loop's lag and the rows' curvature terms)."""
 
 
 @dataclass(frozen=True)
@@ -45,10 +50,16 @@ class ShieldConfig:
     landing_margin: float = 0.04
     """Added to the landing funnel's gamma, m (must stay below the env's land_tol_z so that a
     UAV held on the funnel can still touch down)."""
-    capacity: int = 16
-    """C, constraint rows per agent sent by the Watcher (box and AGC rows included, so at least
-    7: one neighbour row for a UAV); the most critical neighbours are kept when more are
-    proximal, and the overflow is counted."""
+    capacity: int = 20
+    """C, constraint rows per agent (a UAV's 6 box and 4 funnel rows included, so at least 11:
+    one neighbour row for a UAV); the most critical neighbours are kept when more are proximal,
+    the overflow is counted, and the agent's speed box shrinks to the speed at which the
+    dropped rows hold for any command (``info["shield"]["speed_cap"]``)."""
+    dynamic_rate: float = 2.5
+    """Rate (1/s) of the quadrotor's second-order rows (``uav_model="dynamic"``): its velocity
+    follows the command through the velocity loop, so each barrier gets the exponential CBF
+    ``h'' + 2 rate h' + rate^2 h >= 0``. It must stay below the loop's gain ``quad.k_vel`` and
+    ask for no more acceleration than the tilt and thrust limits give (checked)."""
     slack_weight: float = DEFAULT_SLACK_WEIGHT
     """rho of the relaxed QP min |u - u'|^2 + rho t^2 used only when the hard QP is infeasible."""
     intervention_penalty: float = 0.0
@@ -63,7 +74,7 @@ class ShieldConfig:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.pairwise not in PAIRWISE_MODES:
             raise ValueError(f"pairwise must be one of {PAIRWISE_MODES}, got {self.pairwise!r}")
-        for name in ("kappa", "slack_weight"):
+        for name in ("kappa", "slack_weight", "dynamic_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -71,7 +82,7 @@ class ShieldConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name, minimum in (("capacity", 7),):
+        for name, minimum in (("capacity", MIN_CAPACITY),):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -96,8 +107,33 @@ class ShieldConfig:
                 f"margin={self.margin} leaves no room inside the walls of a "
                 f"{env.room_extent[0]:g} x {env.room_extent[1]:g} m room"
             )
+        if env.uav_model == "dynamic":
+            self._check_quadrotor(env)
         if self.landing_margin >= env.land_tol_z:
             raise ValueError(
                 f"landing_margin={self.landing_margin} must be below the env's land_tol_z="
                 f"{env.land_tol_z}, or no UAV can touch down under the shield"
             )
+
+    def _check_quadrotor(self, env: EnvConfig) -> None:
+        """The second-order rows model the velocity loop as ``v' = k_vel (u - v)``: refuse a
+        rate the loop cannot follow, or one whose braking at full speed needs more acceleration
+        than the tilt or thrust limits give (then the quadrotor would overshoot its rows)."""
+        q, rate = env.quad, self.dynamic_rate
+        if rate >= q.k_vel:
+            raise ValueError(
+                f"dynamic_rate={rate} must be below quad.k_vel={q.k_vel}: the shield's "
+                f"second-order rows assume a velocity loop faster than the barrier's rate"
+            )
+        horizontal = ACCELERATION_SHARE * q.gravity * math.tan(q.max_tilt)
+        vertical = ACCELERATION_SHARE * q.gravity * min(q.max_thrust - 1.0, 0.9)
+        for need, have, what in ((rate * math.sqrt(2.0) * env.v_max, horizontal,
+                                  "g tan(quad.max_tilt)"),
+                                 (rate * env.v_max, vertical, "the thrust margin")):
+            if need > have:
+                raise ValueError(
+                    f"v_max={env.v_max} m/s with dynamic_rate={rate}/s needs {need:.2f} m/s^2 "
+                    f"to brake, more than {ACCELERATION_SHARE:.0%} of {what} ({have:.2f} m/s^2 "
+                    f"allowed): lower v_max or dynamic_rate, or raise quad.max_tilt / "
+                    f"quad.max_thrust"
+                )

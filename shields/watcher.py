@@ -6,7 +6,8 @@ whether that neighbour runs a filter of its own. The agent's filter turns it int
 rows ``A u >= -b`` with its own current state (:meth:`Watcher.rows`), adding its box rows, which
 need no data; on the ideal link the rows equal the Watcher's own (:meth:`Watcher.select`).
 Rows come padded with zero rows to the capacity C: box rows first, then (UAVs) the landing
-funnel, then the AA / AGO (UAV) or GG (UGV) rows, most critical (lowest h) first.
+funnel, then the AA / AGO (UAV) or GG (UGV) rows, most urgent first (lowest speed at which the
+row holds whatever the agent commands).
 
 Proximity bound. A neighbour row ``2 r.u_i - 2 r.v_j >= -xi(|r|^2 - s^2)`` is satisfied by every
 admissible input once ``xi(d^2 - s^2) >= 2 d (V_i + V_j)``, where V_i bounds the agent's command
@@ -31,6 +32,7 @@ task.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -46,7 +48,11 @@ Array = np.ndarray
 #: row kind codes (``RowBlock.kind``); 0 is a padding row
 PAD, BOX, AGC, AA, AGO, GG = range(6)
 KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
-UAV_BOX_ROWS, UGV_BOX_ROWS = 5, 4
+UAV_BOX_ROWS, UGV_BOX_ROWS = 6, 4
+AGC_ROWS = 4
+"""Rows of a UAV's landing funnel: the sampled-data row and three more that bound its curvature
+term piecewise (kinematic UAVs; the quadrotor's second-order row needs one, the rest are
+padding)."""
 _KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as
 
 
@@ -59,8 +65,10 @@ class ConstraintData:
     centre, or UGV offset point with z = 0) and velocity at the snapshot; shared (2N, D) the other
     agent runs a filter of its own; count (2N,) occupied slots, the first ``count`` of each row;
     overflow (2N,) proximal neighbours left out for capacity; limit (2N,) slots each agent may
-    use (its capacity left after its box rows); stamp (2N,) the env step each agent's data was
-    taken at (agents can hold data of different ages).
+    use (its capacity left after its own rows); stamp (2N,) the env step each agent's data was
+    taken at (agents can hold data of different ages); speed_cap (2N,) m/s, the speed at which
+    the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
+    shrunk to it).
     """
 
     kind: Array
@@ -72,6 +80,7 @@ class ConstraintData:
     overflow: Array
     limit: Array
     stamp: Array
+    speed_cap: Array
 
     def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
         """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
@@ -84,7 +93,7 @@ class ConstraintData:
                               mix(self.point, source.point), mix(self.vel, source.vel),
                               mix(self.shared, source.shared), mix(self.count, source.count),
                               mix(self.overflow, source.overflow), self.limit,
-                              mix(self.stamp, source.stamp))
+                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap))
 
 
 @dataclass(frozen=True)
@@ -145,12 +154,27 @@ class ConstraintSet:
         return 2 * self.n_pairs * (2 * self.n_pairs - 1)
 
 
+@dataclass(frozen=True)
+class StepForecast:
+    """What an agent's filter knows of the coming step besides its data (ideal link).
+
+    platform (N, 3) displacement of every UGV's platform-top centre over the step and
+    docked (N, 3) of every docked UAV, from the UGVs' filtered commands of this very step
+    (UGVs are filtered first: they do not avoid UAVs); nominal (N, 3) the UAVs' nominal
+    velocities, m/s (where the funnel's piecewise curvature rows are exact).
+    """
+
+    platform: Array
+    docked: Array
+    nominal: Array
+
+
 class Watcher:
     """Selects every agent's constraint data from a :class:`WorldState` and builds its rows.
 
     Parameters
     ----------
-    env_config : the world (radii, bounds, speeds, funnel).
+    env_config : the world (radii, bounds, speeds, funnel, UAV model).
     config : the shield (margins, class-K function, capacity, pairwise mode, link period).
     """
 
@@ -161,50 +185,74 @@ class Watcher:
         self.config = config
         self.xi = config.xi
         cfg, m = env_config, config.margin
+        self.dynamic = cfg.uav_model == "dynamic"
+        self.rate = config.dynamic_rate
         self.radius = np.zeros(len(KIND_NAMES))
         self.true_radius = np.zeros(len(KIND_NAMES))
         self.radius[[AA, AGO, GG]] = cfg.s_a + m, cfg.s_ag + m, cfg.s_g + m
         self.true_radius[[AA, AGO, GG]] = cfg.s_a, cfg.s_ag, cfg.s_g
         self.gamma = cfg.gamma + config.landing_margin
         ub, gb = cfg.uav_box, cfg.ugv_box
-        self.uav_box = barriers.BoxBarrier.make([ub[0] + m, ub[2] + m, -np.inf],
+        self.floor = uav_floor(cfg)
+        self.uav_box = barriers.BoxBarrier.make([ub[0] + m, ub[2] + m, self.floor],
                                                 [ub[1] - m, ub[3] - m, ub[4] - m])
         self.ugv_box = barriers.BoxBarrier.make([gb[0] + m, gb[2] + m], [gb[1] - m, gb[3] - m])
+        # the env's own box is the shield's widened by the margin; the floor is the shield's own
+        self._uav_box_true = np.array([m, m, m, m, m, 0.0])
+        self._ugv_box_true = np.full(UGV_BOX_ROWS, m)
         self.uav_speed = math.sqrt(3.0) * cfg.v_max
         self.ugv_speed = math.sqrt(2.0) * cfg.v_ugv_max
+        self.platform_speed = min(self.ugv_speed, cfg.wheel_speed_max)
+        self.docked_speed = self.platform_speed + cfg.land_tol_xy * cfg.omega_max
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
         self.other_speed = np.zeros(len(KIND_NAMES))
-        self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.ugv_speed, self.ugv_speed
-        self._grid: dict[tuple[int, float], tuple[Array, Array]] = {}
+        self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.platform_speed, self.ugv_speed
+        # the funnel's convexity within one step's relative horizontal displacement
+        reach = (math.sqrt(2.0) * cfg.v_max + self.platform_speed) * cfg.dt
+        self.convexity = barriers.ConvexityTable.make(cfg.alpha, cfg.beta, reach)
+        self._grid: dict[tuple[int, float, float], tuple[Array, Array]] = {}
 
     # ---------------------------------------------------------------------------------------------
     def activation_distance(self, kind: int, other_speed: float) -> float:
         """Distance beyond which a neighbour of this kind needs no row (see module docstring).
 
-        ``other_speed``: the largest speed of an agent of the neighbour's kind in the snapshot.
-        A row shared with a filtered neighbour ("shared" pairwise mode) carries only half of
+        ``other_speed``: the largest speed of an agent of the neighbour's kind in the snapshot
+        (UGV platforms: their worst speed, since they pick this step's command before the UAVs
+        do). A row shared with a filtered neighbour ("shared" pairwise mode) carries only half of
         xi(h) and no term of the neighbour's velocity, so it is redundant only once
-        ``xi(d^2 - s^2) >= 4 d V_i``; both forms are covered. On a non-ideal link the data may be
-        used ``design_age`` steps later, while the neighbour may speed up to its worst speed and
-        the age-aware margin inflates its radius: the bound takes both into account.
+        ``xi(d^2 - s^2) >= 4 d V_i``; both forms are covered. The quadrotor's second-order rows
+        use the rate of ``ShieldConfig.dynamic_rate`` and keep ``h' + rate h >= 0``, which holds
+        for any velocities beyond the same bound with that rate; one step of travel is added. On
+        a non-ideal link the data may be used up to ``link.max_age`` steps later (then the
+        watchdog takes over), while the neighbour may speed up to its worst speed and the
+        age-aware margin inflates its radius: the bound takes both into account.
         """
-        own = self.uav_speed if kind in (AA, AGO) else self.ugv_speed
+        uav_row = kind in (AA, AGO)
+        own = self.uav_speed if uav_row else self.ugv_speed
         link = self.config.link
         worst = float(self.other_speed[kind])
-        other = other_speed if link.ideal else max(other_speed, worst)
+        other = max(other_speed, worst) if (kind == AGO or not link.ideal) else other_speed
+        if kind == AA:  # a docked UAV rides its platform, which may turn this step
+            other = max(other, self.docked_speed)
         speed = own + other
         if self.config.pairwise == "shared" and kind in (AA, GG):
             speed = max(speed, 2.0 * own)
-        horizon = link.design_age * self.env_config.dt
-        inflation = worst * horizon if (link.age_margin and not link.ideal) else 0.0
-        return self._redundancy(kind, speed, inflation) + (own + other) * horizon
+        steps = 0 if link.ideal else link.max_age
+        horizon = steps * self.env_config.dt
+        if self.dynamic and uav_row:
+            horizon += self.env_config.dt
+        inflation = worst * steps * self.env_config.dt if (link.age_margin and not link.ideal) \
+            else 0.0
+        rate = self.rate if (self.dynamic and uav_row) else None
+        return self._redundancy(kind, speed, inflation, rate) + speed * horizon
 
-    def _redundancy(self, kind: int, speed: float, inflation: float = 0.0) -> float:
+    def _redundancy(self, kind: int, speed: float, inflation: float = 0.0,
+                    rate: float | None = None) -> float:
         s = float(self.radius[kind]) + inflation
-        if self.config.class_k is None:
-            kappa = self.config.kappa
+        if rate is not None or self.config.class_k is None:
+            kappa = rate if rate is not None else self.config.kappa
             return (speed + math.sqrt(speed * speed + kappa * kappa * s * s)) / kappa
-        key = (kind, inflation)
+        key = (kind, inflation, 0.0)
         if key not in self._grid:  # monotone in speed: tabulate once, read conservatively
             speeds = np.linspace(0.0, 4.0 * (self.uav_speed + self.ugv_speed), 65)
             table = np.array([barriers.redundancy_distance(s, v, self.xi) for v in speeds])
@@ -253,85 +301,197 @@ class Watcher:
         kind = np.concatenate([np.full(len(flying), AGC, dtype=np.int8), kind])
         shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
         point, vel = points.of(other, kind)
-        h = self._values(points.own(agent), point, kind)
-        h[kind == AGC] = -np.inf  # always kept, always first
+        own = points.own(agent)
+        # most urgent first: the speed up to which a row holds for any command (the funnel: always)
+        urgency = self._speed_cap(own, point, kind, shared)
+        urgency[kind == AGC] = -np.inf
         if prune:
-            limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS),
+            limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS
+                                            - (AGC_ROWS - 1)),
                                     np.full(n, self.config.capacity - UGV_BOX_ROWS)])
         else:
             limit = np.bincount(agent, minlength=2 * n)
-        data = _pack(agent, other, kind, shared, point, vel, h, limit, state.step)
+        data, dropped = _pack(agent, other, kind, shared, point, vel, urgency, limit, state.step)
+        if dropped.size:
+            speed_cap = np.full(2 * n, np.inf)
+            np.minimum.at(speed_cap, agent[dropped], urgency[dropped])
+            data = dataclasses.replace(data, speed_cap=speed_cap)
         return self.rows(state, data, np.zeros(2 * n))
 
+    def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array) -> Array:
+        """Speed (P,) up to which an agent's rows that capacity dropped hold for every command:
+        a row ``2 r.u >= -share xi(h) + 2 r.v_o`` holds for all ``|u| <= V`` with
+        ``V = (share xi(h) - 2 |r| V_o) / (2 |r|)`` (share 1/2 and no V_o for a shared row, whose
+        neighbour keeps its half; V_o the other's worst speed otherwise). The quadrotor uses its
+        second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop)."""
+        d = np.maximum(np.linalg.norm(own - point, axis=1), 1e-9)
+        h = self._values(own, point, kind)
+        uav = kind != GG
+        second_order = self.dynamic & uav
+        xi = np.where(second_order, self.rate * h, self.xi(h))
+        shared_row = shared & (self.config.pairwise == "shared")
+        share = np.where(shared_row, 0.5, 1.0)
+        other = np.where(shared_row, 0.0, np.where(kind == AA, self.docked_speed,
+                                                     self.other_speed[kind]))
+        return np.maximum(0.0, (share * xi - 2.0 * d * other) / (2.0 * d))
+
+    def _values(self, own: Array, point: Array, kind: Array) -> Array:
+        """Barrier values of candidate rows at the shield's radii: own, point (P, 3)."""
+        rel = own - point
+        return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
+
     def rows(self, state: WorldState, data: ConstraintData, age: Array,
-             age_margin: bool = False) -> ConstraintSet:
+             age_margin: bool = False, forecast: StepForecast | None = None) -> ConstraintSet:
         """The rows of every filtered agent from its own current state and its (possibly stale)
         data. age (2N,) steps since each agent's data was taken: with ``age_margin`` the pairwise
-        radii grow with it, and the own UGV's platform is dead-reckoned (module docstring)."""
+        radii grow with it, and the own UGV's platform is dead-reckoned (module docstring).
+        ``forecast``: this step's UGV motion and UAV nominals (ideal link); without it the other
+        agents' points are dead-reckoned with the velocities in the data."""
         n = state.n_pairs
         flying = np.flatnonzero(~state.landed)
-        uav = self._block(flying, state.uav_pos[flying], data, age, age_margin, self.uav_box)
-        ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, data, age, age_margin,
-                          self.ugv_box)
+        uav = self._block(flying, state.uav_pos[flying], state.uav_vel[flying], data, age,
+                          age_margin, forecast, is_uav=True)
+        ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, state.ugv_offset_vel, data,
+                          age, age_margin, None, is_uav=False)
         return ConstraintSet(uav, ugv, data, state.step, n)
 
+    def uav_rows(self, state: WorldState, data: ConstraintData, age: Array, age_margin: bool,
+                 forecast: StepForecast | None) -> RowBlock:
+        """The flying UAVs' block of :meth:`rows` alone (the shield's second stage)."""
+        flying = np.flatnonzero(~state.landed)
+        return self._block(flying, state.uav_pos[flying], state.uav_vel[flying], data, age,
+                           age_margin, forecast, is_uav=True)
+
     # ---------------------------------------------------------------------------------------------
-    def _block(self, agents: Array, own: Array, data: ConstraintData, age: Array,
-               age_margin: bool, walls: barriers.BoxBarrier) -> RowBlock:
-        """Box rows from the agents' own points (M, d), then rows from their data slots (only
-        the occupied slots are computed; most are padding)."""
+    def _block(self, agents: Array, own: Array, own_vel: Array, data: ConstraintData, age: Array,
+               age_margin: bool, forecast: StepForecast | None, is_uav: bool) -> RowBlock:
+        """Box rows from the agents' own points (M, d), then (UAVs) the funnel's rows, then rows
+        from their data slots (only the occupied slots are computed; most are padding)."""
+        cfg, dt = self.env_config, self.env_config.dt
         m, d = own.shape
+        second_order = self.dynamic and is_uav
+        walls = self.uav_box if is_uav else self.ugv_box
         box = walls.of(own)
         n_box = box.h.shape[1]
+        n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
         slots = int(data.limit[agents].max(initial=0))
-        cap = n_box + slots
+        cap = n_box + n_fun + slots
         A = np.zeros((m, cap, d))
         b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
         kind = np.zeros((m, cap), dtype=np.int8)
         other = np.full((m, cap), -1, dtype=np.int64)
         A[:, :n_box] = box.grad
-        b[:, :n_box] = self.xi(box.h)
         h[:, :n_box] = box.h
-        h_true[:, :n_box] = box.h + self.config.margin
+        if second_order:
+            grad = np.broadcast_to(box.grad, (m, n_box, d))
+            h_dot = np.einsum("mrd,md->mr", grad, own_vel)
+            b[:, :n_box] = (-h_dot + (2.0 * self.rate * h_dot + self.rate**2 * box.h)
+                            / cfg.quad.k_vel)
+        else:
+            b[:, :n_box] = self.xi(box.h)
+        h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
         kind[:, :n_box] = BOX
         count = data.count[agents]  # slots fill from the left
         row = np.repeat(np.arange(m), count)
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         src = agents[row]
         k = data.kind[src, col]
+        who = data.other[src, col]
         point, vel = data.point[src, col, :d], data.vel[src, col, :d]
-        elapsed = age[src] * self.env_config.dt
+        elapsed = age[src] * dt
         funnel = k == AGC
         if elapsed.any():  # dead-reckon the own UGV's platform (module docstring)
             point = np.where(funnel[:, None], point + vel * elapsed[:, None], point)
+        shared = data.shared[src, col]
+        if forecast is not None:  # this step's motion of platforms and docked UAVs is known
+            n = len(forecast.platform)
+            moved = np.zeros_like(vel)
+            platform = (k == AGO) | funnel
+            docked = (k == AA) & ~shared
+            moved[platform] = forecast.platform[who[platform] % n, :d] / dt
+            moved[docked] = forecast.docked[who[docked] % n, :d] / dt
+            vel = np.where((platform | docked)[:, None], moved, vel)
         rel = own[row] - point
         radius = self.radius[k]
         if age_margin:
             radius = radius + self.other_speed[k] * elapsed
         bar = barriers.sphere(rel, vel, radius)
         hv, grad, dh_dt = bar.h, bar.grad, bar.dh_dt
-        if funnel.any():
-            cfg = self.env_config
-            fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
-                                          self.gamma)
-            hv[funnel], grad[funnel], dh_dt[funnel] = fun.h, fun.grad, fun.dh_dt
-        bv = self.xi(hv) + dh_dt
-        if self.config.pairwise == "shared":
-            bv = np.where(data.shared[src, col], 0.5 * self.xi(hv), bv)
-        col = col + n_box
+        share = np.where(shared & (self.config.pairwise == "shared"), 0.5, 1.0)
+        if second_order:
+            w = own_vel[row] - vel
+            curvature = 2.0 * np.einsum("pd,pd->p", w, w)
+            if funnel.any():
+                fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
+                                              self.gamma)
+                hv[funnel], grad[funnel] = fun.h, fun.grad
+                curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
+                                                               cfg.alpha, cfg.beta)
+            h_dot = np.einsum("pd,pd->p", grad, w)
+            bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
+                                       cfg.quad.k_vel, share)
+        else:
+            bv = np.where(share < 1.0, 0.5 * self.xi(hv), self.xi(hv) + dh_dt)
+            if funnel.any():
+                fun = self._funnel_rows(rel[funnel], vel[funnel], row[funnel], forecast)
+                hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
+                extra = (row[funnel][:, None], n_box + np.arange(n_fun)[None, :])
+                extra_real = fun.real[:, 1:]
+                A[extra] = np.where(extra_real[..., None], fun.grad[:, 1:], 0.0)
+                b[extra] = np.where(extra_real, fun.b[:, 1:], 0.0)
+                kind[extra] = np.where(fun.real[:, 1:], AGC, PAD)
+                # the extra rows share the main row's h: telemetry reads it there only
+                h[extra] = h_true[extra] = np.where(fun.real[:, 1:], np.inf, 0.0)
+                other[extra] = np.where(fun.real[:, 1:], who[funnel][:, None], -1)
+        col = col + n_box + n_fun
         A[row, col] = grad
         b[row, col] = bv
         h[row, col] = hv
         h_true[row, col] = hv + np.where(funnel, self.config.landing_margin,
                                          radius**2 - self.true_radius[k] ** 2)
         kind[row, col] = k
-        other[row, col] = data.other[src, col - n_box]
+        other[row, col] = who
         return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents])
 
-    def _values(self, own: Array, point: Array, kind: Array) -> Array:
-        """Barrier values (ranking only) of candidate rows: own, point (P, 3)."""
-        rel = own - point
-        return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
+    def _funnel_rows(self, rel: Array, platform_vel: Array, row: Array,
+                     forecast: StepForecast | None) -> _FunnelRows:
+        """The kinematic UAV's sampled-data funnel rows (``docs/shield.md``).
+
+        Over one step the UAV moves ``u dt`` and its platform ``delta``, so the horizontal
+        relative displacement is ``w = u_xy dt - delta`` and, with M the funnel's convexity
+        within reach (:class:`~shields.barriers.ConvexityTable`),
+        ``h+ >= h + u_z dt - grad g . w - M/2 |w|^2``. Each ``w_k^2`` is bounded above on its
+        range by the chords through its ends and a breakpoint (the nominal command's ``w_k``):
+        the 2 x 2 choices give 4 linear rows whose conjunction implies
+        ``h+ >= (1 - kappa dt) h`` for every admissible command, exactly so at the nominal.
+        rel (P, 3) UAV minus platform top; platform_vel (P, 3) over the step. -> rows (P, 4).
+        """
+        cfg, dt = self.env_config, self.env_config.dt
+        fun = barriers.landing_funnel(rel, platform_vel[:, :2], cfg.alpha, cfg.beta, self.gamma)
+        # fun.grad = [-grad g, 1]; fun.dh_dt = grad g . platform velocity
+        delta = platform_vel[:, :2] * dt
+        lo, hi = -cfg.v_max * dt - delta, cfg.v_max * dt - delta
+        if forecast is not None:
+            nominal = forecast.nominal[row, :2] * dt - delta
+        else:
+            nominal = np.zeros_like(delta)  # no nominal yet: break where the UAV keeps pace
+        brk = np.clip(nominal, lo, hi)
+        convex = self.convexity(np.hypot(rel[:, 0], rel[:, 1]))
+        half = 0.5 * convex[:, None]
+        base_b = self.xi(fun.h) + fun.dh_dt
+        p = len(rel)
+        grad = np.repeat(fun.grad[:, None, :], AGC_ROWS, axis=1)
+        b = np.repeat(base_b[:, None], AGC_ROWS, axis=1)
+        for c, (px, py) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            for axis, piece in ((0, px), (1, py)):
+                a = np.where(piece == 0, lo[:, axis], brk[:, axis])
+                z = np.where(piece == 0, brk[:, axis], hi[:, axis])
+                # w^2 <= (a + z) w - a z on [a, z], w = u dt - delta
+                grad[:, c, axis] -= half[:, 0] * (a + z)
+                b[:, c] += half[:, 0] * ((a + z) * delta[:, axis] + a * z) / dt
+        real = np.ones((p, AGC_ROWS), dtype=bool)
+        real[:, 1:] = (convex > 0.0)[:, None]
+        return _FunnelRows(fun.h, grad, b, real)
 
     def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
@@ -348,6 +508,24 @@ class Watcher:
         pairs = state.body_tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
+
+
+def uav_floor(config: EnvConfig) -> float:
+    """Height of the UAVs' floor row: half-way between a UAV resting its body on a platform
+    (platform_height + uav_radius) and the funnel's lowest level (platform_height + gamma).
+    Above it no UAV body reaches any UGV (or the floor), whatever the funnel row does."""
+    return config.platform_height + 0.5 * (config.uav_radius + config.gamma)
+
+
+@dataclass(frozen=True)
+class _FunnelRows:
+    """The funnel rows of P UAVs: h (P,) at the shield's gamma, grad (P, 4, 3), b (P, 4),
+    real (P, 4) False for the curvature rows of UAVs where the funnel is concave (padding)."""
+
+    h: Array
+    grad: Array
+    b: Array
+    real: Array
 
 
 @dataclass(frozen=True)
@@ -391,8 +569,10 @@ def _points(state: WorldState, platform_height: float) -> _Points:
 
 
 def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
-          h: Array, limit: Array, step: int) -> ConstraintData:
-    """Candidate rows into per-agent slots, lowest h first, at most ``limit[agent]`` each."""
+          h: Array, limit: Array, step: int) -> tuple[ConstraintData, Array]:
+    """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
+    holds for any command) first, at most ``limit[agent]`` each; also the indices of the
+    candidates that capacity dropped."""
     n_agents = len(limit)
     slots = int(limit.max(initial=0))
     per_agent = np.bincount(agent, minlength=n_agents)
@@ -402,10 +582,9 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     rank = np.arange(len(order)) - start[owner]
     kept = rank < limit[owner]
     sel, owner, col = order[kept], owner[kept], rank[kept]
-    # a shared row takes half of the pair's barrier: it stays shared only if the neighbour kept
-    # its own half (capacity may have dropped it), else this agent takes the whole barrier
-    forward = agent[sel] * n_agents + other[sel]
-    shared_kept = shared[sel] & np.isin(other[sel] * n_agents + agent[sel], forward)
+    # a shared row takes half of the pair's barrier; where capacity dropped the neighbour's half,
+    # the neighbour's speed cap keeps that half (Watcher._speed_cap)
+    shared_kept = shared[sel]
     out_kind = np.zeros((n_agents, slots), dtype=np.int8)
     out_other = np.full((n_agents, slots), -1, dtype=np.int64)
     out_point = np.zeros((n_agents, slots, 3))
@@ -417,5 +596,7 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     out_vel[owner, col] = vel[sel]
     out_shared[owner, col] = shared_kept
     count = np.bincount(owner, minlength=n_agents)
-    return ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
-                          per_agent - count, limit, np.full(n_agents, step))
+    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
+                          per_agent - count, limit, np.full(n_agents, step),
+                          np.full(n_agents, np.inf))
+    return data, order[~kept]

@@ -31,6 +31,7 @@ One step through the shield (DESIGN.md section 2):
 | u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
 | age          | age of the constraint data used, steps (0 on the ideal link)             |
 | watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
+| speed_cap    | m/s: capacity dropped rows, so the speed box shrank to this (None: no cap) |
 
 ``infos[agent]["cost"]`` (Safety-Gymnasium convention) = the env's collision count plus
 ``violations``: > 0 when the agent is in collision or outside the paper's safe set. ``h_min``
@@ -49,13 +50,26 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from aeroground_env.actions import stack_actions
+from aeroground_env.dynamics import step_ugv
 from aeroground_env.env import AeroGroundEnv
 from aeroground_env.state import WorldState
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
 from shields.link import Link
 from shields.qp import QPProblem, QPSolution, Status, solve
-from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSet, RowBlock, Watcher
+from shields.watcher import (
+    AA,
+    AGC,
+    AGO,
+    BOX,
+    GG,
+    KIND_NAMES,
+    PAD,
+    ConstraintSet,
+    RowBlock,
+    StepForecast,
+    Watcher,
+)
 
 Array = np.ndarray
 
@@ -191,7 +205,7 @@ class CBFShield(BaseParallelWrapper):
         t0 = time.perf_counter()
         self._refresh()
         before, age = self._rows_in_use()
-        result = self._filter(self._nominal(batch.uav, batch.ugv), before, age)
+        result, before = self._filter(self._nominal(batch.uav, batch.ugv), before, age)
         qp_seconds = time.perf_counter() - t0
         applied = result.u_safe if self.config.enabled else result.u_nominal
         normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
@@ -286,16 +300,26 @@ class CBFShield(BaseParallelWrapper):
 
     def qp_problem(self, actions: Mapping[str, Any]) -> tuple[Array, QPProblem, Array]:
         """The batched QP the filters would solve for ``actions`` at the current state:
-        (agents (M,) rows in ``possible_agents``, the problem, fallback controls (M, 3)).
-        For benchmarks and analysis; ``step`` does the same internally."""
+        (agents (M,) rows in ``possible_agents``, the problem, fallback controls (M, 3)), the
+        UAVs' rows built on the UGVs' filtered commands as in ``step`` (which solves the two
+        kinds in turn). For benchmarks and analysis."""
         if self._selection is None:
             raise RuntimeError("call reset() first")
         base = self._base
         batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs)
         self._refresh()
         sel, age = self._rows_in_use(deliver=False)
-        u_nominal = self._nominal(batch.uav, batch.ugv)
-        return self._problem(u_nominal, sel, age)
+        stages = self._stages(self._nominal(batch.uav, batch.ugv), sel, age)
+        uav, ugv = stages.uav, stages.ugv
+        width = max(uav.problem.n_rows, ugv.problem.n_rows)
+        rows = np.concatenate([uav.rows, ugv.rows])
+        parts = [(uav.problem, 3), (ugv.problem, 3)]
+        A = np.concatenate([_pad_rows(p.A, width) for p, _ in parts])
+        b = np.concatenate([_pad_rows(p.b, width) for p, _ in parts])
+        problem = QPProblem(np.concatenate([uav.problem.u_nom, ugv.problem.u_nom]), A, b,
+                            np.concatenate([uav.problem.lo, ugv.problem.lo]),
+                            np.concatenate([uav.problem.hi, ugv.problem.hi]))
+        return rows, problem, np.concatenate([uav.fallback, ugv.fallback])
 
     def _nominal(self, uav: Array, ugv: Array) -> Array:
         """Normalized actions -> nominal velocities (2N, 3) in m/s (UGV rows: third entry 0)."""
@@ -305,51 +329,92 @@ class CBFShield(BaseParallelWrapper):
         u_nominal[:n], u_nominal[n:, :2] = uav * cfg.v_max, ugv * cfg.v_ugv_max
         return u_nominal
 
-    def _problem(
-        self, u_nominal: Array, sel: ConstraintSet, age: Array
-    ) -> tuple[Array, QPProblem, Array]:
-        """One batched problem for every filtered agent: UGV rows padded to 3 variables with the
-        third fixed at 0; agents whose data is older than the watchdog's limit target the safe
-        behaviour instead of their nominal command."""
+    def _targets(self, u_nominal: Array, age: Array) -> tuple[Array, Array]:
+        """What each filter projects (2N, 3): the nominal, or the safe behaviour for agents whose
+        data is older than the watchdog's limit; and the fallback controls (2N, 3)."""
+        cfg = self._base.config
+        fallback = np.zeros_like(u_nominal)
+        fallback[: cfg.n_pairs] = fallback_velocity(self._state.uav_pos, cfg, self.config.margin)
+        return np.where(self._watchdog(age)[:, None], fallback, u_nominal), fallback
+
+    def _stage(self, block: RowBlock, target: Array, fallback: Array, speed: float,
+               cap: Array) -> _Stage:
+        """One kind's batched QP: its box rows become hard bounds on u (with the speed box and
+        the capacity's speed cap), the other rows (pairs, funnel) soft ones (``shields.qp``
+        relaxes only those); columns that are padding for every agent are left out."""
+        rows = block.agents
+        m, _, d = block.A.shape
+        n_box = _n_box(block)
+        keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
+        lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
+        lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
+        A = np.zeros((m, keep.stop - keep.start, 3))
+        A[:, :, :d] = block.A[:, keep]
+        problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi)
+        return _Stage(rows, problem, fallback[rows])
+
+    def _stages(self, u_nominal: Array, sel: ConstraintSet, age: Array) -> _Stages:
+        """UGVs first (they avoid UGVs only), then the UAVs, whose rows know where every UGV's
+        platform goes this step (exact on the ideal link: the same unicycle step as the env)."""
         cfg = self._base.config
         n = cfg.n_pairs
-        fallback = np.zeros((2 * n, 3))
-        fallback[:n] = fallback_velocity(self._state.uav_pos, cfg, self.config.margin)
-        target = np.where(self._watchdog(age)[:, None], fallback, u_nominal)
-        rows = np.concatenate([sel.uav.agents, sel.ugv.agents])
-        # real rows come first in every block (box, funnel, then neighbours): the trailing
-        # columns that are padding for every agent (0 >= 0) are left out of the solve
-        width = max(int(block.n_active.max(initial=0)) for block in (sel.uav, sel.ugv))
-        A = np.zeros((len(rows), width, 3))
-        b = np.zeros((len(rows), width))
-        limit = np.zeros((len(rows), 3))
-        start = 0
-        for block, speed in ((sel.uav, cfg.v_max), (sel.ugv, cfg.v_ugv_max)):
-            m, c, d = block.A.shape
-            c = min(c, width)
-            A[start:start + m, :c, :d] = block.A[:, :c]
-            b[start:start + m, :c] = block.b[:, :c]
-            limit[start:start + m, :d] = speed
-            start += m
-        return rows, QPProblem(target[rows], A, b, -limit, limit), fallback[rows]
+        target, fallback = self._targets(u_nominal, age)
+        cap = sel.data.speed_cap
+        ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, cap)
+        ugv_sol = solve(ugv.problem, self.config.backend, slack_weight=self.config.slack_weight,
+                        fallback=ugv.fallback)
+        forecast = None
+        if self.link is None:
+            applied = ugv_sol.u if self.config.enabled else u_nominal[n:]
+            forecast = self._forecast(applied[:, :2], u_nominal[:n])
+        uav_block = self.watcher.uav_rows(self._state, sel.data, age,
+                                          self.config.link.age_margin, forecast)
+        uav = self._stage(uav_block, target, fallback, cfg.v_max, cap)
+        used = ConstraintSet(uav_block, sel.ugv, sel.data, sel.step, sel.n_pairs)
+        return _Stages(uav, ugv, ugv_sol, used)
 
-    def _filter(self, u_nominal: Array, sel: ConstraintSet, age: Array) -> FilterResult:
-        """Solve every filtered agent's QP in one batched call. u_nominal (2N, 3) m/s."""
+    def _forecast(self, ugv_u: Array, uav_nominal: Array) -> StepForecast:
+        """Where every platform and docked UAV goes this step under the UGV commands ugv_u
+        (N, 2) m/s: the env's own unicycle step (pure), so exact."""
+        cfg, state = self._base.config, self._state
+        moved = step_ugv(np.asarray(state.ugv_pose), ugv_u, offset=cfg.offset,
+                         half_track=cfg.half_track, wheel_speed_max=cfg.wheel_speed_max,
+                         omega_max=cfg.omega_max, dt=cfg.dt, n_substeps=cfg.ugv_substeps)
+        n = cfg.n_pairs
+        platform = np.zeros((n, 3))
+        platform[:, :2] = moved.pose[:, :2] - state.ugv_pose[:, :2]
+        turn = moved.pose[:, 2] - state.ugv_pose[:, 2]
+        arm = state.uav_pos[:, :2] - state.ugv_pose[:, :2]
+        c, s_ = np.cos(turn), np.sin(turn)
+        docked = platform.copy()
+        docked[:, 0] += c * arm[:, 0] - s_ * arm[:, 1] - arm[:, 0]
+        docked[:, 1] += s_ * arm[:, 0] + c * arm[:, 1] - arm[:, 1]
+        return StepForecast(platform, docked, uav_nominal)
+
+    def _filter(self, u_nominal: Array, sel: ConstraintSet,
+                age: Array) -> tuple[FilterResult, ConstraintSet]:
+        """Every filtered agent's QP, one batched call per kind. u_nominal (2N, 3) m/s. Returns
+        the result and the rows that were used."""
         n2 = len(u_nominal)
-        rows, problem, fallback = self._problem(u_nominal, sel, age)
-        sol: QPSolution = solve(problem, self.config.backend,
-                                slack_weight=self.config.slack_weight, fallback=fallback)
+        stages = self._stages(u_nominal, sel, age)
         u_safe = u_nominal.copy()
         status = np.zeros(n2, dtype=np.int8)
         slack = np.zeros(n2)
         binding = np.zeros(n2, dtype=int)
         filtered = np.zeros(n2, dtype=bool)
-        u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
-        binding[rows] = sol.active.sum(axis=1)
-        filtered[rows] = True
+        uav_sol = solve(stages.uav.problem, self.config.backend,
+                        slack_weight=self.config.slack_weight, fallback=stages.uav.fallback)
+        for stage, sol in ((stages.uav, uav_sol), (stages.ugv, stages.ugv_sol)):
+            rows = stage.rows
+            u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
+            on_bound = ((np.abs(sol.u - stage.problem.lo) < 1e-9)
+                        | (np.abs(sol.u - stage.problem.hi) < 1e-9)) & (stage.problem.hi
+                                                                        > stage.problem.lo)
+            binding[rows] = sol.active.sum(axis=1) + on_bound.sum(axis=1)
+            filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
-                            age, self._watchdog(age))
+                            age, self._watchdog(age)), stages.used
 
     def _watchdog(self, age: Array) -> Array:
         """Agents whose data is too old to follow their policy (2N,) bool."""
@@ -377,6 +442,7 @@ class CBFShield(BaseParallelWrapper):
         h_list = [None if h != h else h for h in h_min.tolist()]  # None: no rows at all
         hits = [0.0] * (2 * n) if collisions is None else collisions.astype(float).tolist()
         full = (before.full_rows_uav, before.full_rows_ugv)
+        cap = [None if c == np.inf else c for c in before.data.speed_cap.tolist()]
         u_nom = [*result.u_nominal[:n], *result.u_nominal[n:, :2]]  # row views, UGVs 2-D
         u_safe = [*result.u_safe[:n], *result.u_safe[n:, :2]]
         for name, info in infos.items():
@@ -397,6 +463,7 @@ class CBFShield(BaseParallelWrapper):
                 "u_safe": u_safe[i],
                 "age": age[i],
                 "watchdog": watchdog[i],
+                "speed_cap": cap[i],
             }
             info["cost"] = hits[i] + violations[i]
 
@@ -473,3 +540,64 @@ def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: 
     overflow[rows] = block.overflow
     h_min[rows] = np.where(real, block.h_true, np.inf).min(axis=1)
     violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """One kind's batched QP: rows (M,) in ``possible_agents``, the problem, fallback (M, 3)."""
+
+    rows: Array
+    problem: QPProblem
+    fallback: Array
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """Both kinds' QPs of a step, the UGVs' solution (solved first) and the rows used."""
+
+    uav: _Stage
+    ugv: _Stage
+    ugv_sol: QPSolution
+    used: ConstraintSet
+
+
+def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]:
+    """Hard bounds (M, d) on u from a block's box rows (walls, ceiling, floor: ``s u_k >= -b``
+    with one nonzero entry s), the speed box ``|u_k| <= speed`` and the capacity's speed cap
+    (M,) (an inner box of the ball ``|u| <= cap``). Walls win over the cap; a wall that cannot be
+    restored at its row's rate within the speed box gets the full speed back inside."""
+    m, _, d = block.A.shape
+    lo, hi = np.full((m, d), -np.inf), np.full((m, d), np.inf)
+    n_box = _n_box(block)
+    if n_box:
+        grad = block.A[0, :n_box]
+        axis = np.abs(grad).argmax(axis=1)
+        sign = grad[np.arange(n_box), axis]
+        bound = -block.b[:, :n_box] / sign
+        for j in range(n_box):
+            if sign[j] > 0:
+                lo[:, axis[j]] = np.maximum(lo[:, axis[j]], bound[:, j])
+            else:
+                hi[:, axis[j]] = np.minimum(hi[:, axis[j]], bound[:, j])
+    inner = np.minimum(speed, cap / np.sqrt(d))[:, None]
+    lo_c, hi_c = np.maximum(lo, -inner), np.minimum(hi, inner)
+    clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins
+    lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
+    return np.clip(lo_c, -speed, speed), np.clip(hi_c, -speed, speed)
+
+
+def _n_box(block: RowBlock) -> int:
+    """Box rows per agent of a block (they come first)."""
+    return int(np.count_nonzero(block.kind[0] == BOX)) if len(block.kind) else 0
+
+
+def _last_real_column(kind: Array) -> int:
+    """Index of the last column that is not padding for some agent (-1: none)."""
+    real = np.flatnonzero((kind != PAD).any(axis=0)) if kind.size else np.zeros(0, dtype=int)
+    return int(real[-1]) if len(real) else -1
+
+
+def _pad_rows(x: Array, width: int) -> Array:
+    """x (M, c, ...) padded with zero rows to (M, width, ...)."""
+    pad = [(0, 0), (0, width - x.shape[1])] + [(0, 0)] * (x.ndim - 2)
+    return np.pad(x, pad)

@@ -90,7 +90,10 @@ def _solve_one(
             qp.rho.value = rho
         with warnings.catch_warnings():  # the status is checked explicitly below
             warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
-            qp.problem.solve(solver=cp.CLARABEL, **settings)
+            # warm_start=False: a warm start from the previous agent's problem gave wrong
+            # answers (FALLBACK where the optimum is the nominal command) that depended on
+            # what was solved before
+            qp.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)
         status = qp.problem.status
         if status in _SOLVED:
             return "solved", qp.u.value, 0.0 if qp.t is None else float(qp.t.value)

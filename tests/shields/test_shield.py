@@ -11,7 +11,8 @@ from agents import AdversarialPolicy, NominalPolicy, RandomPolicy
 from shields import CBFShield, ShieldConfig
 
 SHIELD_KEYS = {"n_active", "active", "n_full", "overflow", "binding", "intervention", "h_min",
-               "violations", "status", "slack", "u_nominal", "u_safe", "age"}
+               "violations", "status", "slack", "u_nominal", "u_safe", "age", "watchdog",
+               "speed_cap"}
 
 
 def _shielded(n=3, model="kinematic", config=None, **kw):
@@ -29,7 +30,10 @@ def test_info_telemetry_keys_and_counts() -> None:
     obs, _, _, _, infos = env.step(NominalPolicy(env).act(obs))
     uav, ugv = infos["uav_2"]["shield"], infos["ugv_2"]["shield"]
     assert uav["n_full"] == 2 * 4 + 4 and ugv["n_full"] == 4 + 3
-    assert uav["active"]["box"] == 5 and uav["active"]["AGC"] == 1 and ugv["active"]["box"] == 4
+    # the paper's 5 box rows and the floor; the funnel's row (and, where it is convex within a
+    # step's reach, 3 rows bounding its curvature)
+    assert uav["active"]["box"] == 6 and uav["active"]["AGC"] in (1, 4)
+    assert ugv["active"]["box"] == 4 and uav["speed_cap"] is None
     assert uav["n_active"] == sum(uav["active"].values())
     assert uav["status"] in {"optimal", "relaxed", "fallback"} and uav["age"] == 0
     assert uav["u_safe"].shape == (3,) and ugv["u_nominal"].shape == (2,)

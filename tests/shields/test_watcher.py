@@ -11,54 +11,65 @@ from aeroground_env import EnvConfig
 from shields import ShieldConfig, Watcher
 from shields.link import LinkConfig
 from shields.qp import QPProblem, Status, solve
-from shields.watcher import AA, AGC, AGO, BOX, GG, PAD
+from shields.watcher import AA, AGC, AGC_ROWS, AGO, BOX, GG, PAD, UAV_BOX_ROWS
 
 
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 @pytest.mark.parametrize("n", [1, 2, 5, 12])
-def test_full_row_counts_and_links_match_the_paper(n: int, make_state) -> None:
-    cfg = EnvConfig(n_pairs=n)
+def test_full_row_counts_and_links_match_the_paper(n: int, model: str, make_state) -> None:
+    cfg = EnvConfig(n_pairs=n, uav_model=model)
     ws = make_state(cfg, np.random.default_rng(n))
     full = Watcher(cfg).select(ws, prune=False)
     assert full.full_rows_uav == 2 * n + 4 and full.full_rows_ugv == n + 3
     assert full.links_star == 2 * n and full.links_full == 2 * n * (2 * n - 1)
-    # unpruned, every flying UAV has 5 box + 1 AGC + (N-1) AA + (N-1) AGO rows = 2N + 4
-    np.testing.assert_array_equal(full.uav.n_active, 2 * n + 4)
-    np.testing.assert_array_equal(full.ugv.n_active, n + 3)
+    # unpruned, every flying UAV has the paper's 5 box + 1 AGC + (N-1) AA + (N-1) AGO rows,
+    # plus the shield's floor row and (kinematic) 3 rows bounding the funnel's curvature
     kinds = full.uav.kind
-    assert np.all((kinds == BOX).sum(1) == 5) and np.all((kinds == AGC).sum(1) == 1)
+    funnel = (kinds == AGC).sum(1)  # 1, or 4 where the funnel is convex within a step's reach
+    assert np.all(funnel == 1) if model == "dynamic" else set(funnel) <= {1, AGC_ROWS}
+    assert UAV_BOX_ROWS == 6 and np.all((kinds == BOX).sum(1) == UAV_BOX_ROWS)
     assert np.all((kinds == AA).sum(1) == n - 1) and np.all((kinds == AGO).sum(1) == n - 1)
+    np.testing.assert_array_equal(full.uav.n_active, 2 * n + 4 + 1 + (funnel - 1))
+    np.testing.assert_array_equal(full.ugv.n_active, n + 3)
     assert np.all((full.ugv.kind == GG).sum(1) == n - 1)
 
 
 def test_pruned_rows_are_a_subset_ordered_and_padded(make_state) -> None:
-    cfg = EnvConfig(n_pairs=40)
+    cfg = EnvConfig(n_pairs=40, uav_model="kinematic")
     ws = make_state(cfg, np.random.default_rng(0), spread=0.4)
     sel = Watcher(cfg).select(ws)
-    assert sel.uav.A.shape == (40, 16, 3) and sel.ugv.A.shape == (40, 16, 2)
+    assert sel.uav.A.shape == (40, 20, 3) and sel.ugv.A.shape == (40, 20, 2)
     real = sel.uav.kind != PAD
     assert np.all(sel.uav.A[~real] == 0) and np.all(sel.uav.b[~real] == 0)
-    assert np.all(real[:, :6])
-    # the own landing funnel row points at the pair's own UGV
-    np.testing.assert_array_equal(sel.uav.other[:, 5], np.arange(40) + 40)
-    # neighbour rows: lowest h first
-    real_nb = sel.uav.kind[:, 6:] != PAD
-    nb = np.where(real_nb, sel.uav.h[:, 6:], 1e9)
-    assert np.all(np.diff(nb, axis=1) >= 0) and real_nb.sum() > 20
+    assert np.all(real[:, :6]) and np.all(sel.uav.kind[:, :6] == BOX)
+    # the own landing funnel's main row points at the pair's own UGV (its curvature rows before)
+    main = UAV_BOX_ROWS + AGC_ROWS - 1
+    np.testing.assert_array_equal(sel.uav.other[:, main], np.arange(40) + 40)
+    assert np.all(sel.uav.kind[:, main] == AGC)
+    # neighbour rows: most urgent first (the speed up to which the row holds for any command)
+    real_nb = sel.uav.kind[:, main + 1:] != PAD
+    assert real_nb.sum() > 20
+    watcher = Watcher(cfg)
+    for row in range(40):
+        cols = np.flatnonzero(real_nb[row]) + main + 1
+        other = sel.uav.other[row, cols]
+        kinds = sel.uav.kind[row, cols]
+        point = np.where((kinds == AA)[:, None], ws.uav_pos[other % 40], np.column_stack(
+            [ws.ugv_pose[other % 40, :2], np.full(len(cols), cfg.platform_height)]))
+        own = np.repeat(ws.uav_pos[row][None], len(cols), axis=0)
+        urgency = watcher._speed_cap(own, point, kinds, sel.data.shared[row, 1:len(cols) + 1])
+        assert np.all(np.diff(urgency) >= -1e-12)
     assert sel.uav.n_active.mean() < sel.full_rows_uav
 
 
-def test_overflow_keeps_the_most_critical(make_state) -> None:
-    cfg = EnvConfig(n_pairs=30)
+def test_overflow_keeps_the_most_critical_and_caps_the_speed(make_state) -> None:
+    cfg = EnvConfig(n_pairs=30, uav_model="kinematic")
     ws = make_state(cfg, np.random.default_rng(1), spread=0.15)
-    small = Watcher(cfg, ShieldConfig(capacity=8)).select(ws)
-    full = Watcher(cfg).select(ws, prune=False)
+    small = Watcher(cfg, ShieldConfig(capacity=12)).select(ws)
     assert small.uav.overflow.sum() > 0
-    for row in np.flatnonzero(small.uav.overflow):
-        agent = small.uav.agents[row]
-        kept = np.sort(small.uav.h[row, 6:])
-        frow = np.flatnonzero(full.uav.agents == agent)[0]
-        pair = (full.uav.kind[frow] == AA) | (full.uav.kind[frow] == AGO)
-        np.testing.assert_allclose(kept, np.sort(full.uav.h[frow, pair])[: len(kept)])
+    assert small.data.count[:30].max() <= 12 - UAV_BOX_ROWS - (AGC_ROWS - 1)
+    capped = np.isfinite(small.data.speed_cap)
+    np.testing.assert_array_equal(capped, small.data.overflow > 0)
 
 
 def _solve(block, u_nom, limit):
@@ -72,7 +83,7 @@ def _solve(block, u_nom, limit):
 def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> None:
     """With Watcher-selected rows, the filtered action satisfies the full all-pairs set (and
     equals the all-pairs solution)."""
-    cfg = EnvConfig(n_pairs=20)
+    cfg = EnvConfig(n_pairs=20, uav_model="kinematic")
     watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=64))
     rng = np.random.default_rng(int(spread * 100))
     checked = 0
@@ -95,36 +106,101 @@ def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> 
     assert checked > 200  # filtered actions checked against every all-pairs row
 
 
-def _linear(s: float, v: float, k: float = 5.0) -> float:
+def _linear(s: float, v: float, k: float = 5.0) -> float:  # the redundancy distance
     return (v + np.sqrt(v * v + k * k * s * s)) / k
 
 
 def test_activation_distance_bound() -> None:
-    cfg = EnvConfig()
+    cfg = EnvConfig(uav_model="kinematic")
     s, own = cfg.s_a + 0.1, np.sqrt(3) * cfg.v_max
     paper = Watcher(cfg, ShieldConfig(pairwise="paper"))
-    assert paper.activation_distance(AA, 0.2) == pytest.approx(_linear(s, own + 0.2))
+    docked = paper.docked_speed  # a docked UAV rides its (turning) platform
+    assert paper.activation_distance(AA, 0.2) == pytest.approx(_linear(s, own + docked))
+    assert paper.activation_distance(AA, 3.0) == pytest.approx(_linear(s, own + 3.0))
     # a shared row has no neighbour-velocity term: redundant only once xi >= 4 d V_i
     shared = Watcher(cfg)
     assert shared.activation_distance(AA, 0.2) == pytest.approx(_linear(s, 2 * own))
-    assert shared.activation_distance(AA, 3.0) == pytest.approx(_linear(s, own + 3.0))
-    # a late link: the data is used up to design_age steps later, with inflated radii
-    slow = Watcher(cfg, ShieldConfig(link=LinkConfig(period=3, age_margin=False)))
-    horizon = 2 * cfg.dt
+    # UGVs choose this step's command before the UAVs: their worst speed, not the snapshot's
+    s_ag = cfg.s_ag + 0.1
+    assert shared.activation_distance(AGO, 0.0) == pytest.approx(
+        _linear(s_ag, own + shared.platform_speed))
+    # a late link: the data may be used until the watchdog's max_age, with inflated radii
+    slow = Watcher(cfg, ShieldConfig(link=LinkConfig(period=3, age_margin=False, max_age=4)))
+    horizon = 4 * cfg.dt
     assert slow.activation_distance(AA, 0.2) == pytest.approx(
-        _linear(s, 2 * own) + 2 * own * horizon)
-    margin = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=2)))
+        _linear(s, own + own) + 2 * own * horizon)
+    margin = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=2, max_age=4)))
     assert margin.activation_distance(AA, 0.2) == pytest.approx(
         _linear(s + own * horizon, 2 * own) + 2 * own * horizon)
     cubic = Watcher(cfg, ShieldConfig(class_k=lambda h: 5.0 * h**3))
     assert cubic.activation_distance(GG, 0.5) > cfg.s_g
+    # the quadrotor's second-order rows: h' + rate h >= 0 for any velocity, plus one step
+    dyn = Watcher(EnvConfig(), ShieldConfig())
+    rate = ShieldConfig().dynamic_rate
+    assert dyn.activation_distance(AA, 0.2) == pytest.approx(
+        _linear(s, 2 * own, rate) + 2 * own * cfg.dt)
+
+
+def test_dynamic_pruning_keeps_the_first_order_condition(make_state) -> None:
+    """Beyond the quadrotor's activation distance, h' + rate h >= 0 holds for any velocities, so a
+    row that starts once a neighbour comes closer starts inside its second-order safe set."""
+    cfg = EnvConfig(n_pairs=20)
+    watcher = Watcher(cfg)
+    rate, own = watcher.rate, watcher.uav_speed
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(10):
+        ws = make_state(cfg, rng, spread=0.5)
+        pruned = watcher.select(ws)
+        reach = watcher.activation_distance(AA, 0.0) - 2 * own * cfg.dt
+        pos = ws.uav_pos
+        for i in range(20):
+            if ws.landed[i] or pruned.data.overflow[i]:
+                continue
+            kept = set(pruned.uav.other[pruned.uav.agents == i].ravel().tolist())
+            for j in range(20):
+                r = pos[i] - pos[j]
+                d = np.linalg.norm(r)
+                if j == i or j in kept:
+                    continue
+                assert d > reach
+                h = d * d - (cfg.s_a + 0.1) ** 2
+                assert -2 * d * 2 * own + rate * h >= 0  # worst relative velocity
+                checked += 1
+    assert checked > 100
+
+
+def test_speed_cap_keeps_every_dropped_row(make_state) -> None:
+    """Capacity drops the least critical rows; the agent's speed box then shrinks to a speed at
+    which each dropped row holds for every command (its neighbour keeps its own half)."""
+    cfg = EnvConfig(n_pairs=30, uav_model="kinematic")
+    ws = make_state(cfg, np.random.default_rng(1), spread=0.15)
+    small = Watcher(cfg, ShieldConfig(capacity=12)).select(ws)
+    full = Watcher(cfg, ShieldConfig(capacity=64)).select(ws)
+    cap = small.data.speed_cap
+    rng = np.random.default_rng(0)
+    checked = 0
+    for block_s, block_f, dim in ((small.uav, full.uav, 3), (small.ugv, full.ugv, 2)):
+        for row, agent in enumerate(block_s.agents):
+            if not 0 < cap[agent] < np.inf:  # 0: some dropped row was already violated
+                continue
+            frow = np.flatnonzero(block_f.agents == agent)[0]
+            kept = set(block_s.other[row].tolist())
+            pair = np.isin(block_f.kind[frow], (AA, AGO, GG))
+            dropped = pair & ~np.isin(block_f.other[frow], list(kept))
+            u = rng.uniform(-1, 1, (200, dim))
+            u *= cap[agent] / np.sqrt(dim) / np.abs(u).max(axis=1, keepdims=True)
+            values = u @ block_f.A[frow, dropped].T + block_f.b[frow, dropped]
+            assert np.all(values >= -1e-9)  # the least urgent rows went; each holds at the cap
+            checked += int(dropped.sum())
+    assert checked > 20
 
 
 def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
     """Shared rows need no neighbour velocity: a slow snapshot must not shrink the bound."""
     import dataclasses as dc
 
-    cfg = EnvConfig(n_pairs=20)
+    cfg = EnvConfig(n_pairs=20, uav_model="kinematic")
     for pairwise in ("shared", "paper"):
         watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=64))
         rng = np.random.default_rng(7)
@@ -141,24 +217,9 @@ def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
                                            _solve(fblock, u_nom, limit).u, atol=1e-9)
 
 
-def test_a_shared_row_without_its_partner_takes_the_whole_barrier(make_state) -> None:
-    cfg = EnvConfig(n_pairs=30)
-    ws = make_state(cfg, np.random.default_rng(1), spread=0.15)
-    sel = Watcher(cfg, ShieldConfig(capacity=8)).select(ws)
-    data = sel.data
-    rows = [(i, int(data.other[i, c]), bool(data.shared[i, c]))
-            for i in range(60) for c in range(int(data.count[i]))
-            if data.kind[i, c] in (AA, GG)]
-    kept = {(i, j) for i, j, _ in rows}
-    assert any(not shared for _, _, shared in rows)  # overflow left some rows one-sided
-    for i, j, shared in rows:
-        assert shared == ((j, i) in kept and (i < 30) == (j < 30) and (j >= 30 or
-                                                                      not ws.landed[j]))
-
-
 def test_invalid_shield_config_names_the_field() -> None:
     for changes, field in (({"kappa": 0.0}, "kappa"), ({"backend": "osqp"}, "backend"),
-                           ({"capacity": 6}, "capacity"), ({"margin": -0.1}, "margin"),
+                           ({"capacity": 10}, "capacity"), ({"margin": -0.1}, "margin"),
                            ({"pairwise": "x"}, "pairwise")):
         with pytest.raises(ValueError, match=field):
             dataclasses.replace(ShieldConfig(), **changes)
