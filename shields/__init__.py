@@ -6,6 +6,7 @@
 """
 
 from shields.config import BACKENDS, ShieldConfig
+from shields.flat import FlatInfos
 from shields.watcher import ConstraintSet, RowBlock, Watcher
 from shields.wrapper import CBFShield, FilterResult, ShieldSummary
 
@@ -14,6 +15,7 @@ __all__ = [
     "CBFShield",
     "ConstraintSet",
     "FilterResult",
+    "FlatInfos",
     "RowBlock",
     "ShieldConfig",
     "ShieldSummary",
