@@ -9,13 +9,16 @@ from agents.baselines import AdversarialPolicy, RandomPolicy
 from agents.nominal import NominalPolicy
 
 BUILTIN: tuple[str, ...] = ("nominal", "random", "adversarial", "ppo")
+RLLIB_PREFIX = "rllib:"
+"""``rllib:PATH``: an RLlib checkpoint directory (``aeroground train --engine rllib``)."""
 SHIPPED_CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo_pairs3.zip"
 """The small PPO policy that ships with the package (see its JSON sidecar for the command)."""
 
 
 def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
-    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint) or the path of a
-    PPO checkpoint ``.zip`` saved by ``aeroground train``.
+    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint), the path of a
+    PPO checkpoint ``.zip`` saved by ``aeroground train``, or ``rllib:PATH``, a checkpoint
+    directory of ``aeroground train --engine rllib`` (:class:`agents.rllib_policy.RLlibPolicy`).
 
     Raises ValueError for an unknown name and FileNotFoundError for a missing checkpoint.
     """
@@ -32,4 +35,9 @@ def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
         from agents.learned import PPOPolicy
 
         return PPOPolicy.load(path)
-    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN} or a checkpoint path (.zip)")
+    if spec.startswith(RLLIB_PREFIX):
+        from agents.rllib_policy import RLlibPolicy
+
+        return RLlibPolicy.load(spec[len(RLLIB_PREFIX):], env)
+    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN}, a checkpoint path (.zip) "
+                     f"or {RLLIB_PREFIX}PATH")

@@ -69,13 +69,16 @@ def word_list(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 
 def policy_list(text: str) -> tuple[str, ...]:
-    """Built-in policy names or checkpoint paths (``.zip``), checked before anything runs."""
-    from agents.registry import BUILTIN
+    """Built-in policy names, PPO checkpoint paths (``.zip``) or RLlib checkpoint directories
+    (``rllib:PATH``), checked before anything runs."""
+    from agents.registry import BUILTIN, RLLIB_PREFIX
 
     values = tuple(text.split(","))
-    bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip")]
+    bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip")
+           and not (v.startswith(RLLIB_PREFIX) and len(v) > len(RLLIB_PREFIX))]
     if bad:
-        raise argparse.ArgumentTypeError(f"{bad}: use {BUILTIN} or checkpoint paths (.zip)")
+        raise argparse.ArgumentTypeError(
+            f"{bad}: use {BUILTIN}, checkpoint paths (.zip) or {RLLIB_PREFIX}DIR")
     return values
 
 
@@ -134,8 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_run)
 
     train = sub.add_parser("train", help="train a PPO policy with shielded exploration",
-                           description="Train one parameter-shared SB3 PPO policy for every "
-                           "agent, through the shield (on or off).")
+                           description="Train PPO through the shield (on or off): one "
+                           "parameter-shared SB3 policy for every agent (--engine sb3), or one "
+                           "RLlib module per agent kind on K env runners (--engine rllib).")
     train.set_defaults(func=_train)
     _add_train_arguments(train)
 
@@ -190,9 +194,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    from train.ppo import add_arguments  # light: the rl imports happen in train()
+    from train import rllib  # light: the rl imports happen in train()
+    from train.ppo import add_arguments
 
+    parser.add_argument("--engine", choices=("sb3", "rllib"), default="sb3",
+                        help="sb3: SuperSuit + stable-baselines3, one shared policy; rllib: Ray "
+                        "RLlib, one module per agent kind (default sb3)")
     add_arguments(parser)
+    rllib.add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -209,6 +218,17 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.engine == "rllib":
+        from train import rllib
+
+        rllib_config = rllib.config_from_args(args)
+        if importlib.util.find_spec("ray") is None:
+            print("aeroground train: error: --engine rllib needs Ray RLlib (no module ray); "
+                  "pip install 'aeroground[rllib]'", file=sys.stderr)
+            return 2
+        rllib_result = rllib.train(rllib_config)
+        _emit(args, rllib_result.as_dict(), rllib_result.summary())
+        return 0
     from train.ppo import config_from_args, train
 
     config = config_from_args(args)

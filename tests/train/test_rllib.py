@@ -1,0 +1,143 @@
+"""Ray RLlib training (``train.rllib``), the ``RLlibPolicy`` that acts from its checkpoints, and
+their command-line and registry glue.
+
+One short run (2 pairs, 2 env runners, 3 iterations, about 30 s on 2 cores) serves the tests.
+Its episodes end with a UAV docking on the step that reaches ``max_cycles``: residual mode with
+scale 0 runs the nominal controller exactly, and env runner k starts from seed SEED + k, for
+which the plain env is checked first. With the old flags (a UAV that docks on the last step
+terminated but not truncated) RLlib saw no end of the episode and its next step failed with
+"the episode is over (no active agents)", so later iterations sampled 0 env steps.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray.rllib")
+
+import aeroground_env
+from agents import NominalPolicy
+from agents.registry import make_policy
+from agents.rllib_policy import MODULE_IDS, MODULES_DIR, RLlibPolicy, module_of
+from shields import CBFShield, ShieldConfig
+from train.cli import policy_list
+from train.rllib import RLlibConfig, train
+
+PAIRS, SEED, LAST = 2, 17, 45
+"""Seeds 18 and 19 (env runners 1 and 2): under the nominal controller a UAV docks on step 45."""
+ENV = {"n_pairs": PAIRS, "uav_model": "kinematic", "stop_when_landed": False,
+       "max_cycles": LAST, "landing_time": 0.0}
+
+
+def shielded_env() -> CBFShield:
+    return CBFShield(aeroground_env.parallel_env(**ENV), ShieldConfig())
+
+
+@pytest.mark.parametrize("seed", [SEED + 1, SEED + 2])
+def test_plain_env_episode_ends_with_a_docking_on_the_last_step(seed: int) -> None:
+    env = shielded_env()
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(LAST):
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+    docked = [a for a, done in terminated.items() if done and a.startswith("uav")]
+    assert docked, "no UAV docks on the last step"
+    assert all(truncated.values()), "every agent acting on the last step must be truncated"
+    assert env.agents == []
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory):
+    config = RLlibConfig(
+        pairs=PAIRS, uav_model="kinematic", iterations=3, train_batch_size=2 * LAST,
+        minibatch_size=64, num_epochs=2, residual=0.0, env_runners=2, seed=SEED,
+        max_cycles=LAST, landing_time=0.0, landing_time_jitter=0.0, stop_when_landed=False,
+        checkpoint_every=2, out=str(tmp_path_factory.mktemp("rllib")))
+    return train(config)
+
+
+def test_two_module_ppo_samples_in_every_iteration(trained) -> None:
+    assert trained.iterations == 3
+    assert len(trained.env_steps_per_iteration) == 3
+    assert all(steps > 0 for steps in trained.env_steps_per_iteration), \
+        trained.env_steps_per_iteration
+    assert all(h.agent_steps > 0 for h in trained.history)
+    first = trained.history[0]
+    # both env runners finished their seeded episode, 45 steps long, with 3 of 4 UAVs docked
+    assert first.episodes == 2
+    assert first.scalars["aeroground/episode/length"] == LAST
+    assert first.scalars["aeroground/episode/landing_rate"] == pytest.approx(0.75)
+    assert first.scalars["aeroground/shield/active_rows_mean"] > 0
+    assert trained.episodes >= 6
+
+
+def test_outputs_checkpoints_tensorboard_and_result(trained) -> None:
+    out = Path(trained.config.out)
+    assert trained.checkpoint == str(out / "final")
+    assert [Path(p).name for p in trained.checkpoints] == ["iter_0002"]
+    for kind in MODULE_IDS:
+        assert (Path(trained.checkpoint) / MODULES_DIR / kind).is_dir()
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    saved = json.loads((out / "rllib_result.json").read_text())
+    assert saved["env_steps_per_iteration"] == list(trained.env_steps_per_iteration)
+    assert RLlibConfig.from_dict(saved["config"]) == trained.config
+
+
+def test_rllib_policy_acts_for_every_agent(trained) -> None:
+    env = shielded_env()
+    policy = RLlibPolicy.load(trained.checkpoint, env)
+    obs, _ = env.reset(seed=3)
+    for _ in range(3):
+        actions = policy.act(obs)
+        assert set(actions) == set(obs)
+        for agent, action in actions.items():
+            assert env.action_space(agent).contains(action), (agent, action)
+        obs, *_ = env.step(actions)
+    # the modules themselves (not only the residual's nominal part): batched, deterministic
+    names = sorted(obs)
+    for kind, dim in zip(MODULE_IDS, (3, 2), strict=True):
+        batch = np.stack([obs[a] for a in names if module_of(a) == kind])
+        mean = policy.act_module(kind, batch)
+        assert mean.shape == (len(batch), dim) and mean.dtype == np.float32
+        assert np.all(np.abs(mean) <= 1.0)
+        np.testing.assert_array_equal(mean, policy.act_module(kind, batch))
+
+
+def test_make_policy_and_cli_accept_rllib_paths(trained) -> None:
+    env = shielded_env()
+    assert isinstance(make_policy(f"rllib:{trained.checkpoint}", env), RLlibPolicy)
+    assert policy_list(f"nominal,ppo,rllib:{trained.checkpoint}")[-1].startswith("rllib:")
+    with pytest.raises(FileNotFoundError):
+        make_policy(f"rllib:{trained.checkpoint}/nowhere", env)
+
+
+def test_bad_values_are_refused() -> None:
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError):
+        policy_list("nominal,rllib:")
+    with pytest.raises(ValueError, match="env_runners"):
+        RLlibConfig(env_runners=-1)
+    with pytest.raises(ValueError, match="pairs"):
+        RLlibConfig(pairs=0)
+    with pytest.raises(ValueError, match="residual"):
+        RLlibConfig(residual=-1.0)
+    with pytest.raises(ValueError, match="car_0"):
+        module_of("car_0")
+
+
+def test_cli_rllib_engine_without_ray_is_a_one_line_error(monkeypatch, capsys) -> None:
+    import importlib.util
+
+    from train import cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.split(".")[0] == "ray" else real(name, *a))
+    assert cli.main(["train", "--engine", "rllib", "--iterations", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "ray" in err
