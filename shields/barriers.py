@@ -137,18 +137,20 @@ class ConvexityTable:
 
 
 def hocbf_offset(grad: Array, own_vel: Array, h: Array, h_dot: Array, curvature: Array,
-                 rate: float, k_vel: float, share: Array | float = 1.0) -> Array:
+                 rate: float, k_vel: float, share: Array | float = 1.0,
+                 transfer: Array | float = 0.0) -> Array:
     """b of the second-order (exponential) CBF row of an agent whose velocity v follows its
     command u through ``v' = k_vel (u - v)`` (the quadrotor's velocity loop).
 
     With ``h'' = grad . v' + curvature`` (curvature: the part of h'' that does not depend on the
     accelerations, e.g. ``2 |v_i - v_j|^2`` for a sphere), the condition
     ``h'' + 2 rate h' + rate^2 h >= 0`` (both poles at -rate) is the row
-    ``grad . u + b >= 0`` with ``b = -grad . v + share (curvature + 2 rate h' + rate^2 h) / k_vel``
-    (``share`` 1/2 when a filtered neighbour takes the other half). grad (P, d), own_vel (P, d),
-    the others (P,) -> (P,)."""
+    ``grad . u + b >= 0`` with
+    ``b = -grad . v + (share (curvature + 2 rate h' + rate^2 h) + transfer) / k_vel``
+    (``share`` 1/2 and a ``transfer`` between the two when a filtered neighbour takes the other
+    part, see ``Watcher._split``). grad (P, d), own_vel (P, d), the others (P,) -> (P,)."""
     drive = curvature + 2.0 * rate * h_dot + rate * rate * h
-    return -np.einsum("pd,pd->p", grad, own_vel) + share * drive / k_vel
+    return -np.einsum("pd,pd->p", grad, own_vel) + (share * drive + transfer) / k_vel
 
 
 @dataclass(frozen=True)

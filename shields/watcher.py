@@ -53,6 +53,9 @@ AGC_ROWS = 4
 """Rows of a UAV's landing funnel: the sampled-data row and three more that bound its curvature
 term piecewise (kinematic UAVs; the quadrotor's second-order row needs one, the rest are
 padding)."""
+RELAX_UNSHARED, RELAX_FUNNEL = 0.3, 0.05
+"""Slack coefficients of the rows against agents that do not avoid this one and of the funnel
+(shared rows: 1): when a QP is infeasible, the rows a neighbour can make up for give way first."""
 _KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as
 
 
@@ -68,7 +71,9 @@ class ConstraintData:
     use (its capacity left after its own rows); stamp (2N,) the env step each agent's data was
     taken at (agents can hold data of different ages); speed_cap (2N,) m/s, the speed at which
     the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
-    shrunk to it).
+    shrunk to it); escape (2N, D, 2) for a shared row, how fast this agent and the other can move
+    apart along the row's direction at the snapshot, m/s (:meth:`Watcher.escape_speeds`; it sets
+    how the pair splits the barrier).
     """
 
     kind: Array
@@ -81,6 +86,7 @@ class ConstraintData:
     limit: Array
     stamp: Array
     speed_cap: Array
+    escape: Array
 
     def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
         """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
@@ -93,7 +99,8 @@ class ConstraintData:
                               mix(self.point, source.point), mix(self.vel, source.vel),
                               mix(self.shared, source.shared), mix(self.count, source.count),
                               mix(self.overflow, source.overflow), self.limit,
-                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap))
+                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap),
+                              mix(self.escape, source.escape))
 
 
 @dataclass(frozen=True)
@@ -103,7 +110,10 @@ class RowBlock:
     agents (M,) indices into ``possible_agents``; A (M, C, d), b (M, C) rows of ``A u >= -b``;
     h (M, C) barrier values at the shield's radii, h_true (M, C) at the env's radii (< 0: the
     paper's safe set is violated); kind (M, C) int8 codes (see :data:`KIND_NAMES`); other (M, C)
-    the other agent of a row (-1 otherwise); overflow (M,) proximal rows dropped for capacity.
+    the other agent of a row (-1 otherwise); overflow (M,) proximal rows dropped for capacity;
+    relax (M, C) each row's coefficient of the relaxed QP's slack (``QPProblem.relax``): shared
+    rows 1 (the neighbour takes up what this agent cannot), rows against agents that do not
+    avoid this one :data:`RELAX_UNSHARED`, the funnel :data:`RELAX_FUNNEL` (gives way last).
     """
 
     agents: Array
@@ -114,6 +124,7 @@ class RowBlock:
     kind: Array
     other: Array
     overflow: Array
+    relax: Array
 
     @property
     def n_active(self) -> Array:
@@ -302,8 +313,12 @@ class Watcher:
         shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
         point, vel = points.of(other, kind)
         own = points.own(agent)
+        escape = np.zeros((len(agent), 2))
+        if shared.any():
+            escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
+                                                own[shared], point[shared])
         # most urgent first: the speed up to which a row holds for any command (the funnel: always)
-        urgency = self._speed_cap(own, point, kind, shared)
+        urgency = self._speed_cap(own, point, kind, shared, escape)
         urgency[kind == AGC] = -np.inf
         if prune:
             limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS
@@ -311,18 +326,20 @@ class Watcher:
                                     np.full(n, self.config.capacity - UGV_BOX_ROWS)])
         else:
             limit = np.bincount(agent, minlength=2 * n)
-        data, dropped = _pack(agent, other, kind, shared, point, vel, urgency, limit, state.step)
+        data, dropped = _pack(agent, other, kind, shared, point, vel, escape, urgency, limit,
+                              state.step)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
             np.minimum.at(speed_cap, agent[dropped], urgency[dropped])
             data = dataclasses.replace(data, speed_cap=speed_cap)
         return self.rows(state, data, np.zeros(2 * n))
 
-    def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array) -> Array:
+    def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
+                   escape: Array) -> Array:
         """Speed (P,) up to which an agent's rows that capacity dropped hold for every command:
-        a row ``2 r.u >= -share xi(h) + 2 r.v_o`` holds for all ``|u| <= V`` with
-        ``V = (share xi(h) - 2 |r| V_o) / (2 |r|)`` (share 1/2 and no V_o for a shared row, whose
-        neighbour keeps its half; V_o the other's worst speed otherwise). The quadrotor uses its
+        a row ``2 r.u >= -q`` holds for all ``|u| <= V = q / (2 |r|)``; q is this agent's part of
+        a shared barrier (:meth:`_split`, whose other part the neighbour keeps), or
+        ``xi(h) - 2 |r| V_o`` with V_o the other's worst speed. The quadrotor uses its
         second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop)."""
         d = np.maximum(np.linalg.norm(own - point, axis=1), 1e-9)
         h = self._values(own, point, kind)
@@ -330,10 +347,56 @@ class Watcher:
         second_order = self.dynamic & uav
         xi = np.where(second_order, self.rate * h, self.xi(h))
         shared_row = shared & (self.config.pairwise == "shared")
-        share = np.where(shared_row, 0.5, 1.0)
-        other = np.where(shared_row, 0.0, np.where(kind == AA, self.docked_speed,
-                                                     self.other_speed[kind]))
-        return np.maximum(0.0, (share * xi - 2.0 * d * other) / (2.0 * d))
+        other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
+        q = np.where(shared_row, self._split(xi, d, escape), xi - 2.0 * d * other)
+        return np.maximum(0.0, q / (2.0 * d))
+
+    @staticmethod
+    def _split(budget: Array, d: Array, escape: Array) -> Array:
+        """This agent's part q (P,) of a shared barrier's budget (``xi(h)``): the pair's condition
+        ``2 r.u_i - 2 r.u_j >= -budget`` becomes ``2 r.u_i >= -q_i`` and ``-2 r.u_j >= -q_j``
+        with ``q_i + q_j = budget``, the slack split evenly between what each can do
+        (``X = 2 |r| e``, e its escape speed): ``q_i = (budget + X_j - X_i) / 2``. Equal
+        escapes give the reciprocal half and half; a UAV pinned in a corner, or pressed up by
+        its own funnel, leaves its neighbour the larger part (or even a push)."""
+        return 0.5 * budget + d * (escape[:, 1] - escape[:, 0])
+
+    def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
+                      point: Array) -> Array:
+        """(P, 2): how fast ``agent`` can move away from ``other`` along the line between their
+        points, and ``other`` away from ``agent``, at the snapshot (m/s, negative when forced
+        closer): the largest speed along it within each one's speed box, walls, ceiling and
+        floor and, for a flying UAV, the least climb its funnel asks for (its vertical part)."""
+        away = own - point
+        away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
+        return np.column_stack([self._escape(state, agent, own, away),
+                                self._escape(state, other, point, -away)])
+
+    def _escape(self, state: WorldState, agent: Array, x: Array, direction: Array) -> Array:
+        n = state.n_pairs
+        uav = agent < n
+        d = x.shape[1]
+        speed = np.where(uav, self.env_config.v_max, self.env_config.v_ugv_max)[:, None]
+        kappa = self.config.kappa
+        lower = np.where(uav[:, None], self.uav_box.lower[:d],
+                         np.append(self.ugv_box.lower, -np.inf)[:d])
+        upper = np.where(uav[:, None], self.uav_box.upper[:d],
+                         np.append(self.ugv_box.upper, np.inf)[:d])
+        hi = np.clip(kappa * (upper - x), -speed, speed)
+        lo = np.clip(-kappa * (x - lower), -speed, speed)
+        lo[~uav, 2:] = hi[~uav, 2:] = 0.0
+        if uav.any():  # the funnel's least climb
+            cfg = self.env_config
+            i = agent[uav] % n
+            rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
+                                                      np.full(len(i), cfg.platform_height)])
+            fun = barriers.landing_funnel(rel, np.zeros((len(i), 2)), cfg.alpha, cfg.beta,
+                                          self.gamma)
+            slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
+            climb = -kappa * fun.h + slope * self.platform_speed
+            climb = np.where(state.landed[i], -np.inf, climb)
+            lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
+        return np.maximum(direction * hi, direction * lo).sum(axis=1)
 
     def _values(self, own: Array, point: Array, kind: Array) -> Array:
         """Barrier values of candidate rows at the shield's radii: own, point (P, 3)."""
@@ -417,7 +480,9 @@ class Watcher:
             radius = radius + self.other_speed[k] * elapsed
         bar = barriers.sphere(rel, vel, radius)
         hv, grad, dh_dt = bar.h, bar.grad, bar.dh_dt
-        share = np.where(shared & (self.config.pairwise == "shared"), 0.5, 1.0)
+        split = shared & (self.config.pairwise == "shared")
+        escape = data.escape[src, col]
+        dist = np.linalg.norm(own[row] - point, axis=1)
         if second_order:
             w = own_vel[row] - vel
             curvature = 2.0 * np.einsum("pd,pd->p", w, w)
@@ -428,10 +493,18 @@ class Watcher:
                 curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
                                                                cfg.alpha, cfg.beta)
             h_dot = np.einsum("pd,pd->p", grad, w)
+            # a shared row splits the acceleration budget by what each can do: i's most is
+            # k (X_i - 2 r.v_i), j's k (X_j + 2 r.v_j) (:meth:`_split`)
+            k_vel = cfg.quad.k_vel
+            reach = np.column_stack([escape[:, 0] - np.einsum("pd,pd->p", rel, own_vel[row])
+                                     / np.maximum(dist, 1e-12),
+                                     escape[:, 1] + np.einsum("pd,pd->p", rel, vel)
+                                     / np.maximum(dist, 1e-12)])
+            transfer = np.where(split, k_vel * dist * (reach[:, 1] - reach[:, 0]), 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
-                                       cfg.quad.k_vel, share)
+                                       k_vel, np.where(split, 0.5, 1.0), transfer)
         else:
-            bv = np.where(share < 1.0, 0.5 * self.xi(hv), self.xi(hv) + dh_dt)
+            bv = np.where(split, self._split(self.xi(hv), dist, escape), self.xi(hv) + dh_dt)
             if funnel.any():
                 fun = self._funnel_rows(rel[funnel], vel[funnel], row[funnel], forecast)
                 hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
@@ -451,7 +524,10 @@ class Watcher:
                                          radius**2 - self.true_radius[k] ** 2)
         kind[row, col] = k
         other[row, col] = who
-        return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents])
+        relax = np.ones((m, cap))
+        relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
+        relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split, 1.0, RELAX_UNSHARED))
+        return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
 
     def _funnel_rows(self, rel: Array, platform_vel: Array, row: Array,
                      forecast: StepForecast | None) -> _FunnelRows:
@@ -569,7 +645,7 @@ def _points(state: WorldState, platform_height: float) -> _Points:
 
 
 def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
-          h: Array, limit: Array, step: int) -> tuple[ConstraintData, Array]:
+          escape: Array, h: Array, limit: Array, step: int) -> tuple[ConstraintData, Array]:
     """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
     holds for any command) first, at most ``limit[agent]`` each; also the indices of the
     candidates that capacity dropped."""
@@ -595,8 +671,10 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     out_point[owner, col] = point[sel]
     out_vel[owner, col] = vel[sel]
     out_shared[owner, col] = shared_kept
+    out_escape = np.zeros((n_agents, slots, 2))
+    out_escape[owner, col] = escape[sel]
     count = np.bincount(owner, minlength=n_agents)
     data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
                           per_agent - count, limit, np.full(n_agents, step),
-                          np.full(n_agents, np.inf))
+                          np.full(n_agents, np.inf), out_escape)
     return data, order[~kept]

@@ -316,9 +316,10 @@ class CBFShield(BaseParallelWrapper):
         parts = [(uav.problem, 3), (ugv.problem, 3)]
         A = np.concatenate([_pad_rows(p.A, width) for p, _ in parts])
         b = np.concatenate([_pad_rows(p.b, width) for p, _ in parts])
+        relax = np.concatenate([_pad_rows(p.relax - 1.0, width) + 1.0 for p, _ in parts])
         problem = QPProblem(np.concatenate([uav.problem.u_nom, ugv.problem.u_nom]), A, b,
                             np.concatenate([uav.problem.lo, ugv.problem.lo]),
-                            np.concatenate([uav.problem.hi, ugv.problem.hi]))
+                            np.concatenate([uav.problem.hi, ugv.problem.hi]), relax)
         return rows, problem, np.concatenate([uav.fallback, ugv.fallback])
 
     def _nominal(self, uav: Array, ugv: Array) -> Array:
@@ -350,7 +351,7 @@ class CBFShield(BaseParallelWrapper):
         lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
-        problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi)
+        problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
         return _Stage(rows, problem, fallback[rows])
 
     def _stages(self, u_nominal: Array, sel: ConstraintSet, age: Array) -> _Stages:

@@ -9,12 +9,13 @@ Every agent ``k`` of a batch solves its own small projection problem
 
 where the rows of ``A_k`` are barrier gradients and ``b_k`` is the class-K term plus
 ``dh/dt``.  All-zero rows with ``b = 0`` are padding.  The box is hard.  When the hard
-problem is infeasible the CBF rows share one slack ``t >= 0``,
+problem is infeasible the CBF rows share one slack ``t >= 0``, each row ``j`` with its own
+coefficient ``c_j > 0`` (``QPProblem.relax``, 1 by default: a small one gives way last),
 
 .. math::
 
     \\min_{u, t} \\|u - u^{nom}\\|^2 + \\rho t^2
-    \\quad \\text{s.t.} \\quad A u + b + t \\ge 0, \\quad t \\ge 0, \\quad lo \\le u \\le hi,
+    \\quad \\text{s.t.} \\quad A u + b + c t \\ge 0, \\quad t \\ge 0, \\quad lo \\le u \\le hi,
 
 and the agent is reported as :attr:`Status.RELAXED`.  Non-finite data, ``lo > hi`` or a
 backend failure give :attr:`Status.FALLBACK` with the caller's fallback control clipped
@@ -97,6 +98,10 @@ class QPProblem:
         CBF offsets.  A row with ``A[k, j] == 0`` and ``b[k, j] == 0`` is padding.
     lo, hi : np.ndarray, shape (B, n) or (n,)
         Hard box on ``u``; an ``(n,)`` bound is broadcast to every agent.
+    relax : np.ndarray, shape (B, m), optional
+        Each row's coefficient (> 0) of the shared slack in the relaxed problem
+        ``A u + b + relax * t >= 0``: a row with a small coefficient gives way last (its
+        violation costs ``rho (t relax)^2 / relax^2``). Ones by default.
 
     Raises
     ------
@@ -115,6 +120,7 @@ class QPProblem:
     b: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    relax: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         u_nom = _as_float_array("u_nom", self.u_nom)
@@ -150,10 +156,20 @@ class QPProblem:
         object.__setattr__(self, "b", b)
         object.__setattr__(self, "lo", bounds["lo"])
         object.__setattr__(self, "hi", bounds["hi"])
+        relax = np.ones((B, m)) if self.relax is None else _as_float_array("relax", self.relax)
+        if relax.shape != (B, m):
+            raise ValueError(f"QPProblem.relax: expected shape (B, m) = {(B, m)}, got "
+                             f"{relax.shape}")
+        if not (np.isfinite(relax).all() and (relax > 0).all()):
+            raise ValueError("QPProblem.relax: every row's slack coefficient must be finite "
+                             "and > 0")
+        object.__setattr__(self, "relax", relax)
 
     def subset(self, idx: np.ndarray | slice) -> QPProblem:
         """The sub-batch of the agents selected by ``idx`` (an index array, mask or slice)."""
-        return QPProblem(self.u_nom[idx], self.A[idx], self.b[idx], self.lo[idx], self.hi[idx])
+        assert self.relax is not None
+        return QPProblem(self.u_nom[idx], self.A[idx], self.b[idx], self.lo[idx], self.hi[idx],
+                         self.relax[idx])
 
     @property
     def batch_size(self) -> int:

@@ -49,9 +49,10 @@ class AgentResult(NamedTuple):
 
 
 AgentSolver = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], AgentResult
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], AgentResult
 ]
-"""``solve_one(u_nom, A, b, lo, hi, slack_weight)`` with shapes (n,), (m, n), (m,), (n,), (n,)."""
+"""``solve_one(u_nom, A, b, lo, hi, relax, slack_weight)`` with shapes (n,), (m, n), (m,), (n,),
+(n,), (m,)."""
 
 
 def check_slack_weight(slack_weight: float) -> float:
@@ -226,9 +227,9 @@ def solve_agentwise(
     slack = np.zeros(B)
     for k in np.flatnonzero(~invalid_agents(problem)):
         try:
-            result = solve_one(
-                problem.u_nom[k], problem.A[k], problem.b[k], problem.lo[k], problem.hi[k], rho
-            )
+            assert problem.relax is not None
+            result = solve_one(problem.u_nom[k], problem.A[k], problem.b[k], problem.lo[k],
+                               problem.hi[k], problem.relax[k], rho)
         except recoverable:
             result = AgentResult(Status.FALLBACK, fallback_u[k], 0.0)
         status[k], u[k], slack[k] = result.status, result.u, result.slack

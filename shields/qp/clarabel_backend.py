@@ -43,6 +43,7 @@ def _clarabel_data(
     b: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
+    relax: np.ndarray,
     rho: float | None,
 ) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray]:
     """Clarabel's ``(P, q, M, c)`` for the hard (``rho is None``) or relaxed problem.
@@ -51,7 +52,7 @@ def _clarabel_data(
     ----------
     u_nom, lo, hi : np.ndarray, shape (n,)
     A : np.ndarray, shape (m, n)
-    b : np.ndarray, shape (m,)
+    b, relax : np.ndarray, shape (m,)
     rho : float or None
 
     Returns
@@ -62,7 +63,7 @@ def _clarabel_data(
     c : np.ndarray, shape (m + 2n [+ 1],)
         ``N = n`` for the hard problem, ``n + 1`` for the relaxed one.
     """
-    n, m = u_nom.shape[0], A.shape[0]
+    n = u_nom.shape[0]
     eye = np.eye(n)
     if rho is None:
         P_diag, q = np.ones(n), -u_nom
@@ -73,7 +74,7 @@ def _clarabel_data(
         zero = np.zeros((n, 1))
         M = np.vstack(
             [
-                np.hstack([-A, -np.ones((m, 1))]),
+                np.hstack([-A, -relax[:, None]]),
                 np.eye(1, n + 1, n) * -1.0,
                 np.hstack([eye, zero]),
                 np.hstack([-eye, zero]),
@@ -84,13 +85,14 @@ def _clarabel_data(
 
 
 def _solve_one(
-    u_nom: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, rho: float
+    u_nom: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    relax: np.ndarray, rho: float,
 ) -> AgentResult:
     """Hard problem, then the relaxed one if Clarabel reports it primal infeasible."""
     n = u_nom.shape[0]
 
     def attempt(relaxed: bool, settings: Mapping[str, float | int]) -> tuple[str, Any, float]:
-        P, q, M, c = _clarabel_data(u_nom, A, b, lo, hi, rho if relaxed else None)
+        P, q, M, c = _clarabel_data(u_nom, A, b, lo, hi, relax, rho if relaxed else None)
         cones = [clarabel.NonnegativeConeT(M.shape[0])]
         solution = clarabel.DefaultSolver(P, q, M, c, cones, _settings(settings)).solve()
         if solution.status in _SOLVED:

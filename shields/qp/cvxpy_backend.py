@@ -39,6 +39,7 @@ class _Parametrized:
     lo: cp.Parameter
     hi: cp.Parameter
     rho: cp.Parameter | None
+    relax: cp.Parameter | None
 
 
 _CACHE: dict[tuple[int, int, bool], _Parametrized] = {}
@@ -55,16 +56,17 @@ def _build(n: int, m: int, relaxed: bool) -> _Parametrized:
     hi = cp.Parameter(n, name="hi")
     objective = cp.sum_squares(u - u_nom)
     constraints = [u >= lo, u <= hi]
-    t = rho = None
+    t = rho = relax = None
     if relaxed:
         t = cp.Variable(name="t", nonneg=True)
         rho = cp.Parameter(name="rho", nonneg=True)
+        relax = cp.Parameter(m, name="relax", nonneg=True)
         objective = objective + rho * cp.square(t)
-        constraints.append(A @ u + b + t >= 0)
+        constraints.append(A @ u + b + relax * t >= 0)
     else:
         constraints.append(A @ u + b >= 0)
     problem = cp.Problem(cp.Minimize(objective), constraints)
-    return _Parametrized(problem, u, t, u_nom, A, b, lo, hi, rho)
+    return _Parametrized(problem, u, t, u_nom, A, b, lo, hi, rho, relax)
 
 
 def _cached(n: int, m: int, relaxed: bool) -> _Parametrized:
@@ -75,19 +77,20 @@ def _cached(n: int, m: int, relaxed: bool) -> _Parametrized:
 
 
 def _solve_one(
-    u_nom: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, rho: float
+    u_nom: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    relax: np.ndarray, rho: float,
 ) -> AgentResult:
     """Hard problem, then the relaxed one if cvxpy reports it infeasible."""
     n = u_nom.shape[0]
     if A.shape[0] == 0:  # cvxpy parameters cannot be empty: use one padding row
-        A, b = np.zeros((1, n)), np.zeros(1)
+        A, b, relax = np.zeros((1, n)), np.zeros(1), np.ones(1)
 
     def attempt(relaxed: bool, settings: Mapping[str, float | int]) -> tuple[str, Any, float]:
         qp = _cached(n, A.shape[0], relaxed)
         qp.u_nom.value, qp.A.value, qp.b.value = u_nom, A, b
         qp.lo.value, qp.hi.value = lo, hi
-        if qp.rho is not None:
-            qp.rho.value = rho
+        if qp.rho is not None and qp.relax is not None:
+            qp.rho.value, qp.relax.value = rho, relax
         with warnings.catch_warnings():  # the status is checked explicitly below
             warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
             # warm_start=False: a warm start from the previous agent's problem gave wrong

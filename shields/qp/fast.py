@@ -110,14 +110,16 @@ def solve(
     valid = np.flatnonzero(~invalid_agents(problem))
     if valid.size:
         sub = problem if valid.size == B else problem.subset(valid)
+        assert sub.relax is not None
         u[valid], status[valid], slack[valid] = _solve_valid(
-            sub.u_nom, sub.A, sub.b, sub.lo, sub.hi, rho
+            sub.u_nom, sub.A, sub.b, sub.lo, sub.hi, sub.relax, rho
         )
     return finalize(problem, u, status, slack, fallback_u)
 
 
 def _solve_valid(
-    p: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, rho: float
+    p: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    relax: np.ndarray, rho: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Solve agents with finite data and ``lo <= hi``: screen, hard problem, relaxed problem.
 
@@ -125,7 +127,7 @@ def _solve_valid(
     ----------
     p, lo, hi : np.ndarray, shape (B, n)
     A : np.ndarray, shape (B, m, n)
-    b : np.ndarray, shape (B, m)
+    b, relax : np.ndarray, shape (B, m)
     rho : float
 
     Returns
@@ -152,7 +154,8 @@ def _solve_valid(
     if rest.size == 0:
         return u, status, slack
 
-    rows = _CbfRows(p[rest], A[rest], b[rest], lo[rest], hi[rest], norm, at_q[rest], tol)
+    rows = _CbfRows(p[rest], A[rest], b[rest], lo[rest], hi[rest], norm, at_q[rest], tol,
+                    relax[rest])
     u_rest, feasible = _solve_hard(rows)
     infeasible = np.flatnonzero(~feasible)
     status_rest = np.full(rest.size, Status.OPTIMAL, dtype=np.int8)
@@ -171,7 +174,8 @@ class _CbfRows:
     """Data of the agents that fail the screen, with derived row quantities.
 
     ``p, lo, hi`` (B, n); ``A`` (B, m, n); ``b, norm, at_q`` (B, m): row norms and row
-    values ``A q + b`` at ``q = clip(p)``; ``tol`` (B,).
+    values ``A q + b`` at ``q = clip(p)``; ``tol`` (B,); ``relax`` (B, m) the rows' slack
+    coefficients.
     """
 
     p: np.ndarray
@@ -182,6 +186,7 @@ class _CbfRows:
     norm: np.ndarray
     at_q: np.ndarray
     tol: np.ndarray
+    relax: np.ndarray
 
     @property
     def at_p(self) -> np.ndarray:
@@ -235,7 +240,8 @@ def _solve_relaxed(rows: _CbfRows, rho: float) -> tuple[np.ndarray, np.ndarray, 
     """Project ``(p, 0)`` onto ``{A u + b + t >= 0, t >= 0, lo <= u <= hi}`` in ``(u, t')``.
 
     The slack is scaled to ``t' = sqrt(rho) t`` so that the objective is a plain squared
-    distance; row ``j`` becomes ``(a_j, 1 / sqrt(rho)) . (u, t') + b_j >= 0``.
+    distance; row ``j`` becomes ``(a_j, c_j / sqrt(rho)) . (u, t') + b_j >= 0`` with its
+    coefficient ``c_j`` (``QPProblem.relax``).
 
     Returns
     -------
@@ -246,12 +252,14 @@ def _solve_relaxed(rows: _CbfRows, rho: float) -> tuple[np.ndarray, np.ndarray, 
     """
     w = 1.0 / np.sqrt(rho)
     relevant = rows.relevant
-    norm = np.sqrt(rows.norm**2 + w * w)
-    G = np.concatenate([rows.A, np.full((*rows.A.shape[:2], 1), w)], axis=2) / norm[..., None]
+    c = w * rows.relax  # row j's coefficient of t'
+    norm = np.sqrt(rows.norm**2 + c * c)
+    G = np.concatenate([rows.A, c[..., None]], axis=2) / norm[..., None]
     s = rows.at_p / norm
-    # Known feasible point: u = clip(p), t = the largest violation there.
+    # Known feasible point: u = clip(p), t = the largest violation there (per coefficient).
     q = np.clip(rows.p, rows.lo, rows.hi)
-    t0 = np.maximum(0.0, -np.where(relevant, rows.at_q, np.inf).min(axis=1, initial=np.inf))
+    t0 = np.maximum(0.0, -np.where(relevant, rows.at_q / rows.relax, np.inf).min(
+        axis=1, initial=np.inf))
     y0 = np.concatenate([q - rows.p, (t0 / w)[:, None]], axis=1)
     G, s, live = _with_box_rows(G, s, relevant, rows.p, rows.lo, rows.hi, slack_axis=True)
     tol = np.maximum(rows.tol, 1e-3 * FEAS_TOL * t0 / w)  # rounding grows with t'

@@ -114,6 +114,25 @@ def test_fast_matches_cvxpy_with_a_soft_slack() -> None:
     assert_matches(solve(problem, "fast", slack_weight=3.0), ref)
 
 
+def test_per_row_slack_coefficients_match_and_protect_a_row() -> None:
+    """QPProblem.relax: every backend relaxes ``A u + b + c t >= 0``; a row with a small
+    coefficient gives way last."""
+    base = random_problem(np.random.default_rng(11), 120, 3)
+    coeff = np.random.default_rng(12).uniform(0.05, 1.0, base.b.shape)
+    problem = QPProblem(base.u_nom, base.A, base.b, base.lo, base.hi, coeff)
+    ref = solve(problem, "cvxpy", slack_weight=30.0)
+    assert ref.n_relaxed >= 10
+    assert_matches(solve(problem, "fast", slack_weight=30.0), ref)
+    # two contradicting rows in 1-D: the protected one keeps (almost) its bound
+    A = np.array([[[1.0], [-1.0]]])
+    b = np.array([[-0.5, -0.5]])  # u >= 0.5 and u <= -0.5
+    for backend in ("fast", "cvxpy", "clarabel"):
+        sol = solve(QPProblem(np.zeros((1, 1)), A, b, [-1.0], [1.0], [[1.0, 0.05]]), backend)
+        assert sol.status[0] == Status.RELAXED and sol.u[0, 0] < -0.45, backend
+    with pytest.raises(ValueError, match="relax"):
+        QPProblem(np.zeros((1, 1)), A, b, [-1.0], [1.0], [[1.0, 0.0]])
+
+
 def test_fast_solutions_are_kkt_points(
     random_batches: list[tuple[QPProblem, QPSolution]],
 ) -> None:

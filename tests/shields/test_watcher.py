@@ -57,7 +57,9 @@ def test_pruned_rows_are_a_subset_ordered_and_padded(make_state) -> None:
         point = np.where((kinds == AA)[:, None], ws.uav_pos[other % 40], np.column_stack(
             [ws.ugv_pose[other % 40, :2], np.full(len(cols), cfg.platform_height)]))
         own = np.repeat(ws.uav_pos[row][None], len(cols), axis=0)
-        urgency = watcher._speed_cap(own, point, kinds, sel.data.shared[row, 1:len(cols) + 1])
+        slots = slice(1, len(cols) + 1)
+        urgency = watcher._speed_cap(own, point, kinds, sel.data.shared[row, slots],
+                                     sel.data.escape[row, slots])
         assert np.all(np.diff(urgency) >= -1e-12)
     assert sel.uav.n_active.mean() < sel.full_rows_uav
 
@@ -81,8 +83,11 @@ def _solve(block, u_nom, limit):
 @pytest.mark.parametrize("spread", [1.0, 0.5, 0.25])
 @pytest.mark.parametrize("pairwise", ["shared", "paper"])
 def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> None:
-    """With Watcher-selected rows, the filtered action satisfies the full all-pairs set (and
-    equals the all-pairs solution)."""
+    """With Watcher-selected rows, the filtered actions satisfy every all-pairs condition: each
+    row against an agent that does not avoid this one, and for two filtered agents the pair's
+    condition, which the two shared rows split between them (by how freely each can move apart,
+    so a far pair's split rows need not be redundant on their own). With the paper's unsplit
+    rows the pruned solution equals the all-pairs one."""
     cfg = EnvConfig(n_pairs=20, uav_model="kinematic")
     watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=64))
     rng = np.random.default_rng(int(spread * 100))
@@ -91,19 +96,44 @@ def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> 
         ws = make_state(cfg, rng, spread=spread, landed_share=0.2)
         pruned, full = watcher.select(ws), watcher.select(ws, prune=False)
         assert pruned.uav.overflow.sum() == 0 and pruned.ugv.overflow.sum() == 0
+        u = np.zeros((40, 3))
+        ok = np.zeros(40, dtype=bool)
         for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
                                      (pruned.ugv, full.ugv, cfg.v_ugv_max)):
             dim = block.A.shape[2]
             u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
             sol = _solve(block, u_nom, limit)
-            fsol = _solve(fblock, u_nom, limit)
-            ok = sol.status == Status.OPTIMAL
-            slack = np.einsum("mcd,md->mc", fblock.A, sol.u) + fblock.b
-            assert np.all(slack[ok] >= -1e-9)
-            np.testing.assert_allclose(sol.u, fsol.u, atol=1e-9)
-            np.testing.assert_array_equal(sol.status, fsol.status)
-            checked += int(ok.sum())
-    assert checked > 200  # filtered actions checked against every all-pairs row
+            u[block.agents, :dim], ok[block.agents] = sol.u, sol.status == Status.OPTIMAL
+            if pairwise == "paper":
+                fsol = _solve(fblock, u_nom, limit)
+                np.testing.assert_allclose(sol.u, fsol.u, atol=1e-9)
+                np.testing.assert_array_equal(sol.status, fsol.status)
+        checked += _check_all_pairs(full, u, ok, watcher, ws, pairwise == "shared")
+    assert checked > 200  # filtered actions checked against every all-pairs condition
+
+
+def _check_all_pairs(full, u, ok, watcher, ws, split: bool) -> int:
+    """Every all-pairs row holds at u (2N, 3); with split rows, a pair of filtered agents is
+    checked on its whole condition 2 r.(u_i - u_j) + xi(h) >= 0. -> agents checked."""
+    n = ws.n_pairs
+    for block in (full.uav, full.ugv):
+        d = block.A.shape[2]
+        own = u[block.agents, :d]
+        values = np.einsum("mcd,md->mc", block.A, own) + block.b
+        for row, agent in enumerate(block.agents):
+            if not ok[agent]:
+                continue
+            for col in np.flatnonzero(block.kind[row] != PAD):
+                j = block.other[row, col]
+                pair = split and block.kind[row, col] in (AA, GG) and not (
+                    block.kind[row, col] == AA and ws.landed[j % n])
+                if not pair:
+                    assert values[row, col] >= -1e-9, (agent, col)
+                elif ok[j]:
+                    whole = block.A[row, col] @ (own[row] - u[j, :d]) + watcher.xi(
+                        block.h[row, col])
+                    assert whole >= -1e-9, (agent, j)
+    return int(ok.sum())
 
 
 def _linear(s: float, v: float, k: float = 5.0) -> float:  # the redundancy distance
@@ -209,12 +239,18 @@ def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
             ws = dc.replace(ws, uav_vel=np.zeros((20, 3)), ugv_vel=np.zeros((20, 2)),
                             ugv_offset_vel=np.zeros((20, 2)), ugv_omega=np.zeros(20))
             pruned, full = watcher.select(ws), watcher.select(ws, prune=False)
+            u = np.zeros((40, 3))
+            ok = np.zeros(40, dtype=bool)
             for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
                                          (pruned.ugv, full.ugv, cfg.v_ugv_max)):
                 dim = block.A.shape[2]
                 u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
-                np.testing.assert_allclose(_solve(block, u_nom, limit).u,
-                                           _solve(fblock, u_nom, limit).u, atol=1e-9)
+                sol = _solve(block, u_nom, limit)
+                u[block.agents, :dim], ok[block.agents] = sol.u, sol.status == Status.OPTIMAL
+                if pairwise == "paper":
+                    np.testing.assert_allclose(sol.u, _solve(fblock, u_nom, limit).u,
+                                               atol=1e-9)
+            _check_all_pairs(full, u, ok, watcher, ws, pairwise == "shared")
 
 
 def test_invalid_shield_config_names_the_field() -> None:
