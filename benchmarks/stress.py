@@ -4,8 +4,11 @@ A grid of latency x loss x policy x N x (age-aware margin on / off) x UAV model,
 cell, every episode through the shield (see :mod:`shields.link`). Per cell it reports collisions,
 the safety rate (share of agents never in violation), min h and its 1st percentile over steps,
 the shares of relaxed / fallback QPs and of watchdog steps, landing success and the data's age.
-Writes a CSV of every cell, a Markdown summary and a heat map. Episodes run in worker processes
-(``jobs``).
+Every finished episode is appended to ``stress_episodes.csv`` as it completes (flushed); the CSV
+of every cell, the Markdown summary and the heat map are computed from those rows, and
+``--resume`` runs only the episodes not yet there (each is seeded by its cell and index, so the
+tables equal an uninterrupted run's). Episodes run in worker processes (``jobs``) or on Ray
+(``engine="ray"``).
 """
 
 from __future__ import annotations
@@ -14,13 +17,13 @@ import csv
 import itertools
 import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
+
+from train.campaign import ENGINES, EpisodeLog, Schema, run_missing
 
 BASE_SEED = 10_000  # campaign seeds are BASE_SEED + k, apart from the demo's small seeds
 
@@ -50,7 +53,15 @@ class StressConfig:
     landing_time: float = 7.5
     """Landing signal, s."""
     jobs: int = max(1, min(2, os.cpu_count() or 1))
-    """Worker processes."""
+    """Worker processes (engine process), or CPUs of a local Ray (engine ray)."""
+    engine: str = "process"
+    """Where the episodes run: 'process' (this process when jobs is 1, else a process pool) or
+    'ray' (a local Ray, or the cluster of the RAY_ADDRESS environment variable); the same results
+    either way."""
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
 
     def cells(self) -> list[tuple[Any, ...]]:
         return list(itertools.product(self.uav_models, self.pairs, self.policies, self.margins,
@@ -80,15 +91,32 @@ class CellResult:
     age_max: int
 
 
-def _episode(task: tuple[Any, ...]) -> dict[str, Any]:
-    """One episode of one cell (runs in a worker process)."""
+EPISODES_FILE = "stress_episodes.csv"
+"""One row per finished episode, written as it completes; every other output is computed from it."""
+
+CELL_KEYS = ("uav_model", "pairs", "policy", "margin", "latency", "loss")
+EPISODE_SCHEMA = Schema(
+    key=(("uav_model", "str"), ("pairs", "int"), ("policy", "str"), ("margin", "bool"),
+         ("latency", "int"), ("loss", "float"), ("seed", "int")),
+    fixed=(("jitter", "int"), ("max_cycles", "int"), ("landing_time", "float")),
+    values=(("collisions", "int"), ("safety_rate", "float"), ("relaxed", "float"),
+            ("fallback", "float"), ("watchdog", "float"), ("landing_rate", "float"),
+            ("age_mean", "float"), ("age_max", "int"), ("steps", "int"), ("h_floor", "json")),
+)
+"""The columns of ``stress_episodes.csv``: the episode (cell and seed), the settings, and what
+it measured (``h_floor``: the lowest h over the agents after each step, a JSON list)."""
+
+
+def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
+    """One episode of one cell, seeded by its key ``(*cell, seed)`` (runs in a worker)."""
     import aeroground_env
     from agents.registry import make_policy
     from shields import CBFShield, ShieldConfig
     from shields.link import LinkConfig
     from train.rollout import run_episode
 
-    (uav_model, pairs, policy_name, margin, latency, loss), seed, config = task
+    key, config = task
+    uav_model, pairs, policy_name, margin, latency, loss, seed = key
     link = LinkConfig(latency=latency, loss=loss, jitter=config.jitter if latency else 0,
                       age_margin=margin)
     env = CBFShield(aeroground_env.parallel_env(n_pairs=pairs, uav_model=uav_model,
@@ -98,9 +126,9 @@ def _episode(task: tuple[Any, ...]) -> dict[str, Any]:
     m = run_episode(env, make_policy(policy_name, env, seed=seed), seed)
     agent_steps = max(sum(m.statuses.values()), 1)
     return {
+        **dict(zip((name for name, _ in EPISODE_SCHEMA.key), key, strict=True)),
         "collisions": sum(m.collisions.values()),
         "safety_rate": m.safety_rate,
-        "h_floor": m.h_floor,
         "relaxed": m.statuses["relaxed"] / agent_steps,
         "fallback": m.statuses["fallback"] / agent_steps,
         "watchdog": m.watchdog_steps / agent_steps,
@@ -108,26 +136,41 @@ def _episode(task: tuple[Any, ...]) -> dict[str, Any]:
         "age_mean": m.age_mean,
         "age_max": m.age_max,
         "steps": m.steps,
+        "h_floor": m.h_floor,
     }
 
 
-def run_campaign(config: StressConfig) -> list[CellResult]:
-    """Every cell, ``config.seeds`` episodes each."""
+def run_campaign(config: StressConfig, episodes: str | Path | None = None,
+                 resume: bool = False) -> list[CellResult]:
+    """Every cell, ``config.seeds`` episodes each, on ``config.engine`` with ``config.jobs``.
+
+    ``episodes``: the CSV that gets one row per finished episode (:data:`EPISODE_SCHEMA`; None:
+    kept in memory). ``resume``: keep the rows already there and run only the missing episodes.
+    The cells are computed from the rows, in grid order, so they do not depend on the order the
+    episodes ran in. SIGINT / SIGTERM stop it cleanly (:func:`train.campaign.run_missing`).
+    """
     cells = config.cells()
-    tasks = [(cell, BASE_SEED + k, config) for cell in cells for k in range(config.seeds)]
-    bar = {"total": len(tasks), "unit": "episode", "disable": None}  # a bar on a terminal only
-    if config.jobs > 1:
-        with ProcessPoolExecutor(config.jobs) as pool:
-            outcomes = list(tqdm(pool.map(_episode, tasks, chunksize=4), **bar))
-    else:
-        outcomes = [_episode(t) for t in tqdm(tasks, **bar)]
+    keys = {(*cell, BASE_SEED + k): None for cell in cells for k in range(config.seeds)}
+    fixed = {"jitter": config.jitter, "max_cycles": config.max_cycles,
+             "landing_time": config.landing_time}
+    with EpisodeLog(episodes, EPISODE_SCHEMA, fixed, resume) as log:
+        run_missing(_episode, {key: (key, config) for key in keys}, log,
+                    command="aeroground stress", engine=config.engine, jobs=config.jobs)
+        rows = log.rows(keys)
+    return cells_from_rows(cells, rows, config.seeds)
+
+
+def cells_from_rows(cells: Sequence[tuple[Any, ...]], rows: Sequence[dict[str, Any]],
+                    seeds: int) -> list[CellResult]:
+    """The :class:`CellResult` of every cell from its ``seeds`` episode rows (``rows`` in the
+    order of ``cells``, then of the seeds)."""
     results = []
     for c, cell in enumerate(cells):
-        eps = outcomes[c * config.seeds:(c + 1) * config.seeds]
+        eps = rows[c * seeds:(c + 1) * seeds]
         floors = np.array([h for e in eps for h in e["h_floor"] if np.isfinite(h)])
         weights = np.array([e["steps"] for e in eps], dtype=float)
 
-        def mean(key: str, eps: list[dict[str, Any]] = eps, w: np.ndarray = weights) -> float:
+        def mean(key: str, eps: Sequence[dict[str, Any]] = eps, w: np.ndarray = weights) -> float:
             return float(np.average([e[key] for e in eps], weights=w))
 
         results.append(CellResult(

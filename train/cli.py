@@ -12,10 +12,12 @@ import importlib.util
 import itertools
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS, EnvConfig
 from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
+from train.interrupt import TrainingInterrupted
 
 RL_MODULES = ("stable_baselines3", "supersuit", "torch")  # what `train` needs (the rl extra)
 
@@ -102,6 +104,19 @@ def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def add_campaign_arguments(parser: argparse.ArgumentParser, episodes_file: str,
+                           engine: bool = True) -> None:
+    """``--resume`` (and ``--engine``) of the commands that write one row per episode."""
+    parser.add_argument("--resume", action="store_true",
+                        help=f"keep the episodes already in {episodes_file} and run only the "
+                        "missing ones (after Ctrl-C, a crash or a closed terminal)")
+    if engine:
+        parser.add_argument("--engine", choices=("process", "ray"), default="process",
+                            help="process: this process or --jobs worker processes; ray: a "
+                            "local Ray with --jobs CPUs, or the cluster in RAY_ADDRESS (same "
+                            "results)")
+
+
 def env_config_from_args(args: argparse.Namespace) -> EnvConfig:
     changes: dict[str, Any] = {"n_pairs": args.pairs, "uav_model": args.uav_model}
     if args.landing_time is not None:
@@ -134,6 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--record-width", type=positive_int, default=640,
                      help="width of the recorded frames, pixels")
     run.add_argument("--plots", metavar="DIR", help="write PNG plots of the first episode")
+    run.add_argument("--log", metavar="FILE", default=None,
+                     help="append one CSV row per finished episode to FILE as it completes "
+                     "(the summary is computed from it)")
+    add_campaign_arguments(run, "--log FILE", engine=False)
     run.set_defaults(func=_run)
 
     train = sub.add_parser("train", help="train a PPO policy with shielded exploration",
@@ -154,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
                       default=("nominal", "ppo"), help="comma-separated (default nominal,ppo)")
     comp.add_argument("--shield", type=on_off_list, default=(True, False),
                       help="on,off (default both)")
+    comp.add_argument("--jobs", type=positive_int, default=1,
+                      help="worker processes (or CPUs of a local Ray; default 1)")
+    add_campaign_arguments(comp, "compare_episodes.csv")
     comp.add_argument("--out", default="compare", help="directory for CSV, Markdown and plot")
     comp.set_defaults(func=_compare)
 
@@ -175,7 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--seeds", type=positive_int, default=2, help="episodes per cell")
     stress.add_argument("--max-cycles", type=positive_int, default=300, help="steps/episode")
     stress.add_argument("--landing-time", type=float, default=7.5, help="landing signal, s")
-    stress.add_argument("--jobs", type=positive_int, default=2, help="worker processes")
+    stress.add_argument("--jobs", type=positive_int, default=2,
+                        help="worker processes (or CPUs of a local Ray)")
+    add_campaign_arguments(stress, "stress_episodes.csv")
     stress.add_argument("--out", default="stress", help="directory for CSV, Markdown, heat map")
     stress.add_argument("--json", action="store_true", help="print one JSON object")
     stress.set_defaults(func=_stress)
@@ -200,6 +224,11 @@ def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--engine", choices=("sb3", "rllib"), default="sb3",
                         help="sb3: SuperSuit + stable-baselines3, one shared policy; rllib: Ray "
                         "RLlib, one module per agent kind (default sb3)")
+    parser.add_argument("--resume", metavar="DIR", default=None,
+                        help="continue the run saved in DIR (stopped by Ctrl-C / SIGTERM, or "
+                        "killed: from its latest resume point) with its own settings, to its "
+                        "total step count; only --engine, --progress-bar and --json may be given "
+                        "with it")
     add_arguments(parser)
     rllib.add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -218,6 +247,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.resume is not None:
+        _check_resume_alone(args)
     if args.engine == "rllib":
         from train import rllib
 
@@ -226,27 +257,44 @@ def _train(args: argparse.Namespace) -> int:
             print("aeroground train: error: --engine rllib needs Ray RLlib (no module ray); "
                   "pip install 'aeroground[rllib]'", file=sys.stderr)
             return 2
-        rllib_result = rllib.train(rllib_config)
+        rllib_result = (rllib.train(rllib_config) if args.resume is None
+                        else rllib.resume(args.resume))
         _emit(args, rllib_result.as_dict(), rllib_result.summary())
         return 0
-    from train.ppo import config_from_args, train
+    from train.ppo import config_from_args, resume, train
 
     config = config_from_args(args)
     absent = [m for m in RL_MODULES if importlib.util.find_spec(m) is None]
     if absent:
         return _missing("train", f"no module {', '.join(absent)}")
-    result = train(config)
+    result = (train(config) if args.resume is None
+              else resume(args.resume, progress_bar=args.progress_bar))
     _emit(args, result.as_dict(), result.summary())
     return 0
 
 
+def _check_resume_alone(args: argparse.Namespace) -> None:
+    """``--resume`` takes the saved run's settings: refuse other training options."""
+    parser = _Parser(prog="aeroground train")
+    _add_train_arguments(parser)
+    defaults = vars(parser.parse_args([]))
+    allowed = {"resume", "engine", "progress_bar", "json", "func", "command"}
+    given = sorted("--" + k.replace("_", "-") for k, v in vars(args).items()
+                   if k not in allowed and k in defaults and v != defaults[k])
+    if given:
+        raise ValueError(f"--resume continues the saved run with its own settings; drop "
+                         f"{', '.join(given)}")
+
+
 def _compare(args: argparse.Namespace) -> int:
-    from train.compare import compare, markdown, write_outputs
+    from train.compare import EPISODES_FILE, compare, markdown, write_outputs
     from train.report import json_ready
 
+    episodes = Path(args.out) / EPISODES_FILE
     rows = compare(env_config_from_args(args), shield_config_from_args(args), args.policies,
-                   args.shield, args.episodes, args.seed)
-    files = write_outputs(rows, args.out)
+                   args.shield, args.episodes, args.seed, episodes_file=episodes,
+                   resume=args.resume, engine=args.engine, jobs=args.jobs)
+    files = [episodes, *write_outputs(rows, args.out)]
     payload = {"command": "compare", "policies": list(args.policies),
                "rows": [{"policy": r.policy, "shield": r.shield, "episodes": r.episodes,
                          **{k: dataclasses.asdict(e) for k, e in r.estimates.items()}}
@@ -258,20 +306,27 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _stress(args: argparse.Namespace) -> int:
-    from benchmarks.stress import StressConfig, group, markdown, run_campaign, write_outputs
+    from benchmarks.stress import (
+        EPISODES_FILE,
+        StressConfig,
+        group,
+        markdown,
+        run_campaign,
+        write_outputs,
+    )
 
     if any(p < 1 for p in args.pairs):
         raise ValueError(f"--pairs must be positive, got {args.pairs}")
     config = StressConfig(latencies=args.latency, losses=args.loss, policies=args.policies,
                           pairs=args.pairs, margins=args.margin, uav_models=args.uav_model,
                           seeds=args.seeds, max_cycles=args.max_cycles,
-                          landing_time=args.landing_time, jobs=args.jobs)
+                          landing_time=args.landing_time, jobs=args.jobs, engine=args.engine)
     from shields.link import LinkConfig
 
     for latency, loss in itertools.product(config.latencies, config.losses):
         LinkConfig(latency=latency, loss=loss)  # a clear error before the campaign starts
-    results = run_campaign(config)
-    files = write_outputs(results, args.out)
+    results = run_campaign(config, Path(args.out) / EPISODES_FILE, resume=args.resume)
+    files = [Path(args.out) / EPISODES_FILE, *write_outputs(results, args.out)]
     rows = group(results, ("margin", "latency", "loss"))
     payload = {"command": "stress", "config": dataclasses.asdict(config),
                "cells": [dataclasses.asdict(r) for r in results], "files": [str(f) for f in files]}
@@ -304,6 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except TrainingInterrupted as stopped:  # a long command stopped by a signal, work saved
+        print(stopped.info.message(), file=sys.stderr)
+        return stopped.info.exit_status
     except (ValueError, FileNotFoundError) as err:
         print(f"aeroground {args.command}: error: {err}", file=sys.stderr)
         return 2

@@ -1,23 +1,30 @@
 """``aeroground compare``: policies side by side, each with and without the shield, under the
 identical ``ShieldConfig`` and on the same seeds; every figure with a 95% confidence interval
-(Student t over episodes). Writes CSV, Markdown and a plot."""
+(Student t over episodes). Writes CSV, Markdown and a plot, all computed from
+``compare_episodes.csv``, one row per episode appended as it completes (``--resume`` runs only
+the missing ones; ``--engine ray`` spreads them over a Ray cluster)."""
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy import stats
 
 import aeroground_env
 from aeroground_env.config import EnvConfig
+from agents.base import Policy
 from agents.registry import make_policy
 from shields import CBFShield, ShieldConfig
+from train.campaign import EpisodeLog, Schema, run_missing
 from train.rollout import EpisodeMetrics, run_episode
 
 #: (column, label, how one episode gives it)
@@ -90,22 +97,66 @@ class CompareRow:
     estimates: dict[str, Estimate]
 
 
+EPISODES_FILE = "compare_episodes.csv"
+"""One row per finished episode, written as it completes; the tables are computed from it."""
+EPISODE_SCHEMA = Schema(
+    key=(("policy", "str"), ("shield", "bool"), ("seed", "int")),
+    fixed=(("n_pairs", "int"), ("uav_model", "str"), ("landing_time", "float"),
+           ("max_cycles", "int"), ("settings", "str")),
+    values=tuple((key, "float") for key, _ in METRICS),
+)
+"""The columns of ``compare_episodes.csv``: the episode, the settings (``settings``: a digest of
+the whole EnvConfig and ShieldConfig) and every metric of :func:`episode_values`."""
+
+
 def compare(
     env_config: EnvConfig, shield_config: ShieldConfig, policies: Sequence[str],
-    shields: Sequence[bool], episodes: int, seed: int = 0,
+    shields: Sequence[bool], episodes: int, seed: int = 0, *,
+    episodes_file: str | Path | None = None, resume: bool = False, engine: str = "process",
+    jobs: int = 1,
 ) -> list[CompareRow]:
-    """Every policy x shield setting over the same seeds ``seed .. seed + episodes - 1``."""
+    """Every policy x shield setting over the same seeds ``seed .. seed + episodes - 1``.
+
+    ``episodes_file``: the CSV that gets one row per finished episode (None: kept in memory);
+    ``resume``: keep its rows and run only the missing episodes; ``engine`` and ``jobs``: where
+    they run (:func:`train.campaign.run_tasks`; the same results everywhere, each episode being
+    seeded by its own seed). SIGINT / SIGTERM stop it cleanly, the finished episodes saved.
+    """
+    keys = {(spec, on, seed + k): None for spec in policies for on in shields
+            for k in range(episodes)}
+    tasks = {key: (*key, seed, env_config, shield_config) for key in keys}
+    digest = hashlib.sha256(repr((env_config, dataclasses.replace(shield_config, enabled=True)))
+                            .encode()).hexdigest()[:16]
+    fixed = {"n_pairs": env_config.n_pairs, "uav_model": env_config.uav_model,
+             "landing_time": env_config.landing_time, "max_cycles": env_config.max_cycles,
+             "settings": digest}
+    with EpisodeLog(episodes_file, EPISODE_SCHEMA, fixed, resume) as log:
+        run_missing(_episode, tasks, log, command="aeroground compare", engine=engine, jobs=jobs)
+        values = log.rows(keys)
     rows = []
-    for spec in policies:
-        for on in shields:
-            config = dataclasses.replace(shield_config, enabled=on)
-            env = CBFShield(aeroground_env.parallel_env(config=env_config), config)
-            policy = make_policy(spec, env, seed=seed)
-            values = [episode_values(run_episode(env, policy, seed + k)) for k in range(episodes)]
-            env.close()
-            estimates = {key: Estimate.of([v[key] for v in values]) for key, _ in METRICS}
-            rows.append(CompareRow(spec, on, episodes, estimates))
+    for s, (spec, on) in enumerate((spec, on) for spec in policies for on in shields):
+        setting = values[s * episodes:(s + 1) * episodes]
+        estimates = {key: Estimate.of([v[key] for v in setting]) for key, _ in METRICS}
+        rows.append(CompareRow(spec, on, episodes, estimates))
     return rows
+
+
+def _episode(task: tuple[Any, ...]) -> dict[str, Any]:
+    """One episode ``(policy, shield on, seed)`` (runs in a worker)."""
+    spec, on, seed, first_seed, env_config, shield_config = task
+    env, policy = _setting(spec, on, first_seed, env_config, shield_config)
+    return {"policy": spec, "shield": on, "seed": seed,
+            **episode_values(run_episode(env, policy, seed))}
+
+
+@functools.lru_cache(maxsize=2)
+def _setting(spec: str, on: bool, seed: int, env_config: EnvConfig,
+             shield_config: ShieldConfig) -> tuple[CBFShield, Policy]:
+    """The env and policy of one setting, built once per worker process and reused by its
+    episodes (each episode reseeds both)."""
+    env = CBFShield(aeroground_env.parallel_env(config=env_config),
+                    dataclasses.replace(shield_config, enabled=on))
+    return env, make_policy(spec, env, seed=seed)
 
 
 def markdown(rows: Sequence[CompareRow]) -> str:

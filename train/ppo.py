@@ -171,6 +171,11 @@ class TrainConfig:
         out["net_arch"] = list(self.net_arch)
         return out
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`as_dict` (unknown keys are an error)."""
+        return cls(**{**data, "net_arch": tuple(data.get("net_arch", cls.net_arch))})
+
 
 def _is_int(minimum: int) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum
@@ -372,6 +377,21 @@ class TrainingStats:
     def collisions_by_kind(self) -> dict[str, int]:
         return dict(zip(KINDS, self.collisions.tolist(), strict=True))
 
+    def state(self) -> dict[str, Any]:
+        """The totals and the recent episodes, JSON (saved in a resume point)."""
+        return {"env_steps": self.env_steps, "episodes": self.episodes,
+                "collisions": self.collisions.tolist(), "window": self.recent.maxlen,
+                "recent": [dict(e) for e in self.recent]}
+
+    @classmethod
+    def from_state(cls, data: Mapping[str, Any]) -> TrainingStats:
+        """Inverse of :meth:`state` (a resumed run goes on counting)."""
+        stats = cls(window=int(data["window"]))
+        stats.env_steps, stats.episodes = int(data["env_steps"]), int(data["episodes"])
+        stats.collisions = np.asarray(data["collisions"], dtype=np.int64)
+        stats.recent.extend(data["recent"])
+        return stats
+
     def scalars(self) -> dict[str, float]:
         """TensorBoard scalars; the shield counters cover the steps since the previous call."""
         out: dict[str, float] = {f"aeroground/collisions/{k}": float(v)
@@ -483,7 +503,8 @@ class TrainResult:
     periodic ones; wall_seconds of ``learn`` alone and total_seconds of the whole call; timesteps
     (agent-steps) and env_steps trained; episodes finished; collisions by kind (events over all
     training steps of every env copy); landing_rate over the last 100 training episodes;
-    evaluation the final evaluation under the shield (None when disabled).
+    evaluation the final evaluation under the shield (None when disabled); resumed_at the step
+    counts at which the run was stopped and resumed (seconds and counts cover all its parts).
     """
 
     config: TrainConfig
@@ -499,6 +520,7 @@ class TrainResult:
     collisions: dict[str, int]
     landing_rate: float
     evaluation: EvalSummary | None = field(default=None)
+    resumed_at: tuple[int, ...] = ()
 
     @property
     def collisions_total(self) -> int:
@@ -528,6 +550,7 @@ class TrainResult:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["config"] = self.config.as_dict()
         out["checkpoints"] = list(self.checkpoints)
+        out["resumed_at"] = list(self.resumed_at)
         out["collisions_total"] = self.collisions_total
         out["landing_rate"] = None if math.isnan(self.landing_rate) else self.landing_rate
         out["evaluation"] = None if self.evaluation is None else self.evaluation.as_dict()
@@ -538,17 +561,45 @@ def train(config: TrainConfig) -> TrainResult:
     """Train a shared PPO policy on shielded AeroGround envs; save, evaluate and report it.
 
     Writes under ``config.out``: ``ppo_final.zip`` (the policy), ``checkpoints/ppo_<t>_steps.zip``,
-    ``tb/`` (TensorBoard) and ``train_result.json`` (``TrainResult.as_dict()``).
+    ``tb/`` (TensorBoard), ``resume/`` (the latest resume point: see :func:`resume`) and
+    ``train_result.json`` (``TrainResult.as_dict()``).
+
+    SIGINT / SIGTERM stop the run at the end of the current rollout and update: it saves a
+    resume point and a checkpoint of the policy, then raises :class:`TrainingInterrupted`
+    (its message names them). Resume points are also saved at the first rollout boundary past
+    every ``checkpoint_every`` timesteps, so a killed run loses at most that much.
     """
+    return _train(config, None)
+
+
+def resume(out: str | Path, progress_bar: bool | None = None) -> TrainResult:
+    """Continue the run saved under ``out`` (by :func:`train`, stopped or killed) to its total
+    step count, in the same TensorBoard run and the same ``train_result.json``.
+
+    Raises :class:`train.resume.ResumeFileError` (naming the file) for a missing, truncated or
+    corrupt resume point, one of another version, and a run that is already complete.
+    """
+    from train.resume import read_run
+
+    state, config = read_run(out, "sb3", TrainConfig.from_dict,
+                             lambda c: f"{c.timesteps} agent-steps")
+    changes: dict[str, Any] = {"out": str(out)}
+    if progress_bar is not None:
+        changes["progress_bar"] = progress_bar
+    return _train(dataclasses.replace(config, **changes), state)
+
+
+def _train(config: TrainConfig, state: Any) -> TrainResult:
+    """:func:`train` from scratch (``state`` None) or from a :class:`train.resume.ResumeState`."""
     # heavy imports here, so that the CLI and the config work without the rl extras
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor
 
     from agents.learned import ObservationScaling, PPOPolicy
     from train import vec
+    from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 
     started = time.perf_counter()
     out = Path(config.out)
@@ -556,21 +607,14 @@ def train(config: TrainConfig) -> TrainResult:
     torch.set_num_threads(config.torch_threads)
     set_random_seed(config.seed)
     env_config = config.env_config()
+    done = 0 if state is None else state.done
+    before = {} if state is None else state.progress
 
-    # vector env: n_envs copies x 2N agent slots, observations (and rewards) normalized
-    venv = VecNormalize(
-        VecMonitor(vec.make_vec_env(partial(make_env, config), config.n_envs, config.seed)),
-        norm_obs=True, norm_reward=config.normalize_reward, gamma=config.gamma,
-    )
-
-    model = PPO(
-        "MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
-        batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-        gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-        policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
-        tensorboard_log=str(out / "tb") if config.tensorboard else None,
-        seed=config.seed, device="cpu", verbose=0,
-    )
+    # vector env: n_envs copies x 2N agent slots (a resumed run seeds them past the first part)
+    raw = VecMonitor(vec.make_vec_env(partial(make_env, config), config.n_envs, config.seed + done))
+    tensorboard = str(out / "tb") if config.tensorboard else None
+    venv, model = (_new_model(config, raw, tensorboard) if state is None
+                   else _restore_model(state, out, raw, tensorboard))
     if not config.tensorboard:
         # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
         model.set_logger(Logger(folder=None, output_formats=[]))
@@ -588,7 +632,9 @@ def train(config: TrainConfig) -> TrainResult:
         scaling = ObservationScaling(rms.mean.copy(), rms.var.copy(), venv.clip_obs, venv.epsilon)
         return PPOPolicy(model, scaling, metadata)
 
-    stats = TrainingStats()
+    stats = TrainingStats() if state is None else TrainingStats.from_state(before["stats"])
+    earlier = [str(p) for p in before.get("checkpoints", [])]
+    resumed_at = [*before.get("resumed_at", []), *([done] if state is not None else [])]
     callbacks: list[Any] = [vec.InfoLogger(stats)]
     checkpointer = None
     if config.checkpoint_every:
@@ -599,10 +645,39 @@ def train(config: TrainConfig) -> TrainResult:
     if config.progress_bar:
         callbacks.append(vec.ProgressBar(config.timesteps, stats.postfix))
 
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=config.timesteps, callback=callbacks, tb_log_name="ppo")
-    wall = time.perf_counter() - t0
+    def checkpoints() -> list[str]:
+        return earlier + [str(p) for p in (checkpointer.saved if checkpointer else [])]
+
+    def save_point(t: int, complete: bool = False) -> Path:
+        """A resume point at step t (and, on a stop, a checkpoint of the policy)."""
+        if stop and not complete:
+            path = snapshot().save(out / "checkpoints" / f"ppo_{t}_steps.zip")
+            if checkpointer is not None:
+                checkpointer.saved.append(path)
+            else:
+                earlier.append(str(path))
+        progress = {"stats": stats.state(), "checkpoints": checkpoints(),
+                    "resumed_at": resumed_at,
+                    "wall_seconds": before.get("wall_seconds", 0.0) + time.perf_counter() - t0,
+                    "total_seconds": before.get("total_seconds", 0.0)
+                    + time.perf_counter() - started}
+        return _save_resume_point(out, config, model, venv, t, complete, progress)
+
+    with StopRequest() as stop:
+        points = vec.ResumePoints(config.checkpoint_every, save_point, lambda: bool(stop))
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=config.timesteps - done, callback=[*callbacks, points],
+                    tb_log_name="ppo", reset_num_timesteps=state is None)
     venv.close()
+    if points.stopped_at is not None:
+        saved = checkpoints()[-1]
+        raise TrainingInterrupted(Interrupted(
+            command="aeroground train", signal_name=stop.signal_name or "signal",
+            progress=f"{points.stop_step}/{config.timesteps} agent-steps",
+            saved=f"{points.stopped_at.parent} (policy {saved})",
+            resume=f"aeroground train --resume {out}", exit_status=stop.exit_status()))
+    wall = before.get("wall_seconds", 0.0) + time.perf_counter() - t0
+    save_point(int(model.num_timesteps), complete=True)
 
     model_path = snapshot().save(out / "ppo_final.zip")
     evaluation = None
@@ -610,15 +685,100 @@ def train(config: TrainConfig) -> TrainResult:
         evaluation = evaluate(PPOPolicy.load(model_path), env_config, range(config.eval_episodes))
     result = TrainResult(
         config=config, command=command_line(config), model_path=str(model_path),
-        checkpoints=tuple(str(p) for p in (checkpointer.saved if checkpointer else [])),
-        tensorboard_dir=str(out / "tb") if config.tensorboard else None,
-        wall_seconds=wall, total_seconds=time.perf_counter() - started,
+        checkpoints=tuple(checkpoints()), tensorboard_dir=tensorboard,
+        wall_seconds=wall,
+        total_seconds=before.get("total_seconds", 0.0) + time.perf_counter() - started,
         timesteps=int(model.num_timesteps), env_steps=stats.env_steps, episodes=stats.episodes,
         collisions=stats.collisions_by_kind(), landing_rate=stats.landing_rate,
-        evaluation=evaluation,
+        evaluation=evaluation, resumed_at=tuple(resumed_at),
     )
     (out / "train_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result
+
+
+def _new_model(config: TrainConfig, raw: Any, tensorboard: str | None) -> tuple[Any, Any]:
+    """A fresh VecNormalize (observations, and rewards unless disabled) and PPO model."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(raw, norm_obs=True, norm_reward=config.normalize_reward,
+                        gamma=config.gamma)
+    model = PPO(
+        "MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
+        batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+        gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
+        policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
+        tensorboard_log=tensorboard, seed=config.seed, device="cpu", verbose=0,
+    )
+    return venv, model
+
+
+_RESUME_FILES = ("model", "vecnormalize", "rng")
+
+
+def _save_resume_point(out: Path, config: TrainConfig, model: Any, venv: Any, t: int,
+                       complete: bool, progress: dict[str, Any]) -> Path:
+    """Write the model with its optimizer, the VecNormalize statistics and the RNG states of
+    step t under ``OUT/resume``, then record them (:func:`train.resume.write_state`)."""
+    import pickle
+    import random
+
+    import torch
+
+    from train.resume import ResumeState, resume_dir, write_state
+
+    folder = resume_dir(out)
+    names = {key: f"{key}_{t}{suffix}" for key, suffix in zip(
+        _RESUME_FILES, (".zip", ".pkl", ".pkl"), strict=True)}
+    model.save(folder / names["model"])
+    venv.save(folder / names["vecnormalize"])
+    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),  # noqa: NPY002 (SB3)
+           "python": random.getstate()}
+    with (folder / names["rng"]).open("wb") as fh:
+        pickle.dump(rng, fh)
+    files = {key: str(Path(folder.name) / name) for key, name in names.items()}
+    return write_state(out, ResumeState(engine="sb3", config=config.as_dict(), done=t,
+                                        complete=complete, files=files, progress=progress))
+
+
+def _restore_model(state: Any, out: Path, raw: Any, tensorboard: str | None
+                   ) -> tuple[Any, Any]:
+    """The VecNormalize and PPO model of a resume point, RNG states restored; a file the
+    libraries cannot read is a :class:`train.resume.ResumeFileError` naming it."""
+    import pickle
+    import random
+    import zipfile
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from train.resume import ResumeFileError
+
+    files = {key: out / state.files[key] for key in _RESUME_FILES if key in state.files}
+    missing = set(_RESUME_FILES) - set(files)
+    if missing:
+        raise ResumeFileError(f"{out / 'resume' / 'state.json'} names no {sorted(missing)} file")
+    unreadable = (pickle.UnpicklingError, EOFError, AttributeError, ImportError, KeyError,
+                  TypeError, ValueError, RuntimeError, zipfile.BadZipFile)
+    try:
+        venv = VecNormalize.load(str(files["vecnormalize"]), raw)
+    except unreadable as err:
+        raise ResumeFileError(f"{files['vecnormalize']} is not a VecNormalize state: {err}"
+                              ) from None
+    try:
+        model = PPO.load(files["model"], env=venv, device="cpu", tensorboard_log=tensorboard)
+    except unreadable as err:
+        raise ResumeFileError(f"{files['model']} is not a PPO model: {err}") from None
+    try:
+        with files["rng"].open("rb") as fh:
+            rng = pickle.load(fh)
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])  # noqa: NPY002 (SB3 uses the legacy global RNG)
+        random.setstate(rng["python"])
+    except unreadable as err:
+        raise ResumeFileError(f"{files['rng']} is not an RNG state: {err}") from None
+    return venv, model
 
 
 # -------------------------------------------------------------------------------------------------

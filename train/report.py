@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,27 @@ def json_ready(value: Any) -> Any:
     if isinstance(value, float) and not np.isfinite(value):
         return None
     return value
+
+
+def _column_type(annotation: str) -> str:
+    """The :mod:`train.campaign` column type of an :class:`EpisodeMetrics` field."""
+    return annotation if annotation in ("int", "float", "str") else "json"
+
+
+EPISODE_FIELDS: tuple[tuple[str, str], ...] = tuple(
+    (f.name, _column_type(str(f.type))) for f in fields(EpisodeMetrics) if f.name != "trace")
+"""``(field, column type)`` of every :class:`EpisodeMetrics` field but the trace: the value
+columns of ``aeroground run --log`` (lists and dicts as JSON)."""
+
+
+def metrics_row(m: EpisodeMetrics) -> dict[str, Any]:
+    """One episode as a row of :data:`EPISODE_FIELDS` (:func:`metrics_from_row` inverts it)."""
+    return {name: getattr(m, name) for name, _ in EPISODE_FIELDS}
+
+
+def metrics_from_row(row: dict[str, Any]) -> EpisodeMetrics:
+    """The :class:`EpisodeMetrics` of a row (no trace)."""
+    return EpisodeMetrics(**{name: row[name] for name, _ in EPISODE_FIELDS})
 
 
 def _kinds(counts: dict[str, int]) -> str:

@@ -44,7 +44,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -426,18 +425,11 @@ def algorithm_config(config: RLlibConfig) -> Any:
 
 
 def start_ray(config: RLlibConfig) -> bool:
-    """Start (or connect to) Ray unless it is running; True when this call started it."""
-    import ray
+    """Start (or connect to) Ray unless it is running; True when this call started it
+    (:func:`train.campaign.start_ray` with ``env_runners + 1`` CPUs unless ``num_cpus``)."""
+    from train.campaign import start_ray as start
 
-    if ray.is_initialized():
-        return False
-    settings: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                "configure_logging": False}
-    if config.address is None and not os.environ.get("RAY_ADDRESS"):
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline: no usage report
-        settings["num_cpus"] = config.num_cpus or config.env_runners + 1
-    ray.init(address=config.address, **settings)
-    return True
+    return start(config.num_cpus or config.env_runners + 1, config.address)
 
 
 def train(config: RLlibConfig) -> RLlibResult:
@@ -445,58 +437,113 @@ def train(config: RLlibConfig) -> RLlibResult:
 
     Writes under ``config.out``: ``checkpoints/iter_<i>/`` (every ``checkpoint_every``
     iterations), ``final/`` (the last ``algo.save``, with ``aeroground_rllib.json``),
-    ``tb/`` (TensorBoard) and ``rllib_result.json`` (``RLlibResult.as_dict()``).
+    ``tb/`` (TensorBoard), ``resume/state.json`` (the latest resume point: see :func:`resume`)
+    and ``rllib_result.json`` (``RLlibResult.as_dict()``).
+
+    SIGINT / SIGTERM stop the run after the current iteration (sampling and update): it saves
+    ``checkpoints/iter_<i>/`` and a resume point, then raises
+    :class:`train.interrupt.TrainingInterrupted`. Each periodic checkpoint is a resume point too.
 
     Raises RuntimeError when an iteration samples no env step (its env runners failed: RLlib
     logs their errors and restarts them, which would otherwise train on nothing).
     """
+    return _train(config, None)
+
+
+def resume(out: str | Path) -> RLlibResult:
+    """Continue the run saved under ``out`` (stopped, or killed after a checkpoint) to its
+    iteration count: ``algo.restore`` of the latest resume point (modules, optimizers,
+    connector states), the same TensorBoard folder (steps go on) and ``rllib_result.json``.
+
+    Raises :class:`train.resume.ResumeFileError` (naming the file) for a missing, truncated or
+    corrupt resume point, one of another version or engine, and a run that is complete.
+    """
+    from train.resume import read_run
+
+    state, config = read_run(out, "rllib", RLlibConfig.from_dict,
+                             lambda c: f"{c.iterations} iterations")
+    return _train(dataclasses.replace(config, out=str(out)), state)
+
+
+def _train(config: RLlibConfig, state: Any) -> RLlibResult:
+    """:func:`train` from scratch (``state`` None) or from a :class:`train.resume.ResumeState`."""
     import ray
     from ray.rllib.utils.metrics import (
         ENV_RUNNER_RESULTS,
         NUM_AGENT_STEPS_SAMPLED,
         NUM_ENV_STEPS_SAMPLED,
-        NUM_ENV_STEPS_SAMPLED_LIFETIME,
     )
     from ray.tune.registry import register_env
+
+    from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
+    from train.resume import ResumeState, write_state
 
     started = time.perf_counter()
     out = Path(config.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    before: dict[str, Any] = {} if state is None else state.progress
     owns_ray = start_ray(config)
     register_env(ENV_ID, make_rllib_env)
     writer = _tensorboard(out / "tb") if config.tensorboard else None
     algo = algorithm_config(config).build_algo()
-    totals, history, saved = _Totals(), [], []
+    totals = _Totals(**before["totals"]) if state else _Totals()
+    history = [IterationStats(**h) for h in before.get("history", [])]
+    saved: list[str] = list(before.get("checkpoints", []))
+    first = 1 if state is None else state.done + 1
+    t0 = time.perf_counter()
+
+    def save_point(i: int, checkpoint: str, complete: bool = False) -> None:
+        """A resume point after iteration i, at its ``algo.save`` folder ``checkpoint``."""
+        progress = {"totals": dataclasses.asdict(totals), "checkpoints": saved,
+                    "history": [dataclasses.asdict(h) for h in history],
+                    "wall_seconds": before.get("wall_seconds", 0.0) + time.perf_counter() - t0,
+                    "total_seconds": before.get("total_seconds", 0.0)
+                    + time.perf_counter() - started}
+        write_state(out, ResumeState(engine="rllib", config=config.as_dict(), done=i,
+                                     complete=complete, progress=progress,
+                                     files={"algo": str(Path(checkpoint).relative_to(out))}))
+
     try:
-        t0 = time.perf_counter()
-        for i in range(1, config.iterations + 1):
-            t_iter = time.perf_counter()
-            results = algo.train()
-            runners = results.get(ENV_RUNNER_RESULTS, {})
-            scalars = totals.scalars(runners)
-            agent_steps = runners.get(NUM_AGENT_STEPS_SAMPLED, {})
-            stats = IterationStats(
-                iteration=i, env_steps=_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
-                agent_steps=_count(sum(agent_steps.values())
-                                   if isinstance(agent_steps, Mapping) else agent_steps),
-                episodes=_count(runners.get(f"{_PREFIX}/episodes")),
-                seconds=time.perf_counter() - t_iter, scalars=scalars)
-            history.append(stats)
-            if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
-                raise RuntimeError(f"iteration {i} sampled no env steps: the env runners failed "
-                                   "(their errors are in the Ray logs)")
-            if writer is not None:
-                step = int(results.get(NUM_ENV_STEPS_SAMPLED_LIFETIME,
-                                       sum(h.env_steps for h in history)))
-                for key, value in scalars.items():
-                    writer.add_scalar(key, value, step)
-                writer.flush()
-            if config.checkpoint_every and i % config.checkpoint_every == 0:
-                saved.append(_save(algo, config, out / "checkpoints" / f"iter_{i:04d}"))
-        wall = time.perf_counter() - t0
+        if state is not None:
+            _restore(algo, out / state.files["algo"])
+        with StopRequest() as stop:  # after ray.init, which installs its own SIGTERM handler
+            for i in range(first, config.iterations + 1):
+                t_iter = time.perf_counter()
+                results = algo.train()
+                runners = results.get(ENV_RUNNER_RESULTS, {})
+                scalars = totals.scalars(runners)
+                agent_steps = runners.get(NUM_AGENT_STEPS_SAMPLED, {})
+                stats = IterationStats(
+                    iteration=i, env_steps=_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
+                    agent_steps=_count(sum(agent_steps.values())
+                                       if isinstance(agent_steps, Mapping) else agent_steps),
+                    episodes=_count(runners.get(f"{_PREFIX}/episodes")),
+                    seconds=time.perf_counter() - t_iter, scalars=scalars)
+                history.append(stats)
+                if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
+                    raise RuntimeError(f"iteration {i} sampled no env steps: the env runners "
+                                       "failed (their errors are in the Ray logs)")
+                if writer is not None:
+                    step = sum(h.env_steps for h in history)  # goes on across a resume
+                    for key, value in scalars.items():
+                        writer.add_scalar(key, value, step)
+                    writer.flush()
+                periodic = config.checkpoint_every and i % config.checkpoint_every == 0
+                if periodic or (stop and i < config.iterations):
+                    saved.append(_save(algo, config, out / "checkpoints" / f"iter_{i:04d}"))
+                    save_point(i, saved[-1])
+                if stop and i < config.iterations:
+                    raise TrainingInterrupted(Interrupted(
+                        command="aeroground train --engine rllib",
+                        signal_name=stop.signal_name or "signal",
+                        progress=f"{i}/{config.iterations} iterations", saved=saved[-1],
+                        resume=f"aeroground train --engine rllib --resume {out}",
+                        exit_status=stop.exit_status()))
+        wall = before.get("wall_seconds", 0.0) + time.perf_counter() - t0
         final = _save(algo, config, out / "final")
+        save_point(config.iterations, final, complete=True)
     finally:
-        algo.stop()  # also when an iteration failed
+        algo.stop()  # also when an iteration failed or a signal stopped the run
         if writer is not None:
             writer.close()
         if owns_ray:
@@ -505,12 +552,24 @@ def train(config: RLlibConfig) -> RLlibResult:
         config=config, iterations=len(history),
         env_steps_per_iteration=tuple(h.env_steps for h in history),
         agent_steps=sum(h.agent_steps for h in history), episodes=int(totals.episodes),
-        wall_seconds=wall, total_seconds=time.perf_counter() - started, checkpoint=final,
-        checkpoints=tuple(saved), tensorboard_dir=str(out / "tb") if writer else None,
+        wall_seconds=wall,
+        total_seconds=before.get("total_seconds", 0.0) + time.perf_counter() - started,
+        checkpoint=final, checkpoints=tuple(saved),
+        tensorboard_dir=str(out / "tb") if writer else None,
         collisions={k: int(v) for k, v in totals.collisions.items()},
         landing_rate=totals.landing_rate, history=tuple(history))
     (out / "rllib_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result
+
+
+def _restore(algo: Any, path: Path) -> None:
+    """``algo.restore(path)``; a checkpoint RLlib cannot read is a ResumeFileError naming it."""
+    from train.resume import ResumeFileError
+
+    try:
+        algo.restore(str(path))
+    except (OSError, ValueError, KeyError, RuntimeError, EOFError, TypeError) as err:
+        raise ResumeFileError(f"{path} is not a readable RLlib checkpoint: {err}") from None
 
 
 def _save(algo: Any, config: RLlibConfig, path: Path) -> str:

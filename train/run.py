@@ -1,9 +1,10 @@
 """``aeroground run``: episodes of one policy in the default scenario, with a summary table,
-optional animation and plots."""
+optional animation and plots, and (``--log FILE``) one CSV row per episode as it completes."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from typing import Any
@@ -13,13 +14,40 @@ from tqdm import tqdm
 import aeroground_env
 from agents.registry import make_policy
 from shields import CBFShield
+from train.campaign import EpisodeLog, Schema
 from train.cli import env_config_from_args, shield_config_from_args
-from train.report import FrameRecorder, aggregate, json_ready, save_plots, summary_table
+from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
+from train.report import (
+    EPISODE_FIELDS,
+    FrameRecorder,
+    aggregate,
+    json_ready,
+    metrics_from_row,
+    metrics_row,
+    save_plots,
+    summary_table,
+)
 from train.rollout import EpisodeMetrics, run_episode
+
+RUN_FIXED: tuple[tuple[str, str], ...] = (
+    ("policy", "str"), ("shield", "bool"), ("pairs", "int"), ("uav_model", "str"),
+    ("landing_time", "float"), ("max_cycles", "int"), ("backend", "str"), ("pairwise", "str"))
+"""The settings every row of an ``aeroground run --log`` file shares."""
+RUN_SCHEMA = Schema(key=(("seed", "int"),), fixed=RUN_FIXED,
+                    values=tuple(f for f in EPISODE_FIELDS if f[0] != "seed"))
+"""``aeroground run --log FILE``: one row per episode, keyed by its seed."""
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """Run ``args.episodes`` episodes and report them (see ``aeroground run --help``)."""
+    """Run ``args.episodes`` episodes and report them (see ``aeroground run --help``).
+
+    With ``--log FILE`` every finished episode is appended to FILE as it completes and the
+    summary is computed from its rows; ``--resume`` runs only the seeds not in it yet (the
+    first episode is rerun, unlogged, when ``--record`` or ``--plots`` need its trace).
+    SIGINT / SIGTERM then stop after the current episode.
+    """
+    if args.resume and not args.log:
+        raise ValueError("--resume needs --log FILE (the file of the episodes to keep)")
     config = env_config_from_args(args)
     recorder = (FrameRecorder(args.record, every=args.record_every, width=args.record_width)
                 if args.record else None)
@@ -27,28 +55,51 @@ def run_command(args: argparse.Namespace) -> int:
     env = CBFShield(aeroground_env.parallel_env(config=config, render_mode=render_mode),
                     shield_config_from_args(args, enabled=args.shield))
     policy = make_policy(args.policy, env, seed=args.seed)
-    episodes: list[EpisodeMetrics] = []
-    bar = tqdm(total=args.episodes * config.max_cycles, unit="step", disable=None,
-               file=sys.stderr, desc=f"{args.policy}, shield {'on' if args.shield else 'off'}")
-    for k in range(args.episodes):
-        record = recorder if (recorder is not None and k == 0) else None
+    fixed = {"policy": args.policy, "shield": args.shield, "pairs": config.n_pairs,
+             "uav_model": config.uav_model, "landing_time": config.landing_time,
+             "max_cycles": config.max_cycles, "backend": args.backend,
+             "pairwise": args.pairwise}
+    seeds = [args.seed + k for k in range(args.episodes)]
+    first: EpisodeMetrics | None = None
+    # Ctrl-C stops after the current episode when there is a file to keep it in
+    stopper = StopRequest() if args.log else contextlib.nullcontext(StopRequest())
+    with EpisodeLog(args.log, RUN_SCHEMA, fixed, args.resume) as log, stopper as stop:
+        bar = tqdm(total=args.episodes * config.max_cycles, unit="step", disable=None,
+                   file=sys.stderr, desc=f"{args.policy}, shield {'on' if args.shield else 'off'}")
+        for k, seed in enumerate(seeds):
+            if stop:
+                bar.close()
+                raise TrainingInterrupted(Interrupted(
+                    command="aeroground run", signal_name=stop.signal_name or "signal",
+                    progress=f"{len(seeds) - len(log.missing((s,) for s in seeds))}/"
+                    f"{len(seeds)} episodes", saved=str(args.log),
+                    resume="the same command with --resume", exit_status=stop.exit_status()))
+            needs_trace = k == 0 and (recorder is not None or bool(args.plots))
+            if (seed,) in log and not needs_trace:
+                continue
+            record = recorder if (recorder is not None and k == 0) else None
 
-        def on_step(e: CBFShield, record: FrameRecorder | None = record) -> None:
-            bar.update(1)
-            if record is not None:
-                record(e)
+            def on_step(e: CBFShield, record: FrameRecorder | None = record) -> None:
+                bar.update(1)
+                if record is not None:
+                    record(e)
 
-        episodes.append(run_episode(env, policy, args.seed + k,
-                                    keep_trace=bool(args.plots) and k == 0, on_step=on_step))
-        bar.update(config.max_cycles * (k + 1) - bar.n)
-    bar.close()
+            metrics = run_episode(env, policy, seed, keep_trace=bool(args.plots) and k == 0,
+                                  on_step=on_step)
+            first = metrics if k == 0 else first
+            if (seed,) not in log:
+                log.append(metrics_row(metrics))
+            bar.update(config.max_cycles * (k + 1) - bar.n)
+        bar.close()
+        episodes = [metrics_from_row(row) for row in log.rows((s,) for s in seeds)]
     env.close()
     agg = aggregate(episodes)
     written: list[str] = []
     if recorder is not None:
         written.append(str(recorder.save()))
     if args.plots:
-        written += [str(p) for p in save_plots(episodes[0], args.plots)]
+        assert first is not None  # the first episode always runs when it is plotted
+        written += [str(p) for p in save_plots(first, args.plots)]
     if args.json:
         payload: dict[str, Any] = {
             "command": "run", "policy": args.policy, "shield": args.shield,

@@ -28,7 +28,9 @@ machine subprocesses cost more than they gain).
 
 The callbacks at the end are generic: :class:`InfoLogger` feeds the step infos to an aggregator
 and logs its scalars, :class:`ProgressBar` is a tqdm bar (SB3's own needs ``rich``) and
-:class:`PeriodicCheckpoint` calls a save function every so many timesteps.
+:class:`PeriodicCheckpoint` calls a save function every so many timesteps and
+:class:`ResumePoints` saves resume points at rollout boundaries and ends ``learn`` there on a
+stop request.
 """
 
 from __future__ import annotations
@@ -266,7 +268,8 @@ class InfoLogger(BaseCallback):
 
 
 class ProgressBar(BaseCallback):
-    """A tqdm bar over the training timesteps; ``postfix()`` (optional) is shown beside it."""
+    """A tqdm bar over the training timesteps (from the model's count, so a resumed run starts
+    where it stopped); ``postfix()`` (optional) is shown beside it."""
 
     def __init__(self, total: int, postfix: Callable[[], dict[str, Any]] | None = None) -> None:
         super().__init__()
@@ -274,8 +277,9 @@ class ProgressBar(BaseCallback):
         self.postfix = postfix
         self._bar: tqdm | None = None
 
-    def _on_training_start(self) -> None:
-        self._bar = tqdm(total=self.total, unit="step", dynamic_ncols=True)
+    def _on_training_start(self) -> None:  # a resumed run starts at its saved step count
+        self._bar = tqdm(total=self.total, initial=self.model.num_timesteps, unit="step",
+                         dynamic_ncols=True)
 
     def _on_step(self) -> bool:
         assert self._bar is not None
@@ -305,8 +309,45 @@ class PeriodicCheckpoint(BaseCallback):
         self.saved: list[Path] = []
         self._next = every
 
+    def _on_training_start(self) -> None:  # a resumed run goes on from its step count
+        self._next = (self.model.num_timesteps // self.every + 1) * self.every
+
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
             self.saved.append(self.save(self.num_timesteps))
             self._next = (self.num_timesteps // self.every + 1) * self.every
         return True
+
+
+class ResumePoints(BaseCallback):
+    """Save a resume point at rollout boundaries (after an update, before the next rollout's
+    first step): at the first boundary past every ``every`` timesteps (0: never) and as soon as
+    ``stop()`` is true, which then ends ``learn`` cleanly (the next step callback returns False,
+    before any of that rollout is trained on). ``save(num_timesteps)`` returns the saved path;
+    ``stopped_at`` is the path saved for the stop (None while not stopped), at ``stop_step``."""
+
+    def __init__(self, every: int, save: Callable[[int], Path], stop: Callable[[], bool]) -> None:
+        super().__init__()
+        if every < 0:
+            raise ValueError(f"resume interval must be >= 0, got {every}")
+        self.every = every
+        self.save = save
+        self.stop = stop
+        self.stopped_at: Path | None = None
+        self.stop_step = 0
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        t = self.model.num_timesteps
+        self._next = (t // self.every + 1) * self.every if self.every else 0
+
+    def _on_rollout_start(self) -> None:
+        t = self.model.num_timesteps  # (the callback's own count is updated by steps only)
+        if self.stop():
+            self.stopped_at, self.stop_step = self.save(t), t
+        elif self.every and t >= self._next:
+            self.save(t)
+            self._next = (t // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return self.stopped_at is None
