@@ -41,7 +41,7 @@ import numpy as np
 from aeroground_env.config import EnvConfig
 from aeroground_env.state import WorldState
 from shields import barriers
-from shields.config import ShieldConfig
+from shields.config import ACCELERATION_SHARE, ShieldConfig
 
 Array = np.ndarray
 
@@ -53,6 +53,16 @@ AGC_ROWS = 4
 """Rows of a UAV's landing funnel: the sampled-data row and three more that bound its curvature
 term piecewise (kinematic UAVs; the quadrotor's second-order row needs one, the rest are
 padding)."""
+FUNNEL_SPEED_MIN = 0.1
+"""m/s: the horizontal speed relative to its platform that the quadrotor's speed row always
+allows over its funnel (landing UAVs keep pace with their platform, well under it)."""
+CORNER_RATE = 1.0
+"""1/s: the walls' rate in the pinned measure of :meth:`Watcher.escape_speeds` (a UAV within
+about a metre of the side walls or the ceiling, along the pair's line, counts as pinned in
+proportion)."""
+FUNNEL_SPEED_RAMP = 0.05
+"""m above the funnel over which the quadrotor's allowed horizontal speed ramps down to
+:data:`FUNNEL_SPEED_MIN`."""
 RELAX_UNSHARED, RELAX_FUNNEL = 0.3, 0.05
 """Slack coefficients of the rows against agents that do not avoid this one and of the funnel
 (shared rows: 1): when a QP is infeasible, the rows a neighbour can make up for give way first."""
@@ -71,9 +81,9 @@ class ConstraintData:
     use (its capacity left after its own rows); stamp (2N,) the env step each agent's data was
     taken at (agents can hold data of different ages); speed_cap (2N,) m/s, the speed at which
     the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
-    shrunk to it); escape (2N, D, 2) for a shared row, how fast this agent and the other can move
-    apart along the row's direction at the snapshot, m/s (:meth:`Watcher.escape_speeds`; it sets
-    how the pair splits the barrier).
+    shrunk to it); escape (2N, D, 3) for a shared row, how fast this agent and the other can move
+    apart along the row's direction at the snapshot, m/s, and whether the walls pin one of them
+    (:meth:`Watcher.escape_speeds`; it sets how the pair splits the barrier).
     """
 
     kind: Array
@@ -313,7 +323,7 @@ class Watcher:
         shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
         point, vel = points.of(other, kind)
         own = points.own(agent)
-        escape = np.zeros((len(agent), 2))
+        escape = np.zeros((len(agent), 3))
         if shared.any():
             escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
                                                 own[shared], point[shared])
@@ -348,44 +358,69 @@ class Watcher:
         xi = np.where(second_order, self.rate * h, self.xi(h))
         shared_row = shared & (self.config.pairwise == "shared")
         other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
-        q = np.where(shared_row, self._split(xi, d, escape), xi - 2.0 * d * other)
+        q = np.where(shared_row, self._part(xi, 2.0 * d * escape[:, 0], 2.0 * d * escape[:, 1],
+                                            escape[:, 2]), xi - 2.0 * d * other)
         return np.maximum(0.0, q / (2.0 * d))
 
     @staticmethod
-    def _split(budget: Array, d: Array, escape: Array) -> Array:
-        """This agent's part q (P,) of a shared barrier's budget (``xi(h)``): the pair's condition
-        ``2 r.u_i - 2 r.u_j >= -budget`` becomes ``2 r.u_i >= -q_i`` and ``-2 r.u_j >= -q_j``
-        with ``q_i + q_j = budget``, the slack split evenly between what each can do
-        (``X = 2 |r| e``, e its escape speed): ``q_i = (budget + X_j - X_i) / 2``. Equal
-        escapes give the reciprocal half and half; a UAV pinned in a corner, or pressed up by
-        its own funnel, leaves its neighbour the larger part (or even a push)."""
-        return 0.5 * budget + d * (escape[:, 1] - escape[:, 0])
+    def _split(budget: Array, mine: Array, theirs: Array) -> Array:
+        """This agent's part q (P,) of a shared barrier's budget: the pair's condition
+        ``c_i + c_j >= -budget`` on the two agents' contributions becomes ``c_i >= -q_i`` and
+        ``c_j >= -q_j`` with ``q_i + q_j = budget``. Half and half (the reciprocal form) while
+        each can do its half; when one cannot (its best contribution ``mine`` / ``theirs`` is
+        below ``-budget / 2``: pinned in a corner, pressed up by its own funnel), the other takes
+        up what is missing."""
+        half = 0.5 * budget
+        return half + np.maximum(0.0, -mine - half) - np.maximum(0.0, -theirs - half)
+
+    @classmethod
+    def _part(cls, budget: Array, mine: Array, theirs: Array, cornered: Array) -> Array:
+        """:meth:`_split`, blended (weight ``cornered`` in [0, 1]) with the split that shares the
+        slack evenly between what each can do, ``(budget + theirs - mine) / 2``, as the walls pin
+        one of the pair: the free agent (a fast pursuer) starts taking the larger part early,
+        before the pinned one runs out of room. Both splits add up to the budget."""
+        even = 0.5 * (budget + theirs - mine)
+        return cornered * even + (1.0 - cornered) * cls._split(budget, mine, theirs)
 
     def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
                       point: Array) -> Array:
-        """(P, 2): how fast ``agent`` can move away from ``other`` along the line between their
+        """(P, 3): how fast ``agent`` can move away from ``other`` along the line between their
         points, and ``other`` away from ``agent``, at the snapshot (m/s, negative when forced
         closer): the largest speed along it within each one's speed box, walls, ceiling and
-        floor and, for a flying UAV, the least climb its funnel asks for (its vertical part)."""
+        floor and, for a flying UAV, the least climb its funnel asks for (its vertical part);
+        then how much the side walls and ceiling pin the more pinned of the two, in [0, 1]
+        (1 - its escape speed at :data:`CORNER_RATE` over its speed limit): the weight of the
+        even split by capacity in :meth:`_part`."""
         away = own - point
         away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
-        return np.column_stack([self._escape(state, agent, own, away),
-                                self._escape(state, other, point, -away)])
+        walls = np.minimum(self._escape(state, agent, own, away, rate=CORNER_RATE),
+                           self._escape(state, other, point, -away, rate=CORNER_RATE))
+        limit = np.where(agent < state.n_pairs, self.env_config.v_max, self.env_config.v_ugv_max)
+        return np.column_stack([self._escape(state, agent, own, away, funnel=True),
+                                self._escape(state, other, point, -away, funnel=True),
+                                np.clip(1.0 - walls / limit, 0.0, 1.0)])
 
-    def _escape(self, state: WorldState, agent: Array, x: Array, direction: Array) -> Array:
+    def _escape(self, state: WorldState, agent: Array, x: Array, direction: Array,
+                funnel: bool = False, rate: float | None = None) -> Array:
+        """Largest speed (P,) along ``direction`` within the speed box and the walls' rows at
+        rate ``kappa`` (with ``funnel``, also the funnel's least climb); with ``rate`` the side
+        walls and ceiling at that slower rate and no floor: how close the walls pin the agent."""
         n = state.n_pairs
         uav = agent < n
         d = x.shape[1]
         speed = np.where(uav, self.env_config.v_max, self.env_config.v_ugv_max)[:, None]
-        kappa = self.config.kappa
-        lower = np.where(uav[:, None], self.uav_box.lower[:d],
+        kappa = self.config.kappa if rate is None else rate
+        floor = self.uav_box.lower.copy()
+        if rate is not None:
+            floor[2] = -np.inf
+        lower = np.where(uav[:, None], floor[:d],
                          np.append(self.ugv_box.lower, -np.inf)[:d])
         upper = np.where(uav[:, None], self.uav_box.upper[:d],
                          np.append(self.ugv_box.upper, np.inf)[:d])
         hi = np.clip(kappa * (upper - x), -speed, speed)
         lo = np.clip(-kappa * (x - lower), -speed, speed)
         lo[~uav, 2:] = hi[~uav, 2:] = 0.0
-        if uav.any():  # the funnel's least climb
+        if funnel and uav.any():  # the funnel's least climb
             cfg = self.env_config
             i = agent[uav] % n
             rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
@@ -492,6 +527,10 @@ class Watcher:
                 hv[funnel], grad[funnel] = fun.h, fun.grad
                 curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
                                                                cfg.alpha, cfg.beta)
+            # against a UGV platform (which may reverse every step) the relative velocity need
+            # not last: no credit for a curvature that would help, only its cost
+            against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
+            curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
             # a shared row splits the acceleration budget by what each can do: i's most is
             # k (X_i - 2 r.v_i), j's k (X_j + 2 r.v_j) (:meth:`_split`)
@@ -500,11 +539,24 @@ class Watcher:
                                      / np.maximum(dist, 1e-12),
                                      escape[:, 1] + np.einsum("pd,pd->p", rel, vel)
                                      / np.maximum(dist, 1e-12)])
-            transfer = np.where(split, k_vel * dist * (reach[:, 1] - reach[:, 0]), 0.0)
+            drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
+            part = self._part(drive, 2.0 * k_vel * dist * reach[:, 0],
+                              2.0 * k_vel * dist * reach[:, 1], escape[:, 2])
+            transfer = np.where(split, part - 0.5 * drive, 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
                                        k_vel, np.where(split, 0.5, 1.0), transfer)
+            if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
+                grad_s, b_s, real_s = self._funnel_speed_rows(
+                    rel[funnel], w[funnel], own_vel[row[funnel]], hv[funnel], h_dot[funnel])
+                at = (row[funnel], np.full(int(funnel.sum()), n_box))
+                A[at], b[at] = np.where(real_s[:, None], grad_s, 0.0), np.where(real_s, b_s, 0.0)
+                kind[at] = np.where(real_s, AGC, PAD)
+                h[at] = h_true[at] = np.where(real_s, np.inf, 0.0)
+                other[at] = np.where(real_s, who[funnel], -1)
         else:
-            bv = np.where(split, self._split(self.xi(hv), dist, escape), self.xi(hv) + dh_dt)
+            bv = np.where(split, self._part(self.xi(hv), 2.0 * dist * escape[:, 0],
+                                            2.0 * dist * escape[:, 1], escape[:, 2]),
+                          self.xi(hv) + dh_dt)
             if funnel.any():
                 fun = self._funnel_rows(rel[funnel], vel[funnel], row[funnel], forecast)
                 hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
@@ -528,6 +580,39 @@ class Watcher:
         relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
         relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split, 1.0, RELAX_UNSHARED))
         return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
+
+    def _funnel_speed_rows(self, rel: Array, w: Array, own_vel: Array, h: Array,
+                           h_dot: Array) -> tuple[Array, Array, Array]:
+        """The quadrotor's speed row over its funnel (``docs/shield.md``): where the funnel is
+        convex (M > 0), a UAV crossing it at the horizontal relative speed ``|w_xy|`` needs
+        ``M |w_xy|^2`` of climb just to follow it, more than the thrust gives when low and
+        fast. The barrier ``S = V^2(h) - |w_xy|^2``, ``V^2 = V_min^2 + (a_v + rate^2 h) / M``
+        (a_v: the share of the vertical acceleration the rows may use; ramped to V_min close
+        to the funnel) keeps that term within reach; its first-order
+        row ``S' + rate S >= 0`` with ``w' = k_vel (u - v)`` is linear in u. rel, w, own_vel
+        (P, 3), h, h_dot (P,) of the funnel row -> grad (P, 3), b (P,), real (P,) (False where
+        M = 0)."""
+        cfg = self.env_config
+        q, k_vel, rate = cfg.quad, cfg.quad.k_vel, self.rate
+        convex = self.convexity(np.hypot(rel[:, 0], rel[:, 1]))
+        real = convex > 0.0
+        m = np.where(real, convex, 1.0)
+        a_v = ACCELERATION_SHARE * q.gravity * min(q.max_thrust - 1.0, 0.9)
+        # V^2(h): what the climb a_v and the row's own rate^2 h can serve, M |w|^2 <= a_v +
+        # rate^2 h, ramped down to V_min over the last FUNNEL_SPEED_RAMP metres above the funnel
+        # (below it, a UAV must brake, not orbit the platform on centripetal credit)
+        ramp = np.clip(h / FUNNEL_SPEED_RAMP, 0.0, 1.0)
+        above = np.maximum(h, 0.0)
+        limit = FUNNEL_SPEED_MIN**2 + (a_v * ramp + rate * rate * above) / m
+        slope = (np.where((h > 0.0) & (h < FUNNEL_SPEED_RAMP), a_v / FUNNEL_SPEED_RAMP, 0.0)
+                 + np.where(h > 0.0, rate * rate, 0.0)) / m
+        s = limit - np.einsum("pd,pd->p", w[:, :2], w[:, :2])
+        grad = np.zeros_like(w)
+        grad[:, :2] = -2.0 * w[:, :2]
+        # S' = dV^2/dh h' - 2 w_xy . k_vel (u_xy - v_xy) (the platform's acceleration within a
+        # step is left out); the row is (S' + rate S) / k_vel >= 0
+        b = -np.einsum("pd,pd->p", grad, own_vel) + (slope * h_dot + rate * s) / k_vel
+        return grad, b, real
 
     def _funnel_rows(self, rel: Array, platform_vel: Array, row: Array,
                      forecast: StepForecast | None) -> _FunnelRows:
@@ -671,7 +756,7 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     out_point[owner, col] = point[sel]
     out_vel[owner, col] = vel[sel]
     out_shared[owner, col] = shared_kept
-    out_escape = np.zeros((n_agents, slots, 2))
+    out_escape = np.zeros((n_agents, slots, 3))
     out_escape[owner, col] = escape[sel]
     count = np.bincount(owner, minlength=n_agents)
     data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,

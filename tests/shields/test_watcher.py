@@ -25,8 +25,10 @@ def test_full_row_counts_and_links_match_the_paper(n: int, model: str, make_stat
     # unpruned, every flying UAV has the paper's 5 box + 1 AGC + (N-1) AA + (N-1) AGO rows,
     # plus the shield's floor row and (kinematic) 3 rows bounding the funnel's curvature
     kinds = full.uav.kind
-    funnel = (kinds == AGC).sum(1)  # 1, or 4 where the funnel is convex within a step's reach
-    assert np.all(funnel == 1) if model == "dynamic" else set(funnel) <= {1, AGC_ROWS}
+    # the funnel's row, and where it is convex within a step's reach its curvature rows
+    # (kinematic: 3 chord rows; dynamic: the horizontal speed row)
+    funnel = (kinds == AGC).sum(1)
+    assert set(funnel) <= ({1, 2} if model == "dynamic" else {1, AGC_ROWS})
     assert UAV_BOX_ROWS == 6 and np.all((kinds == BOX).sum(1) == UAV_BOX_ROWS)
     assert np.all((kinds == AA).sum(1) == n - 1) and np.all((kinds == AGO).sum(1) == n - 1)
     np.testing.assert_array_equal(full.uav.n_active, 2 * n + 4 + 1 + (funnel - 1))
