@@ -5,25 +5,31 @@ either; slot 0 says which kind it is. Rows follow ``possible_agents`` order: uav
 ugv_0..ugv_{N-1}. "Controlled point": a UAV's centre; a UGV's NID offset point (``eq:NID``), at the
 platform height. "Body point": a UAV's centre; a UGV's platform-top centre (x_g, y_g, H).
 
-| index          | field                                                            |
-|----------------|------------------------------------------------------------------|
-| 0              | is_uav (1 UAV, 0 UGV)                                            |
-| 1              | landing signal (1 after the signal)                              |
-| 2:5            | own controlled point, world frame, m                             |
-| 5:8            | own controlled-point velocity, m/s                               |
-| 8:10           | own heading (cos, sin): UGV theta, UAV yaw psi                   |
-| 10:13          | setpoint - controlled point, m                                   |
-| 13:16          | setpoint velocity (feed-forward), m/s                            |
-| 16:19          | partner body point - own body point, m                           |
-| 19:22          | partner body-point velocity, m/s                                 |
-| 22:24          | partner heading (cos, sin)                                       |
-| 24             | UAV of this pair docked (0 or 1)                                 |
-| 25:30          | distances to the box bounds of ``eq:box_cons`` (see below), m      |
-| 30             | episode progress t / (max_cycles dt)                             |
-| 31 + 8k : +3   | neighbour k body point - own body point, m (see below)           |
-| 34 + 8k : +3   | neighbour k velocity - own body-point velocity, m/s              |
-| 37 + 8k        | neighbour k is a UAV                                             |
-| 38 + 8k        | neighbour k present (0: zero padding)                            |
+| index        | name              | field                                                         |
+|--------------|-------------------|---------------------------------------------------------------|
+| 0            | is_uav            | is_uav (1 UAV, 0 UGV)                                         |
+| 1            | landing_signal    | landing signal (1 after the signal)                           |
+| 2:5          | control_pos       | own controlled point, world frame, m                          |
+| 5:8          | control_vel       | own controlled-point velocity, m/s                            |
+| 8:10         | heading           | own heading (cos, sin): UGV theta, UAV yaw psi                |
+| 10:13        | setpoint_rel      | setpoint - controlled point, m                                |
+| 13:16        | setpoint_vel      | setpoint velocity (feed-forward), m/s                         |
+| 16:19        | partner_rel_pos   | partner body point - own body point, m                        |
+| 19:22        | partner_vel       | partner body-point velocity, m/s                              |
+| 22:24        | partner_heading   | partner heading (cos, sin)                                    |
+| 24           | docked            | UAV of this pair docked (0 or 1)                              |
+| 25:30        | box_dist          | distances to the box bounds of ``eq:box_cons`` (see below), m |
+| 30           | progress          | episode progress t / (max_cycles dt)                          |
+| 31 + 8k : +3 | neighbour.rel_pos | neighbour k body point - own body point, m                    |
+| 34 + 8k : +3 | neighbour.rel_vel | neighbour k velocity - own body-point velocity, m/s           |
+| 37 + 8k      | neighbour.is_uav  | neighbour k is a UAV                                          |
+| 38 + 8k      | neighbour.present | neighbour k present (0: zero padding)                         |
+
+The names are the fields of :data:`LAYOUT` (an :class:`ObservationLayout`), which the writer
+(:func:`build_observations`) and every reader (the policies of :mod:`agents`) index with, e.g.
+``obs[:, LAYOUT.setpoint_rel]``; ``LAYOUT.neighbours(obs)`` is the (n, K, 8) view of the
+neighbour blocks, indexed with ``LAYOUT.neighbour.rel_pos`` etc. A test checks this table
+against the object.
 
 Box distances: (x - x_lo, x_hi - x, y - y_lo, y_hi - y, z_hi - z) of the controlled point to
 ``EnvConfig.uav_box`` / ``ugv_box`` (a UGV's z slot is 0). Neighbours k = 0..K-1 are the K nearest
@@ -32,7 +38,10 @@ other bodies, nearest first, the partner excluded (it has its own slots).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -40,9 +49,172 @@ from scipy.spatial import cKDTree
 from aeroground_env.config import EnvConfig
 
 Array = np.ndarray
+Index = int | slice
+"""A field's place in a vector: an int (one value: ``obs[:, i]`` is (n,)) or a slice (``obs[:, s]``
+is (n, width))."""
 
-BASE_DIM = 31
-NEIGHBOUR_DIM = 8
+
+def _span(index: Index) -> tuple[int, int]:
+    """(start, stop) of a field."""
+    if isinstance(index, slice):
+        return index.start, index.stop
+    return index, index + 1
+
+
+def _spans(layout: object) -> dict[str, tuple[int, int]]:
+    """(start, stop) of every int or slice field of a layout dataclass, in declaration order."""
+    out = {}
+    for f in fields(layout):  # type: ignore[arg-type]
+        value = getattr(layout, f.name)
+        if isinstance(value, int | slice) and not isinstance(value, bool):
+            out[f.name] = _span(value)
+    return out
+
+
+def _show(span: tuple[int, int] | None) -> str:
+    return "absent" if span is None else f"{span[0]}:{span[1]}"
+
+
+def _check_tiling(name: str, spans: Mapping[str, tuple[int, int]]) -> int:
+    """The size of a layout whose fields tile [0, size) in order; ValueError otherwise."""
+    end = 0
+    for field, (start, stop) in spans.items():
+        if start != end or stop <= start:
+            raise ValueError(f"{name}.{field} spans {start}:{stop}, expected to start at {end}")
+        end = stop
+    return end
+
+
+@dataclass(frozen=True)
+class NeighbourBlock:
+    """The layout of one neighbour's block (offsets inside the block; see the module table)."""
+
+    rel_pos: slice
+    """Neighbour body point - own body point, m (3)."""
+    rel_vel: slice
+    """Neighbour velocity - own body-point velocity, m/s (3)."""
+    is_uav: int
+    """1 when the neighbour is a UAV."""
+    present: int
+    """1 when the slot holds a neighbour (0: zero padding)."""
+
+    def __post_init__(self) -> None:
+        _check_tiling("NeighbourBlock", _spans(self))
+
+    @cached_property
+    def size(self) -> int:
+        """Values per neighbour."""
+        return _check_tiling("NeighbourBlock", _spans(self))
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each quantity sits in an observation vector (the module table, as one object).
+
+    Every field but ``version`` and ``neighbour`` is the index (int) or slice of one quantity
+    of the base part, the fields tiling ``[0, base_dim)`` in order; ``neighbour`` is the layout
+    of each of the K neighbour blocks that follow. ``version`` names the layout (saved in
+    checkpoints next to the field spans).
+    """
+
+    version: str
+    is_uav: int
+    landing_signal: int
+    control_pos: slice
+    control_vel: slice
+    heading: slice
+    setpoint_rel: slice
+    setpoint_vel: slice
+    partner_rel_pos: slice
+    partner_vel: slice
+    partner_heading: slice
+    docked: int
+    box_dist: slice
+    progress: int
+    neighbour: NeighbourBlock
+
+    def __post_init__(self) -> None:
+        _check_tiling("ObservationLayout", _spans(self))
+
+    @cached_property
+    def base_dim(self) -> int:
+        """Size of the base part (everything before the neighbour blocks)."""
+        return _check_tiling("ObservationLayout", _spans(self))
+
+    def dim(self, n_neighbors: int) -> int:
+        """Length of the observation vector for K = n_neighbors."""
+        return self.base_dim + self.neighbour.size * n_neighbors
+
+    def n_neighbors(self, dim: int) -> int:
+        """K of an observation of length ``dim`` (ValueError if no K gives that length)."""
+        k, rest = divmod(dim - self.base_dim, self.neighbour.size)
+        if k < 0 or rest:
+            raise ValueError(f"an observation of {dim} values does not fit the layout "
+                             f"{self.base_dim} + {self.neighbour.size} K")
+        return k
+
+    def neighbours(self, obs: Array) -> Array:
+        """The neighbour blocks (n, K, neighbour.size) of stacked observations (n, D)."""
+        k = self.n_neighbors(obs.shape[1])
+        return obs[:, self.base_dim:].reshape(len(obs), k, self.neighbour.size)
+
+    def spans(self) -> dict[str, tuple[int, int]]:
+        """(start, stop) of every field by name, the base fields then ``neighbour.<field>``
+        (offsets inside a block)."""
+        return {**_spans(self),
+                **{f"neighbour.{name}": span for name, span in _spans(self.neighbour).items()}}
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON view: ``{"version": ..., "fields": {name: [start, stop], ...}}``."""
+        return {"version": self.version,
+                "fields": {name: list(span) for name, span in self.spans().items()}}
+
+    def difference(self, saved: Mapping[str, Any]) -> str | None:
+        """None when ``saved`` (an :meth:`as_dict`, e.g. from a checkpoint) places every field
+        by name where this layout does; otherwise a sentence naming the first field that differs
+        (or is missing on either side). ``version`` is a label and is not compared."""
+        theirs = {name: tuple(span) for name, span in saved.get("fields", {}).items()}
+        mine = self.spans()
+        for name in [*mine, *(n for n in theirs if n not in mine)]:
+            if theirs.get(name) != mine.get(name):
+                return (f"field {name!r} is at {_show(theirs.get(name))} in the saved layout "
+                        f"{saved.get('version')!r}, at {_show(mine.get(name))} in the env's "
+                        f"{self.version!r}")
+        return None
+
+    def check(self, saved: Mapping[str, Any] | None, source: str) -> None:
+        """Raise ValueError (naming ``source`` and the first differing field) when the layout
+        ``saved`` with a checkpoint differs from this one; None (no layout saved) passes."""
+        difference = None if saved is None else self.difference(saved)
+        if difference is not None:
+            raise ValueError(f"{source} was made for another observation layout: {difference}")
+
+
+def _packed(widths: Mapping[str, int]) -> dict[str, Index]:
+    """Consecutive fields of the given widths from 0 (width 1: an int index)."""
+    out: dict[str, Index] = {}
+    start = 0
+    for name, width in widths.items():
+        out[name] = start if width == 1 else slice(start, start + width)
+        start += width
+    return out
+
+
+LAYOUT = ObservationLayout(
+    version="aeroground-obs-v1",
+    neighbour=NeighbourBlock(**_packed({"rel_pos": 3, "rel_vel": 3, "is_uav": 1,
+                                        "present": 1})),  # type: ignore[arg-type]
+    **_packed({"is_uav": 1, "landing_signal": 1, "control_pos": 3, "control_vel": 3,
+               "heading": 2, "setpoint_rel": 3, "setpoint_vel": 3, "partner_rel_pos": 3,
+               "partner_vel": 3, "partner_heading": 2, "docked": 1, "box_dist": 5,
+               "progress": 1}),  # type: ignore[arg-type]
+)
+"""The observation layout of every AeroGround env (the module table)."""
+
+BASE_DIM = LAYOUT.base_dim
+"""Size of the base part, 31."""
+NEIGHBOUR_DIM = LAYOUT.neighbour.size
+"""Values per neighbour block, 8."""
 
 
 def observation_bound(config: EnvConfig) -> float:
@@ -53,7 +225,7 @@ def observation_bound(config: EnvConfig) -> float:
 
 def observation_dim(n_neighbors: int) -> int:
     """Length of the observation vector for K = n_neighbors."""
-    return BASE_DIM + NEIGHBOUR_DIM * n_neighbors
+    return LAYOUT.dim(n_neighbors)
 
 
 @dataclass(frozen=True)
@@ -101,29 +273,30 @@ def nearest_neighbours(tree: cKDTree, body_pos: Array, partner: Array, k: int) -
 
 
 def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
-    """Assemble the observation matrix (2N, 31 + 8K) float32; see the module table."""
-    n, k = len(inp.is_uav), neighbours.shape[1]
-    obs = np.zeros((n, observation_dim(k)), dtype=np.float32)
-    obs[:, 0] = inp.is_uav
-    obs[:, 1] = float(inp.landing_signal)
-    obs[:, 2:5] = inp.control_pos
-    obs[:, 5:8] = inp.control_vel
-    obs[:, 8:10] = inp.heading
-    obs[:, 10:13] = inp.setpoint_pos - inp.control_pos
-    obs[:, 13:16] = inp.setpoint_vel
-    obs[:, 16:19] = inp.body_pos[inp.partner] - inp.body_pos
-    obs[:, 19:22] = inp.body_vel[inp.partner]
-    obs[:, 22:24] = inp.heading[inp.partner]
-    obs[:, 24] = inp.docked
-    obs[:, 25:30] = inp.box_dist
-    obs[:, 30] = inp.progress
+    """Assemble the observation matrix (2N, 31 + 8K) float32 laid out as :data:`LAYOUT`."""
+    n, k, at = len(inp.is_uav), neighbours.shape[1], LAYOUT
+    obs = np.zeros((n, at.dim(k)), dtype=np.float32)
+    obs[:, at.is_uav] = inp.is_uav
+    obs[:, at.landing_signal] = float(inp.landing_signal)
+    obs[:, at.control_pos] = inp.control_pos
+    obs[:, at.control_vel] = inp.control_vel
+    obs[:, at.heading] = inp.heading
+    obs[:, at.setpoint_rel] = inp.setpoint_pos - inp.control_pos
+    obs[:, at.setpoint_vel] = inp.setpoint_vel
+    obs[:, at.partner_rel_pos] = inp.body_pos[inp.partner] - inp.body_pos
+    obs[:, at.partner_vel] = inp.body_vel[inp.partner]
+    obs[:, at.partner_heading] = inp.heading[inp.partner]
+    obs[:, at.docked] = inp.docked
+    obs[:, at.box_dist] = inp.box_dist
+    obs[:, at.progress] = inp.progress
     if k:
         present = neighbours >= 0
         j = np.where(present, neighbours, 0)
-        rel_pos = (inp.body_pos[j] - inp.body_pos[:, None, :]) * present[..., None]
-        rel_vel = (inp.body_vel[j] - inp.body_vel[:, None, :]) * present[..., None]
-        block = np.concatenate(
-            [rel_pos, rel_vel, (inp.is_uav[j] & present)[..., None], present[..., None]], axis=2
-        )
-        obs[:, BASE_DIM:] = block.reshape(n, k * NEIGHBOUR_DIM)
+        nb = at.neighbour
+        block = np.zeros((n, k, nb.size), dtype=np.float32)
+        block[:, :, nb.rel_pos] = (inp.body_pos[j] - inp.body_pos[:, None, :]) * present[..., None]
+        block[:, :, nb.rel_vel] = (inp.body_vel[j] - inp.body_vel[:, None, :]) * present[..., None]
+        block[:, :, nb.is_uav] = inp.is_uav[j] & present
+        block[:, :, nb.present] = present
+        obs[:, at.base_dim:] = block.reshape(n, k * nb.size)
     return obs

@@ -13,6 +13,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from aeroground_env.observations import LAYOUT
+
 Array = np.ndarray
 
 UAV_DIM, UGV_DIM = 3, 2
@@ -54,9 +56,9 @@ def stack_observations(observations: Mapping[str, Array]) -> tuple[list[str], Ar
 
 
 def split_actions(names: list[str], obs: Array, actions: Array) -> dict[str, Array]:
-    """Per-agent float32 actions from an (n, 3) matrix: UAVs (obs slot 0 = 1) keep 3 components,
-    UGVs the first 2."""
+    """Per-agent float32 actions from an (n, 3) matrix: UAVs (``is_uav`` slot 1) keep 3
+    components, UGVs the first 2."""
     out = {}
-    for name, row, is_uav in zip(names, actions, obs[:, 0] > 0.5, strict=True):
+    for name, row, is_uav in zip(names, actions, obs[:, LAYOUT.is_uav] > 0.5, strict=True):
         out[name] = row[: UAV_DIM if is_uav else UGV_DIM].astype(np.float32)
     return out

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from aeroground_env.observations import BASE_DIM, NEIGHBOUR_DIM
+from aeroground_env.observations import LAYOUT
 from agents.base import Array, MatrixPolicy
 
 
@@ -37,20 +37,19 @@ class AdversarialPolicy(MatrixPolicy):
 
     def act_matrix(self, obs: Array) -> Array:
         """Full-speed actions (n, 3) towards the nearest other body."""
-        is_uav = obs[:, 0] > 0.5
-        targets = [obs[:, 16:19] if self.include_partner else np.full((len(obs), 3), np.inf)]
-        k = (obs.shape[1] - BASE_DIM) // NEIGHBOUR_DIM
-        for slot in range(k):
-            base = BASE_DIM + NEIGHBOUR_DIM * slot
-            present = obs[:, base + 7] > 0.5
-            targets.append(np.where(present[:, None], obs[:, base:base + 3], np.inf))
-        rel = np.stack(targets, axis=1)  # (n, K+1, 3)
+        is_uav = obs[:, LAYOUT.is_uav] > 0.5
+        partner = (obs[:, LAYOUT.partner_rel_pos] if self.include_partner
+                   else np.full((len(obs), 3), np.inf))
+        blocks, nb = LAYOUT.neighbours(obs), LAYOUT.neighbour
+        present = blocks[:, :, nb.present] > 0.5
+        others = np.where(present[..., None], blocks[:, :, nb.rel_pos], np.inf)
+        rel = np.concatenate([partner[:, None], others], axis=1)  # (n, K+1, 3)
         rel[~is_uav, :, 2] = 0.0
         dist = np.linalg.norm(np.where(np.isfinite(rel), rel, 1e9), axis=2)
         best = np.take_along_axis(rel, dist.argmin(axis=1)[:, None, None], axis=1)[:, 0]
         best = np.where(np.isfinite(best), best, 0.0)
         # the nearest wall: smallest box distance, pushed towards it
-        box = obs[:, 25:30].copy()
+        box = obs[:, LAYOUT.box_dist].copy()
         box[~is_uav, 4] = np.inf
         wall = box.argmin(axis=1)
         wall_dir = np.zeros((len(obs), 3))

@@ -7,9 +7,15 @@ forward pass for all agents.
 
 A checkpoint is one ``.zip`` file: SB3's own archive (``PPO.load`` reads it) plus an entry
 ``aeroground.json`` holding the observation normalization the policy was trained with (the
-running mean and variance of SB3's ``VecNormalize``) and metadata about its training (observation
-size, env settings, the training command). ``PPOPolicy`` applies that normalization itself, so a
-loaded policy acts on raw env observations.
+running mean and variance of SB3's ``VecNormalize``), the observation layout it was trained on
+(:meth:`aeroground_env.observations.ObservationLayout.as_dict`: the version and every field's
+span) and metadata about its training (observation size, env settings, the training command).
+``PPOPolicy`` applies that normalization itself, so a loaded policy acts on raw env observations.
+
+``PPOPolicy.load`` refuses a checkpoint whose layout places a field elsewhere than the env's
+(:data:`aeroground_env.observations.LAYOUT`). A checkpoint without a layout entry (a plain SB3
+zip, or one saved before layouts were recorded) is taken to use the current layout: the layout
+has not changed since the first checkpoints were written.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 
+from aeroground_env.observations import LAYOUT
 from agents.base import Array, MatrixPolicy
 
 METADATA_ENTRY = "aeroground.json"
@@ -111,8 +118,9 @@ class PPOPolicy(MatrixPolicy):
         Raises
         ------
         FileNotFoundError : no file at ``path``.
-        ValueError : the file is not a PPO checkpoint, or its observation size differs from
-            ``env``'s.
+        ValueError : the file is not a PPO checkpoint, its observation layout differs from the
+            env's (the message names the first differing field), or its observation size
+            differs from ``env``'s.
         """
         path = Path(path)
         if not path.is_file():
@@ -127,6 +135,7 @@ class PPOPolicy(MatrixPolicy):
             model = PPO.load(path, device=device, custom_objects=_INFERENCE_OBJECTS)
         except (zipfile.BadZipFile, ValueError, KeyError, RuntimeError, json.JSONDecodeError) as e:
             raise ValueError(f"{path} is not a valid PPO checkpoint: {e}") from e
+        LAYOUT.check(meta.get("observation_layout"), str(path))
         scaling = (ObservationScaling.from_dict(meta["observation_scaling"])
                    if "observation_scaling" in meta else None)
         policy = cls(model, scaling, meta.get("metadata"), deterministic=deterministic)
@@ -143,6 +152,7 @@ class PPOPolicy(MatrixPolicy):
         path.parent.mkdir(parents=True, exist_ok=True)
         self.model.save(path)
         entry = {"observation_dim": self.observation_dim,
+                 "observation_layout": LAYOUT.as_dict(),
                  "observation_scaling": self.scaling.as_dict(),
                  "metadata": self.metadata}
         with zipfile.ZipFile(path, mode="a") as archive:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aeroground_env.config import EnvConfig
+from aeroground_env.observations import LAYOUT
 from agents.base import Array, MatrixPolicy
 
 
@@ -54,9 +55,9 @@ class NominalPolicy(MatrixPolicy):
     def act_matrix(self, obs: Array) -> Array:
         """Normalized actions (n, 3) for stacked observations (n, D); UGV rows use 2 columns."""
         cfg, g = self.config, self.gains
-        is_uav = obs[:, 0] > 0.5
-        landing = obs[:, 1] > 0.5
-        sp_rel, sp_vel = obs[:, 10:13], obs[:, 13:16]
+        is_uav = obs[:, LAYOUT.is_uav] > 0.5
+        landing = obs[:, LAYOUT.landing_signal] > 0.5
+        sp_rel, sp_vel = obs[:, LAYOUT.setpoint_rel], obs[:, LAYOUT.setpoint_vel]
         gain = np.where(is_uav, g.k_uav, g.k_ugv)[:, None]
         u = gain * sp_rel + sp_vel
         land = is_uav & landing
@@ -69,8 +70,8 @@ class NominalPolicy(MatrixPolicy):
     def _landing_velocity(self, obs: Array) -> Array:
         """Track the own platform and descend along the funnel. obs (m, D) -> velocity (m, 3)."""
         cfg, g = self.config, self.gains
-        to_platform = obs[:, 16:19]  # platform-top centre - UAV centre
-        platform_vel = obs[:, 19:22]
+        to_platform = obs[:, LAYOUT.partner_rel_pos]  # platform-top centre - UAV centre
+        platform_vel = obs[:, LAYOUT.partner_vel]
         d = np.hypot(to_platform[:, 0], to_platform[:, 1])
         height = -to_platform[:, 2]
         target = cfg.gamma + funnel_envelope(d, cfg.alpha, cfg.beta) + g.clearance * np.minimum(

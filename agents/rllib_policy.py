@@ -1,8 +1,13 @@
 """``RLlibPolicy``: the two RLModules trained by ``train.rllib`` behind ``act(observations)``.
 
 A checkpoint is the directory ``algo.save`` wrote (``OUT/final`` or ``OUT/checkpoints/iter_<i>``),
-with ``aeroground_rllib.json`` (the :class:`train.rllib.RLlibConfig` it was trained with) beside
-RLlib's files. Each kind's module is read with ``RLModule.from_checkpoint`` from
+with ``aeroground_rllib.json`` (the :class:`train.rllib.RLlibConfig` it was trained with, plus the
+observation layout under ``"observation_layout"``) beside RLlib's files. ``load`` refuses a
+checkpoint whose layout places a field elsewhere than the env's
+(:data:`aeroground_env.observations.LAYOUT`); one without a layout entry (saved before layouts
+were recorded) is taken to use the current layout.
+
+Each kind's module is read with ``RLModule.from_checkpoint`` from
 ``learner_group/learner/rl_module/<uav|ugv>``: no Ray cluster is started to act. ``act`` makes
 one forward pass per kind (the observations of all UAVs stacked, then all UGVs) and returns the
 mean of the action distribution, clipped to [-1, 1]; a residual policy adds it to the nominal
@@ -18,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from aeroground_env.observations import LAYOUT
 from agents.base import Array, stack_observations
 from agents.nominal import NominalPolicy
 
@@ -25,6 +31,8 @@ MODULE_IDS: tuple[str, ...] = ("uav", "ugv")
 """RLModule ids, one per agent kind (the agent id's prefix)."""
 CONFIG_FILE = "aeroground_rllib.json"
 """The training config that ``train.rllib`` writes into each checkpoint directory."""
+LAYOUT_KEY = "observation_layout"
+"""The entry of :data:`CONFIG_FILE` that holds the observation layout (``LAYOUT.as_dict()``)."""
 MODULES_DIR = Path("learner_group") / "learner" / "rl_module"
 """Where ``algo.save`` puts the RLModules, relative to the checkpoint directory."""
 
@@ -76,7 +84,8 @@ class RLlibPolicy:
     def load(cls, path: str | Path, env: object | None = None) -> RLlibPolicy:
         """Read the modules of the checkpoint directory ``path`` (``algo.save``'s output).
 
-        Raises FileNotFoundError when ``path`` holds no module of either kind.
+        Raises FileNotFoundError when ``path`` holds no module of either kind, and ValueError
+        when its observation layout differs from the env's (naming the first differing field).
         """
         from ray.rllib.core.rl_module.rl_module import RLModule
 
@@ -85,11 +94,12 @@ class RLlibPolicy:
         absent = [str(d) for d in dirs.values() if not d.is_dir()]
         if absent:
             raise FileNotFoundError(f"no RLlib checkpoint at {root} (missing {absent})")
+        config_file = root / CONFIG_FILE
+        config = json.loads(config_file.read_text()) if config_file.is_file() else {}
+        LAYOUT.check(config.pop(LAYOUT_KEY, None), str(root))
         modules = {m: RLModule.from_checkpoint(d) for m, d in dirs.items()}
         for module in modules.values():
             module.eval()
-        config_file = root / CONFIG_FILE
-        config = json.loads(config_file.read_text()) if config_file.is_file() else {}
         return cls(modules, config, env)
 
     def reset(self, seed: int | None = None) -> None:

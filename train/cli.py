@@ -15,9 +15,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from aeroground_env.config import UAV_MODELS, EnvConfig
-from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
+from aeroground_env.config import UAV_MODELS
 from train.interrupt import TrainingInterrupted
+from train.world_options import (
+    add_world_arguments,
+    env_config_from_args,
+    positive_int,
+    shield_config_from_args,
+)
 
 RL_MODULES = ("stable_baselines3", "supersuit", "torch")  # what `train` needs (the rl extra)
 
@@ -27,13 +32,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def on_off(text: str) -> bool:
@@ -88,22 +86,6 @@ def on_off_list(text: str) -> tuple[bool, ...]:
     return tuple(on_off(x) for x in text.split(","))
 
 
-def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None:
-    """Options shared by the commands that build an env and a shield."""
-    parser.add_argument("--pairs", type=positive_int, default=pairs,
-                        help=f"number N of UAV-UGV pairs (default {pairs})")
-    parser.add_argument("--uav-model", choices=UAV_MODELS, default="dynamic",
-                        help="UAV model: rigid body + low-level controller, or p' = u")
-    parser.add_argument("--landing-time", type=float, default=None,
-                        help="time of the landing signal, s (default: EnvConfig's 15 s)")
-    parser.add_argument("--max-cycles", type=positive_int, default=None,
-                        help="steps before truncation (default: EnvConfig's 800)")
-    parser.add_argument("--backend", choices=BACKENDS, default="fast", help="QP solver")
-    parser.add_argument("--pairwise", choices=PAIRWISE_MODES, default="shared",
-                        help="how two filtered agents share a barrier (ShieldConfig.pairwise)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-
-
 def add_campaign_arguments(parser: argparse.ArgumentParser, episodes_file: str,
                            engine: bool = True) -> None:
     """``--resume`` (and ``--engine``) of the commands that write one row per episode."""
@@ -115,19 +97,6 @@ def add_campaign_arguments(parser: argparse.ArgumentParser, episodes_file: str,
                             help="process: this process or --jobs worker processes; ray: a "
                             "local Ray with --jobs CPUs, or the cluster in RAY_ADDRESS (same "
                             "results)")
-
-
-def env_config_from_args(args: argparse.Namespace) -> EnvConfig:
-    changes: dict[str, Any] = {"n_pairs": args.pairs, "uav_model": args.uav_model}
-    if args.landing_time is not None:
-        changes["landing_time"] = args.landing_time
-    if args.max_cycles is not None:
-        changes["max_cycles"] = args.max_cycles
-    return EnvConfig(**changes)
-
-
-def shield_config_from_args(args: argparse.Namespace, enabled: bool = True) -> ShieldConfig:
-    return ShieldConfig(backend=args.backend, enabled=enabled, pairwise=args.pairwise)
 
 
 def build_parser() -> argparse.ArgumentParser:

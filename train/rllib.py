@@ -1,8 +1,9 @@
 """Shielded PPO on Ray RLlib (new API stack): one RLModule for the UAVs, one for the UGVs.
 
-Read top to bottom: the config, the env each env runner builds, the callback that turns the
-shield's and the env's records into metrics, then :func:`train` and the command-line glue
-(``aeroground train --engine rllib``)::
+Read top to bottom: the env each env runner builds, then :func:`train`. The config and the
+command-line glue are in :mod:`train.rllib_config`, the callback that turns the shield's and the
+env's records into metrics in :mod:`train.rllib_metrics`; their public names are importable from
+here too (``aeroground train --engine rllib``)::
 
     aeroground train --engine rllib --env-runners 2 --pairs 3 --timesteps 500000 --out runs/rllib
 
@@ -14,11 +15,12 @@ each agent kind gets its own RLModule with its own action size: ``uav_i -> "uav"
 observation layout.
 
 *The env.* Each env runner builds :func:`make_rllib_env`: the SB3 path's training env
-(:func:`train.ppo.make_env`: ``CBFShield(parallel_env(...))`` in :class:`train.ppo.TeamTelemetry`,
-with the random landing time) behind RLlib's ``ParallelPettingZooEnv``. RLlib ends an episode when
-every agent in a step's dicts is terminated, or every one truncated: the env truncates every agent
-still active on the step that reaches ``max_cycles``, also one that docks on that step, so an
-episode that ends with a docking is not mistaken for one that goes on with no agents.
+(:func:`train.training_env.make_env`: ``CBFShield(parallel_env(...))`` in
+:class:`train.training_env.TeamTelemetry`, with the random landing time) behind RLlib's
+``ParallelPettingZooEnv``. RLlib ends an episode when every agent in a step's dicts is terminated,
+or every one truncated: the env truncates every agent still active on the step that reaches
+``max_cycles``, also one that docks on that step, so an episode that ends with a docking is not
+mistaken for one that goes on with no agents.
 
 *Residual mode* (``residual=s``): the command sent to the shield is
 ``clip(nominal(obs) + s * action, -1, 1)``, i.e. the modules learn a correction of the paper's
@@ -29,7 +31,8 @@ the tests use to make episodes end with a docking on the last step.
 collisions by kind (cumulative events), episodes, episode return, length, collisions and landing
 rate (running means over 100 episodes), the share of agent-steps the shield corrected, the mean
 correction, the mean active rows, relaxed and fallback QP counts (per iteration). The records
-come from :class:`train.ppo.TeamTelemetry` in the step infos, read by :class:`ShieldMetrics`.
+come from :class:`train.training_env.TeamTelemetry` in the step infos, read by the
+``ShieldMetrics`` callback (:func:`train.rllib_metrics.callback_class`).
 
 *Ray.* ``address=None`` (and no ``RAY_ADDRESS`` in the environment) starts a local Ray with
 ``env_runners + 1`` logical CPUs, no dashboard, no worker logs on the driver and no usage
@@ -40,7 +43,6 @@ already running when :func:`train` was called is left running.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -53,132 +55,39 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from aeroground_env.collisions import KINDS
+from aeroground_env.observations import LAYOUT
 from agents.nominal import NominalPolicy
-from agents.rllib_policy import CONFIG_FILE, MODULE_IDS, module_of, residual_command
-from train.ppo import EPISODE_KEY, STEP_KEY, TrainConfig, make_env
+from agents.rllib_policy import (
+    CONFIG_FILE,
+    LAYOUT_KEY,
+    MODULE_IDS,
+    module_of,
+    residual_command,
+)
+from train.rllib_config import RLlibConfig, add_arguments, config_from_args
+from train.rllib_metrics import PREFIX, WINDOW, Totals, callback_class, metric_count
+from train.training_env import make_env
+
+__all__ = [
+    "ENV_ID",
+    "IterationStats",
+    "RLlibConfig",
+    "RLlibResult",
+    "ResidualNominal",
+    "add_arguments",
+    "algorithm_config",
+    "config_from_args",
+    "make_rllib_env",
+    "resume",
+    "start_ray",
+    "train",
+]
 
 Array = np.ndarray
 
 
 # -------------------------------------------------------------------------------------------------
-# 1. configuration
-# -------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RLlibConfig:
-    """Everything one RLlib training run depends on (frozen; variants via ``dataclasses.replace``).
-
-    The env fields mean what they mean in :class:`train.ppo.TrainConfig` (same defaults, same
-    validation).
-    """
-
-    pairs: int = 3
-    """Number of UAV-UGV pairs N in each training env."""
-    uav_model: str = "kinematic"
-    """UAV dynamics: 'kinematic' (p' = u) or 'dynamic' (quadrotor)."""
-    shield: bool = True
-    """Filter the actions through the CBF shield (off: same wrapper, actions unfiltered)."""
-    intervention_penalty: float = 0.0
-    """lambda: each reward loses lambda * |u_safe - u_nominal|^2."""
-    iterations: int = 50
-    """Training iterations (``algo.train()`` calls), each sampling ``train_batch_size`` env
-    steps and updating both modules."""
-    train_batch_size: int = 4000
-    """Env steps sampled per iteration, over all env runners (each env step gives up to 2N
-    agent-steps, split between the two modules)."""
-    minibatch_size: int = 512
-    """PPO minibatch size (agent-steps of one module)."""
-    num_epochs: int = 10
-    """PPO epochs over each iteration's batch."""
-    learning_rate: float = 3e-4
-    """Adam learning rate of both modules."""
-    gamma: float = 0.99
-    """Discount factor."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    clip_param: float = 0.2
-    """PPO clipping range."""
-    entropy_coeff: float = 0.0
-    """Entropy bonus coefficient."""
-    net_arch: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of each module's policy and value networks (separate, tanh)."""
-    residual: float | None = None
-    """None: the action is the velocity command. A number s: the command is
-    clip(nominal(obs) + s * action, -1, 1), a learned correction of the nominal controller
-    (s = 0 runs the nominal controller exactly)."""
-    env_runners: int = 2
-    """K: RLlib env runners (one Ray actor and one env copy each) sampling in parallel."""
-    seed: int = 0
-    """Seed of RLlib; env runner k's env starts from seed + k."""
-    out: str = "runs/rllib"
-    """Output folder: checkpoints, TensorBoard logs, rllib_result.json."""
-    landing_time: float = TrainConfig.landing_time
-    """Time of the landing signal in the training envs, s."""
-    landing_time_jitter: float = TrainConfig.landing_time_jitter
-    """Each episode draws its signal time from [max(0, landing_time - this), landing_time +
-    this], s (0: always landing_time)."""
-    max_cycles: int = TrainConfig.max_cycles
-    """Episode length limit, steps of dt = 0.05 s."""
-    stop_when_landed: bool = TrainConfig.stop_when_landed
-    """End an episode once every UAV has docked (off: the UGVs drive on until max_cycles)."""
-    track_weight: float = TrainConfig.track_weight
-    """Per-step penalty per metre of task tracking error."""
-    landing_bonus: float = TrainConfig.landing_bonus
-    """Reward of a UAV on the step it docks."""
-    approach_weight: float = TrainConfig.approach_weight
-    """Per-step penalty per metre from the landing point after the signal."""
-    checkpoint_every: int = 10
-    """Save a checkpoint every this many iterations (0: only the final one)."""
-    tensorboard: bool = True
-    """Write TensorBoard logs under OUT/tb."""
-    address: str | None = None
-    """Ray cluster to use: None starts a local Ray (unless the RAY_ADDRESS environment variable
-    names a cluster); 'auto' or 'ray://host:port' connects to an existing one."""
-    num_cpus: int | None = None
-    """Logical CPUs of a local Ray (None: env_runners + 1; ignored on an existing cluster)."""
-
-    def __post_init__(self) -> None:
-        self.train_config()  # validates the env fields with TrainConfig's rules
-        for name, minimum in (("iterations", 1), ("train_batch_size", 1), ("minibatch_size", 1),
-                              ("num_epochs", 1), ("env_runners", 0), ("checkpoint_every", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-        if self.minibatch_size > self.train_batch_size:
-            raise ValueError(f"minibatch_size ({self.minibatch_size}) must be <= "
-                             f"train_batch_size ({self.train_batch_size})")
-        if not (isinstance(self.net_arch, tuple) and self.net_arch
-                and all(isinstance(x, int) and x >= 1 for x in self.net_arch)):
-            raise ValueError(f"net_arch must be a non-empty tuple of integers >= 1, got "
-                             f"{self.net_arch!r}")
-        if self.residual is not None and not (math.isfinite(self.residual)
-                                              and self.residual >= 0):
-            raise ValueError(f"residual must be None or a finite number >= 0, got "
-                             f"{self.residual!r}")
-        if self.num_cpus is not None and self.num_cpus < 1:
-            raise ValueError(f"num_cpus must be None or >= 1, got {self.num_cpus!r}")
-
-    def train_config(self) -> TrainConfig:
-        """The :class:`TrainConfig` of the same env (what :func:`train.ppo.make_env` reads)."""
-        shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(self)}
-        shared -= {"out", "net_arch", "gamma", "checkpoint_every"}
-        return TrainConfig(**{name: getattr(self, name) for name in shared})
-
-    def as_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        out["net_arch"] = list(self.net_arch)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> RLlibConfig:
-        """Inverse of :meth:`as_dict` (unknown keys are an error)."""
-        values = dict(data)
-        values["net_arch"] = tuple(values.get("net_arch", cls.net_arch))
-        return cls(**values)
-
-
-# -------------------------------------------------------------------------------------------------
-# 2. the env of each env runner
+# 1. the env of each env runner
 # -------------------------------------------------------------------------------------------------
 class ResidualNominal(BaseParallelWrapper):
     """Send ``clip(nominal(obs) + scale * action, -1, 1)`` instead of ``action`` (residual RL).
@@ -226,99 +135,7 @@ def make_rllib_env(env_config: Mapping[str, Any]) -> Any:
 
 
 # -------------------------------------------------------------------------------------------------
-# 3. metrics: the TeamTelemetry records of the infos, summed on the env runners
-# -------------------------------------------------------------------------------------------------
-_PREFIX = "aeroground"
-_STEP_SUMS = ("agents", "intervened", "intervention", "rows", "relaxed", "fallback")
-_EPISODE_MEANS = ("return", "length", "collisions", "landing_rate")
-_WINDOW = 100
-
-
-def _callback_class() -> type:
-    """:class:`ShieldMetrics`, defined on first use so that this module imports without Ray."""
-    from ray.rllib.callbacks.callbacks import RLlibCallback
-
-    class ShieldMetrics(RLlibCallback):
-        """Log each env step's ``info["team"]`` (sums per iteration) and each episode's
-        ``info["team_episode"]`` (running means over 100 episodes) to the env runner's
-        MetricsLogger, under ``aeroground/...``."""
-
-        def on_episode_step(self, *, episode: Any, metrics_logger: Any, **kwargs: Any) -> None:
-            record = _find(episode.get_infos(-1), STEP_KEY)
-            if record is None:
-                return
-            for kind, count in zip(KINDS, np.asarray(record["collisions"]).tolist(), strict=True):
-                metrics_logger.log_value(f"{_PREFIX}/collisions/{kind}", count, reduce="sum")
-            for key in _STEP_SUMS:
-                metrics_logger.log_value(f"{_PREFIX}/step/{key}", float(record[key]),
-                                         reduce="sum")
-            record = _find(episode.get_infos(-1), EPISODE_KEY)
-            if record is None:
-                return
-            values = {**record, "landing_rate": record["landed"] / record["n_pairs"]}
-            metrics_logger.log_value(f"{_PREFIX}/episodes", 1, reduce="sum")
-            for key in _EPISODE_MEANS:
-                metrics_logger.log_value(f"{_PREFIX}/episode/{key}", float(values[key]),
-                                         reduce="mean", window=_WINDOW)
-
-    return ShieldMetrics
-
-
-def _number(value: Any) -> float:
-    """A value of RLlib's results: missing or NaN (no env runner reported it) is 0."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        return 0.0
-    return value if math.isfinite(value) else 0.0
-
-
-def _count(value: Any) -> int:
-    return int(_number(value))
-
-
-def _find(infos: Mapping[str, Any], key: str) -> Mapping[str, Any] | None:
-    """The record under ``key`` in one step's infos (it is in the first acting agent's)."""
-    for info in infos.values():
-        if isinstance(info, Mapping) and key in info:
-            return info[key]
-    return None
-
-
-@dataclass
-class _Totals:
-    """Driver-side totals over the run (the env runners report per iteration)."""
-
-    collisions: dict[str, float] = dataclasses.field(default_factory=lambda: dict.fromkeys(KINDS,
-                                                                                           0.0))
-    episodes: float = 0.0
-    landing_rate: float = float("nan")
-
-    def scalars(self, runners: Mapping[str, Any]) -> dict[str, float]:
-        """TensorBoard scalars (the SB3 path's names) from one iteration's env-runner results."""
-        for kind in KINDS:
-            self.collisions[kind] += _number(runners.get(f"{_PREFIX}/collisions/{kind}"))
-        self.episodes += _number(runners.get(f"{_PREFIX}/episodes"))
-        out = {f"{_PREFIX}/collisions/{k}": v for k, v in self.collisions.items()}
-        out[f"{_PREFIX}/collisions/total"] = sum(self.collisions.values())
-        out[f"{_PREFIX}/episodes"] = self.episodes
-        for key in _EPISODE_MEANS:
-            value = runners.get(f"{_PREFIX}/episode/{key}")
-            if value is not None and math.isfinite(float(value)):  # none before an episode
-                out[f"{_PREFIX}/episode/{key}"] = float(value)
-        self.landing_rate = out.get(f"{_PREFIX}/episode/landing_rate", self.landing_rate)
-        step = {key: _number(runners.get(f"{_PREFIX}/step/{key}")) for key in _STEP_SUMS}
-        agents = max(step["agents"], 1.0)
-        out[f"{_PREFIX}/shield/intervened_share"] = step["intervened"] / agents
-        out[f"{_PREFIX}/shield/intervention_mean"] = step["intervention"] / agents
-        out[f"{_PREFIX}/shield/active_rows_mean"] = step["rows"] / agents
-        out[f"{_PREFIX}/shield/relaxed"] = step["relaxed"]
-        out[f"{_PREFIX}/shield/fallback"] = step["fallback"]
-        return out
-
-
-# -------------------------------------------------------------------------------------------------
-# 4. training
+# 2. training
 # -------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class IterationStats:
@@ -418,9 +235,9 @@ def algorithm_config(config: RLlibConfig) -> Any:
                   lr=config.learning_rate, gamma=config.gamma, lambda_=config.gae_lambda,
                   clip_param=config.clip_param, entropy_coeff=config.entropy_coeff,
                   vf_clip_param=100.0)
-        .callbacks(_callback_class())
+        .callbacks(callback_class())
         .debugging(seed=config.seed, log_level="ERROR")
-        .reporting(metrics_num_episodes_for_smoothing=_WINDOW)
+        .reporting(metrics_num_episodes_for_smoothing=WINDOW)
     )
 
 
@@ -486,7 +303,7 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
     register_env(ENV_ID, make_rllib_env)
     writer = _tensorboard(out / "tb") if config.tensorboard else None
     algo = algorithm_config(config).build_algo()
-    totals = _Totals(**before["totals"]) if state else _Totals()
+    totals = Totals(**before["totals"]) if state else Totals()
     history = [IterationStats(**h) for h in before.get("history", [])]
     saved: list[str] = list(before.get("checkpoints", []))
     first = 1 if state is None else state.done + 1
@@ -514,10 +331,10 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
                 scalars = totals.scalars(runners)
                 agent_steps = runners.get(NUM_AGENT_STEPS_SAMPLED, {})
                 stats = IterationStats(
-                    iteration=i, env_steps=_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
-                    agent_steps=_count(sum(agent_steps.values())
+                    iteration=i, env_steps=metric_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
+                    agent_steps=metric_count(sum(agent_steps.values())
                                        if isinstance(agent_steps, Mapping) else agent_steps),
-                    episodes=_count(runners.get(f"{_PREFIX}/episodes")),
+                    episodes=metric_count(runners.get(f"{PREFIX}/episodes")),
                     seconds=time.perf_counter() - t_iter, scalars=scalars)
                 history.append(stats)
                 if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
@@ -573,10 +390,12 @@ def _restore(algo: Any, path: Path) -> None:
 
 
 def _save(algo: Any, config: RLlibConfig, path: Path) -> str:
-    """``algo.save(path)`` plus the config that :class:`agents.rllib_policy.RLlibPolicy` reads."""
+    """``algo.save(path)`` plus the config (and the observation layout) that
+    :class:`agents.rllib_policy.RLlibPolicy` reads."""
     path.mkdir(parents=True, exist_ok=True)
     algo.save(str(path))
-    (path / CONFIG_FILE).write_text(json.dumps(config.as_dict(), indent=2) + "\n")
+    entry = {**config.as_dict(), LAYOUT_KEY: LAYOUT.as_dict()}
+    (path / CONFIG_FILE).write_text(json.dumps(entry, indent=2) + "\n")
     return str(path)
 
 
@@ -584,43 +403,3 @@ def _tensorboard(path: Path) -> Any:
     from torch.utils.tensorboard import SummaryWriter
 
     return SummaryWriter(str(path))
-
-
-# -------------------------------------------------------------------------------------------------
-# 5. command line (``aeroground train --engine rllib``)
-# -------------------------------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of the rllib engine that ``aeroground train`` does not already have (the
-    shared ones come from :func:`train.ppo.add_arguments`)."""
-    group = parser.add_argument_group("rllib engine (--engine rllib)")
-    group.add_argument("--env-runners", type=int, default=RLlibConfig.env_runners, metavar="K",
-                       help="RLlib env runners sampling in parallel (default: "
-                       f"{RLlibConfig.env_runners})")
-    group.add_argument("--iterations", type=int, default=None, metavar="I",
-                       help="training iterations (default: --timesteps / agent-steps per "
-                       "iteration, rounded up)")
-    group.add_argument("--train-batch-size", type=int, default=RLlibConfig.train_batch_size,
-                       metavar="STEPS", help="env steps sampled per iteration (default: "
-                       f"{RLlibConfig.train_batch_size})")
-    group.add_argument("--residual", type=float, default=None, metavar="S",
-                       help="learn a correction of the nominal controller: command = "
-                       "nominal + S * action (default: off)")
-    group.add_argument("--address", default=None,
-                       help="Ray cluster ('auto', 'ray://host:port'; default: local Ray, or "
-                       "RAY_ADDRESS)")
-
-
-def config_from_args(args: argparse.Namespace) -> RLlibConfig:
-    """The :class:`RLlibConfig` of ``aeroground train`` arguments: the shared options keep their
-    meaning; ``--timesteps`` and ``--checkpoint-every`` (agent-steps) become iterations."""
-    per_iteration = args.train_batch_size * 2 * args.pairs
-    iterations = args.iterations or max(1, math.ceil(args.timesteps / per_iteration))
-    every = math.ceil(args.checkpoint_every / per_iteration) if args.checkpoint_every else 0
-    names = {f.name for f in fields(RLlibConfig)} - {"iterations", "checkpoint_every",
-                                                     "net_arch"}
-    values = {name: getattr(args, name) for name in names if hasattr(args, name)}
-    if values.get("out") == TrainConfig.out:  # the SB3 default folder: use ours
-        values["out"] = RLlibConfig.out
-    values["minibatch_size"] = min(RLlibConfig.minibatch_size, args.train_batch_size)
-    return RLlibConfig(**values, iterations=iterations, checkpoint_every=every,
-                       net_arch=tuple(getattr(args, "net_arch", RLlibConfig.net_arch)))

@@ -15,7 +15,6 @@ import aeroground_env
 from agents.registry import make_policy
 from shields import CBFShield
 from train.campaign import EpisodeLog, Schema
-from train.cli import env_config_from_args, shield_config_from_args
 from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 from train.report import (
     EPISODE_FIELDS,
@@ -28,6 +27,7 @@ from train.report import (
     summary_table,
 )
 from train.rollout import EpisodeMetrics, run_episode
+from train.world_options import env_config_from_args, shield_config_from_args
 
 RUN_FIXED: tuple[tuple[str, str], ...] = (
     ("policy", "str"), ("shield", "bool"), ("pairs", "int"), ("uav_model", "str"),

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from shields.qp import QPProblem, QPSolution, Status
+from shields.qp.problem import QPProblem, QPSolution, Status
 
 ACTIVE_TOL = 1e-7
 """A row is reported active when ``A u + b <= ACTIVE_TOL`` at the returned ``u``."""

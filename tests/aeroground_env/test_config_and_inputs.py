@@ -9,6 +9,7 @@ import pytest
 
 import aeroground_env
 from aeroground_env import EnvConfig, QuadrotorParams, RewardWeights
+from aeroground_env.observations import LAYOUT
 
 
 @pytest.mark.parametrize(
@@ -144,16 +145,16 @@ def test_actions_of_finished_agents_are_ignored() -> None:
 def test_reset_options_landing() -> None:
     env = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic", landing_time=100.0)
     obs, _ = env.reset(seed=0, options={"landing_time": 0.1})
-    assert obs["uav_0"][1] == 0.0
+    assert obs["uav_0"][LAYOUT.landing_signal] == 0.0
     obs, *_ = env.step(_zero_actions(env))
     obs, *_ = env.step(_zero_actions(env))
-    assert obs["uav_0"][1] == 1.0 and obs["ugv_1"][1] == 1.0
+    assert obs["uav_0"][LAYOUT.landing_signal] == 1.0 and obs["ugv_1"][LAYOUT.landing_signal] == 1.0
     obs, _ = env.reset(seed=0, options={"landing_signal": True})
-    assert obs["uav_0"][1] == 1.0
+    assert obs["uav_0"][LAYOUT.landing_signal] == 1.0
     env.reset(seed=0)
     env.trigger_landing()
     obs, *_ = env.step(_zero_actions(env))
-    assert obs["uav_0"][1] == 1.0
+    assert obs["uav_0"][LAYOUT.landing_signal] == 1.0
     with pytest.raises(ValueError, match="landing_time"):
         env.reset(options={"landing_time": -2})
     with pytest.raises(ValueError, match="landing_time"):

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 import aeroground_env
 from aeroground_env import EnvConfig, tasks
 from aeroground_env.collisions import KINDS, body_points, detect_contacts
-from aeroground_env.observations import BASE_DIM
+from aeroground_env.observations import LAYOUT
 
 
 @pytest.mark.parametrize("n", [1, 4, 25, 200])
@@ -99,25 +99,28 @@ def test_observation_layout_matches_the_world() -> None:
     obs, _ = env.reset(seed=2)
     ws, cfg = env.world_state(), env.config
     uav, ugv = obs["uav_1"], obs["ugv_1"]
-    assert uav[0] == 1 and ugv[0] == 0
-    np.testing.assert_allclose(uav[2:5], ws.uav_pos[1], atol=1e-6)
-    np.testing.assert_allclose(ugv[2:4], ws.ugv_offset_pos[1], atol=1e-6)
+    assert uav[LAYOUT.is_uav] == 1 and ugv[LAYOUT.is_uav] == 0
+    np.testing.assert_allclose(uav[LAYOUT.control_pos], ws.uav_pos[1], atol=1e-6)
+    np.testing.assert_allclose(ugv[LAYOUT.control_pos][:2], ws.ugv_offset_pos[1], atol=1e-6)
     platform = np.r_[ws.ugv_pose[1, :2], cfg.platform_height]
-    np.testing.assert_allclose(uav[16:19], platform - ws.uav_pos[1], atol=1e-5)
-    np.testing.assert_allclose(ugv[16:19], ws.uav_pos[1] - platform, atol=1e-5)
-    np.testing.assert_allclose(ugv[8:10], [np.cos(ws.ugv_pose[1, 2]), np.sin(ws.ugv_pose[1, 2])],
-                               atol=1e-6)
+    np.testing.assert_allclose(uav[LAYOUT.partner_rel_pos], platform - ws.uav_pos[1], atol=1e-5)
+    np.testing.assert_allclose(ugv[LAYOUT.partner_rel_pos], ws.uav_pos[1] - platform, atol=1e-5)
+    np.testing.assert_allclose(ugv[LAYOUT.heading],
+                               [np.cos(ws.ugv_pose[1, 2]), np.sin(ws.ugv_pose[1, 2])], atol=1e-6)
     # neighbours: nearest first, partner excluded, all present with 8 agents and K = 4
-    slots = uav[BASE_DIM:].reshape(cfg.n_neighbors, 8)
-    dist = np.linalg.norm(slots[:, :3], axis=1)
-    assert np.all(np.diff(dist) >= -1e-6) and np.all(slots[:, 7] == 1)
-    assert not np.any(np.all(np.isclose(slots[:, :3], uav[16:19], atol=1e-6), axis=1))
+    nb = LAYOUT.neighbour
+    slots = LAYOUT.neighbours(uav[None])[0]
+    assert slots.shape == (cfg.n_neighbors, nb.size)
+    dist = np.linalg.norm(slots[:, nb.rel_pos], axis=1)
+    assert np.all(np.diff(dist) >= -1e-6) and np.all(slots[:, nb.present] == 1)
+    assert not np.any(np.all(np.isclose(slots[:, nb.rel_pos], uav[LAYOUT.partner_rel_pos],
+                                        atol=1e-6), axis=1))
 
 
 def test_neighbour_slots_are_zero_padded_when_few_agents() -> None:
     env = aeroground_env.parallel_env(n_pairs=1, n_neighbors=3)
     obs, _ = env.reset(seed=0)
-    assert np.all(obs["uav_0"][BASE_DIM:] == 0)
+    assert np.all(LAYOUT.neighbours(obs["uav_0"][None]) == 0)
 
 
 def test_docking_terminates_the_uav_and_pays_the_bonus() -> None:

@@ -1,4 +1,8 @@
-"""Shielded PPO training: SuperSuit fixes, telemetry, a training smoke run, PPOPolicy I/O."""
+"""Shielded PPO training: SuperSuit fixes, telemetry, a training smoke run, its checkpoints.
+
+The checkpoint tests that need no training run (the shipped policy, load errors, layouts) are in
+``tests/agents/test_checkpoints.py``.
+"""
 
 from __future__ import annotations
 
@@ -127,51 +131,10 @@ def test_ppo_policy_save_load_round_trip_gives_identical_actions(trained, tmp_pa
     assert not np.allclose(policy.scaling.var, 1.0)
 
 
-def test_stochastic_actions_are_seeded_by_reset(trained) -> None:
-    _, obs = _observations()
-    policy = PPOPolicy.load(trained.model_path, deterministic=False)
-    policy.reset(7)
-    first = policy.act(obs)
-    policy.reset(7)
-    for name, action in policy.act(obs).items():
-        np.testing.assert_array_equal(action, first[name])
-
-
 def test_ppo_policy_runs_in_the_evaluation_loop(trained) -> None:
     env = CBFShield(aeroground_env.parallel_env(n_pairs=3, max_cycles=20))
     metrics = run_episode(env, PPOPolicy.load(trained.model_path), seed=0)
     assert metrics.steps == 20 and metrics.n_pairs == 3
-
-
-def test_load_errors_name_the_path_and_the_sizes(trained, tmp_path) -> None:
-    missing = tmp_path / "nope.zip"
-    with pytest.raises(FileNotFoundError, match=r"nope\.zip"):
-        PPOPolicy.load(missing)
-    garbage = tmp_path / "garbage.zip"
-    garbage.write_text("not a zip")
-    with pytest.raises(ValueError, match=r"garbage\.zip"):
-        PPOPolicy.load(garbage)
-
-    other, obs = _observations(n_neighbors=2)
-    dim = len(obs["uav_0"])
-    with pytest.raises(ValueError, match=rf"{dim}.*63|63.*{dim}"):
-        PPOPolicy.load(trained.model_path, env=other)
-    with pytest.raises(ValueError, match=rf"{dim}.*63|63.*{dim}"):
-        PPOPolicy.load(trained.model_path).act(obs)
-
-
-SHIPPED = Path(__file__).resolve().parents[2] / "agents" / "checkpoints" / "ppo_pairs3.zip"
-
-
-@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped checkpoint")
-def test_the_shipped_policy_lands_under_the_shield() -> None:
-    # the acceptance figure (>= 80 % landed, no collision) on 4 of the README's 20 seeds
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic",
-                                                landing_time=6.0, max_cycles=400))
-    policy = PPOPolicy.load(SHIPPED, env=env)
-    episodes = [run_episode(env, policy, seed=seed) for seed in range(4)]
-    assert sum(m.landed for m in episodes) >= 10  # of 12 UAVs
-    assert all(sum(m.collisions.values()) == 0 for m in episodes)
 
 
 # ---- the vector-env pipeline (SuperSuit 3.11 fixes) ----------------------------------------------

@@ -1,0 +1,114 @@
+"""The reference policies (nominal, random, adversarial) and the registry, by public names."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import aeroground_env
+from aeroground_env.observations import LAYOUT
+from agents import AdversarialPolicy, NominalPolicy, Policy, RandomPolicy
+from agents.registry import BUILTIN, RLLIB_PREFIX, SHIPPED_CHECKPOINT, make_policy
+from shields import CBFShield
+from train.rollout import run_episode
+
+
+def _env(**overrides):
+    return CBFShield(aeroground_env.parallel_env(**{"n_pairs": 2, **overrides}))
+
+
+def _check_actions(env, obs, actions) -> None:
+    assert set(actions) == set(obs)
+    for agent, action in actions.items():
+        assert action.dtype == np.float32
+        assert env.action_space(agent).contains(action), (agent, action)
+
+
+def _matrix(rows: int, n_neighbors: int = 1) -> np.ndarray:
+    """Zero observations (rows, D) of UAVs far from every wall."""
+    obs = np.zeros((rows, LAYOUT.dim(n_neighbors)))
+    obs[:, LAYOUT.is_uav] = 1.0
+    obs[:, LAYOUT.box_dist] = 5.0
+    return obs
+
+
+@pytest.mark.parametrize("policy", [NominalPolicy, RandomPolicy, AdversarialPolicy])
+def test_every_policy_acts_for_the_agents_it_is_given(policy) -> None:
+    env = _env()
+    obs, _ = env.reset(seed=0)
+    p = policy(env)
+    assert isinstance(p, Policy)
+    p.reset(seed=1)
+    _check_actions(env, obs, p.act(obs))
+    some = {a: obs[a] for a in ("uav_1", "ugv_0")}
+    _check_actions(env, some, p.act(some))
+    assert p.act({}) == {}
+
+
+def test_nominal_lands_every_uav_under_the_shield() -> None:
+    env = _env(uav_model="kinematic", landing_time=1.0, max_cycles=400)
+    metrics = run_episode(env, NominalPolicy(env), seed=0)
+    assert metrics.landed == 2 and sum(metrics.collisions.values()) == 0
+
+
+def test_nominal_tracks_the_setpoint_and_needs_an_aeroground_env() -> None:
+    env = _env()
+    obs = _matrix(1)
+    obs[:, LAYOUT.setpoint_rel] = [0.1, -0.2, 0.05]
+    u = NominalPolicy(env).act_matrix(obs)
+    assert np.all(np.sign(u[0]) == np.sign([0.1, -0.2, 0.05]))
+    with pytest.raises(TypeError, match="AeroGround"):
+        NominalPolicy(SimpleNamespace(unwrapped=SimpleNamespace(config={"n_pairs": 2})))
+
+
+def test_random_policy_is_seeded_by_reset() -> None:
+    policy, obs = RandomPolicy(seed=3), _matrix(5)
+    first = policy.act_matrix(obs)
+    policy.reset(seed=3)
+    np.testing.assert_array_equal(policy.act_matrix(obs), first)
+    assert first.shape == (5, 3) and np.all(np.abs(first) <= 1.0)
+
+
+def test_adversarial_drives_at_the_nearest_neighbour_or_the_nearest_wall() -> None:
+    obs = _matrix(2, n_neighbors=2)
+    blocks, nb = LAYOUT.neighbours(obs), LAYOUT.neighbour
+    blocks[0, 0, nb.rel_pos], blocks[0, 0, nb.present] = [2.0, 0.0, 0.0], 1.0
+    blocks[0, 1, nb.rel_pos], blocks[0, 1, nb.present] = [0.0, -1.0, 0.0], 1.0
+    obs[:, LAYOUT.base_dim:] = blocks.reshape(2, -1)
+    obs[1, LAYOUT.box_dist] = [5.0, 5.0, 5.0, 0.5, 5.0]  # row 1: no neighbour, y_hi wall near
+    np.testing.assert_allclose(AdversarialPolicy().act_matrix(obs), [[0, -1, 0], [0, 1, 0]])
+    obs[:, LAYOUT.partner_rel_pos] = [0.0, 0.0, -0.5]  # the own UGV, nearer still
+    np.testing.assert_allclose(AdversarialPolicy(include_partner=True).act_matrix(obs)[0],
+                               [0, 0, -1])
+
+
+def test_the_registry_builds_each_builtin_by_name() -> None:
+    env = _env()
+    assert set(BUILTIN) == {"nominal", "random", "adversarial", "ppo"}
+    assert isinstance(make_policy("nominal", env), NominalPolicy)
+    assert isinstance(make_policy("random", env, seed=0), RandomPolicy)
+    assert isinstance(make_policy("adversarial", env), AdversarialPolicy)
+    with pytest.raises(ValueError, match="unknown policy 'greedy'"):
+        make_policy("greedy", env)
+    with pytest.raises(FileNotFoundError, match=r"nowhere\.zip"):
+        make_policy("nowhere.zip", env)
+
+
+def test_the_registry_refuses_a_missing_rllib_checkpoint(tmp_path) -> None:
+    pytest.importorskip("ray")
+    with pytest.raises(FileNotFoundError, match="no RLlib checkpoint"):
+        make_policy(f"{RLLIB_PREFIX}{tmp_path / 'nowhere'}", _env())
+
+
+def test_the_registry_loads_the_shipped_ppo_checkpoint() -> None:
+    pytest.importorskip("stable_baselines3")
+    from agents import PPOPolicy
+
+    assert SHIPPED_CHECKPOINT.is_file()
+    env = _env(n_pairs=3)
+    policy = make_policy("ppo", env)
+    assert isinstance(policy, PPOPolicy)
+    obs, _ = env.reset(seed=0)
+    _check_actions(env, obs, policy.act(obs))

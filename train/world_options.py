@@ -1,0 +1,46 @@
+"""Command-line options shared by the commands that build an env and a shield (``aeroground
+run`` and ``compare``), and the :class:`EnvConfig` / :class:`ShieldConfig` they describe."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from aeroground_env.config import UAV_MODELS, EnvConfig
+from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None:
+    """Options shared by the commands that build an env and a shield."""
+    parser.add_argument("--pairs", type=positive_int, default=pairs,
+                        help=f"number N of UAV-UGV pairs (default {pairs})")
+    parser.add_argument("--uav-model", choices=UAV_MODELS, default="dynamic",
+                        help="UAV model: rigid body + low-level controller, or p' = u")
+    parser.add_argument("--landing-time", type=float, default=None,
+                        help="time of the landing signal, s (default: EnvConfig's 15 s)")
+    parser.add_argument("--max-cycles", type=positive_int, default=None,
+                        help="steps before truncation (default: EnvConfig's 800)")
+    parser.add_argument("--backend", choices=BACKENDS, default="fast", help="QP solver")
+    parser.add_argument("--pairwise", choices=PAIRWISE_MODES, default="shared",
+                        help="how two filtered agents share a barrier (ShieldConfig.pairwise)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def env_config_from_args(args: argparse.Namespace) -> EnvConfig:
+    changes: dict[str, Any] = {"n_pairs": args.pairs, "uav_model": args.uav_model}
+    if args.landing_time is not None:
+        changes["landing_time"] = args.landing_time
+    if args.max_cycles is not None:
+        changes["max_cycles"] = args.max_cycles
+    return EnvConfig(**changes)
+
+
+def shield_config_from_args(args: argparse.Namespace, enabled: bool = True) -> ShieldConfig:
+    return ShieldConfig(backend=args.backend, enabled=enabled, pairwise=args.pairwise)
