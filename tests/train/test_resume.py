@@ -34,7 +34,7 @@ TRAIN = [sys.executable, "-m", "train.cli", "train", "--pairs", "2", "--uav-mode
          "--checkpoint-every", "0", "--progress-bar", "off", "--tensorboard", "on"]
 
 
-def _interrupt(argv: list[str], ready: callable, timeout: float = 150.0
+def _interrupt(argv: list[str], ready: callable, timeout: float = 600.0
                ) -> subprocess.CompletedProcess:
     """Start ``argv``, send SIGINT once ``ready()`` is true, and wait for it to exit."""
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -153,7 +153,8 @@ def test_rllib_sigint_then_resume_runs_every_iteration(tmp_path) -> None:
             "--env-runners", "1", "--max-cycles", "45", "--landing-time", "0",
             "--landing-time-jitter", "0", "--residual", "0", "--checkpoint-every", "0",
             "--out", str(out)]
-    done = _interrupt(argv, lambda: _tensorboard_grew(out))
+    # Ray's start and the first iteration take ~30 s here, minutes on a loaded machine
+    done = _interrupt(argv, lambda: _tensorboard_grew(out), timeout=600.0)
     assert done.returncode == 128 + signal.SIGINT, done.stderr[-2000:]
     state = json.loads((out / "resume" / STATE_FILE).read_text())
     assert 1 <= state["done"] < 4 and (out / state["files"]["algo"]).is_dir()
