@@ -56,6 +56,10 @@ padding)."""
 FUNNEL_SPEED_MIN = 0.1
 """m/s: the horizontal speed relative to its platform that the quadrotor's speed row always
 allows over its funnel (landing UAVs keep pace with their platform, well under it)."""
+CLOSING_SLOW = 1.0
+"""m/s: two quadrotors closing faster than this (fully at twice it) split a shared barrier by
+capacity, the faster braking more (:meth:`Watcher._part`); slower pairs, e.g. UAVs landing
+near each other, keep half and half."""
 CORNER_RATE = 1.0
 """1/s: the walls' rate in the pinned measure of :meth:`Watcher.escape_speeds` (a UAV within
 about a metre of the side walls or the ceiling, along the pair's line, counts as pinned in
@@ -540,8 +544,11 @@ class Watcher:
                                      escape[:, 1] + np.einsum("pd,pd->p", rel, vel)
                                      / np.maximum(dist, 1e-12)])
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
+            # two quadrotors closing fast split by capacity too (each can brake what it flies)
+            closing = -h_dot / np.maximum(2.0 * dist, 1e-12)
+            fast = np.clip((closing - CLOSING_SLOW) / CLOSING_SLOW, 0.0, 1.0)
             part = self._part(drive, 2.0 * k_vel * dist * reach[:, 0],
-                              2.0 * k_vel * dist * reach[:, 1], escape[:, 2])
+                              2.0 * k_vel * dist * reach[:, 1], np.maximum(escape[:, 2], fast))
             transfer = np.where(split, part - 0.5 * drive, 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
                                        k_vel, np.where(split, 0.5, 1.0), transfer)
