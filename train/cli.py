@@ -1,4 +1,4 @@
-"""The ``aeroground`` command line: ``run | train | compare | bench | stress``.
+"""The ``aeroground`` command line: ``run | train | compare | bench | stress | attacks``.
 
 Every subcommand documents itself (``aeroground <cmd> --help``) and prints one JSON object with
 ``--json``. Bad arguments give a one-line error and exit status 2.
@@ -183,6 +183,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=positive_int, default=40, help="timed steps per config")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=_bench)
+
+    attacks = sub.add_parser(
+        "attacks", add_help=False,
+        help="red-team campaign: policies written to break the shield, judged from geometry",
+        description="The attack campaign of benchmarks.attacks (aeroground attacks --help).")
+    attacks.add_argument("options", nargs=argparse.REMAINDER,
+                         help="options of python -m benchmarks.attacks (main() hands them over)")
     return parser
 
 
@@ -324,6 +331,11 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["attacks"]:  # its own parser (argparse's REMAINDER drops leading options)
+        from benchmarks.attacks import main as attacks_main
+
+        return attacks_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -127,3 +127,14 @@ def test_every_help_renders(command: str | None, capsys) -> None:
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: aeroground") and (command is None or command in out)
+
+
+def test_attacks_subcommand_runs_the_red_team_campaign(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["attacks", "--help"])
+    assert exit_.value.code == 0 and "--attacks" in capsys.readouterr().out
+    code = main(["attacks", "--models", "kinematic", "--pairs", "1", "--seeds", "1", "--attacks",
+                 "dive_own_stand_pre", "--max-cycles", "30", "--jobs", "1", "--out",
+                 str(tmp_path)])
+    assert code == 0  # no contact, crossing or exception
+    assert (tmp_path / "attacks.csv").read_text().count("\n") == 2  # header + one episode
