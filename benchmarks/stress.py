@@ -83,9 +83,9 @@ class CellResult:
     safety_rate: float
     min_h: float
     h_p1: float
-    relaxed_share: float
-    fallback_share: float
-    watchdog_share: float
+    relaxed_rate: float
+    fallback_rate: float
+    watchdog_rate: float
     landing_rate: float
     age_mean: float
     age_max: int
@@ -99,12 +99,13 @@ EPISODE_SCHEMA = Schema(
     key=(("uav_model", "str"), ("pairs", "int"), ("policy", "str"), ("margin", "bool"),
          ("latency", "int"), ("loss", "float"), ("seed", "int")),
     fixed=(("jitter", "int"), ("max_cycles", "int"), ("landing_time", "float")),
-    values=(("collisions", "int"), ("safety_rate", "float"), ("relaxed", "float"),
-            ("fallback", "float"), ("watchdog", "float"), ("landing_rate", "float"),
+    values=(("collisions", "int"), ("safety_rate", "float"), ("relaxed_rate", "float"),
+            ("fallback_rate", "float"), ("watchdog_rate", "float"), ("landing_rate", "float"),
             ("age_mean", "float"), ("age_max", "int"), ("steps", "int"), ("h_floor", "json")),
 )
 """The columns of ``stress_episodes.csv``: the episode (cell and seed), the settings, and what
-it measured (``h_floor``: the lowest h over the agents after each step, a JSON list)."""
+it measured: figures of :mod:`train.metrics` under their names, the steps, and ``h_floor`` (the
+lowest h over the agents after each step, a JSON list)."""
 
 
 def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
@@ -113,6 +114,7 @@ def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
     from agents.registry import make_policy
     from shields import CBFShield, ShieldConfig
     from shields.link import LinkConfig
+    from train.metrics import episode_figures
     from train.rollout import run_episode
 
     key, config = task
@@ -124,20 +126,12 @@ def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
                                                 max_cycles=config.max_cycles),
                     ShieldConfig(link=link))
     m = run_episode(env, make_policy(policy_name, env, seed=seed), seed)
-    agent_steps = max(sum(m.statuses.values()), 1)
-    return {
-        **dict(zip((name for name, _ in EPISODE_SCHEMA.key), key, strict=True)),
-        "collisions": sum(m.collisions.values()),
-        "safety_rate": m.safety_rate,
-        "relaxed": m.statuses["relaxed"] / agent_steps,
-        "fallback": m.statuses["fallback"] / agent_steps,
-        "watchdog": m.watchdog_steps / agent_steps,
-        "landing_rate": m.landing_rate,
-        "age_mean": m.age_mean,
-        "age_max": m.age_max,
-        "steps": m.steps,
-        "h_floor": m.h_floor,
-    }
+    figures = episode_figures(m)
+    row: dict[str, Any] = dict(zip((name for name, _ in EPISODE_SCHEMA.key), key, strict=True))
+    for name, kind in EPISODE_SCHEMA.values:
+        if name in figures:
+            row[name] = int(figures[name]) if kind == "int" else figures[name]
+    return {**row, "steps": m.steps, "h_floor": m.h_floor}
 
 
 def run_campaign(config: StressConfig, episodes: str | Path | None = None,
@@ -178,8 +172,8 @@ def cells_from_rows(cells: Sequence[tuple[Any, ...]], rows: Sequence[dict[str, A
             safety_rate=float(np.mean([e["safety_rate"] for e in eps])),
             min_h=float(floors.min()) if len(floors) else float("inf"),
             h_p1=float(np.percentile(floors, 1)) if len(floors) else float("inf"),
-            relaxed_share=mean("relaxed"), fallback_share=mean("fallback"),
-            watchdog_share=mean("watchdog"),
+            relaxed_rate=mean("relaxed_rate"), fallback_rate=mean("fallback_rate"),
+            watchdog_rate=mean("watchdog_rate"),
             landing_rate=float(np.mean([e["landing_rate"] for e in eps])),
             age_mean=mean("age_mean"), age_max=int(max(e["age_max"] for e in eps)),
         ))
@@ -203,8 +197,8 @@ def group(results: Sequence[CellResult], keys: Sequence[str]) -> list[dict[str, 
             **dict(zip(keys, key, strict=True)),
             "episodes": int(w.sum()), "collisions": sum(c.collisions for c in cells),
             "safety_rate": avg("safety_rate"), "min_h": min(c.min_h for c in cells),
-            "h_p1": min(c.h_p1 for c in cells), "relaxed_share": avg("relaxed_share"),
-            "fallback_share": avg("fallback_share"), "watchdog_share": avg("watchdog_share"),
+            "h_p1": min(c.h_p1 for c in cells), "relaxed_rate": avg("relaxed_rate"),
+            "fallback_rate": avg("fallback_rate"), "watchdog_rate": avg("watchdog_rate"),
             "landing_rate": avg("landing_rate"), "age_mean": avg("age_mean"),
             "age_max": max(c.age_max for c in cells),
         })
@@ -213,8 +207,8 @@ def group(results: Sequence[CellResult], keys: Sequence[str]) -> list[dict[str, 
 
 def markdown(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
     """A Markdown table of grouped rows."""
-    cols = [*keys, "episodes", "collisions", "safety_rate", "min_h", "h_p1", "relaxed_share",
-            "fallback_share", "watchdog_share", "landing_rate", "age_mean", "age_max"]
+    cols = [*keys, "episodes", "collisions", "safety_rate", "min_h", "h_p1", "relaxed_rate",
+            "fallback_rate", "watchdog_rate", "landing_rate", "age_mean", "age_max"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in rows:
         cells = []

@@ -131,10 +131,10 @@ class TrainResult:
         if self.tensorboard_dir is not None:
             lines.append(f"tensorboard   {self.tensorboard_dir}")
         if self.evaluation is not None:
-            e = self.evaluation
+            e = self.evaluation.summary
             lines.append(
-                f"evaluation    {e.landed}/{e.uavs} UAVs landed over {len(e.seeds)} episodes "
-                f"under the shield, {e.collisions_total} collisions, tracking error "
+                f"evaluation    {e.landed}/{e.uavs} UAVs landed over {e.episodes} episodes "
+                f"under the shield, {e.collisions} collisions, tracking error "
                 f"{e.tracking_error:.2f} m")
         return "\n".join(lines)
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.collisions import KINDS
+from train.metrics import shield_scalars
 from train.training_env import EPISODE_KEY, STEP_KEY
 
 Array = np.ndarray
@@ -78,7 +79,9 @@ class TrainingStats:
         return stats
 
     def scalars(self) -> dict[str, float]:
-        """TensorBoard scalars; the shield counters cover the steps since the previous call."""
+        """TensorBoard scalars, named ``aeroground/<group>/<figure>`` after the figures of
+        :mod:`train.metrics` where they are one; the shield counters cover the steps since the
+        previous call."""
         out: dict[str, float] = {f"aeroground/collisions/{k}": float(v)
                                  for k, v in self.collisions_by_kind().items()}
         out["aeroground/collisions/total"] = float(self.collisions.sum())
@@ -87,13 +90,7 @@ class TrainingStats:
             for key in ("return", "collisions", "length"):
                 out[f"aeroground/episode/{key}"] = float(np.mean([e[key] for e in self.recent]))
             out["aeroground/episode/landing_rate"] = self.landing_rate
-        r = self._rollout
-        agents = max(r["agents"], 1.0)
-        out["aeroground/shield/intervened_share"] = r["intervened"] / agents
-        out["aeroground/shield/intervention_mean"] = r["intervention"] / agents
-        out["aeroground/shield/active_rows_mean"] = r["rows"] / agents
-        out["aeroground/shield/relaxed"] = r["relaxed"]
-        out["aeroground/shield/fallback"] = r["fallback"]
+        out.update(shield_scalars(self._rollout))
         self._rollout = dict.fromkeys(_ROLLOUT_COUNTERS, 0.0)
         return out
 

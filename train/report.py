@@ -1,8 +1,8 @@
-"""Summaries, plots and animations of episodes measured by :mod:`train.rollout`."""
+"""Tables, plots and animations of episodes measured by :mod:`train.rollout` (the figures
+themselves are :mod:`train.metrics`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -11,70 +11,13 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from train.rollout import FAMILIES, EpisodeMetrics
+from train.metrics import EpisodeMetrics, Summary, json_ready, summarize
+from train.rollout import FAMILIES
+
+__all__ = ["EPISODE_FIELDS", "FrameRecorder", "json_ready", "metrics_from_row", "metrics_row",
+           "save_plots", "summarize", "summary_table"]
 
 Array = np.ndarray
-
-
-def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
-    """Episode metrics combined: totals for counts, means for rates and errors, extremes for
-    minima and maxima."""
-    if not episodes:
-        raise ValueError("no episodes to aggregate")
-    first = episodes[0]
-    steps = sum(m.steps for m in episodes)
-
-    def total(key: str) -> dict[str, int]:
-        return {k: int(sum(getattr(m, key)[k] for m in episodes)) for k in getattr(first, key)}
-
-    def weighted(key: str) -> float:
-        return float(sum(getattr(m, key) * m.steps for m in episodes) / max(steps, 1))
-
-    times = [t for m in episodes for t in m.landing_times if np.isfinite(t)]
-    after = [t - m.signal_time for m in episodes for t in m.landing_times if np.isfinite(t)]
-    return {
-        "episodes": len(episodes),
-        "n_pairs": first.n_pairs,
-        "steps": steps,
-        "landed": int(sum(m.landed for m in episodes)),
-        "uavs": int(sum(m.n_pairs for m in episodes)),
-        "landing_rate": float(np.mean([m.landing_rate for m in episodes])),
-        "landing_times": times,
-        "time_to_land": float(np.mean(after)) if after else None,
-        "tracking_error": weighted("tracking_error"),
-        "collisions": total("collisions"),
-        "collision_steps": total("collision_steps"),
-        "violations": total("violations"),
-        "min_separation": {k: min(m.min_separation[k] for m in episodes)
-                           for k in first.min_separation},
-        "radius": first.radius,
-        "min_h": {k: min(m.min_h[k] for m in episodes) for k in FAMILIES},
-        "intervention_mean": weighted("intervention_mean"),
-        "intervention_max": max(m.intervention_max for m in episodes),
-        "intervened_share": weighted("intervened_share"),
-        "rows_mean": weighted("rows_mean"),
-        "rows_max": max(m.rows_max for m in episodes),
-        "full_rows_uav": first.full_rows_uav,
-        "full_rows_ugv": first.full_rows_ugv,
-        "statuses": total("statuses"),
-        "shield_ms_per_step": 1e3 * weighted("shield_seconds_per_step"),
-        "env_ms_per_step": 1e3 * weighted("env_seconds_per_step"),
-        "return_per_agent": float(np.mean([m.total_reward / (2 * m.n_pairs) for m in episodes])),
-    }
-
-
-def json_ready(value: Any) -> Any:
-    """``value`` with NumPy scalars as Python numbers and non-finite floats as None (strict
-    JSON), recursively through dicts and lists."""
-    if isinstance(value, dict):
-        return {str(k): json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
 
 
 def _column_type(annotation: str) -> str:
@@ -102,42 +45,37 @@ def _kinds(counts: dict[str, int]) -> str:
     return "  ".join(f"{k} {v}" for k, v in counts.items())
 
 
-def summary_table(agg: dict[str, Any], title: str = "") -> str:
-    """The human-readable summary of ``aggregate`` (one metric per line)."""
-    sep = agg["min_separation"]
-    rad = agg["radius"]
+def summary_table(summary: Summary, title: str = "") -> str:
+    """The human-readable :class:`Summary` (one metric per line)."""
+    s = summary
     seps = "  ".join(
-        f"{k} {'-' if not np.isfinite(sep[k]) else f'{sep[k]:.2f}'} m (radius {rad[k]:.2f})"
-        for k in sep)
-    min_h = agg["min_h"]
-    heights = "  ".join(f"{k} {'-' if not np.isfinite(min_h[k]) else f'{min_h[k]:.3f}'}"
+        f"{k} {'-' if not np.isfinite(v) else f'{v:.2f}'} m (radius {s.radius[k]:.2f})"
+        for k, v in s.min_separation.items())
+    heights = "  ".join(f"{k} {'-' if not np.isfinite(s.min_h[k]) else f'{s.min_h[k]:.3f}'}"
                         for k in ("AGC", "box"))
-    ttl = agg["time_to_land"]
-    statuses = agg["statuses"]
-    times = sorted(agg["landing_times"])
+    times = sorted(s.landing_times)
     at = ("  at t = " + ", ".join(f"{t:.1f}" for t in times) + " s") if 0 < len(times) <= 8 else ""
-    n = agg["n_pairs"]
     rows = [
-        ("UAVs landed",
-         f"{agg['landed']}/{agg['uavs']}  ({100 * agg['landing_rate']:.0f}%){at}"),
-        ("time to land", "-" if ttl is None else f"{ttl:.1f} s after the signal (mean)"),
-        ("task tracking error", f"{agg['tracking_error']:.3f} m (mean)"),
-        ("collisions (events)", _kinds(agg["collisions"])),
-        ("safety violations h<0", _kinds(agg["violations"]) + "  (agent-rows)"),
+        ("UAVs landed", f"{s.landed}/{s.uavs}  ({100 * s.landing_rate:.0f}%){at}"),
+        ("time to land", "-" if not np.isfinite(s.time_to_land)
+         else f"{s.time_to_land:.1f} s after the signal (mean)"),
+        ("task tracking error", f"{s.tracking_error:.3f} m (mean)"),
+        ("collisions (events)", _kinds(s.collisions_by_kind)),
+        ("safety violations h<0", _kinds(s.violations_by_family) + "  (agent-rows)"),
         ("min separation", seps),
         ("min h (m)", heights),
-        ("intervention", f"mean {agg['intervention_mean']:.3f} m/s  max "
-                         f"{agg['intervention_max']:.2f} m/s  on "
-                         f"{100 * agg['intervened_share']:.1f}% of agent-steps"),
-        ("active rows per agent", f"mean {agg['rows_mean']:.1f}  max {agg['rows_max']}  (full: "
-                                  f"UAV 2N+4 = {agg['full_rows_uav']}, UGV N+3 = "
-                                  f"{agg['full_rows_ugv']})"),
-        ("QP statuses", f"optimal {statuses['optimal']}  relaxed {statuses['relaxed']}  "
-                        f"fallback {statuses['fallback']}"),
-        ("links to the Watcher", f"{2 * n} (star)  vs  {2 * n * (2 * n - 1)} fully connected"),
-        ("time per step", f"shield {agg['shield_ms_per_step']:.2f} ms  env "
-                          f"{agg['env_ms_per_step']:.2f} ms"),
-        ("return per agent", f"{agg['return_per_agent']:.2f}"),
+        ("intervention", f"mean {s.intervention_mean:.3f} m/s  max "
+                         f"{s.intervention_max:.2f} m/s  on "
+                         f"{100 * s.intervened_share:.1f}% of agent-steps"),
+        ("active rows per agent", f"mean {s.rows_mean:.1f}  max {s.rows_max}  (full: "
+                                  f"UAV 2N+4 = {s.full_rows_uav}, UGV N+3 = "
+                                  f"{s.full_rows_ugv})"),
+        ("QP statuses", f"optimal {s.statuses['optimal']}  relaxed {s.statuses['relaxed']}  "
+                        f"fallback {s.statuses['fallback']}"),
+        ("links to the Watcher", f"{s.links_star} (star)  vs  {s.links_full} fully connected"),
+        ("time per step", f"shield {s.shield_ms_per_step:.2f} ms  env "
+                          f"{s.env_ms_per_step:.2f} ms"),
+        ("return per agent", f"{s.return_per_agent:.2f}"),
     ]
     width = max(len(k) for k, _ in rows)
     lines = [title] if title else []

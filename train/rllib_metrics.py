@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.collisions import KINDS
+from train.metrics import shield_scalars
 from train.training_env import EPISODE_KEY, STEP_KEY
 
 PREFIX = "aeroground"
@@ -95,10 +96,5 @@ class Totals:
                 out[f"{PREFIX}/episode/{key}"] = float(value)
         self.landing_rate = out.get(f"{PREFIX}/episode/landing_rate", self.landing_rate)
         step = {key: metric_number(runners.get(f"{PREFIX}/step/{key}")) for key in STEP_SUMS}
-        agents = max(step["agents"], 1.0)
-        out[f"{PREFIX}/shield/intervened_share"] = step["intervened"] / agents
-        out[f"{PREFIX}/shield/intervention_mean"] = step["intervention"] / agents
-        out[f"{PREFIX}/shield/active_rows_mean"] = step["rows"] / agents
-        out[f"{PREFIX}/shield/relaxed"] = step["relaxed"]
-        out[f"{PREFIX}/shield/fallback"] = step["fallback"]
+        out.update(shield_scalars(step, PREFIX))
         return out

@@ -1,16 +1,17 @@
 """Running episodes of any policy through the shield and measuring them.
 
-``run_episode`` is the one evaluation loop of the project: ``aeroground run``, ``compare`` and the
-training evaluations all use it. It always goes through :class:`shields.CBFShield` (with
-``enabled=False`` for unshielded runs), so shielded and unshielded numbers come from identical
-telemetry.
+``run_episode`` is the one evaluation loop of the project: ``aeroground run``, ``compare``,
+``stress`` and the training evaluations all use it, and :func:`step_counts` is the one count of a
+step (the training telemetry adds it up too); what they measure is :mod:`train.metrics`. It
+always goes through :class:`shields.CBFShield` (with ``enabled=False`` for unshielded runs), so
+shielded and unshielded numbers come from identical telemetry.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,94 +21,60 @@ from agents.base import Policy
 from shields import CBFShield
 from shields.qp import Status
 from shields.wrapper import FAMILIES, INTERVENED_TOL
+from train.metrics import EpisodeMetrics, Trace
+
+__all__ = ["EpisodeMetrics", "StepCounts", "Trace", "run_episode", "step_counts"]
 
 Array = np.ndarray
 
 
 @dataclass(frozen=True)
-class Trace:
-    """Per-step series of one episode (T steps): t (T,); h_min (T, 5) per family of FAMILIES
-    (env radii, inf when no row); intervention_mean, intervention_max (T,); rows_mean,
-    rows_max (T,) active rows per filtered agent; uav_pos (T, N, 3); ugv_pose (T, N, 3);
-    landed (T, N)."""
+class StepCounts:
+    """One shield step, counted over the agents that had a QP (``FilterResult.filtered``).
 
-    t: Array
-    h_min: Array
-    intervention_mean: Array
-    intervention_max: Array
-    rows_mean: Array
-    rows_max: Array
-    uav_pos: Array
-    ugv_pose: Array
-    landed: Array
-
-
-@dataclass(frozen=True)
-class EpisodeMetrics:
-    """What one episode did. Counts are over the whole episode.
-
-    landed / n_pairs UAVs docked, at landing_times (s after the start; NaN: did not land), the
-    signal having come at signal_time;
-    tracking_error mean task tracking error, m (UGVs all episode, UAVs before the signal);
-    collisions (events: pairs coming into contact, walls: agents) and collision_steps
-    (agent-steps in contact) per kind; violations agent-rows with h < 0 after a step, per family;
-    min_separation per spherical family (m, vs the env's radius) and min_h per family; the
-    intervention norm (m/s) mean and max over agent-steps and the share of agent-steps with one;
-    rows per filtered agent (mean, max) vs the full 2N + 4 (UAV) / N + 3 (UGV); QP statuses;
-    the shield's time per step (s); the summed reward of all agents.
+    new_contacts (4,) contact events and contact_steps (4,) agents in contact, by kind of
+    :data:`aeroground_env.collisions.KINDS`; agents filtered; intervened those corrected by more
+    than ``INTERVENED_TOL``; intervention the summed correction norms (m/s) and
+    intervention_max; rows the summed active rows; statuses (3,) QPs by :class:`Status`; age
+    the summed data age (steps) and age_max; watchdog agents past the link's max age.
     """
 
-    seed: int
-    n_pairs: int
-    steps: int
-    landed: int
-    landing_times: list[float]
-    signal_time: float
-    tracking_error: float
-    collisions: dict[str, int]
-    collision_steps: dict[str, int]
-    violations: dict[str, int]
-    min_separation: dict[str, float]
-    radius: dict[str, float]
-    min_h: dict[str, float]
-    intervention_mean: float
+    new_contacts: Array
+    contact_steps: Array
+    agents: int
+    intervened: int
+    intervention: float
     intervention_max: float
-    intervened_share: float
-    rows_mean: float
-    rows_max: int
-    full_rows_uav: int
-    full_rows_ugv: int
-    statuses: dict[str, int]
-    safety_rate: float
-    h_floor: list[float]
-    age_mean: float
+    rows: float
+    statuses: Array
+    age: float
     age_max: int
-    watchdog_steps: int
-    shield_seconds_per_step: float
-    env_seconds_per_step: float
-    total_reward: float
-    trace: Trace | None = field(default=None, repr=False)
+    watchdog: int
 
-    @property
-    def landing_rate(self) -> float:
-        return self.landed / self.n_pairs
 
-    @property
-    def time_to_land(self) -> float:
-        """Mean landing time of the UAVs that landed, s after the signal (NaN if none)."""
-        times = [t - self.signal_time for t in self.landing_times if np.isfinite(t)]
-        return float(np.mean(times)) if times else float("nan")
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-friendly view (no trace; NaN as None)."""
-        out = {k: v for k, v in self.__dict__.items() if k not in ("trace", "h_floor")}
-        out["landing_times"] = [None if not np.isfinite(t) else t for t in self.landing_times]
-        out["landing_rate"] = self.landing_rate
-        out["time_to_land"] = None if np.isnan(self.time_to_land) else self.time_to_land
-        out["signal_time"] = None if np.isnan(self.signal_time) else self.signal_time
-        for key in ("min_separation", "min_h"):
-            out[key] = {k: (None if not np.isfinite(v) else v) for k, v in out[key].items()}
-        return out
+def step_counts(env: CBFShield) -> StepCounts:
+    """The :class:`StepCounts` of the step ``env`` (a shield, enabled or not) has just taken:
+    the one count of a step that :func:`run_episode` and the training telemetry
+    (:class:`train.training_env.TeamTelemetry`) both add up."""
+    summary, result, step = env.last_summary, env.last_filter, env.unwrapped.last_step
+    if summary is None or result is None or step is None:
+        raise RuntimeError("step_counts needs a shield that has taken a step")
+    f = result.filtered
+    inter = result.intervention[f]
+    n = env.unwrapped.config.n_pairs
+    return StepCounts(
+        new_contacts=step.new_contacts.astype(np.int64),
+        contact_steps=step.contacts.counts.sum(axis=0),
+        agents=int(f.sum()),
+        intervened=int(np.count_nonzero(inter > INTERVENED_TOL)),
+        intervention=float(inter.sum()),
+        intervention_max=float(inter.max(initial=0.0)),
+        rows=summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n,
+        statuses=np.bincount(result.status[f], minlength=3)[:3],
+        age=float(result.age[f].sum()),
+        age_max=int(result.age[f].max(initial=0)),
+        watchdog=int(np.count_nonzero(result.watchdog & f)),
+    )
 
 
 def run_episode(
@@ -163,16 +130,16 @@ class _Tally:
     def add(self, step_seconds: float, reward: float) -> None:
         """Account for the step the env has just taken (``step_seconds`` wall time)."""
         env, n = self.env, self.n
-        summary, result, step = env.last_summary, env.last_filter, self.base.last_step
-        h_agents = env.last_h_min
-        assert summary and result is not None and step is not None and h_agents is not None
+        summary, step, h_agents = env.last_summary, self.base.last_step, env.last_h_min
+        assert summary is not None and step is not None and h_agents is not None
+        counts = step_counts(env)
         self.steps += 1
         self.total_reward += reward
         shield = summary.watcher_seconds + summary.qp_seconds
         self.shield_time += shield
         self.env_time += step_seconds - shield
-        self.collisions += step.new_contacts
-        self.collision_steps += step.contacts.counts.sum(axis=0)
+        self.collisions += counts.new_contacts
+        self.collision_steps += counts.contact_steps
         for fam in FAMILIES:
             self.violations[fam] += summary.violations[fam]
             self.min_h[fam] = min(self.min_h[fam], summary.h_min[fam])
@@ -180,28 +147,25 @@ class _Tally:
         task[:n] = not self.base.world_state().landing_signal  # UAVs track until the signal
         self.track_sum += float(step.tracking_error[task].sum())
         self.track_count += int(task.sum())
-        f = result.filtered
-        inter = result.intervention[f]
-        self.inter_sum += float(inter.sum())
-        self.inter_max = max(self.inter_max, float(inter.max(initial=0.0)))
-        self.intervened += int(np.count_nonzero(inter > INTERVENED_TOL))
-        self.filtered += int(f.sum())
-        rows = summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n
-        self.rows_sum += rows
+        self.inter_sum += counts.intervention
+        self.inter_max = max(self.inter_max, counts.intervention_max)
+        self.intervened += counts.intervened
+        self.filtered += counts.agents
+        self.rows_sum += counts.rows
         self.rows_max = max(self.rows_max, summary.rows_max_uav, summary.rows_max_ugv)
-        self.statuses += np.bincount(result.status[f], minlength=3)[:3]
+        self.statuses += counts.statuses
         self.ever_violated |= h_agents < 0
         self.h_floor.append(float(h_agents.min()))
-        self.age_sum += float(result.age[f].sum())
-        self.age_max = max(self.age_max, int(result.age[f].max(initial=0)))
-        self.watchdog += int(np.count_nonzero(result.watchdog & f))
+        self.age_sum += counts.age
+        self.age_max = max(self.age_max, counts.age_max)
+        self.watchdog += counts.watchdog
         if self.keep_trace:
             ws = self.base.world_state()
             for key, value in (
                 ("t", ws.t), ("h_min", [summary.h_min[fam] for fam in FAMILIES]),
                 ("intervention_mean", summary.intervention_mean),
                 ("intervention_max", summary.intervention_max),
-                ("rows_mean", rows / max(int(f.sum()), 1)),
+                ("rows_mean", counts.rows / max(counts.agents, 1)),
                 ("rows_max", max(summary.rows_max_uav, summary.rows_max_ugv)),
                 ("uav_pos", ws.uav_pos.copy()), ("ugv_pose", ws.ugv_pose.copy()),
                 ("landed", ws.landed.copy()),
@@ -211,6 +175,8 @@ class _Tally:
     def metrics(self, seed: int) -> EpisodeMetrics:
         """The episode's :class:`EpisodeMetrics`."""
         cfg, n, per_agent = self.base.config, self.n, max(self.filtered, 1)
+        selection = self.env.selection
+        assert selection is not None
         landing = self.base.landing_times
         radius = {"AA": cfg.s_a, "AGO": cfg.s_ag, "GG": cfg.s_g}
         separation = {fam: float(np.sqrt(max(self.min_h[fam] + r * r, 0.0)))
@@ -237,8 +203,10 @@ class _Tally:
             intervened_share=self.intervened / per_agent,
             rows_mean=self.rows_sum / per_agent,
             rows_max=self.rows_max,
-            full_rows_uav=2 * n + 4,
-            full_rows_ugv=n + 3,
+            full_rows_uav=selection.full_rows_uav,
+            full_rows_ugv=selection.full_rows_ugv,
+            links_star=selection.links_star,
+            links_full=selection.links_full,
             statuses={"optimal": int(self.statuses[Status.OPTIMAL]),
                       "relaxed": int(self.statuses[Status.RELAXED]),
                       "fallback": int(self.statuses[Status.FALLBACK])},

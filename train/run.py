@@ -19,11 +19,11 @@ from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 from train.report import (
     EPISODE_FIELDS,
     FrameRecorder,
-    aggregate,
     json_ready,
     metrics_from_row,
     metrics_row,
     save_plots,
+    summarize,
     summary_table,
 )
 from train.rollout import EpisodeMetrics, run_episode
@@ -93,7 +93,7 @@ def run_command(args: argparse.Namespace) -> int:
         bar.close()
         episodes = [metrics_from_row(row) for row in log.rows((s,) for s in seeds)]
     env.close()
-    agg = aggregate(episodes)
+    summary = summarize(episodes)
     written: list[str] = []
     if recorder is not None:
         written.append(str(recorder.save()))
@@ -106,14 +106,15 @@ def run_command(args: argparse.Namespace) -> int:
             "config": {"n_pairs": config.n_pairs, "uav_model": config.uav_model,
                        "landing_time": config.landing_time, "max_cycles": config.max_cycles,
                        "backend": args.backend, "seed": args.seed},
-            "summary": agg, "episodes": [m.as_dict() for m in episodes], "files": written,
+            "summary": summary.as_dict(), "episodes": [m.as_dict() for m in episodes],
+            "files": written,
         }
         print(json.dumps(json_ready(payload), indent=2))
     else:
         title = (f"policy {args.policy}, shield {'on' if args.shield else 'off'}, "
                  f"N = {config.n_pairs} pairs, {config.uav_model} UAVs, "
                  f"{args.episodes} episode(s) from seed {args.seed}")
-        print(summary_table(agg, title))
+        print(summary_table(summary, title))
         for path in written:
             print(f"wrote {path}")
     return 0

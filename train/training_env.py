@@ -15,8 +15,9 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 import aeroground_env
 from aeroground_env.collisions import KINDS
 from shields import CBFShield
-from shields.wrapper import INTERVENED_TOL
+from shields.qp import Status
 from train.ppo_config import TrainConfig
+from train.rollout import step_counts
 
 Array = np.ndarray
 
@@ -29,13 +30,13 @@ EPISODE_KEY = "team_episode"
 class TeamTelemetry(BaseParallelWrapper):
     """Add env-level records to the infos, exactly once per env step, for the training stats.
 
-    On every step the info of the first agent that acted gets ``info["team"]``: ``collisions``
-    (4,) new contact events by kind (AA, AG, GG, wall) from ``last_step.new_contacts``;
-    ``agents`` that acted; ``intervened`` those the shield corrected; ``intervention`` the summed
-    correction norms (m/s); ``rows`` the summed active constraint rows; ``relaxed`` and
-    ``fallback`` QP statuses. On the episode's last step it also gets ``info["team_episode"]``:
-    ``return`` (all agents' rewards summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and
-    ``collisions`` (events).
+    On every step the info of the first agent that acted gets ``info["team"]``, the step's
+    :func:`train.rollout.step_counts` (the counts ``run_episode`` adds up): ``collisions``
+    (4,) new contact events by kind (AA, AG, GG, wall); ``agents`` filtered; ``intervened``
+    those the shield corrected; ``intervention`` the summed correction norms (m/s); ``rows``
+    the summed active constraint rows; ``relaxed`` and ``fallback`` QP statuses. On the
+    episode's last step it also gets ``info["team_episode"]``: ``return`` (all agents' rewards
+    summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions`` (events).
 
     Parameters
     ----------
@@ -61,20 +62,19 @@ class TeamTelemetry(BaseParallelWrapper):
         obs, rewards, terminated, truncated, infos = self.shield.step(actions)
         base = self.shield.unwrapped
         assert base.last_step is not None
-        new = base.last_step.new_contacts.astype(np.int64)
-        shield = [infos[a]["shield"] for a in acting]
-        self._collisions += new
+        counts = step_counts(self.shield)
+        self._collisions += counts.new_contacts
         self._return += float(sum(rewards.values()))
         self._length += 1
         first = infos[acting[0]]
         first[STEP_KEY] = {
-            "collisions": new,
-            "agents": len(acting),
-            "intervened": sum(s["intervention"] > INTERVENED_TOL for s in shield),
-            "intervention": float(sum(s["intervention"] for s in shield)),
-            "rows": sum(s["n_active"] for s in shield),
-            "relaxed": sum(s["status"] == "relaxed" for s in shield),
-            "fallback": sum(s["status"] == "fallback" for s in shield),
+            "collisions": counts.new_contacts,
+            "agents": counts.agents,
+            "intervened": counts.intervened,
+            "intervention": counts.intervention,
+            "rows": counts.rows,
+            "relaxed": int(counts.statuses[Status.RELAXED]),
+            "fallback": int(counts.statuses[Status.FALLBACK]),
         }
         if not self.shield.agents:
             first[EPISODE_KEY] = {

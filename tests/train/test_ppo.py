@@ -68,7 +68,7 @@ def test_smoke_training_with_the_shield_trains_logs_and_checkpoints(trained) -> 
     assert len(trained.checkpoints) >= 2 and all(Path(p).is_file() for p in trained.checkpoints)
     saved = json.loads((Path(trained.config.out) / "train_result.json").read_text())
     assert saved == json.loads(json.dumps(trained.as_dict()))
-    assert trained.evaluation is not None and trained.evaluation.uavs == SMOKE.pairs
+    assert trained.evaluation is not None and trained.evaluation.summary.uavs == SMOKE.pairs
 
     events = list(Path(trained.tensorboard_dir).rglob("events.out.tfevents.*"))
     assert events
@@ -96,7 +96,8 @@ def test_training_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch
 def test_train_result_summary_names_the_model_and_the_evaluation(trained) -> None:
     text = trained.summary()
     assert trained.model_path in text and "landing rate" in text
-    assert f"{trained.evaluation.landed}/{trained.evaluation.uavs} UAVs landed" in text
+    e = trained.evaluation.summary
+    assert f"{e.landed}/{e.uavs} UAVs landed" in text
 
 
 def test_train_without_the_rl_extra_is_a_one_line_error(monkeypatch, capsys) -> None:

@@ -51,7 +51,7 @@ def test_cli_run_json_record_and_plots(tmp_path, capsys) -> None:
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     summary = out["summary"]
-    assert summary["landed"] == 2 and summary["collisions"]["AA"] == 0
+    assert summary["landed"] == 2 and summary["collisions_by_kind"]["AA"] == 0
     assert set(summary["statuses"]) == {"optimal", "relaxed", "fallback"}
     assert gif.stat().st_size > 10_000 and gif.read_bytes()[:3] == b"GIF"
     names = {p.name for p in plots.iterdir()}
@@ -103,9 +103,12 @@ def test_compare_produces_every_row(tmp_path, capsys) -> None:
         for key in ("landing_rate", "collisions", "violations", "intervention_mean",
                     "relaxed_rate", "fallback_rate", "tracking_error", "return_per_agent"):
             assert row[key]["n"] == 2 and row[key]["mean"] is not None
+        for key in ("landing_rate", "intervened_share", "relaxed_rate"):  # rates: inside [0, 1]
+            est = row[key]
+            assert 0.0 <= est["low"] <= est["mean"] <= est["high"] <= 1.0, (row["policy"], key)
     assert out["rows"][0]["landing_rate"]["mean"] == 1.0
     table = (tmp_path / "compare.md").read_text()
-    assert table.count("\n") == 12 and "± " in table
+    assert table.count("\n") == 12 and "% [" in table
     assert (tmp_path / "compare.png").stat().st_size > 10_000
 
 
