@@ -60,21 +60,41 @@ class Trace:
 
 
 @dataclass(frozen=True)
-class EpisodeMetrics:
-    """What one episode did. Counts are over the whole episode.
+class ShieldBreakdown:
+    """What the shield saw, of one episode or pooled over many: min_separation per spherical
+    family (m; radius: the env's) and min_h per family, the smallest; intervention_max (m/s);
+    active rows per filtered agent rows_mean and rows_max; the paper's counts from
+    :class:`shields.ConstraintSet`: full_rows_uav = 2N + 4 and full_rows_ugv = N + 3 rows
+    without pruning, links_star = 2N links to the Watcher against links_full = 2N (2N - 1);
+    the QP statuses (counts)."""
+
+    min_separation: dict[str, float]
+    radius: dict[str, float]
+    min_h: dict[str, float]
+    intervention_max: float
+    rows_mean: float
+    rows_max: int
+    full_rows_uav: int
+    full_rows_ugv: int
+    links_star: int
+    links_full: int
+    statuses: dict[str, int]
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics(ShieldBreakdown):
+    """What one episode did (the :class:`ShieldBreakdown` and the rest). Counts are over the
+    whole episode.
 
     landed / n_pairs UAVs docked, at landing_times (s after the start; NaN: did not land), the
     signal having come at signal_time;
     tracking_error mean task tracking error, m (UGVs all episode, UAVs before the signal);
     collisions (events: pairs coming into contact, walls: agents) and collision_steps
     (agent-steps in contact) per kind; violations agent-rows with h < 0 after a step, per family;
-    min_separation per spherical family (m, vs the env's radius) and min_h per family; the
-    intervention norm (m/s) mean and max over agent-steps and the share of agent-steps with one;
-    rows per filtered agent (mean, max) vs the full 2N + 4 (UAV) / N + 3 (UGV) and the Watcher's
-    links (star 2N vs fully connected 2N (2N - 1)), all from :class:`shields.ConstraintSet`; QP
-    statuses; safety_rate the share of agents never in violation; h_floor the lowest h over the
-    agents after each step; the data's age (mean, max) and the watchdog's agent-steps; the
-    shield's and the env's time per step (s); the summed reward of all agents.
+    the intervention norm's mean (m/s) over filtered agent-steps and the share of them with one;
+    safety_rate the share of agents never in violation; h_floor the lowest h over the agents
+    after each step; the data's age (mean, max) and the watchdog's agent-steps; the shield's and
+    the env's time per step (s); the summed reward of all agents.
     """
 
     seed: int
@@ -87,19 +107,8 @@ class EpisodeMetrics:
     collisions: dict[str, int]
     collision_steps: dict[str, int]
     violations: dict[str, int]
-    min_separation: dict[str, float]
-    radius: dict[str, float]
-    min_h: dict[str, float]
     intervention_mean: float
-    intervention_max: float
     intervened_share: float
-    rows_mean: float
-    rows_max: int
-    full_rows_uav: int
-    full_rows_ugv: int
-    links_star: int
-    links_full: int
-    statuses: dict[str, int]
     safety_rate: float
     h_floor: list[float]
     age_mean: float
@@ -193,16 +202,14 @@ def episode_figures(m: EpisodeMetrics) -> dict[str, float]:
 
 
 @dataclass(frozen=True)
-class Summary:
-    """Episodes pooled: every figure of :data:`FIGURES` (pooled as the module docstring says) and
-    the breakdowns behind them.
+class Summary(ShieldBreakdown):
+    """Episodes pooled: every figure of :data:`FIGURES` (pooled as the module docstring says),
+    the :class:`ShieldBreakdown` (minima, maxima, step-weighted rows_mean, status totals) and
+    the breakdowns behind the figures.
 
     episodes, n_pairs, steps (all episodes); landed of uavs; landing_times of the landed UAVs (s
     after the start); collisions_by_kind, collision_steps_by_kind, violations_by_family totals;
-    min_separation, min_h the smallest over episodes (radius: the env's); intervention_max,
-    rows_mean (step-weighted), rows_max; the paper's counts full_rows_uav, full_rows_ugv,
-    links_star, links_full; statuses totals; shield_ms_per_step, env_ms_per_step
-    (step-weighted).
+    shield_ms_per_step, env_ms_per_step (step-weighted).
     """
 
     episodes: int
@@ -228,17 +235,6 @@ class Summary:
     collisions_by_kind: dict[str, int]
     collision_steps_by_kind: dict[str, int]
     violations_by_family: dict[str, int]
-    min_separation: dict[str, float]
-    radius: dict[str, float]
-    min_h: dict[str, float]
-    intervention_max: float
-    rows_mean: float
-    rows_max: int
-    full_rows_uav: int
-    full_rows_ugv: int
-    links_star: int
-    links_full: int
-    statuses: dict[str, int]
     shield_ms_per_step: float
     env_ms_per_step: float
 

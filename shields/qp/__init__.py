@@ -42,7 +42,7 @@ import warnings
 import numpy as np
 
 from shields.qp import _common
-from shields.qp.problem import QPProblem, QPSolution, Status
+from shields.qp.problem import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
 
 __all__ = [
     "BACKENDS",
@@ -55,9 +55,6 @@ __all__ = [
 
 BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy")
 """Names accepted by :func:`solve`."""
-
-DEFAULT_SLACK_WEIGHT = 1e4
-"""Default weight ``rho`` of the squared slack in the relaxed problem."""
 
 _BACKEND_MODULES = {
     "fast": "shields.qp.fast",

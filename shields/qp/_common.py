@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from shields.qp.problem import QPProblem, QPSolution, Status
+from shields.qp.problem import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
 
 ACTIVE_TOL = 1e-7
 """A row is reported active when ``A u + b <= ACTIVE_TOL`` at the returned ``u``."""
@@ -234,3 +234,17 @@ def solve_agentwise(
             result = AgentResult(Status.FALLBACK, fallback_u[k], 0.0)
         status[k], u[k], slack[k] = result.status, result.u, result.slack
     return finalize(problem, u, status, slack, fallback_u)
+
+
+def agentwise_backend(solve_one: AgentSolver, recoverable: tuple[type[Exception], ...],
+                      name: str) -> Callable[..., QPSolution]:
+    """The ``solve(problem, *, slack_weight, fallback)`` of a backend that solves agent by agent
+    with ``solve_one`` (:func:`solve_agentwise`; ``recoverable`` as there)."""
+
+    def solve(problem: QPProblem, *, slack_weight: float = DEFAULT_SLACK_WEIGHT,
+              fallback: np.ndarray | None = None) -> QPSolution:
+        return solve_agentwise(problem, solve_one, slack_weight=slack_weight, fallback=fallback,
+                               recoverable=recoverable)
+
+    solve.__doc__ = f"Solve every agent with {name} (see :func:`shields.qp.solve`)."
+    return solve

@@ -20,8 +20,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution
-from shields.qp._common import AgentResult, hard_then_relaxed, solve_agentwise
+from shields.qp._common import AgentResult, agentwise_backend, hard_then_relaxed
 
 __all__ = ["solve"]
 
@@ -103,12 +102,5 @@ def _solve_one(
     return hard_then_relaxed(n, attempt)
 
 
-def solve(
-    problem: QPProblem,
-    *,
-    slack_weight: float = DEFAULT_SLACK_WEIGHT,
-    fallback: np.ndarray | None = None,
-) -> QPSolution:
-    """Solve every agent with Clarabel directly (see :func:`shields.qp.solve`)."""
-    return solve_agentwise(problem, _solve_one, slack_weight=slack_weight, fallback=fallback,
-                           recoverable=(ValueError, ArithmeticError))
+solve = agentwise_backend(_solve_one, recoverable=(ValueError, ArithmeticError),
+                          name="Clarabel directly")

@@ -17,8 +17,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution
-from shields.qp._common import AgentResult, hard_then_relaxed, solve_agentwise
+from shields.qp._common import AgentResult, agentwise_backend, hard_then_relaxed
 
 __all__ = ["solve"]
 
@@ -105,12 +104,5 @@ def _solve_one(
     return hard_then_relaxed(n, attempt)
 
 
-def solve(
-    problem: QPProblem,
-    *,
-    slack_weight: float = DEFAULT_SLACK_WEIGHT,
-    fallback: np.ndarray | None = None,
-) -> QPSolution:
-    """Solve every agent with cvxpy + Clarabel (see :func:`shields.qp.solve`)."""
-    return solve_agentwise(problem, _solve_one, slack_weight=slack_weight, fallback=fallback,
-                           recoverable=(cp.error.SolverError, ArithmeticError))
+solve = agentwise_backend(_solve_one, recoverable=(cp.error.SolverError, ArithmeticError),
+                          name="cvxpy + Clarabel")

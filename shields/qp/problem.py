@@ -9,6 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+DEFAULT_SLACK_WEIGHT = 1e4
+"""Default weight ``rho`` of the squared slack in the relaxed problem."""
+
 
 class Status(enum.IntEnum):
     """Per-agent outcome of a shield QP."""

@@ -165,7 +165,9 @@ def test_reset_options_landing() -> None:
         env.reset(options={"landing_time": True})
     for value in (np.float32(2.5), np.int64(2)):  # NumPy scalars are numbers too
         env.reset(seed=0, options={"landing_time": value})
-        assert env._landing_time == float(value)
+        while not np.isfinite(env.signal_time):  # the signal comes on the first step past it
+            env.step(_zero_actions(env))
+        assert float(value) <= env.signal_time < float(value) + env.config.dt
 
 
 def test_step_arrays_is_step_with_arrays() -> None:
