@@ -9,6 +9,10 @@
 Every agent also gets ``-collision_penalty`` per body it overlaps on the step (walls included).
 Tracking error is the distance from the agent's controlled point to its setpoint (a UAV's
 setpoint after the signal is its landing point gamma above its moving platform).
+
+Behind a ``shields.CBFShield`` with ``ShieldConfig.intervention_penalty`` lambda > 0 every agent
+also gets ``-lambda * |u_safe - u_nominal|^2`` (m/s), :func:`intervention_penalty`: the wrapper
+subtracts it from the env's rewards and shapes nothing else.
 """
 
 from __future__ import annotations
@@ -37,3 +41,10 @@ def compute_rewards(
         + weights.landing_bonus * just_docked
         - weights.collision_penalty * collisions
     )
+
+
+def intervention_penalty(weight: float, intervention: Array) -> Array:
+    """The shield's reward term (2N,) >= 0, to subtract: ``weight * intervention**2`` from
+    intervention (2N,) = abs(u_safe - u_nominal) in m/s. ``float_power`` is libm's pow, as
+    Python's ``x ** 2`` (``np.square`` rounds differently in the last bit)."""
+    return weight * np.float_power(intervention, 2)

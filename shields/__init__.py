@@ -1,4 +1,5 @@
-"""The safety layer: barrier functions, the Watcher, batched CBF-QP filters and ``CBFShield``.
+"""The safety layer: barrier functions, the Watcher, batched CBF-QP filters, ``CBFShield`` and
+its telemetry (``shields.telemetry``).
 
 >>> import aeroground_env
 >>> from shields import CBFShield, ShieldConfig
@@ -7,8 +8,9 @@
 
 from shields.config import BACKENDS, ShieldConfig
 from shields.flat import FlatInfos
+from shields.telemetry import FilterResult, ShieldSummary
 from shields.watcher import ConstraintSet, RowBlock, Watcher
-from shields.wrapper import CBFShield, FilterResult, ShieldSummary
+from shields.wrapper import CBFShield
 
 __all__ = [
     "BACKENDS",

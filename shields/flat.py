@@ -72,7 +72,8 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from aeroground_env.collisions import KINDS
 from aeroground_env.env import AeroGroundEnv
 from shields.qp import Status
-from shields.wrapper import FAMILIES, STATUS_NAMES, CBFShield
+from shields.telemetry import FAMILIES, STATUS_NAMES
+from shields.wrapper import CBFShield
 
 Array = np.ndarray
 Info = dict[str, Any]

@@ -1,6 +1,9 @@
 """``CBFShield``: a PettingZoo parallel wrapper that filters any policy's velocity actions.
 
-One step through the shield (DESIGN.md section 2):
+This module is the filter's control flow; what it reports is :mod:`shields.telemetry` (the
+``infos[agent]["shield"]`` table, ``cost``, ``clipped``, ``last_summary``) and the reward term it
+adds is :func:`aeroground_env.rewards.intervention_penalty`. One step through the shield (README
+"The shield"; what each row guarantees: docs/shield.md):
 
 1. stack the policy's actions in ``possible_agents`` order (same checks and errors as the env);
 2. the rows of every agent come from the Watcher's selection at the current state, computed at
@@ -10,33 +13,9 @@ One step through the shield (DESIGN.md section 2):
 3. one batched QP per agent kind returns the closest safe velocity ``u*`` (``eq:qp``);
 4. ``env.step`` with the safe actions (or, with ``enabled=False``, the policy's own actions);
 5. the Watcher reads the new state: its rows serve the next step and its barrier values measure
-   this step's outcome (violations, ``h_min``); ``infos[agent]["shield"]`` and ``["cost"]`` are
-   filled in and ``last_summary`` holds the step's aggregate for loggers.
-
-``infos[agent]["shield"]`` keys:
-
-| key          | meaning                                                                  |
-|--------------|--------------------------------------------------------------------------|
-| n_active     | constraint rows the agent's QP had (box and AGC rows included)           |
-| active       | those rows per kind: AA, AGO, AGC, GG, box                               |
-| n_full       | rows of the unpruned problem: 2N + 4 (UAV), N + 3 (UGV)                  |
-| overflow     | proximal rows dropped because the capacity C was full                     |
-| binding      | rows binding at the solution                                             |
-| intervention | abs(u_safe - u_nominal), m/s                                                |
-| h_min        | smallest barrier value after the step, env radii (< 0: violation; None: no rows) |
-| violations   | rows with h < 0 after the step (env radii)                               |
-| status       | "optimal", "relaxed" (infeasible: slack used) or "fallback"              |
-| slack        | the relaxed problem's slack (0 otherwise)                                |
-| u_nominal    | the policy's velocity command, m/s                                       |
-| u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
-| age          | age of the constraint data used, steps (0 on the ideal link)             |
-| watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
-| speed_cap    | m/s: capacity dropped rows, so the speed box shrank to this (None: no cap) |
-
-``infos[agent]["cost"]`` (Safety-Gymnasium convention) = the env's collision count plus
-``violations``: > 0 when the agent is in collision or outside the paper's safe set. ``h_min``
-takes the minimum over the agent's rows of every family (m^2 for the spheres, m for the box and
-the funnel: its sign is what it tells); ``last_summary.h_min`` has it per family.
+   this step's outcome (violations, ``h_min``); the env's infos are extended
+   (``infos[agent]["shield"]``, ``cost``, ``clipped``), the intervention penalty is subtracted
+   from the rewards, and ``last_summary`` holds the step's aggregate for loggers.
 """
 
 from __future__ import annotations
@@ -52,84 +31,19 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from aeroground_env.actions import stack_actions
 from aeroground_env.dynamics import step_ugv
 from aeroground_env.env import AeroGroundEnv
+from aeroground_env.rewards import intervention_penalty
 from aeroground_env.state import WorldState
+from shields import telemetry
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
 from shields.link import Link
-from shields.qp import QPProblem, QPSolution, Status, solve
-from shields.watcher import (
-    AA,
-    AGC,
-    AGO,
-    BOX,
-    GG,
-    KIND_NAMES,
-    PAD,
-    ConstraintSet,
-    RowBlock,
-    StepForecast,
-    Watcher,
-)
+from shields.qp import QPProblem, QPSolution, solve
+from shields.telemetry import INTERVENED_TOL, FilterResult, ShieldSummary
+from shields.watcher import BOX, PAD, ConstraintSet, RowBlock, StepForecast, Watcher
+
+__all__ = ["CBFShield", "box_bounds"]
 
 Array = np.ndarray
-
-STATUS_NAMES = {Status.OPTIMAL: "optimal", Status.RELAXED: "relaxed", Status.FALLBACK: "fallback"}
-_STATUS_LABELS = [STATUS_NAMES[Status(k)] for k in range(len(Status))]
-_REPORTED_KINDS = ((AA, "AA"), (AGO, "AGO"), (AGC, "AGC"), (GG, "GG"), (BOX, "box"))
-FAMILIES: tuple[str, ...] = tuple(label for _, label in _REPORTED_KINDS)
-"""The barrier families reported per step (``ShieldSummary.h_min``, ``violations``)."""
-INTERVENED_TOL = 1e-6
-"""An agent counts as corrected when abs(u_safe - u_nominal) exceeds this, m/s."""
-
-
-@dataclass(frozen=True)
-class FilterResult:
-    """What the filters did on one step, in ``possible_agents`` order (2N rows).
-
-    u_nominal, u_safe (2N, 3) m/s (UGV rows use 2 columns); intervention (2N,); status (2N,)
-    int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP;
-    age (2N,) steps of the data used; watchdog (2N,) bool the safe behaviour replaced the policy.
-    """
-
-    u_nominal: Array
-    u_safe: Array
-    intervention: Array
-    status: Array
-    slack: Array
-    binding: Array
-    filtered: Array
-    age: Array
-    watchdog: Array
-
-
-@dataclass(frozen=True)
-class ShieldSummary:
-    """Aggregate of one shield step, for loggers (``CBFShield.last_summary``)."""
-
-    step: int
-    n_filtered: int
-    n_intervened: int
-    intervention_mean: float
-    intervention_max: float
-    n_relaxed: int
-    n_fallback: int
-    rows_mean_uav: float
-    rows_max_uav: int
-    rows_mean_ugv: float
-    rows_max_ugv: int
-    full_rows_uav: int
-    full_rows_ugv: int
-    overflow: int
-    h_min: dict[str, float]
-    violations: dict[str, int]
-    age_mean: float
-    age_max: int
-    n_watchdog: int
-    watcher_seconds: float
-    qp_seconds: float
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
 
 
 class CBFShield(BaseParallelWrapper):
@@ -159,7 +73,7 @@ class CBFShield(BaseParallelWrapper):
         self._state: WorldState | None = None
         n = base.config.n_pairs
         self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
-        self._row_cache: list[tuple[ConstraintSet, _AgentRows]] = []
+        self._agent_rows = telemetry.AgentRowsCache(2 * n)
         self._v_scale = np.concatenate([np.full(n, base.config.v_max),
                                         np.full(n, base.config.v_ugv_max)])
 
@@ -185,13 +99,9 @@ class CBFShield(BaseParallelWrapper):
         self._summary_inputs, self._summary_cache = None, None
         if self.link is not None:
             self.link.reset(self._selection.data, seed)
-        n2 = 2 * self._base.config.n_pairs
-        zeros, no = np.zeros((n2, 3)), np.zeros(n2, dtype=bool)
-        idle = FilterResult(zeros, zeros, np.zeros(n2), np.zeros(n2, dtype=np.int8),
-                            np.zeros(n2), np.zeros(n2, dtype=int), no, np.zeros(n2, dtype=int),
-                            no)
+        idle = FilterResult.idle(2 * self._base.config.n_pairs)
         self.last_filter = idle
-        self._annotate(infos, idle, self._selection, self._selection, collisions=self._hits())
+        self._report(infos, idle, self._selection, policy_clipped=None)
         return obs, infos
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -223,15 +133,13 @@ class CBFShield(BaseParallelWrapper):
         if self.link is not None and self.link.due(self._selection.step):
             self.link.send(self._selection.data, self._selection.step)
         watcher_seconds = time.perf_counter() - t1
-        clipped = batch.clipped.tolist()
-        for name, info in infos.items():
-            info["clipped"] = clipped[base.agent_index[name]]
         self.last_filter = result
-        self._annotate(infos, result, before, self._selection, collisions=self._hits())
+        self._report(infos, result, before, policy_clipped=batch.clipped)
         if self.config.intervention_penalty > 0:
-            lam = self.config.intervention_penalty
+            penalty = intervention_penalty(self.config.intervention_penalty,
+                                           result.intervention).tolist()
             for name in rewards:
-                rewards[name] -= lam * float(result.intervention[base.agent_index[name]]) ** 2
+                rewards[name] -= penalty[base.agent_index[name]]
         self._summary_inputs = (result, before, self._selection, watcher_seconds, qp_seconds)
         self._summary_cache = None
         return obs, rewards, terminated, truncated, infos
@@ -240,7 +148,7 @@ class CBFShield(BaseParallelWrapper):
     def last_summary(self) -> ShieldSummary | None:
         """Aggregate of the last step (computed on first access)."""
         if self._summary_cache is None and self._summary_inputs is not None:
-            self._summary_cache = self._summary(*self._summary_inputs)
+            self._summary_cache = telemetry.step_summary(*self._summary_inputs)
         return self._summary_cache
 
     def render(self) -> Array | None:
@@ -269,20 +177,21 @@ class CBFShield(BaseParallelWrapper):
             if self.link is not None and self._state.step == 0:
                 self.link.reset(self._selection.data, None)
 
-    def _hits(self) -> Array | None:
-        """Bodies each agent overlaps after the last step or reset (2N,)."""
-        step = self._base.last_step
-        return None if step is None else step.contacts.counts.sum(axis=1)
-
-    def _agent_rows(self, sel: ConstraintSet) -> _AgentRows:
-        """Row statistics per agent, cached for the last two sets (on the ideal link this
-        step's 'before' is the previous step's 'after')."""
-        for cached, rows in self._row_cache:
-            if cached is sel:
-                return rows
-        rows = _per_agent(sel, 2 * self._base.config.n_pairs)
-        self._row_cache = [*self._row_cache[-1:], (sel, rows)]
-        return rows
+    def _report(self, infos: dict[str, dict[str, Any]], result: FilterResult,
+                before: ConstraintSet, policy_clipped: Array | None) -> None:
+        """Extend the env's ``infos`` with the shield's telemetry (:mod:`shields.telemetry`):
+        ``before`` is the set the filters used, the current selection the one after the step.
+        ``policy_clipped`` (2N,) the policy's actions clipped to [-1, 1] by ``stack_actions``
+        (None at reset): the env's own flag is always False here, since it gets the filtered,
+        already normalized commands."""
+        assert self._selection is not None
+        base = self._base
+        rows_before = self._agent_rows(before)
+        rows_after = self._agent_rows(self._selection)
+        self.last_h_min = rows_after.h_min
+        shield = telemetry.agent_infos(infos, base.agent_index, base.config.n_pairs, result,
+                                       before, rows_before, rows_after)
+        telemetry.extend_env_infos(infos, shield, base.agent_index, policy_clipped)
 
     def _rows_in_use(self, deliver: bool = True) -> tuple[ConstraintSet, Array]:
         """The rows each agent's filter has now, and the age (2N,) of the data behind them;
@@ -420,127 +329,6 @@ class CBFShield(BaseParallelWrapper):
     def _watchdog(self, age: Array) -> Array:
         """Agents whose data is too old to follow their policy (2N,) bool."""
         return age > self.config.link.max_age
-
-    def _annotate(
-        self, infos: dict[str, dict[str, Any]], result: FilterResult, before: ConstraintSet,
-        after: ConstraintSet, collisions: Array | None,
-    ) -> None:
-        """Add ``infos[agent]["shield"]`` and ``["cost"]`` for the agents in ``infos``."""
-        base = self._base
-        n = base.config.n_pairs
-        rows_before = self._agent_rows(before)
-        rows_after = self._agent_rows(after)
-        self.last_h_min = rows_after.h_min
-        h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
-        h_min = np.where(np.isfinite(h_min), h_min, np.nan)
-        # plain Python values gathered once: this runs for every agent on every step
-        status = [_STATUS_LABELS[s] for s in result.status.tolist()]
-        per_kind = rows_before.per_kind[:, [k for k, _ in _REPORTED_KINDS]].tolist()
-        n_active, overflow = rows_before.n_active.tolist(), rows_before.overflow.tolist()
-        binding, age = result.binding.tolist(), result.age.tolist()
-        watchdog, violations = result.watchdog.tolist(), rows_after.violations.tolist()
-        inter, slack = result.intervention.tolist(), result.slack.tolist()
-        h_list = [None if h != h else h for h in h_min.tolist()]  # None: no rows at all
-        hits = [0.0] * (2 * n) if collisions is None else collisions.astype(float).tolist()
-        full = (before.full_rows_uav, before.full_rows_ugv)
-        cap = [None if c == np.inf else c for c in before.data.speed_cap.tolist()]
-        u_nom = [*result.u_nominal[:n], *result.u_nominal[n:, :2]]  # row views, UGVs 2-D
-        u_safe = [*result.u_safe[:n], *result.u_safe[n:, :2]]
-        for name, info in infos.items():
-            i = base.agent_index[name]
-            aa, ago, agc, gg, box = per_kind[i]
-            info["shield"] = {
-                "n_active": n_active[i],
-                "active": {"AA": aa, "AGO": ago, "AGC": agc, "GG": gg, "box": box},
-                "n_full": full[i >= n],
-                "overflow": overflow[i],
-                "binding": binding[i],
-                "intervention": inter[i],
-                "h_min": h_list[i],
-                "violations": violations[i],
-                "status": status[i],
-                "slack": slack[i],
-                "u_nominal": u_nom[i],
-                "u_safe": u_safe[i],
-                "age": age[i],
-                "watchdog": watchdog[i],
-                "speed_cap": cap[i],
-            }
-            info["cost"] = hits[i] + violations[i]
-
-    def _summary(
-        self, result: FilterResult, before: ConstraintSet, after: ConstraintSet,
-        watcher_seconds: float, qp_seconds: float,
-    ) -> ShieldSummary:
-        filtered = result.filtered
-        inter = result.intervention[filtered]
-        uav_rows, ugv_rows = before.uav.n_active, before.ugv.n_active
-        h_min, violations = {}, {}
-        for kind, label in _REPORTED_KINDS:
-            values = np.concatenate([b.h_true[b.kind == kind] for b in (after.uav, after.ugv)])
-            h_min[label] = float(values.min()) if len(values) else float("inf")
-            violations[label] = int(np.count_nonzero(values < 0))
-        return ShieldSummary(
-            step=after.step,
-            n_filtered=int(filtered.sum()),
-            n_intervened=int(np.count_nonzero(inter > INTERVENED_TOL)),
-            intervention_mean=float(inter.mean()) if len(inter) else 0.0,
-            intervention_max=float(inter.max(initial=0.0)),
-            n_relaxed=int(np.count_nonzero(result.status == Status.RELAXED)),
-            n_fallback=int(np.count_nonzero(result.status == Status.FALLBACK)),
-            rows_mean_uav=float(uav_rows.mean()) if len(uav_rows) else 0.0,
-            rows_max_uav=int(uav_rows.max(initial=0)),
-            rows_mean_ugv=float(ugv_rows.mean()) if len(ugv_rows) else 0.0,
-            rows_max_ugv=int(ugv_rows.max(initial=0)),
-            full_rows_uav=before.full_rows_uav,
-            full_rows_ugv=before.full_rows_ugv,
-            overflow=int(before.uav.overflow.sum() + before.ugv.overflow.sum()),
-            h_min=h_min,
-            violations=violations,
-            age_mean=float(result.age[filtered].mean()) if filtered.any() else 0.0,
-            age_max=int(result.age[filtered].max(initial=0)),
-            n_watchdog=int(np.count_nonzero(result.watchdog & filtered)),
-            watcher_seconds=watcher_seconds,
-            qp_seconds=qp_seconds,
-        )
-
-
-@dataclass(frozen=True)
-class _AgentRows:
-    """Row statistics scattered to ``possible_agents`` order (2N,): n_active, per_kind (2N, 6),
-    overflow, h_min (inf without rows), violations."""
-
-    n_active: Array
-    per_kind: Array
-    overflow: Array
-    h_min: Array
-    violations: Array
-
-
-def _per_agent(sel: ConstraintSet, n_agents: int) -> _AgentRows:
-    n_active = np.zeros(n_agents, dtype=int)
-    per_kind = np.zeros((n_agents, len(KIND_NAMES)), dtype=int)
-    overflow = np.zeros(n_agents, dtype=int)
-    h_min = np.full(n_agents, np.inf)
-    violations = np.zeros(n_agents, dtype=int)
-    for block in (sel.uav, sel.ugv):
-        _scatter_block(block, n_active, per_kind, overflow, h_min, violations)
-    return _AgentRows(n_active, per_kind, overflow, h_min, violations)
-
-
-def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: Array,
-                   h_min: Array, violations: Array) -> None:
-    rows = block.agents
-    if len(rows) == 0:
-        return
-    real = block.kind != PAD
-    n_active[rows] = real.sum(axis=1)
-    m, kinds = len(rows), len(KIND_NAMES)
-    codes = (np.arange(m)[:, None] * kinds + block.kind).ravel()
-    per_kind[rows] = np.bincount(codes, minlength=m * kinds).reshape(m, kinds)
-    overflow[rows] = block.overflow
-    h_min[rows] = np.where(real, block.h_true, np.inf).min(axis=1)
-    violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from aeroground_env.collisions import KINDS
 from agents.base import Policy
 from shields import CBFShield
 from shields.qp import Status
-from shields.wrapper import FAMILIES, INTERVENED_TOL
+from shields.telemetry import FAMILIES, INTERVENED_TOL
 from train.metrics import EpisodeMetrics, Trace
 
 __all__ = ["EpisodeMetrics", "StepCounts", "Trace", "run_episode", "step_counts"]
