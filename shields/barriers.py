@@ -19,8 +19,11 @@ with ``r`` the relative position of the filtered agent to the other one (``eq:sp
 UAV boxes have 6 rows (the paper's 5 and a floor just above the platforms' height, which keeps a
 UAV off every UGV's body whatever the funnel does), UGV boxes 4 rows on the offset point
 (``eq:box_cbf``). Sampled-data forms (rows that hold after a step of ``dt``, the funnel's curvature
-term, the quadrotor's second-order rows) are built by :mod:`shields.watcher` from these pieces;
-``docs/shield.md`` derives them.
+term, the quadrotor's second-order rows) are built by :mod:`shields.watcher` and
+:mod:`shields.funnel` from these pieces; ``docs/shield.md`` derives them. The Watcher's rows go
+through :meth:`Barrier.rows` (box rows, the funnel) and :func:`pairwise_rows` (AA, AGO, GG; the
+shared pairwise form) for first-order agents; the quadrotor's pairwise and funnel rows go
+through :func:`hocbf_offset`.
 """
 
 from __future__ import annotations
@@ -45,6 +48,21 @@ class Barrier:
     def rows(self, xi: ClassK) -> tuple[Array, Array]:
         """The QP rows (A (P, d), b (P,)) of ``A u >= -b``."""
         return self.grad, xi(self.h) + self.dh_dt
+
+
+def pairwise_rows(bar: Barrier, xi: ClassK, shared: Array,
+                  part: Callable[[Array], Array]) -> tuple[Array, Array]:
+    """The rows (A (P, d), b (P,)) of P pairwise barriers in the shared pairwise form.
+
+    Against an agent that does not avoid this one (``shared`` False) the paper's row
+    (:meth:`Barrier.rows`): ``A = dh/dx``, ``b = xi(h) + dh/dt``. Between two filtered agents
+    the pair's condition ``2 r.(u_i - u_j) >= -xi(h)`` is split into one row each,
+    ``A u_i >= -q_i`` with ``q_i = part(xi(h))`` this agent's part of the budget (the other's
+    motion is the other's own row, so no dh/dt; ``q_i + q_j = xi(h)``, e.g. ``part = q / 2``,
+    the reciprocal form, or :func:`shields.split.first_order_part`). shared (P,) bool; part
+    maps the budgets (P,) to this agent's parts (P,)."""
+    A, b = bar.rows(xi)
+    return A, np.where(shared, part(xi(bar.h)), b)
 
 
 def linear_class_k(kappa: float) -> ClassK:
@@ -148,7 +166,8 @@ def hocbf_offset(grad: Array, own_vel: Array, h: Array, h_dot: Array, curvature:
     ``grad . u + b >= 0`` with
     ``b = -grad . v + (share (curvature + 2 rate h' + rate^2 h) + transfer) / k_vel``
     (``share`` 1/2 and a ``transfer`` between the two when a filtered neighbour takes the other
-    part, see ``Watcher._split``). grad (P, d), own_vel (P, d), the others (P,) -> (P,)."""
+    part, see :func:`shields.split.hocbf_part`). grad (P, d), own_vel (P, d), the others (P,)
+    -> (P,)."""
     drive = curvature + 2.0 * rate * h_dot + rate * rate * h
     return -np.einsum("pd,pd->p", grad, own_vel) + (share * drive + transfer) / k_vel
 

@@ -28,6 +28,12 @@ The landing funnel cannot take that worst case (a platform that may be anywhere 
 ``V age dt`` leaves no room to land), so the filter dead-reckons its own UGV with the velocity it
 last reported instead: exact while the UGV keeps its velocity, as it does when it follows its
 task.
+
+Layout: the data types are in :mod:`shields.constraints`, the split of shared barriers and the
+escape speeds in :mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`,
+the rows' forms in :mod:`shields.barriers` (``Barrier.rows``, ``pairwise_rows``,
+``hocbf_offset``). This module selects the data and assembles the rows; it re-exports the names
+that used to live here.
 """
 
 from __future__ import annotations
@@ -40,158 +46,56 @@ import numpy as np
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.state import WorldState
-from shields import barriers
-from shields.config import ACCELERATION_SHARE, ShieldConfig
+from shields import barriers, split
+from shields.config import ShieldConfig
+from shields.constraints import (
+    AA,
+    AGC,
+    AGC_ROWS,
+    AGO,
+    BOX,
+    GG,
+    KIND_NAMES,
+    PAD,
+    RELAX_FUNNEL,
+    RELAX_UNSHARED,
+    UAV_BOX_ROWS,
+    UGV_BOX_ROWS,
+    ConstraintData,
+    ConstraintSet,
+    RowBlock,
+    StepForecast,
+)
+from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, funnel_rows, funnel_speed_rows
+from shields.split import CLOSING_SLOW, CORNER_RATE
+
+__all__ = [
+    "AA",
+    "AGC",
+    "AGC_ROWS",
+    "AGO",
+    "BOX",
+    "CLOSING_SLOW",
+    "CORNER_RATE",
+    "FUNNEL_SPEED_MIN",
+    "FUNNEL_SPEED_RAMP",
+    "GG",
+    "KIND_NAMES",
+    "PAD",
+    "RELAX_FUNNEL",
+    "RELAX_UNSHARED",
+    "UAV_BOX_ROWS",
+    "UGV_BOX_ROWS",
+    "ConstraintData",
+    "ConstraintSet",
+    "RowBlock",
+    "StepForecast",
+    "Watcher",
+    "uav_floor",
+]
 
 Array = np.ndarray
-
-#: row kind codes (``RowBlock.kind``); 0 is a padding row
-PAD, BOX, AGC, AA, AGO, GG = range(6)
-KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
-UAV_BOX_ROWS, UGV_BOX_ROWS = 6, 4
-AGC_ROWS = 4
-"""Rows of a UAV's landing funnel: the sampled-data row and three more that bound its curvature
-term piecewise (kinematic UAVs; the quadrotor's second-order row needs one, the rest are
-padding)."""
-FUNNEL_SPEED_MIN = 0.1
-"""m/s: the horizontal speed relative to its platform that the quadrotor's speed row always
-allows over its funnel (landing UAVs keep pace with their platform, well under it)."""
-CLOSING_SLOW = 1.0
-"""m/s: two quadrotors closing faster than this (fully at twice it) split a shared barrier by
-capacity, the faster braking more (:meth:`Watcher._part`); slower pairs, e.g. UAVs landing
-near each other, keep half and half."""
-CORNER_RATE = 1.0
-"""1/s: the walls' rate in the pinned measure of :meth:`Watcher.escape_speeds` (a UAV within
-about a metre of the side walls or the ceiling, along the pair's line, counts as pinned in
-proportion)."""
-FUNNEL_SPEED_RAMP = 0.05
-"""m above the funnel over which the quadrotor's allowed horizontal speed ramps down to
-:data:`FUNNEL_SPEED_MIN`."""
-RELAX_UNSHARED, RELAX_FUNNEL = 0.3, 0.05
-"""Slack coefficients of the rows against agents that do not avoid this one and of the funnel
-(shared rows: 1): when a QP is infeasible, the rows a neighbour can make up for give way first."""
 _KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as
-
-
-@dataclass(frozen=True)
-class ConstraintData:
-    """The Watcher's message, one row per agent of ``possible_agents`` (2N), D slots each.
-
-    kind (2N, D) int8 barrier kind per slot (PAD where empty); other (2N, D) the other agent's
-    index (-1 when empty); point, vel (2N, D, 3) the other agent's point (UAV centre, platform-top
-    centre, or UGV offset point with z = 0) and velocity at the snapshot; shared (2N, D) the other
-    agent runs a filter of its own; count (2N,) occupied slots, the first ``count`` of each row;
-    overflow (2N,) proximal neighbours left out for capacity; limit (2N,) slots each agent may
-    use (its capacity left after its own rows); stamp (2N,) the env step each agent's data was
-    taken at (agents can hold data of different ages); speed_cap (2N,) m/s, the speed at which
-    the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
-    shrunk to it); escape (2N, D, 3) for a shared row, how fast this agent and the other can move
-    apart along the row's direction at the snapshot, m/s, and whether the walls pin one of them
-    (:meth:`Watcher.escape_speeds`; it sets how the pair splits the barrier).
-    """
-
-    kind: Array
-    other: Array
-    point: Array
-    vel: Array
-    shared: Array
-    count: Array
-    overflow: Array
-    limit: Array
-    stamp: Array
-    speed_cap: Array
-    escape: Array
-
-    def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
-        """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
-        def mix(mine: Array, theirs: Array) -> Array:
-            out = mine.copy()
-            out[rows] = theirs[rows]
-            return out
-
-        return ConstraintData(mix(self.kind, source.kind), mix(self.other, source.other),
-                              mix(self.point, source.point), mix(self.vel, source.vel),
-                              mix(self.shared, source.shared), mix(self.count, source.count),
-                              mix(self.overflow, source.overflow), self.limit,
-                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap),
-                              mix(self.escape, source.escape))
-
-
-@dataclass(frozen=True)
-class RowBlock:
-    """Constraint rows of the M filtered agents of one kind, padded to capacity C.
-
-    agents (M,) indices into ``possible_agents``; A (M, C, d), b (M, C) rows of ``A u >= -b``;
-    h (M, C) barrier values at the shield's radii, h_true (M, C) at the env's radii (< 0: the
-    paper's safe set is violated); kind (M, C) int8 codes (see :data:`KIND_NAMES`); other (M, C)
-    the other agent of a row (-1 otherwise); overflow (M,) proximal rows dropped for capacity;
-    relax (M, C) each row's coefficient of the relaxed QP's slack (``QPProblem.relax``): shared
-    rows 1 (the neighbour takes up what this agent cannot), rows against agents that do not
-    avoid this one :data:`RELAX_UNSHARED`, the funnel :data:`RELAX_FUNNEL` (gives way last).
-    """
-
-    agents: Array
-    A: Array
-    b: Array
-    h: Array
-    h_true: Array
-    kind: Array
-    other: Array
-    overflow: Array
-    relax: Array
-
-    @property
-    def n_active(self) -> Array:
-        """(M,) non-padding rows per agent."""
-        return np.count_nonzero(self.kind != PAD, axis=1)
-
-
-@dataclass(frozen=True)
-class ConstraintSet:
-    """Every agent's rows at one instant (env step ``step``), with the data they came from.
-
-    uav covers the flying UAVs (docked ones are not filtered), ugv every UGV. The paper's
-    scalability figures: ``full_rows_uav = 2N + 4`` and ``full_rows_ugv = N + 3`` rows per agent
-    without pruning; ``links_star = 2N`` links to the Watcher versus ``links_full = 2N (2N - 1)``
-    in a fully connected network.
-    """
-
-    uav: RowBlock
-    ugv: RowBlock
-    data: ConstraintData
-    step: int
-    n_pairs: int
-
-    @property
-    def full_rows_uav(self) -> int:
-        return 2 * self.n_pairs + 4
-
-    @property
-    def full_rows_ugv(self) -> int:
-        return self.n_pairs + 3
-
-    @property
-    def links_star(self) -> int:
-        return 2 * self.n_pairs
-
-    @property
-    def links_full(self) -> int:
-        return 2 * self.n_pairs * (2 * self.n_pairs - 1)
-
-
-@dataclass(frozen=True)
-class StepForecast:
-    """What an agent's filter knows of the coming step besides its data (ideal link).
-
-    platform (N, 3) displacement of every UGV's platform-top centre over the step and
-    docked (N, 3) of every docked UAV, from the UGVs' filtered commands of this very step
-    (UGVs are filtered first: they do not avoid UAVs); nominal (N, 3) the UAVs' nominal
-    velocities, m/s (where the funnel's piecewise curvature rows are exact).
-    """
-
-    platform: Array
-    docked: Array
-    nominal: Array
 
 
 class Watcher:
@@ -235,6 +139,9 @@ class Watcher:
         # the funnel's convexity within one step's relative horizontal displacement
         reach = (math.sqrt(2.0) * cfg.v_max + self.platform_speed) * cfg.dt
         self.convexity = barriers.ConvexityTable.make(cfg.alpha, cfg.beta, reach)
+        self.escape_limits = split.EscapeLimits(
+            cfg.v_max, cfg.v_ugv_max, config.kappa, self.uav_box, self.ugv_box, cfg.alpha,
+            cfg.beta, self.gamma, cfg.platform_height, self.platform_speed)
         self._grid: dict[tuple[int, float, float], tuple[Array, Array]] = {}
 
     # ---------------------------------------------------------------------------------------------
@@ -352,7 +259,7 @@ class Watcher:
                    escape: Array) -> Array:
         """Speed (P,) up to which an agent's rows that capacity dropped hold for every command:
         a row ``2 r.u >= -q`` holds for all ``|u| <= V = q / (2 |r|)``; q is this agent's part of
-        a shared barrier (:meth:`_split`, whose other part the neighbour keeps), or
+        a shared barrier (:func:`shields.split.part`, whose other part the neighbour keeps), or
         ``xi(h) - 2 |r| V_o`` with V_o the other's worst speed. The quadrotor uses its
         second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop)."""
         d = np.maximum(np.linalg.norm(own - point, axis=1), 1e-9)
@@ -362,80 +269,14 @@ class Watcher:
         xi = np.where(second_order, self.rate * h, self.xi(h))
         shared_row = shared & (self.config.pairwise == "shared")
         other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
-        q = np.where(shared_row, self._part(xi, 2.0 * d * escape[:, 0], 2.0 * d * escape[:, 1],
-                                            escape[:, 2]), xi - 2.0 * d * other)
+        q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
         return np.maximum(0.0, q / (2.0 * d))
-
-    @staticmethod
-    def _split(budget: Array, mine: Array, theirs: Array) -> Array:
-        """This agent's part q (P,) of a shared barrier's budget: the pair's condition
-        ``c_i + c_j >= -budget`` on the two agents' contributions becomes ``c_i >= -q_i`` and
-        ``c_j >= -q_j`` with ``q_i + q_j = budget``. Half and half (the reciprocal form) while
-        each can do its half; when one cannot (its best contribution ``mine`` / ``theirs`` is
-        below ``-budget / 2``: pinned in a corner, pressed up by its own funnel), the other takes
-        up what is missing."""
-        half = 0.5 * budget
-        return half + np.maximum(0.0, -mine - half) - np.maximum(0.0, -theirs - half)
-
-    @classmethod
-    def _part(cls, budget: Array, mine: Array, theirs: Array, cornered: Array) -> Array:
-        """:meth:`_split`, blended (weight ``cornered`` in [0, 1]) with the split that shares the
-        slack evenly between what each can do, ``(budget + theirs - mine) / 2``, as the walls pin
-        one of the pair: the free agent (a fast pursuer) starts taking the larger part early,
-        before the pinned one runs out of room. Both splits add up to the budget."""
-        even = 0.5 * (budget + theirs - mine)
-        return cornered * even + (1.0 - cornered) * cls._split(budget, mine, theirs)
 
     def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
                       point: Array) -> Array:
-        """(P, 3): how fast ``agent`` can move away from ``other`` along the line between their
-        points, and ``other`` away from ``agent``, at the snapshot (m/s, negative when forced
-        closer): the largest speed along it within each one's speed box, walls, ceiling and
-        floor and, for a flying UAV, the least climb its funnel asks for (its vertical part);
-        then how much the side walls and ceiling pin the more pinned of the two, in [0, 1]
-        (1 - its escape speed at :data:`CORNER_RATE` over its speed limit): the weight of the
-        even split by capacity in :meth:`_part`."""
-        away = own - point
-        away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
-        walls = np.minimum(self._escape(state, agent, own, away, rate=CORNER_RATE),
-                           self._escape(state, other, point, -away, rate=CORNER_RATE))
-        limit = np.where(agent < state.n_pairs, self.env_config.v_max, self.env_config.v_ugv_max)
-        return np.column_stack([self._escape(state, agent, own, away, funnel=True),
-                                self._escape(state, other, point, -away, funnel=True),
-                                np.clip(1.0 - walls / limit, 0.0, 1.0)])
-
-    def _escape(self, state: WorldState, agent: Array, x: Array, direction: Array,
-                funnel: bool = False, rate: float | None = None) -> Array:
-        """Largest speed (P,) along ``direction`` within the speed box and the walls' rows at
-        rate ``kappa`` (with ``funnel``, also the funnel's least climb); with ``rate`` the side
-        walls and ceiling at that slower rate and no floor: how close the walls pin the agent."""
-        n = state.n_pairs
-        uav = agent < n
-        d = x.shape[1]
-        speed = np.where(uav, self.env_config.v_max, self.env_config.v_ugv_max)[:, None]
-        kappa = self.config.kappa if rate is None else rate
-        floor = self.uav_box.lower.copy()
-        if rate is not None:
-            floor[2] = -np.inf
-        lower = np.where(uav[:, None], floor[:d],
-                         np.append(self.ugv_box.lower, -np.inf)[:d])
-        upper = np.where(uav[:, None], self.uav_box.upper[:d],
-                         np.append(self.ugv_box.upper, np.inf)[:d])
-        hi = np.clip(kappa * (upper - x), -speed, speed)
-        lo = np.clip(-kappa * (x - lower), -speed, speed)
-        lo[~uav, 2:] = hi[~uav, 2:] = 0.0
-        if funnel and uav.any():  # the funnel's least climb
-            cfg = self.env_config
-            i = agent[uav] % n
-            rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
-                                                      np.full(len(i), cfg.platform_height)])
-            fun = barriers.landing_funnel(rel, np.zeros((len(i), 2)), cfg.alpha, cfg.beta,
-                                          self.gamma)
-            slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
-            climb = -kappa * fun.h + slope * self.platform_speed
-            climb = np.where(state.landed[i], -np.inf, climb)
-            lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
-        return np.maximum(direction * hi, direction * lo).sum(axis=1)
+        """(P, 3) escape speeds of the pairs (agent, other) at the snapshot: see
+        :func:`shields.split.escape_speeds`."""
+        return split.escape_speeds(self.escape_limits, state, agent, other, own, point)
 
     def _values(self, own: Array, point: Array, kind: Array) -> Array:
         """Barrier values of candidate rows at the shield's radii: own, point (P, 3)."""
@@ -484,13 +325,13 @@ class Watcher:
         other = np.full((m, cap), -1, dtype=np.int64)
         A[:, :n_box] = box.grad
         h[:, :n_box] = box.h
-        if second_order:
+        if second_order:  # hocbf_offset with no curvature, written out to keep its float order
             grad = np.broadcast_to(box.grad, (m, n_box, d))
             h_dot = np.einsum("mrd,md->mr", grad, own_vel)
             b[:, :n_box] = (-h_dot + (2.0 * self.rate * h_dot + self.rate**2 * box.h)
                             / cfg.quad.k_vel)
-        else:
-            b[:, :n_box] = self.xi(box.h)
+        else:  # the paper's rows, xi(h) + 0
+            b[:, :n_box] = box.rows(self.xi)[1]
         h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
         kind[:, :n_box] = BOX
         count = data.count[agents]  # slots fill from the left
@@ -518,8 +359,8 @@ class Watcher:
         if age_margin:
             radius = radius + self.other_speed[k] * elapsed
         bar = barriers.sphere(rel, vel, radius)
-        hv, grad, dh_dt = bar.h, bar.grad, bar.dh_dt
-        split = shared & (self.config.pairwise == "shared")
+        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
+        split_row = shared & (self.config.pairwise == "shared")
         escape = data.escape[src, col]
         dist = np.linalg.norm(own[row] - point, axis=1)
         if second_order:
@@ -536,36 +377,30 @@ class Watcher:
             against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
             curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
-            # a shared row splits the acceleration budget by what each can do: i's most is
-            # k (X_i - 2 r.v_i), j's k (X_j + 2 r.v_j) (:meth:`_split`)
+            # a shared row splits the acceleration budget (the drive) by what each can do
             k_vel = cfg.quad.k_vel
-            reach = np.column_stack([escape[:, 0] - np.einsum("pd,pd->p", rel, own_vel[row])
-                                     / np.maximum(dist, 1e-12),
-                                     escape[:, 1] + np.einsum("pd,pd->p", rel, vel)
-                                     / np.maximum(dist, 1e-12)])
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
-            # two quadrotors closing fast split by capacity too (each can brake what it flies)
-            closing = -h_dot / np.maximum(2.0 * dist, 1e-12)
-            fast = np.clip((closing - CLOSING_SLOW) / CLOSING_SLOW, 0.0, 1.0)
-            part = self._part(drive, 2.0 * k_vel * dist * reach[:, 0],
-                              2.0 * k_vel * dist * reach[:, 1], np.maximum(escape[:, 2], fast))
-            transfer = np.where(split, part - 0.5 * drive, 0.0)
+            part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot, k_vel)
+            transfer = np.where(split_row, part - 0.5 * drive, 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
-                                       k_vel, np.where(split, 0.5, 1.0), transfer)
+                                       k_vel, np.where(split_row, 0.5, 1.0), transfer)
             if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
-                grad_s, b_s, real_s = self._funnel_speed_rows(
-                    rel[funnel], w[funnel], own_vel[row[funnel]], hv[funnel], h_dot[funnel])
+                grad_s, b_s, real_s = funnel_speed_rows(
+                    rel[funnel], w[funnel], own_vel[row[funnel]], hv[funnel], h_dot[funnel],
+                    convexity=self.convexity, rate=self.rate, quad=cfg.quad)
                 at = (row[funnel], np.full(int(funnel.sum()), n_box))
                 A[at], b[at] = np.where(real_s[:, None], grad_s, 0.0), np.where(real_s, b_s, 0.0)
                 kind[at] = np.where(real_s, AGC, PAD)
                 h[at] = h_true[at] = np.where(real_s, np.inf, 0.0)
                 other[at] = np.where(real_s, who[funnel], -1)
         else:
-            bv = np.where(split, self._part(self.xi(hv), 2.0 * dist * escape[:, 0],
-                                            2.0 * dist * escape[:, 1], escape[:, 2]),
-                          self.xi(hv) + dh_dt)
+            bv = barriers.pairwise_rows(bar, self.xi, split_row,
+                                        split.first_order_part(escape, dist))[1]
             if funnel.any():
-                fun = self._funnel_rows(rel[funnel], vel[funnel], row[funnel], forecast)
+                nominal = None if forecast is None else forecast.nominal[row[funnel], :2]
+                fun = funnel_rows(rel[funnel], vel[funnel], nominal, convexity=self.convexity,
+                                  xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
+                                  v_max=cfg.v_max, dt=dt)
                 hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
                 extra = (row[funnel][:, None], n_box + np.arange(n_fun)[None, :])
                 extra_real = fun.real[:, 1:]
@@ -585,81 +420,8 @@ class Watcher:
         other[row, col] = who
         relax = np.ones((m, cap))
         relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
-        relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split, 1.0, RELAX_UNSHARED))
+        relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split_row, 1.0, RELAX_UNSHARED))
         return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
-
-    def _funnel_speed_rows(self, rel: Array, w: Array, own_vel: Array, h: Array,
-                           h_dot: Array) -> tuple[Array, Array, Array]:
-        """The quadrotor's speed row over its funnel (``docs/shield.md``): where the funnel is
-        convex (M > 0), a UAV crossing it at the horizontal relative speed ``|w_xy|`` needs
-        ``M |w_xy|^2`` of climb just to follow it, more than the thrust gives when low and
-        fast. The barrier ``S = V^2(h) - |w_xy|^2``, ``V^2 = V_min^2 + (a_v + rate^2 h) / M``
-        (a_v: the share of the vertical acceleration the rows may use; ramped to V_min close
-        to the funnel) keeps that term within reach; its first-order
-        row ``S' + rate S >= 0`` with ``w' = k_vel (u - v)`` is linear in u. rel, w, own_vel
-        (P, 3), h, h_dot (P,) of the funnel row -> grad (P, 3), b (P,), real (P,) (False where
-        M = 0)."""
-        cfg = self.env_config
-        q, k_vel, rate = cfg.quad, cfg.quad.k_vel, self.rate
-        convex = self.convexity(np.hypot(rel[:, 0], rel[:, 1]))
-        real = convex > 0.0
-        m = np.where(real, convex, 1.0)
-        a_v = ACCELERATION_SHARE * q.gravity * min(q.max_thrust - 1.0, 0.9)
-        # V^2(h): what the climb a_v and the row's own rate^2 h can serve, M |w|^2 <= a_v +
-        # rate^2 h, ramped down to V_min over the last FUNNEL_SPEED_RAMP metres above the funnel
-        # (below it, a UAV must brake, not orbit the platform on centripetal credit)
-        ramp = np.clip(h / FUNNEL_SPEED_RAMP, 0.0, 1.0)
-        above = np.maximum(h, 0.0)
-        limit = FUNNEL_SPEED_MIN**2 + (a_v * ramp + rate * rate * above) / m
-        slope = (np.where((h > 0.0) & (h < FUNNEL_SPEED_RAMP), a_v / FUNNEL_SPEED_RAMP, 0.0)
-                 + np.where(h > 0.0, rate * rate, 0.0)) / m
-        s = limit - np.einsum("pd,pd->p", w[:, :2], w[:, :2])
-        grad = np.zeros_like(w)
-        grad[:, :2] = -2.0 * w[:, :2]
-        # S' = dV^2/dh h' - 2 w_xy . k_vel (u_xy - v_xy) (the platform's acceleration within a
-        # step is left out); the row is (S' + rate S) / k_vel >= 0
-        b = -np.einsum("pd,pd->p", grad, own_vel) + (slope * h_dot + rate * s) / k_vel
-        return grad, b, real
-
-    def _funnel_rows(self, rel: Array, platform_vel: Array, row: Array,
-                     forecast: StepForecast | None) -> _FunnelRows:
-        """The kinematic UAV's sampled-data funnel rows (``docs/shield.md``).
-
-        Over one step the UAV moves ``u dt`` and its platform ``delta``, so the horizontal
-        relative displacement is ``w = u_xy dt - delta`` and, with M the funnel's convexity
-        within reach (:class:`~shields.barriers.ConvexityTable`),
-        ``h+ >= h + u_z dt - grad g . w - M/2 |w|^2``. Each ``w_k^2`` is bounded above on its
-        range by the chords through its ends and a breakpoint (the nominal command's ``w_k``):
-        the 2 x 2 choices give 4 linear rows whose conjunction implies
-        ``h+ >= (1 - kappa dt) h`` for every admissible command, exactly so at the nominal.
-        rel (P, 3) UAV minus platform top; platform_vel (P, 3) over the step. -> rows (P, 4).
-        """
-        cfg, dt = self.env_config, self.env_config.dt
-        fun = barriers.landing_funnel(rel, platform_vel[:, :2], cfg.alpha, cfg.beta, self.gamma)
-        # fun.grad = [-grad g, 1]; fun.dh_dt = grad g . platform velocity
-        delta = platform_vel[:, :2] * dt
-        lo, hi = -cfg.v_max * dt - delta, cfg.v_max * dt - delta
-        if forecast is not None:
-            nominal = forecast.nominal[row, :2] * dt - delta
-        else:
-            nominal = np.zeros_like(delta)  # no nominal yet: break where the UAV keeps pace
-        brk = np.clip(nominal, lo, hi)
-        convex = self.convexity(np.hypot(rel[:, 0], rel[:, 1]))
-        half = 0.5 * convex[:, None]
-        base_b = self.xi(fun.h) + fun.dh_dt
-        p = len(rel)
-        grad = np.repeat(fun.grad[:, None, :], AGC_ROWS, axis=1)
-        b = np.repeat(base_b[:, None], AGC_ROWS, axis=1)
-        for c, (px, py) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-            for axis, piece in ((0, px), (1, py)):
-                a = np.where(piece == 0, lo[:, axis], brk[:, axis])
-                z = np.where(piece == 0, brk[:, axis], hi[:, axis])
-                # w^2 <= (a + z) w - a z on [a, z], w = u dt - delta
-                grad[:, c, axis] -= half[:, 0] * (a + z)
-                b[:, c] += half[:, 0] * ((a + z) * delta[:, axis] + a * z) / dt
-        real = np.ones((p, AGC_ROWS), dtype=bool)
-        real[:, 1:] = (convex > 0.0)[:, None]
-        return _FunnelRows(fun.h, grad, b, real)
 
     def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
@@ -683,17 +445,6 @@ def uav_floor(config: EnvConfig) -> float:
     (platform_height + uav_radius) and the funnel's lowest level (platform_height + gamma).
     Above it no UAV body reaches any UGV (or the floor), whatever the funnel row does."""
     return config.platform_height + 0.5 * (config.uav_radius + config.gamma)
-
-
-@dataclass(frozen=True)
-class _FunnelRows:
-    """The funnel rows of P UAVs: h (P,) at the shield's gamma, grad (P, 4, 3), b (P, 4),
-    real (P, 4) False for the curvature rows of UAVs where the funnel is concave (padding)."""
-
-    h: Array
-    grad: Array
-    b: Array
-    real: Array
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,14 @@
-"""Finite-difference checks of every barrier family: dh/dx and dh/dt at random states."""
+"""Finite-difference checks of every barrier family: dh/dx and dh/dt at random states; the
+Watcher's rows are the library's."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from shields import barriers
+from aeroground_env import EnvConfig
+from shields import ShieldConfig, Watcher, barriers, funnel, split
+from shields.constraints import AA, AGC, AGC_ROWS, AGO, BOX, GG, UAV_BOX_ROWS
 
 RNG = np.random.default_rng(42)
 H = 1e-6
@@ -81,6 +84,81 @@ def test_rows_are_the_papers_form() -> None:
     A, b = bar.rows(barriers.linear_class_k(2.0))
     np.testing.assert_allclose(A, [[2.0, 0.0]])
     np.testing.assert_allclose(b, [2.0 * 0.75 - 2.0 * 0.5])
+
+
+@pytest.mark.parametrize("pairwise", ["shared", "paper"])
+def test_the_watchers_rows_are_the_barrier_librarys(pairwise: str, make_state) -> None:
+    """The rows the Watcher hands the filters (first-order agents) are, to the bit, the
+    library's: box rows ``Barrier.rows``, neighbour rows ``pairwise_rows`` (the paper's form
+    against agents that do not avoid this one, the shared pairwise form between two filtered
+    agents), the funnel ``funnel_rows``, which is ``Barrier.rows`` plus its curvature term."""
+    cfg = EnvConfig(n_pairs=16, uav_model="kinematic")
+    shield = ShieldConfig(pairwise=pairwise)
+    watcher = Watcher(cfg, shield)
+    ws = make_state(cfg, np.random.default_rng(3), spread=0.4, landed_share=0.25)
+    sel = watcher.select(ws)
+    xi, margin = shield.xi, shield.margin
+    radius = {AA: cfg.s_a + margin, AGO: cfg.s_ag + margin, GG: cfg.s_g + margin}
+    flying = sel.uav.agents
+    shared_seen = []
+    for block, own, walls, n_fun in ((sel.uav, ws.uav_pos[flying], watcher.uav_box, AGC_ROWS - 1),
+                                     (sel.ugv, ws.ugv_offset_pos, watcher.ugv_box, 0)):
+        A, b = walls.of(own).rows(xi)
+        n_box = len(A)
+        assert np.all(block.kind[:, :n_box] == BOX)
+        np.testing.assert_array_equal(block.A[:, :n_box], np.broadcast_to(A, (len(own), *A.shape)))
+        np.testing.assert_array_equal(block.b[:, :n_box], b)
+        row, col = np.nonzero(np.isin(block.kind, [AA, AGO, GG]))
+        agent, slot, d = block.agents[row], col - n_box - n_fun, own.shape[1]
+        rel = own[row] - sel.data.point[agent, slot, :d]
+        bar = barriers.sphere(rel, sel.data.vel[agent, slot, :d],
+                              np.array([radius[k] for k in block.kind[row, col]]))
+        shared = sel.data.shared[agent, slot] & (pairwise == "shared")
+        part = split.first_order_part(sel.data.escape[agent, slot], np.linalg.norm(rel, axis=1))
+        A, b = barriers.pairwise_rows(bar, xi, shared, part)
+        np.testing.assert_array_equal(block.A[row, col], A)
+        np.testing.assert_array_equal(block.b[row, col], b)
+        np.testing.assert_array_equal(block.h[row, col], bar.h)
+        shared_seen.append(shared)
+    shared = np.concatenate(shared_seen)
+    assert (~shared).sum() > 20 and (shared.sum() > 20) == (pairwise == "shared")
+    # the funnel: slot 0 of every flying UAV's data, its main row after the curvature rows
+    rel = ws.uav_pos[flying] - sel.data.point[flying, 0]
+    platform_vel = sel.data.vel[flying, 0]
+    gamma = cfg.gamma + shield.landing_margin
+    args = dict(xi=xi, alpha=cfg.alpha, beta=cfg.beta, gamma=gamma, v_max=cfg.v_max, dt=cfg.dt)
+    rows = funnel.funnel_rows(rel, platform_vel, None, convexity=watcher.convexity, **args)
+    main = UAV_BOX_ROWS + AGC_ROWS - 1
+    assert np.all(sel.uav.kind[:, main] == AGC)
+    np.testing.assert_array_equal(sel.uav.A[:, main], rows.grad[:, 0])
+    np.testing.assert_array_equal(sel.uav.b[:, main], rows.b[:, 0])
+    extra = slice(UAV_BOX_ROWS, main)
+    np.testing.assert_array_equal(sel.uav.A[:, extra], np.where(
+        rows.real[:, 1:, None], rows.grad[:, 1:], 0.0))
+    np.testing.assert_array_equal(sel.uav.b[:, extra], np.where(rows.real[:, 1:], rows.b[:, 1:],
+                                                                0.0))
+    # without curvature the four funnel rows are the paper's row of the funnel barrier
+    flat = barriers.ConvexityTable(0.005, np.zeros(1))
+    plain = funnel.funnel_rows(rel, platform_vel, None, convexity=flat, **args)
+    A, b = barriers.landing_funnel(rel, platform_vel[:, :2], cfg.alpha, cfg.beta, gamma).rows(xi)
+    np.testing.assert_array_equal(plain.grad, np.repeat(A[:, None], AGC_ROWS, axis=1))
+    np.testing.assert_array_equal(plain.b, np.repeat(b[:, None], AGC_ROWS, axis=1))
+
+
+def test_pairwise_rows_split_only_shared_rows() -> None:
+    bar = barriers.sphere(np.array([[1.0, 0.0], [0.0, 2.0]]), np.array([[0.5, 0.0], [0.0, 1.0]]),
+                          0.5)
+    xi = barriers.linear_class_k(2.0)
+    A, b = barriers.pairwise_rows(bar, xi, np.array([False, True]), lambda q: 0.5 * q)
+    np.testing.assert_array_equal(A, bar.grad)
+    np.testing.assert_allclose(b, [2.0 * 0.75 - 2.0 * 0.5, 0.5 * 2.0 * 3.75])
+    # the two parts of a shared barrier add up to the pair's budget, whatever the escape speeds
+    escape = RNG.uniform(-1.0, 1.0, (50, 3))
+    escape[:, 2] = RNG.uniform(0.0, 1.0, 50)
+    budget, dist = RNG.uniform(-1.0, 3.0, 50), RNG.uniform(0.3, 2.0, 50)
+    mine = split.first_order_part(escape, dist)(budget)
+    theirs = split.first_order_part(escape[:, [1, 0, 2]], dist)(budget)
+    np.testing.assert_allclose(mine + theirs, budget, atol=1e-12)
 
 
 @pytest.mark.parametrize("kappa", [1.0, 5.0, 20.0])

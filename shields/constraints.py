@@ -1,0 +1,149 @@
+"""The Watcher's data types: the row kind codes, the message it sends (:class:`ConstraintData`),
+the rows built from it (:class:`RowBlock`, :class:`ConstraintSet`) and what a filter knows of the
+coming step (:class:`StepForecast`).
+
+A block's rows are laid out, per agent, as box rows first (:data:`UAV_BOX_ROWS` or
+:data:`UGV_BOX_ROWS`), then (UAVs) the landing funnel's :data:`AGC_ROWS` rows, then the rows of
+the data slots, padded with zero rows (kind :data:`PAD`) to the capacity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Array = np.ndarray
+
+#: row kind codes (``RowBlock.kind``); 0 is a padding row
+PAD, BOX, AGC, AA, AGO, GG = range(6)
+KIND_NAMES: tuple[str, ...] = ("pad", "box", "AGC", "AA", "AGO", "GG")
+UAV_BOX_ROWS, UGV_BOX_ROWS = 6, 4
+AGC_ROWS = 4
+"""Rows of a UAV's landing funnel: the sampled-data row and three more that bound its curvature
+term piecewise (kinematic UAVs; the quadrotor's second-order row needs one, the rest are
+padding)."""
+RELAX_UNSHARED, RELAX_FUNNEL = 0.3, 0.05
+"""Slack coefficients of the rows against agents that do not avoid this one and of the funnel
+(shared rows: 1): when a QP is infeasible, the rows a neighbour can make up for give way first."""
+
+
+@dataclass(frozen=True)
+class ConstraintData:
+    """The Watcher's message, one row per agent of ``possible_agents`` (2N), D slots each.
+
+    kind (2N, D) int8 barrier kind per slot (PAD where empty); other (2N, D) the other agent's
+    index (-1 when empty); point, vel (2N, D, 3) the other agent's point (UAV centre, platform-top
+    centre, or UGV offset point with z = 0) and velocity at the snapshot; shared (2N, D) the other
+    agent runs a filter of its own; count (2N,) occupied slots, the first ``count`` of each row;
+    overflow (2N,) proximal neighbours left out for capacity; limit (2N,) slots each agent may
+    use (its capacity left after its own rows); stamp (2N,) the env step each agent's data was
+    taken at (agents can hold data of different ages); speed_cap (2N,) m/s, the speed at which
+    the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
+    shrunk to it); escape (2N, D, 3) for a shared row, how fast this agent and the other can move
+    apart along the row's direction at the snapshot, m/s, and whether the walls pin one of them
+    (:func:`shields.split.escape_speeds`; it sets how the pair splits the barrier).
+    """
+
+    kind: Array
+    other: Array
+    point: Array
+    vel: Array
+    shared: Array
+    count: Array
+    overflow: Array
+    limit: Array
+    stamp: Array
+    speed_cap: Array
+    escape: Array
+
+    def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
+        """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
+        def mix(mine: Array, theirs: Array) -> Array:
+            out = mine.copy()
+            out[rows] = theirs[rows]
+            return out
+
+        return ConstraintData(mix(self.kind, source.kind), mix(self.other, source.other),
+                              mix(self.point, source.point), mix(self.vel, source.vel),
+                              mix(self.shared, source.shared), mix(self.count, source.count),
+                              mix(self.overflow, source.overflow), self.limit,
+                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap),
+                              mix(self.escape, source.escape))
+
+
+@dataclass(frozen=True)
+class RowBlock:
+    """Constraint rows of the M filtered agents of one kind, padded to capacity C.
+
+    agents (M,) indices into ``possible_agents``; A (M, C, d), b (M, C) rows of ``A u >= -b``;
+    h (M, C) barrier values at the shield's radii, h_true (M, C) at the env's radii (< 0: the
+    paper's safe set is violated); kind (M, C) int8 codes (see :data:`KIND_NAMES`); other (M, C)
+    the other agent of a row (-1 otherwise); overflow (M,) proximal rows dropped for capacity;
+    relax (M, C) each row's coefficient of the relaxed QP's slack (``QPProblem.relax``): shared
+    rows 1 (the neighbour takes up what this agent cannot), rows against agents that do not
+    avoid this one :data:`RELAX_UNSHARED`, the funnel :data:`RELAX_FUNNEL` (gives way last).
+    """
+
+    agents: Array
+    A: Array
+    b: Array
+    h: Array
+    h_true: Array
+    kind: Array
+    other: Array
+    overflow: Array
+    relax: Array
+
+    @property
+    def n_active(self) -> Array:
+        """(M,) non-padding rows per agent."""
+        return np.count_nonzero(self.kind != PAD, axis=1)
+
+
+@dataclass(frozen=True)
+class ConstraintSet:
+    """Every agent's rows at one instant (env step ``step``), with the data they came from.
+
+    uav covers the flying UAVs (docked ones are not filtered), ugv every UGV. The paper's
+    scalability figures: ``full_rows_uav = 2N + 4`` and ``full_rows_ugv = N + 3`` rows per agent
+    without pruning; ``links_star = 2N`` links to the Watcher versus ``links_full = 2N (2N - 1)``
+    in a fully connected network.
+    """
+
+    uav: RowBlock
+    ugv: RowBlock
+    data: ConstraintData
+    step: int
+    n_pairs: int
+
+    @property
+    def full_rows_uav(self) -> int:
+        return 2 * self.n_pairs + 4
+
+    @property
+    def full_rows_ugv(self) -> int:
+        return self.n_pairs + 3
+
+    @property
+    def links_star(self) -> int:
+        return 2 * self.n_pairs
+
+    @property
+    def links_full(self) -> int:
+        return 2 * self.n_pairs * (2 * self.n_pairs - 1)
+
+
+@dataclass(frozen=True)
+class StepForecast:
+    """What an agent's filter knows of the coming step besides its data (ideal link).
+
+    platform (N, 3) displacement of every UGV's platform-top centre over the step and
+    docked (N, 3) of every docked UAV, from the UGVs' filtered commands of this very step
+    (UGVs are filtered first: they do not avoid UAVs); nominal (N, 3) the UAVs' nominal
+    velocities, m/s (where the funnel's piecewise curvature rows are exact).
+    """
+
+    platform: Array
+    docked: Array
+    nominal: Array

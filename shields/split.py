@@ -1,0 +1,150 @@
+"""Shared barriers: how two filtered agents split a pair's condition, and their escape speeds.
+
+A pair of filtered agents (two flying UAVs, two UGVs) shares one barrier: the pair's condition
+``c_i + c_j >= -budget`` on the two agents' contributions (first order: ``c = 2 r.u``, budget
+``xi(h)``; the quadrotor's second-order rows: the drive ``curvature + 2 rate h' + rate^2 h``)
+becomes one row each, ``c_i >= -q_i`` and ``c_j >= -q_j`` with ``q_i + q_j = budget``
+(``docs/shield.md``, section 5). The parts depend on how fast each agent can move away from
+the other (:func:`escape_speeds`, computed by the Watcher from one snapshot, so both agents of
+a pair get the same split). Pure vectorized functions; P is the number of rows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from aeroground_env.state import WorldState
+from shields.barriers import BoxBarrier, landing_funnel
+
+Array = np.ndarray
+
+CLOSING_SLOW = 1.0
+"""m/s: two quadrotors closing faster than this (fully at twice it) split a shared barrier by
+capacity, the faster braking more (:func:`hocbf_part`); slower pairs, e.g. UAVs landing near
+each other, keep half and half."""
+CORNER_RATE = 1.0
+"""1/s: the walls' rate in the pinned measure of :func:`escape_speeds` (a UAV within about a
+metre of the side walls or the ceiling, along the pair's line, counts as pinned in
+proportion)."""
+
+
+def reciprocal_part(budget: Array, mine: Array, theirs: Array) -> Array:
+    """This agent's part q (P,) of a shared barrier's budget (P,): the pair's condition
+    ``c_i + c_j >= -budget`` on the two agents' contributions becomes ``c_i >= -q_i`` and
+    ``c_j >= -q_j`` with ``q_i + q_j = budget``. Half and half (the reciprocal form) while
+    each can do its half; when one cannot (its best contribution ``mine`` / ``theirs`` (P,) is
+    below ``-budget / 2``: pinned in a corner, pressed up by its own funnel), the other takes
+    up what is missing."""
+    half = 0.5 * budget
+    return half + np.maximum(0.0, -mine - half) - np.maximum(0.0, -theirs - half)
+
+
+def part(budget: Array, mine: Array, theirs: Array, cornered: Array) -> Array:
+    """:func:`reciprocal_part`, blended (weight ``cornered`` (P,) in [0, 1]) with the split that
+    shares the slack evenly between what each can do, ``(budget + theirs - mine) / 2``, as the
+    walls pin one of the pair: the free agent (a fast pursuer) starts taking the larger part
+    early, before the pinned one runs out of room. Both splits add up to the budget. (P,)."""
+    even = 0.5 * (budget + theirs - mine)
+    return cornered * even + (1.0 - cornered) * reciprocal_part(budget, mine, theirs)
+
+
+def first_order_part(escape: Array, dist: Array) -> Callable[[Array], Array]:
+    """The part function of a first-order shared row (for
+    :func:`shields.barriers.pairwise_rows`): each agent's best contribution is ``2 |r|`` times
+    its escape speed. escape (P, 3) from :func:`escape_speeds`, dist (P,) = ``|r|``."""
+    def of(budget: Array) -> Array:
+        return part(budget, 2.0 * dist * escape[:, 0], 2.0 * dist * escape[:, 1], escape[:, 2])
+
+    return of
+
+
+def hocbf_part(drive: Array, escape: Array, rel: Array, own_vel: Array, other_vel: Array,
+               dist: Array, h_dot: Array, k_vel: float) -> Array:
+    """This quadrotor's part (P,) of a shared second-order barrier's ``drive`` (P,): i's most is
+    ``k_vel (X_i - 2 r.v_i)``, j's ``k_vel (X_j + 2 r.v_j)`` (X: the escape speeds times
+    ``2 |r|``); two quadrotors closing faster than :data:`CLOSING_SLOW` split by capacity too
+    (each can brake what it flies). escape (P, 3), rel = r, own_vel, other_vel (P, 3); dist =
+    ``|r|``, h_dot = ``h'`` (P,)."""
+    reach = np.column_stack([escape[:, 0] - np.einsum("pd,pd->p", rel, own_vel)
+                             / np.maximum(dist, 1e-12),
+                             escape[:, 1] + np.einsum("pd,pd->p", rel, other_vel)
+                             / np.maximum(dist, 1e-12)])
+    closing = -h_dot / np.maximum(2.0 * dist, 1e-12)
+    fast = np.clip((closing - CLOSING_SLOW) / CLOSING_SLOW, 0.0, 1.0)
+    return part(drive, 2.0 * k_vel * dist * reach[:, 0], 2.0 * k_vel * dist * reach[:, 1],
+                np.maximum(escape[:, 2], fast))
+
+
+@dataclass(frozen=True)
+class EscapeLimits:
+    """What bounds an agent's escape: the speed limits (per axis, m/s), the walls' rate
+    ``kappa``, the shield's boxes and the landing funnel (its shield ``gamma``, the platforms'
+    height and worst speed)."""
+
+    v_max: float
+    v_ugv_max: float
+    kappa: float
+    uav_box: BoxBarrier
+    ugv_box: BoxBarrier
+    alpha: float
+    beta: float
+    gamma: float
+    platform_height: float
+    platform_speed: float
+
+
+def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
+                  own: Array, point: Array) -> Array:
+    """(P, 3): how fast ``agent`` can move away from ``other`` (both (P,) in
+    ``possible_agents``) along the line between their points ``own``, ``point`` (P, 3), and
+    ``other`` away from ``agent``, at the snapshot (m/s, negative when forced closer): the
+    largest speed along it within each one's speed box, walls, ceiling and floor and, for a
+    flying UAV, the least climb its funnel asks for (its vertical part); then how much the side
+    walls and ceiling pin the more pinned of the two, in [0, 1] (1 - its escape speed at
+    :data:`CORNER_RATE` over its speed limit): the weight of the even split by capacity in
+    :func:`part`."""
+    away = own - point
+    away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
+    walls = np.minimum(escape(limits, state, agent, own, away, rate=CORNER_RATE),
+                       escape(limits, state, other, point, -away, rate=CORNER_RATE))
+    limit = np.where(agent < state.n_pairs, limits.v_max, limits.v_ugv_max)
+    return np.column_stack([escape(limits, state, agent, own, away, funnel=True),
+                            escape(limits, state, other, point, -away, funnel=True),
+                            np.clip(1.0 - walls / limit, 0.0, 1.0)])
+
+
+def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array, direction: Array,
+           funnel: bool = False, rate: float | None = None) -> Array:
+    """Largest speed (P,) of ``agent`` (P,) at ``x`` (P, d) along ``direction`` (P, d) within
+    the speed box and the walls' rows at rate ``kappa`` (with ``funnel``, also the funnel's
+    least climb); with ``rate`` the side walls and ceiling at that slower rate and no floor:
+    how close the walls pin the agent."""
+    n = state.n_pairs
+    uav = agent < n
+    d = x.shape[1]
+    speed = np.where(uav, limits.v_max, limits.v_ugv_max)[:, None]
+    kappa = limits.kappa if rate is None else rate
+    floor = limits.uav_box.lower.copy()
+    if rate is not None:
+        floor[2] = -np.inf
+    lower = np.where(uav[:, None], floor[:d],
+                     np.append(limits.ugv_box.lower, -np.inf)[:d])
+    upper = np.where(uav[:, None], limits.uav_box.upper[:d],
+                     np.append(limits.ugv_box.upper, np.inf)[:d])
+    hi = np.clip(kappa * (upper - x), -speed, speed)
+    lo = np.clip(-kappa * (x - lower), -speed, speed)
+    lo[~uav, 2:] = hi[~uav, 2:] = 0.0
+    if funnel and uav.any():  # the funnel's least climb
+        i = agent[uav] % n
+        rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
+                                                  np.full(len(i), limits.platform_height)])
+        fun = landing_funnel(rel, np.zeros((len(i), 2)), limits.alpha, limits.beta,
+                             limits.gamma)
+        slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
+        climb = -kappa * fun.h + slope * limits.platform_speed
+        climb = np.where(state.landed[i], -np.inf, climb)
+        lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
+    return np.maximum(direction * hi, direction * lo).sum(axis=1)
