@@ -22,8 +22,10 @@ policy independent of N (the observation size depends only on the K observed nei
 safe. ``--shield off`` uses the same wrapper with ``enabled=False``: identical telemetry, the
 policy's actions applied unfiltered (the baseline for the training-collision count).
 
-*Vector env.* :func:`train.vec.make_vec_env` (action padding, the fixed black death for docked
-UAVs, SuperSuit's Markov and concatenated vector envs with working seeds), then ``VecMonitor``
+*Vector env.* :class:`aeroground_env.vector.AeroGroundVecEnv` over ``make_env`` copies (one slot
+per agent, actions padded to 3, docked UAVs kept as dead slots until their copy's episode ends,
+working seeds; the semantics of the SuperSuit pipeline :func:`train.vec.make_vec_env`, which
+it replaces and is tested against step for step), then ``VecMonitor``
 and ``VecNormalize`` (observations, and rewards unless disabled); the observation statistics are
 saved inside every checkpoint and applied by :class:`agents.PPOPolicy`.
 
@@ -190,6 +192,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecMonitor
 
+    from aeroground_env.vector import AeroGroundVecEnv
     from agents.learned import ObservationScaling, PPOPolicy
     from train import vec
     from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
@@ -204,7 +207,8 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     before = {} if state is None else state.progress
 
     # vector env: n_envs copies x 2N agent slots (a resumed run seeds them past the first part)
-    raw = VecMonitor(vec.make_vec_env(partial(make_env, config), config.n_envs, config.seed + done))
+    raw = VecMonitor(AeroGroundVecEnv(partial(make_env, config), config.n_envs,
+                                      seed=config.seed + done))
     tensorboard = str(out / "tb") if config.tensorboard else None
     venv, model = (_new_model(config, raw, tensorboard) if state is None
                    else _restore_model(state, out, raw, tensorboard))
