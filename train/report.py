@@ -116,32 +116,32 @@ def save_plots(episode: EpisodeMetrics, directory: str | Path) -> list[Path]:
     fig.tight_layout()
     paths.append(_save(fig, out / "h_min.png"))
 
-    fig, axes = _figure()
-    ax = axes[0, 0]
-    ax.plot(trace.t, trace.intervention_mean, label="mean over agents")
-    ax.plot(trace.t, trace.intervention_max, label="max over agents", alpha=0.7)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("|u_safe - u_nominal| [m/s]")
-    ax.legend()
-    ax.set_title("shield intervention")
-    fig.tight_layout()
-    paths.append(_save(fig, out / "intervention.png"))
-
-    fig, axes = _figure()
-    ax = axes[0, 0]
-    ax.plot(trace.t, trace.rows_mean, label="mean per agent")
-    ax.plot(trace.t, trace.rows_max, label="max per agent")
-    ax.axhline(episode.full_rows_uav, color="k", ls=":", label="full UAV rows 2N+4")
-    ax.axhline(episode.full_rows_ugv, color="grey", ls=":", label="full UGV rows N+3")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("constraint rows")
-    ax.legend(fontsize=8)
-    ax.set_title("rows the Watcher activates")
-    fig.tight_layout()
-    paths.append(_save(fig, out / "active_rows.png"))
-
+    paths.append(_time_plot(
+        trace.t, [(trace.intervention_mean, "mean over agents", "-"),
+                  (trace.intervention_max, "max over agents", "-")],
+        "|u_safe - u_nominal| [m/s]", "shield intervention", out / "intervention.png"))
+    paths.append(_time_plot(
+        trace.t, [(trace.rows_mean, "mean per agent", "-"), (trace.rows_max, "max per agent", "-"),
+                  (np.full(len(trace.t), episode.full_rows_uav), "full UAV rows 2N+4", ":"),
+                  (np.full(len(trace.t), episode.full_rows_ugv), "full UGV rows N+3", ":")],
+        "constraint rows", "rows the Watcher activates", out / "active_rows.png"))
     paths.append(_landing_plot(episode, out / "landing_3d.png"))
     return paths
+
+
+def _time_plot(t: Array, series: list[tuple[Array, str, str]], ylabel: str, title: str,
+               path: Path) -> Path:
+    """One plot of several (values (T,), label, line style) series over t (T,) s."""
+    fig, axes = _figure()
+    ax = axes[0, 0]
+    for values, label, style in series:
+        ax.plot(t, values, style, label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def _landing_plot(episode: EpisodeMetrics, path: Path, pairs: int = 3) -> Path:

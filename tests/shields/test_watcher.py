@@ -98,20 +98,27 @@ def test_pruning_is_safe_and_exact(spread: float, pairwise: str, make_state) -> 
         ws = make_state(cfg, rng, spread=spread, landed_share=0.2)
         pruned, full = watcher.select(ws), watcher.select(ws, prune=False)
         assert pruned.uav.overflow.sum() == 0 and pruned.ugv.overflow.sum() == 0
-        u = np.zeros((40, 3))
-        ok = np.zeros(40, dtype=bool)
-        for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
-                                     (pruned.ugv, full.ugv, cfg.v_ugv_max)):
-            dim = block.A.shape[2]
-            u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
-            sol = _solve(block, u_nom, limit)
-            u[block.agents, :dim], ok[block.agents] = sol.u, sol.status == Status.OPTIMAL
-            if pairwise == "paper":
-                fsol = _solve(fblock, u_nom, limit)
-                np.testing.assert_allclose(sol.u, fsol.u, atol=1e-9)
-                np.testing.assert_array_equal(sol.status, fsol.status)
+        u, ok = _solve_pruned(pruned, full, cfg, rng, exact=pairwise == "paper")
         checked += _check_all_pairs(full, u, ok, watcher, ws, pairwise == "shared")
     assert checked > 200  # filtered actions checked against every all-pairs condition
+
+
+def _solve_pruned(pruned, full, cfg, rng, exact: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Filter random nominal commands with the pruned rows: u (2N, 3) and ok (2N,) (optimal).
+    ``exact``: the full rows must give the same solution (the paper's unsplit rows)."""
+    n2 = 2 * cfg.n_pairs
+    u, ok = np.zeros((n2, 3)), np.zeros(n2, dtype=bool)
+    for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
+                                 (pruned.ugv, full.ugv, cfg.v_ugv_max)):
+        dim = block.A.shape[2]
+        u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
+        sol = _solve(block, u_nom, limit)
+        u[block.agents, :dim], ok[block.agents] = sol.u, sol.status == Status.OPTIMAL
+        if exact:
+            fsol = _solve(fblock, u_nom, limit)
+            np.testing.assert_allclose(sol.u, fsol.u, atol=1e-9)
+            np.testing.assert_array_equal(sol.status, fsol.status)
+    return u, ok
 
 
 def _check_all_pairs(full, u, ok, watcher, ws, split: bool) -> int:
@@ -241,17 +248,7 @@ def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
             ws = dc.replace(ws, uav_vel=np.zeros((20, 3)), ugv_vel=np.zeros((20, 2)),
                             ugv_offset_vel=np.zeros((20, 2)), ugv_omega=np.zeros(20))
             pruned, full = watcher.select(ws), watcher.select(ws, prune=False)
-            u = np.zeros((40, 3))
-            ok = np.zeros(40, dtype=bool)
-            for block, fblock, limit in ((pruned.uav, full.uav, cfg.v_max),
-                                         (pruned.ugv, full.ugv, cfg.v_ugv_max)):
-                dim = block.A.shape[2]
-                u_nom = rng.uniform(-1, 1, (len(block.agents), dim)) * limit
-                sol = _solve(block, u_nom, limit)
-                u[block.agents, :dim], ok[block.agents] = sol.u, sol.status == Status.OPTIMAL
-                if pairwise == "paper":
-                    np.testing.assert_allclose(sol.u, _solve(fblock, u_nom, limit).u,
-                                               atol=1e-9)
+            u, ok = _solve_pruned(pruned, full, cfg, rng, exact=pairwise == "paper")
             _check_all_pairs(full, u, ok, watcher, ws, pairwise == "shared")
 
 
