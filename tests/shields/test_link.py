@@ -175,7 +175,7 @@ def test_property_finite_in_bounds_and_safe(n, seed, warmup, actions) -> None:
         obs, *_ = env.step(act)
         state = env.unwrapped.state()
         assert np.all(np.isfinite(state))
-        applied = env.last_filter.u_safe / env._v_scale[:, None]
+        applied = env.last_filter.u_safe / _speed_limits(env)[:, None]
         assert np.all(np.abs(applied) <= 1.0 + 1e-9)
         full = env.watcher.select(env.unwrapped.world_state(), prune=False)
         for block in (full.uav, full.ugv):
@@ -249,7 +249,7 @@ class LinkMachine(RuleBasedStateMachine):
         if result is None:
             return
         assert np.all(np.isfinite(result.u_safe))
-        assert np.all(np.abs(result.u_safe / self.env._v_scale[:, None]) <= 1.0 + 1e-9)
+        assert np.all(np.abs(result.u_safe / _speed_limits(self.env)[:, None]) <= 1.0 + 1e-9)
         assert set(np.unique(result.status)) <= {0, 1, 2}
 
 
@@ -298,3 +298,9 @@ def test_a_reset_behind_the_shields_back_restarts_the_link() -> None:
     env.step(policy.act(obs))
     # the new episode's data, not the old one's (whose stamps lie in this episode's future)
     np.testing.assert_array_equal(env.last_filter.age, 0)
+
+
+def _speed_limits(env: CBFShield) -> np.ndarray:
+    """Each agent's speed limit (2N,) m/s: v_max for the UAVs, v_ugv_max for the UGVs."""
+    cfg = env.unwrapped.config
+    return np.repeat([cfg.v_max, cfg.v_ugv_max], cfg.n_pairs)
