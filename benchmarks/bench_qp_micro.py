@@ -6,7 +6,14 @@ control violates, about 1 % with a coincident neighbour (infeasible, relaxed) --
 microseconds per agent for the ``fast`` backend on the whole batch and for the ``clarabel``
 and ``cvxpy`` backends on a sample of agents.
 
-Run ``python benchmarks/bench_qp_micro.py [--n 3] [--m 16] [--sample 40]``.
+Then ``fast`` and ``compiled`` side by side on recorded problems: the batched QPs
+(``CBFShield.qp_problem``, UAVs and UGVs in one batch, 2 N agents) of a shielded run of the
+nominal policy at N pairs, both UAV models (five problems each); the smallest time of
+``--repeat`` calls per problem, averaged over the problems, in microseconds per agent, and
+fast / compiled ("moved": agents per problem whose control the filter changed).
+
+Run ``python benchmarks/bench_qp_micro.py [--n 3] [--m 16] [--sample 40] [--pairs 100 1000]
+[--recorded-only]``.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from shields.qp import QPProblem, QPSolution, Status, solve
+from shields.qp import NEEDS_NUMBA, QPProblem, QPSolution, Status, solve
 
 SAFE_RADIUS = 0.5
 GAMMA = 1.0
@@ -79,13 +86,77 @@ def best_time(fn: Callable[[], QPSolution], repeat: int) -> tuple[float, QPSolut
     return min(times), result
 
 
+def recorded_problems(n_pairs: int, model: str, steps: int = 40,
+                      every: int = 8) -> list[tuple[QPProblem, np.ndarray]]:
+    """The shield's batched QPs (with their fallback controls) every ``every`` steps of a
+    shielded run of the nominal policy (seed 0) at ``n_pairs`` pairs."""
+    import aeroground_env
+    from agents import NominalPolicy
+    from shields import CBFShield, ShieldConfig
+
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=n_pairs, uav_model=model),
+                    ShieldConfig())
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=0)
+    problems = []
+    for step in range(1, steps + 1):
+        actions = policy.act(obs)
+        if step % every == 0:
+            problems.append(env.qp_problem(actions)[1:])
+        obs, *_ = env.step(actions)
+    return problems
+
+
+def compare_recorded(pairs: list[int], repeat: int) -> None:
+    """Print fast and compiled, microseconds per agent, on recorded problems."""
+    try:
+        solve(cbf_batch(np.random.default_rng(0), 10, 3, 4), "compiled")  # compile (or load)
+        backends = ("fast", "compiled")
+    except ImportError:
+        print(f"({NEEDS_NUMBA}; fast only)")
+        backends = ("fast",)
+    print(f"\nrecorded shield problems: best of {repeat} calls, mean over the problems "
+          f"(microseconds per agent)")
+    print(f"{'N':>5} {'model':>9} {'agents':>6} {'moved':>5} {'fast':>7} {'compiled':>8} "
+          f"{'fast/compiled':>13}")
+    for n_pairs in pairs:
+        for model in ("kinematic", "dynamic"):
+            problems = recorded_problems(n_pairs, model)
+            us: dict[str, list[float]] = {backend: [] for backend in backends}
+            moved = []
+            for problem, fallback in problems:
+                for backend in backends:
+                    t, sol = best_time(lambda p=problem, f=fallback, b=backend:
+                                       solve(p, b, fallback=f), repeat)
+                    us[backend].append(1e6 * t / problem.batch_size)
+                moved.append(np.count_nonzero((sol.u != problem.u_nom).any(axis=1)))
+            fast = float(np.mean(us["fast"]))
+            compiled = float(np.mean(us["compiled"])) if "compiled" in us else np.nan
+            print(f"{n_pairs:>5} {model:>9} {problems[0][0].batch_size:>6} "
+                  f"{np.mean(moved):>5.0f} {fast:>7.3f} {compiled:>8.3f} "
+                  f"{fast / compiled:>13.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=3, help="control dimension")
     parser.add_argument("--m", type=int, default=16, help="rows per agent")
     parser.add_argument("--sample", type=int, default=40, help="agents for the slow backends")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pairs", type=int, nargs="*", default=[100, 1000],
+                        help="N of the recorded shield problems (none: skip them)")
+    parser.add_argument("--repeat", type=int, default=20, help="calls per recorded problem")
+    parser.add_argument("--recorded-only", action="store_true",
+                        help="only fast vs compiled on the recorded problems")
     args = parser.parse_args()
+    if not args.recorded_only:
+        random_batches(args)
+    if args.pairs:
+        compare_recorded(args.pairs, args.repeat)
+
+
+def random_batches(args: argparse.Namespace) -> None:
+    """The table of the synthetic CBF batches (all backends but compiled)."""
     rng = np.random.default_rng(args.seed)
 
     header = f"{'B':>5} {'intervened':>10} {'relaxed':>7} {'fast/agent':>11} {'fast/interv.':>12}"

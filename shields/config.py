@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -11,7 +12,7 @@ import numpy as np
 from aeroground_env.config import EnvConfig
 from shields.barriers import ClassK, linear_class_k
 from shields.link import LinkConfig
-from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT
+from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT, NEEDS_NUMBA
 
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
 MIN_CAPACITY = 11
@@ -26,7 +27,8 @@ class ShieldConfig:
     """Parameters of the Watcher and of every agent's CBF-QP filter."""
 
     backend: str = "fast"
-    """QP solver: 'fast' (exact, all agents in one vectorized call), 'clarabel' or 'cvxpy'."""
+    """QP solver: 'fast' (exact, all agents in one vectorized call), 'compiled' (fast's algorithm
+    compiled with numba, ``aeroground[speed]``), 'clarabel' or 'cvxpy'."""
     enabled: bool = True
     """False: pass the policy's actions through unchanged but still compute and report
     everything (an unshielded baseline with identical telemetry)."""
@@ -72,6 +74,8 @@ class ShieldConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "compiled" and importlib.util.find_spec("numba") is None:
+            raise ValueError(NEEDS_NUMBA)
         if self.pairwise not in PAIRWISE_MODES:
             raise ValueError(f"pairwise must be one of {PAIRWISE_MODES}, got {self.pairwise!r}")
         for name in ("kappa", "slack_weight", "dynamic_rate"):

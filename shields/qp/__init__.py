@@ -30,6 +30,9 @@ Backends (one module each, same signature ``solve(problem, *, slack_weight, fall
 ``"cvxpy"``
     cached DPP-parametrised cvxpy problems solved by Clarabel; the reference
     (see :mod:`.cvxpy_backend`).
+``"compiled"``
+    the algorithm of ``"fast"`` compiled agent by agent with numba, the optional extra
+    ``aeroground[speed]`` (see :mod:`.compiled`); ``fast`` is the reference it is tested against.
 
 Backend modules are imported lazily so that ``import shields.qp`` does not pull in cvxpy.
 """
@@ -47,19 +50,24 @@ from shields.qp.problem import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Stat
 __all__ = [
     "BACKENDS",
     "DEFAULT_SLACK_WEIGHT",
+    "NEEDS_NUMBA",
     "QPProblem",
     "QPSolution",
     "Status",
     "solve",
 ]
 
-BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy")
+BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy", "compiled")
 """Names accepted by :func:`solve`."""
+
+NEEDS_NUMBA = "backend 'compiled' needs numba: pip install 'aeroground[speed]'"
+"""The error of choosing ``"compiled"`` where numba is not installed."""
 
 _BACKEND_MODULES = {
     "fast": "shields.qp.fast",
     "clarabel": "shields.qp.clarabel_backend",
     "cvxpy": "shields.qp.cvxpy_backend",
+    "compiled": "shields.qp.compiled",
 }
 
 
@@ -96,6 +104,8 @@ def solve(
     ValueError
         For an unknown backend, a non-positive or non-finite ``slack_weight`` or a
         ``fallback`` of the wrong shape.
+    ImportError
+        For ``"compiled"`` without numba (:data:`NEEDS_NUMBA`).
     """
     if backend not in _BACKEND_MODULES:
         raise ValueError(f"unknown QP backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
