@@ -145,6 +145,11 @@ class CBFShield(BaseParallelWrapper):
         return obs, rewards, terminated, truncated, infos
 
     @property
+    def last_rows(self) -> ConstraintSet | None:
+        """The rows the filters used on the last step (None before the first step)."""
+        return None if self._summary_inputs is None else self._summary_inputs[1]
+
+    @property
     def last_summary(self) -> ShieldSummary | None:
         """Aggregate of the last step (computed on first access)."""
         if self._summary_cache is None and self._summary_inputs is not None:

@@ -56,12 +56,11 @@ def step_counts(env: CBFShield) -> StepCounts:
     """The :class:`StepCounts` of the step ``env`` (a shield, enabled or not) has just taken:
     the one count of a step that :func:`run_episode` and the training telemetry
     (:class:`train.training_env.TeamTelemetry`) both add up."""
-    summary, result, step = env.last_summary, env.last_filter, env.unwrapped.last_step
-    if summary is None or result is None or step is None:
+    rows, result, step = env.last_rows, env.last_filter, env.unwrapped.last_step
+    if rows is None or result is None or step is None:
         raise RuntimeError("step_counts needs a shield that has taken a step")
     f = result.filtered
     inter = result.intervention[f]
-    n = env.unwrapped.config.n_pairs
     return StepCounts(
         new_contacts=step.new_contacts.astype(np.int64),
         contact_steps=step.contacts.counts.sum(axis=0),
@@ -69,7 +68,7 @@ def step_counts(env: CBFShield) -> StepCounts:
         intervened=int(np.count_nonzero(inter > INTERVENED_TOL)),
         intervention=float(inter.sum()),
         intervention_max=float(inter.max(initial=0.0)),
-        rows=summary.rows_mean_uav * np.count_nonzero(f[:n]) + summary.rows_mean_ugv * n,
+        rows=float(rows.uav.n_active.sum() + rows.ugv.n_active.sum()),
         statuses=np.bincount(result.status[f], minlength=3)[:3],
         age=float(result.age[f].sum()),
         age_max=int(result.age[f].max(initial=0)),
