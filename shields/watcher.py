@@ -397,7 +397,7 @@ class Watcher:
             bv = barriers.pairwise_rows(bar, self.xi, split_row,
                                         split.first_order_part(escape, dist))[1]
             if funnel.any():
-                nominal = None if forecast is None else forecast.nominal[row[funnel], :2]
+                nominal = None if forecast is None else forecast.nominal[src[funnel], :2]
                 fun = funnel_rows(rel[funnel], vel[funnel], nominal, convexity=self.convexity,
                                   xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
                                   v_max=cfg.v_max, dt=dt)

@@ -268,3 +268,27 @@ def test_invalid_shield_config_names_the_field() -> None:
         Watcher(EnvConfig(), ShieldConfig(landing_margin=0.2))
     with pytest.raises(ValueError, match=r"margin=1\.5"):
         Watcher(EnvConfig(n_pairs=1), ShieldConfig(margin=1.5))
+
+
+def test_funnel_rows_read_their_own_uavs_nominal_when_another_uav_is_docked(make_state) -> None:
+    """With uav_0 docked, the flying UAVs' block starts at uav_1: the funnel rows of uav_1 must
+    use uav_1's nominal velocity, not that of the block's row 0 (uav_0's). A regression: the
+    batched world's equivalence test found it (a UAV of another copy docked first)."""
+    from shields.constraints import StepForecast
+
+    config = EnvConfig(n_pairs=3, uav_model="kinematic")
+    watcher = Watcher(config, ShieldConfig())
+    state = make_state(config, np.random.default_rng(2), spread=0.3)
+    landed = np.array([True, False, False])
+    state = dataclasses.replace(state, landed=landed)
+    sel = watcher.select(state)
+    zeros = np.zeros((3, 3))
+    blocks = []
+    for wild in ([2.0, 2.0, 0.0], [-2.0, 0.5, 0.0]):  # only uav_0's (docked) nominal differs
+        nominal = np.array([wild, [0.3, -0.2, -0.4], [-0.1, 0.4, -0.3]])
+        forecast = StepForecast(zeros, zeros, nominal)
+        blocks.append(watcher.uav_rows(state, sel.data, np.zeros(6), False, forecast))
+    assert list(blocks[0].agents) == [1, 2]
+    assert (blocks[0].kind == AGC).any()
+    np.testing.assert_array_equal(blocks[0].A, blocks[1].A)
+    np.testing.assert_array_equal(blocks[0].b, blocks[1].b)
