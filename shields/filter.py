@@ -1,0 +1,246 @@
+"""``ShieldFilter``: the per-step CBF-QP filter math of :class:`~shields.wrapper.CBFShield`,
+as pure functions of a world state.
+
+Every method takes the :class:`~aeroground_env.state.WorldState` explicitly and reads the number
+of pairs P from it (``state.n_pairs``) or from the arrays it is given, never from
+``EnvConfig.n_pairs``: the same filter runs on one env's world (P = N) or on a batched world of
+B env copies laid out as one state (P = B N, agents ordered [all UAVs, all UGVs], 2P rows). The
+env config gives only the physical constants (speed limits, the UGV's unicycle step).
+
+One call of :meth:`ShieldFilter.filter` (README "The shield"): the UGVs' batched QP first (they
+avoid UGVs only), then the UAVs', whose rows know where every platform goes this step; each
+kind's box rows become hard bounds on u, the other rows soft ones (``shields.qp``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aeroground_env.config import EnvConfig
+from aeroground_env.dynamics import step_ugv
+from aeroground_env.state import WorldState
+from shields.config import ShieldConfig
+from shields.fallback import fallback_velocity
+from shields.qp import QPProblem, QPSolution, solve
+from shields.telemetry import FilterResult
+from shields.watcher import BOX, PAD, ConstraintSet, RowBlock, StepForecast, Watcher
+
+__all__ = ["ShieldFilter", "box_bounds"]
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ShieldFilter:
+    """The filter of one step, for a world with any number of pairs P.
+
+    Parameters
+    ----------
+    env_config : the env's constants (v_max, v_ugv_max, the UGV's geometry and dt); its
+        ``n_pairs`` is not used.
+    config : the shield's parameters (backend, slack weight, margin, link: on the ideal link the
+        UAVs' rows get the forecast of the UGVs' step, ``enabled=False`` forecasts the UGVs'
+        nominal commands instead of their filtered ones).
+    watcher : builds the UAVs' rows once the UGVs are solved.
+    """
+
+    env_config: EnvConfig
+    config: ShieldConfig
+    watcher: Watcher
+
+    def nominal(self, uav: Array, ugv: Array) -> Array:
+        """Normalized actions uav (P, 3), ugv (P, 2) -> nominal velocities (2P, 3) in m/s (UGV
+        rows: third entry 0)."""
+        cfg = self.env_config
+        n = len(uav)
+        u_nominal = np.zeros((2 * n, 3))
+        u_nominal[:n], u_nominal[n:, :2] = uav * cfg.v_max, ugv * cfg.v_ugv_max
+        return u_nominal
+
+    def filter(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
+               age: Array) -> tuple[FilterResult, ConstraintSet]:
+        """Every filtered agent's QP at ``state``, one batched call per kind.
+
+        Parameters
+        ----------
+        state : the world the rows ``sel`` describe (P pairs).
+        u_nominal : (2P, 3) nominal velocities, m/s (:meth:`nominal`).
+        sel : the rows each agent's filter has (the Watcher's selection, or the rows built from
+            the data each agent holds).
+        age : (2P,) steps of the data behind each agent's rows.
+
+        Returns
+        -------
+        the result and the rows that were used (the UAVs' built on the UGVs' commands).
+        """
+        n2 = len(u_nominal)
+        stages = self.stages(state, u_nominal, sel, age)
+        u_safe = u_nominal.copy()
+        status = np.zeros(n2, dtype=np.int8)
+        slack = np.zeros(n2)
+        binding = np.zeros(n2, dtype=int)
+        filtered = np.zeros(n2, dtype=bool)
+        uav_sol = solve(stages.uav.problem, self.config.backend,
+                        slack_weight=self.config.slack_weight, fallback=stages.uav.fallback)
+        for stage, sol in ((stages.uav, uav_sol), (stages.ugv, stages.ugv_sol)):
+            rows = stage.rows
+            u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
+            on_bound = ((np.abs(sol.u - stage.problem.lo) < 1e-9)
+                        | (np.abs(sol.u - stage.problem.hi) < 1e-9)) & (stage.problem.hi
+                                                                        > stage.problem.lo)
+            binding[rows] = sol.active.sum(axis=1) + on_bound.sum(axis=1)
+            filtered[rows] = True
+        intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
+        return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
+                            age, self.watchdog(age)), stages.used
+
+    def stages(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
+               age: Array) -> _Stages:
+        """Both kinds' QPs at ``state`` (u_nominal (2P, 3) m/s, age (2P,)): UGVs first (they avoid
+        UGVs only, and are solved here), then the UAVs, whose rows know where every UGV's
+        platform goes this step (exact on the ideal link: the same unicycle step as the env)."""
+        cfg = self.env_config
+        n = state.n_pairs
+        target, fallback = self._targets(state, u_nominal, age)
+        cap = sel.data.speed_cap
+        ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, cap)
+        ugv_sol = solve(ugv.problem, self.config.backend, slack_weight=self.config.slack_weight,
+                        fallback=ugv.fallback)
+        forecast = None
+        if self.config.link.ideal:
+            applied = ugv_sol.u if self.config.enabled else u_nominal[n:]
+            forecast = self._forecast(state, applied[:, :2], u_nominal[:n])
+        uav_block = self.watcher.uav_rows(state, sel.data, age, self.config.link.age_margin,
+                                          forecast)
+        uav = self._stage(uav_block, target, fallback, cfg.v_max, cap)
+        used = ConstraintSet(uav_block, sel.ugv, sel.data, sel.step, sel.n_pairs)
+        return _Stages(uav, ugv, ugv_sol, used)
+
+    def qp_problem(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
+                   age: Array) -> tuple[Array, QPProblem, Array]:
+        """The QPs of :meth:`stages` as one batch, UAVs then UGVs, rows padded to the wider
+        kind: (agents (M,) rows in the world's agent order, the problem, fallback controls
+        (M, 3)). u_nominal (2P, 3) m/s, age (2P,)."""
+        stages = self.stages(state, u_nominal, sel, age)
+        uav, ugv = stages.uav.problem, stages.ugv.problem
+        width = max(uav.n_rows, ugv.n_rows)
+        rows = np.concatenate([stages.uav.rows, stages.ugv.rows])
+        A = np.concatenate([_pad_rows(p.A, width) for p in (uav, ugv)])
+        b = np.concatenate([_pad_rows(p.b, width) for p in (uav, ugv)])
+        relax = np.concatenate([_pad_rows(p.relax - 1.0, width) + 1.0 for p in (uav, ugv)])
+        problem = QPProblem(np.concatenate([uav.u_nom, ugv.u_nom]), A, b,
+                            np.concatenate([uav.lo, ugv.lo]), np.concatenate([uav.hi, ugv.hi]),
+                            relax)
+        return rows, problem, np.concatenate([stages.uav.fallback, stages.ugv.fallback])
+
+    def watchdog(self, age: Array) -> Array:
+        """Agents whose data is too old to follow their policy: age (2P,) -> (2P,) bool."""
+        return age > self.config.link.max_age
+
+    # ---------------------------------------------------------------------------------------------
+    def _targets(self, state: WorldState, u_nominal: Array, age: Array) -> tuple[Array, Array]:
+        """What each filter projects (2P, 3): the nominal, or the safe behaviour for agents whose
+        data is older than the watchdog's limit; and the fallback controls (2P, 3)."""
+        fallback = np.zeros_like(u_nominal)
+        fallback[: state.n_pairs] = fallback_velocity(state.uav_pos, self.env_config,
+                                                      self.config.margin)
+        return np.where(self.watchdog(age)[:, None], fallback, u_nominal), fallback
+
+    @staticmethod
+    def _stage(block: RowBlock, target: Array, fallback: Array, speed: float,
+               cap: Array) -> _Stage:
+        """One kind's batched QP: its box rows become hard bounds on u (with the speed box and
+        the capacity's speed cap (2P,)), the other rows (pairs, funnel) soft ones (``shields.qp``
+        relaxes only those); columns that are padding for every agent are left out. target,
+        fallback (2P, 3)."""
+        rows = block.agents
+        m, _, d = block.A.shape
+        n_box = _n_box(block)
+        keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
+        lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
+        lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
+        A = np.zeros((m, keep.stop - keep.start, 3))
+        A[:, :, :d] = block.A[:, keep]
+        problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
+        return _Stage(rows, problem, fallback[rows])
+
+    def _forecast(self, state: WorldState, ugv_u: Array, uav_nominal: Array) -> StepForecast:
+        """Where every platform and docked UAV goes this step under the UGV commands ugv_u
+        (P, 2) m/s (uav_nominal (P, 3) m/s): the env's own unicycle step (pure), so exact."""
+        cfg = self.env_config
+        moved = step_ugv(np.asarray(state.ugv_pose), ugv_u, offset=cfg.offset,
+                         half_track=cfg.half_track, wheel_speed_max=cfg.wheel_speed_max,
+                         omega_max=cfg.omega_max, dt=cfg.dt, n_substeps=cfg.ugv_substeps)
+        platform = np.zeros((state.n_pairs, 3))
+        platform[:, :2] = moved.pose[:, :2] - state.ugv_pose[:, :2]
+        turn = moved.pose[:, 2] - state.ugv_pose[:, 2]
+        arm = state.uav_pos[:, :2] - state.ugv_pose[:, :2]
+        c, s_ = np.cos(turn), np.sin(turn)
+        docked = platform.copy()
+        docked[:, 0] += c * arm[:, 0] - s_ * arm[:, 1] - arm[:, 0]
+        docked[:, 1] += s_ * arm[:, 0] + c * arm[:, 1] - arm[:, 1]
+        return StepForecast(platform, docked, uav_nominal)
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """One kind's batched QP: rows (M,) in the world's agent order, the problem, fallback
+    (M, 3)."""
+
+    rows: Array
+    problem: QPProblem
+    fallback: Array
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """Both kinds' QPs of a step, the UGVs' solution (solved first) and the rows used."""
+
+    uav: _Stage
+    ugv: _Stage
+    ugv_sol: QPSolution
+    used: ConstraintSet
+
+
+def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]:
+    """Hard bounds (M, d) on u from a block's box rows (walls, ceiling, floor: ``s u_k >= -b``
+    with one nonzero entry s), the speed box ``|u_k| <= speed`` and the capacity's speed cap
+    (M,) (an inner box of the ball ``|u| <= cap``). Walls win over the cap; a wall that cannot be
+    restored at its row's rate within the speed box gets the full speed back inside."""
+    m, _, d = block.A.shape
+    lo, hi = np.full((m, d), -np.inf), np.full((m, d), np.inf)
+    n_box = _n_box(block)
+    if n_box:
+        grad = block.A[0, :n_box]
+        axis = np.abs(grad).argmax(axis=1)
+        sign = grad[np.arange(n_box), axis]
+        bound = -block.b[:, :n_box] / sign
+        for j in range(n_box):
+            if sign[j] > 0:
+                lo[:, axis[j]] = np.maximum(lo[:, axis[j]], bound[:, j])
+            else:
+                hi[:, axis[j]] = np.minimum(hi[:, axis[j]], bound[:, j])
+    inner = np.minimum(speed, cap / np.sqrt(d))[:, None]
+    lo_c, hi_c = np.maximum(lo, -inner), np.minimum(hi, inner)
+    clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins
+    lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
+    return np.clip(lo_c, -speed, speed), np.clip(hi_c, -speed, speed)
+
+
+def _n_box(block: RowBlock) -> int:
+    """Box rows per agent of a block (they come first)."""
+    return int(np.count_nonzero(block.kind[0] == BOX)) if len(block.kind) else 0
+
+
+def _last_real_column(kind: Array) -> int:
+    """Index of the last column that is not padding for some agent (-1: none)."""
+    real = np.flatnonzero((kind != PAD).any(axis=0)) if kind.size else np.zeros(0, dtype=int)
+    return int(real[-1]) if len(real) else -1
+
+
+def _pad_rows(x: Array, width: int) -> Array:
+    """x (M, c, ...) padded with zero rows to (M, width, ...)."""
+    pad = [(0, 0), (0, width - x.shape[1])] + [(0, 0)] * (x.ndim - 2)
+    return np.pad(x, pad)
