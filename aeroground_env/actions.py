@@ -95,3 +95,25 @@ def _stack_checked(values: list[Any], names: list[str], dim: int) -> Array:
         k = int(np.argmax(bad))
         raise ValueError(f"action of {names[k]!r} is not finite: {stacked[k]}")
     return stacked
+
+
+def array_actions(uav: Array, ugv: Array, given: Array, names: Sequence[str]) -> ActionBatch:
+    """Check and clip actions given as arrays: uav (P, 3), ugv (P, 2) normalized commands,
+    given (2P,) bool the agents that act (the other rows are ignored), names (2P,) the agents'
+    names for the errors. A non-finite row of an acting agent raises ``ValueError`` naming it;
+    entries outside [-1, 1] are clipped and flagged (``clipped``)."""
+    p = len(given) // 2
+    uav, ugv = np.asarray(uav, dtype=float), np.asarray(ugv, dtype=float)
+    if uav.shape != (p, 3) or ugv.shape != (p, 2):
+        raise ValueError(f"step_arrays needs uav ({p}, 3) and ugv ({p}, 2), got "
+                         f"{uav.shape} and {ugv.shape}")
+    raw = np.zeros((2 * p, 3))
+    raw[:p], raw[p:, :2] = uav, ugv
+    raw[~given] = 0.0
+    bad = ~np.isfinite(raw).all(axis=1)
+    if bad.any():
+        name = names[int(np.argmax(bad))]
+        raise ValueError(f"action of {name!r} is not finite: {raw[bad][0]}")
+    clipped = np.any(np.abs(raw) > 1.0, axis=1)
+    raw = np.clip(raw, -1.0, 1.0)
+    return ActionBatch(raw[:p], raw[p:, :2], given, clipped)

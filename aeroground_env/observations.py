@@ -47,6 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
+from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
 Index = int | slice
@@ -234,7 +235,8 @@ class ObservationInputs:
 
     is_uav (2N,) bool; control_pos, control_vel (2N, 3); heading (2N, 2) cos/sin; body_pos,
     body_vel (2N, 3); setpoint_pos, setpoint_vel (2N, 3); partner (2N,) index of the pair partner;
-    docked (2N,) bool (the pair's UAV docked); box_dist (2N, 5); landing_signal; progress.
+    docked (2N,) bool (the pair's UAV docked); box_dist (2N, 5); landing_signal, progress: one
+    value for all, or (2N,) per agent (a view of several copies of a batched world).
     """
 
     is_uav: Array
@@ -248,21 +250,23 @@ class ObservationInputs:
     partner: Array
     docked: Array
     box_dist: Array
-    landing_signal: bool
-    progress: float
+    landing_signal: bool | Array
+    progress: float | Array
 
 
-def nearest_neighbours(tree: cKDTree, body_pos: Array, partner: Array, k: int) -> Array:
+def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int) -> Array:
     """Indices (2N, k) of each agent's k nearest others (itself and its partner excluded), nearest
-    first, -1 where fewer exist."""
-    n = len(body_pos)
+    first, -1 where fewer exist. ``tree`` is built over ``tree_points`` (2N, 3) or, in a view of
+    several copies of a batched world, (2N, 4) (:attr:`WorldState.tree_points`): bodies of other
+    copies are never neighbours."""
+    n = len(tree_points)
     if k == 0:
         return np.zeros((n, 0), dtype=np.intp)
     want = min(k + 2, n)
-    _, idx = tree.query(body_pos, k=want)
-    idx = idx.reshape(n, want)
+    dist, idx = tree.query(tree_points, k=want)
+    idx, dist = idx.reshape(n, want), dist.reshape(n, want)
     rows = np.arange(n)[:, None]
-    keep = (idx != rows) & (idx != partner[:, None]) & (idx < n)
+    keep = (idx != rows) & (idx != partner[:, None]) & (idx < n) & (dist < COPY_SPACING / 2)
     order = np.argsort(~keep, axis=1, kind="stable")[:, :k]
     chosen = np.take_along_axis(idx, order, axis=1)
     valid = np.take_along_axis(keep, order, axis=1)
@@ -277,7 +281,7 @@ def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
     n, k, at = len(inp.is_uav), neighbours.shape[1], LAYOUT
     obs = np.zeros((n, at.dim(k)), dtype=np.float32)
     obs[:, at.is_uav] = inp.is_uav
-    obs[:, at.landing_signal] = float(inp.landing_signal)
+    obs[:, at.landing_signal] = inp.landing_signal
     obs[:, at.control_pos] = inp.control_pos
     obs[:, at.control_vel] = inp.control_vel
     obs[:, at.heading] = inp.heading

@@ -28,13 +28,17 @@ def compute_rewards(
     weights: RewardWeights,
     tracking_error: Array,
     is_uav: Array,
-    landing_signal: bool,
+    landing_signal: bool | Array,
     just_docked: Array,
     collisions: Array,
 ) -> Array:
-    """Rewards (2N,) from tracking_error (2N,), is_uav (2N,) bool, just_docked (2N,) bool (only
-    UAV rows can be True) and collisions (2N,) the number of bodies each agent overlaps."""
-    uav_weight = weights.approach if landing_signal else weights.track
+    """Rewards (2N,) from tracking_error (2N,), is_uav (2N,) bool, landing_signal (one value, or
+    (2N,) per agent in a batched world), just_docked (2N,) bool (only UAV rows can be True) and
+    collisions (2N,) the number of bodies each agent overlaps."""
+    if isinstance(landing_signal, np.ndarray):
+        uav_weight = np.where(landing_signal, weights.approach, weights.track)
+    else:
+        uav_weight = weights.approach if landing_signal else weights.track
     weight = np.where(is_uav, uav_weight, weights.track)
     return (
         -weight * tracking_error

@@ -247,8 +247,9 @@ class Watcher:
                                     np.full(n, self.config.capacity - UGV_BOX_ROWS)])
         else:
             limit = np.bincount(agent, minlength=2 * n)
+        stamp = state.step if state.copy_index is None else np.tile(state.step, 2)
         data, dropped = _pack(agent, other, kind, shared, point, vel, escape, urgency, limit,
-                              state.step)
+                              stamp)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
             np.minimum.at(speed_cap, agent[dropped], urgency[dropped])
@@ -296,7 +297,7 @@ class Watcher:
                           age_margin, forecast, is_uav=True)
         ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, state.ugv_offset_vel, data,
                           age, age_margin, None, is_uav=False)
-        return ConstraintSet(uav, ugv, data, state.step, n)
+        return ConstraintSet(uav, ugv, data, state.step, state.pairs_per_copy)
 
     def uav_rows(self, state: WorldState, data: ConstraintData, age: Array, age_margin: bool,
                  forecast: StepForecast | None) -> RowBlock:
@@ -433,7 +434,12 @@ class Watcher:
         n = state.n_pairs
         if not prune:
             i, j = np.meshgrid(np.arange(2 * n), np.arange(2 * n), indexing="ij")
-            return i.ravel(), j.ravel()
+            i, j = i.ravel(), j.ravel()
+            if state.copy_index is not None:  # a batched world: rows never join two copies
+                copy = np.concatenate([state.copy_index, state.copy_index])
+                same = copy[i] == copy[j]
+                i, j = i[same], j[same]
+            return i, j
         reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
         pairs = state.body_tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
@@ -488,7 +494,8 @@ def _points(state: WorldState, platform_height: float) -> _Points:
 
 
 def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
-          escape: Array, h: Array, limit: Array, step: int) -> tuple[ConstraintData, Array]:
+          escape: Array, h: Array, limit: Array,
+          step: int | Array) -> tuple[ConstraintData, Array]:
     """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
     holds for any command) first, at most ``limit[agent]`` each; also the indices of the
     candidates that capacity dropped."""
