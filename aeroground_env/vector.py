@@ -300,7 +300,7 @@ def _make_copy(shield: ShieldConfig | None, env_kwargs: dict[str, Any]) -> Paral
 
 
 def vector_env(num_envs: int, *, shield: ShieldConfig | None = DEFAULT_SHIELD,
-               seed: int | None = None, **env_kwargs: Any) -> AeroGroundVecEnv:
+               seed: int | None = None, **env_kwargs: Any) -> VecEnv:
     """SB3 vector env of ``num_envs`` AeroGround copies, one slot per (copy, agent).
 
     Parameters
@@ -311,9 +311,19 @@ def vector_env(num_envs: int, *, shield: ShieldConfig | None = DEFAULT_SHIELD,
     env_kwargs : EnvConfig fields and/or ``config=EnvConfig(...)`` (and ``render_mode``), as for
         :func:`aeroground_env.parallel_env`; bad ones raise the env's own error.
 
+    Returns the batched world (:class:`aeroground_env.batched.BatchedVecEnv`: all copies as
+    arrays, one Watcher and QP call per step) unless the shield's link is lossy or a
+    ``render_mode`` is asked for; then :class:`AeroGroundVecEnv`, one env object per copy. Both
+    give the same observations, rewards, dones and infos (tests/aeroground_env/test_batched.py).
     For another env per copy (e.g. train's telemetry env) use
     ``AeroGroundVecEnv(env_fn, num_envs, seed)``.
     """
     if shield is not None and not isinstance(shield, ShieldConfig):
         raise TypeError(f"shield must be a ShieldConfig or None, got {type(shield).__name__}")
+    if env_kwargs.get("render_mode") is None and (shield is None or shield.link.ideal):
+        from aeroground_env.batched import BatchedVecEnv
+
+        config = AeroGroundEnv(**{k: v for k, v in env_kwargs.items()
+                                  if k != "render_mode"}).config
+        return BatchedVecEnv(config, num_envs, shield, seed=seed)
     return AeroGroundVecEnv(partial(_make_copy, shield, dict(env_kwargs)), num_envs, seed=seed)

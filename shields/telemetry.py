@@ -158,6 +158,17 @@ def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: 
     violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)
 
 
+def replace_agents(rows: AgentRows, agents: Array, local: AgentRows) -> AgentRows:
+    """``rows`` with the statistics of ``agents`` (K,) replaced by ``local`` (K rows, in
+    ``agents`` order): e.g. a batched world's copies that ended, from their last state."""
+    fields = {}
+    for name in ("n_active", "per_kind", "overflow", "h_min", "violations"):
+        value = getattr(rows, name).copy()
+        value[agents] = getattr(local, name)
+        fields[name] = value
+    return AgentRows(**fields)
+
+
 class AgentRowsCache:
     """:func:`agent_rows` of the last two constraint sets seen (on the ideal link a step's
     'before' set is the previous step's 'after', so each set is scattered once)."""

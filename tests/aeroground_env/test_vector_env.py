@@ -196,6 +196,18 @@ def test_seeds_attributes_and_methods_per_copy() -> None:
     assert not np.array_equal(again, first)
 
     assert venv.get_attr("max_cycles", indices=[0, M, -1]) == [800] * 3
+    assert venv.get_attr("agents", indices=0)[0] == venv.envs[0].agents
+    states = venv.env_method("state", indices=range(M, 2 * M + 1))
+    reference = aeroground_env.parallel_env(n_pairs=2)
+    for _ in range(2):  # copy 1's second episode since seed 5 + 1
+        reference.reset(seed=6 if _ == 0 else None)
+    np.testing.assert_array_equal(states[0], reference.state())
+    with pytest.raises(IndexError):
+        venv.get_attr("agents", indices=3 * M)
+
+    # the per-copy vector env (a lossy link, a render mode): its copies are env objects
+    venv = AeroGroundVecEnv(partial(aeroground_env.parallel_env, n_pairs=2), 3, seed=5)
+    venv.reset()
     assert venv.get_attr("agents", indices=0)[0] is venv.envs[0].agents
     venv.set_attr("render_fps_hint", 7, indices=[M, M + 1])
     assert [getattr(e, "render_fps_hint", None) for e in venv.envs] == [None, 7, None]
@@ -204,8 +216,9 @@ def test_seeds_attributes_and_methods_per_copy() -> None:
     np.testing.assert_array_equal(states[0], venv.envs[1].state())
     with pytest.raises(IndexError):
         venv.get_attr("agents", indices=3 * M)
-    shielded = vector_env(1, n_pairs=2)
+    shielded = AeroGroundVecEnv(partial(_copy, ShieldConfig(), n_pairs=2), 1)
     assert shielded.env_is_wrapped(CBFShield) == [True] * M
+    assert vector_env(1, n_pairs=2).env_is_wrapped(CBFShield) == [False] * M  # one world
     assert venv.env_is_wrapped(CBFShield) == [False] * (3 * M)
     assert shielded.env_is_wrapped(aeroground_env.AeroGroundEnv, indices=1) == [True]
     with pytest.warns(UserWarning, match="render_mode"):

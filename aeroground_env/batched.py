@@ -1,0 +1,569 @@
+"""The batched vector env: B env copies as one :class:`~aeroground_env.world.World`, shielded
+in one Watcher call and one QP call per agent kind across all copies.
+
+:func:`aeroground_env.vector_env` builds it (the per-copy :class:`~aeroground_env.vector.
+AeroGroundVecEnv` stays for what it does not cover: a lossy link, a render mode, a custom env per
+copy). Slots, actions, dones, auto-reset, ``terminal_observation``, ``final_info`` and
+``TimeLimit.truncated`` follow :mod:`aeroground_env.vector` exactly: slot ``c * M + k`` is agent
+``possible_agents[k]`` of copy c (M = 2N), a docked UAV keeps its slot (zeros, reward 0, info
+``{}``) until its copy's episode ends, and then every slot of the copy is done and the copy is
+reset at once.
+
+The same model as the PettingZoo env, not a second one: the physics, sensing and rewards are the
+World's (the env is a World of one copy) and the filter is the shield's own
+(:class:`shields.filter.ShieldFilter` on the Watcher's rows); rows never join two copies (see
+:mod:`aeroground_env.world`). With the same seeds and actions every copy reproduces
+``CBFShield(parallel_env(...))`` step for step (tests/aeroground_env/test_batched.py).
+
+Infos
+-----
+An acting slot's info is a :class:`LazyInfo`: the env's and the shield's keys of that agent
+(those of ``CBFShield``'s infos), built for the whole step on the first read of one of them. The
+keys SB3 reads (``terminal_observation``, ``TimeLimit.truncated``, ``episode``) and the training
+records below cost nothing until read. The info of the first acting slot of every copy holds
+``"team"``, the copy's step counts (:data:`TEAM_KEY`), and on the copy's last step
+``"team_episode"`` (:data:`TEAM_EPISODE_KEY`); :class:`train.ppo_stats.TrainingStats` reads both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+from aeroground_env.actions import agent_names, array_actions
+from aeroground_env.config import EnvConfig
+from aeroground_env.env import ENV_INFO_KEYS, AeroGroundEnv, env_infos
+from aeroground_env.rewards import intervention_penalty
+from aeroground_env.state import WorldState
+from aeroground_env.world import Sensed, World, reset_options
+from shields import telemetry
+from shields.config import ShieldConfig
+from shields.filter import ShieldFilter
+from shields.qp import Status
+from shields.telemetry import INTERVENED_TOL, FilterResult
+from shields.watcher import ConstraintSet, Watcher
+
+__all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView", "LazyInfo"]
+
+Array = np.ndarray
+
+TEAM_KEY = "team"
+"""Info key of a copy's per-step record (in the info of its first acting slot): ``collisions``
+(4,) new contact events by kind, ``agents`` filtered, ``intervened``, ``intervention`` (m/s
+summed), ``rows`` (active rows summed), ``relaxed`` and ``fallback`` QP statuses."""
+TEAM_EPISODE_KEY = "team_episode"
+"""Info key of a copy's per-episode record (on its last step): ``return`` (every agent's rewards
+summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions`` (events)."""
+
+
+class LazyInfo(dict):
+    """One slot's info, a ``dict``: the ``extra`` keys at once; the agent's env and shield keys
+    (``keys``, known in advance) are filled in, for the whole step at once, on the first read
+    of one of them or of the whole dict (iteration, ``len``, ``==``, ``dict(info)``, ...).
+    Looking up any other key (SB3's ``info.get("episode")``) costs nothing."""
+
+    __slots__ = ("_agent", "_keys", "_step")
+
+    def __init__(self, step: _StepInfos, agent: int, extra: dict[str, Any] | None = None) -> None:
+        super().__init__(extra or {})
+        self._step: _StepInfos | None = step
+        self._agent, self._keys = agent, step.keys
+
+    def _fill(self) -> None:
+        if self._step is not None:
+            step, self._step = self._step, None
+            for key, value in step.info(self._agent).items():
+                if not dict.__contains__(self, key):  # extra and set keys win
+                    dict.__setitem__(self, key, value)
+
+    def _lazy(self, key: object) -> bool:
+        """Whether ``key`` is still to be filled in."""
+        return self._step is not None and key in self._keys and not dict.__contains__(self, key)
+
+    def __getitem__(self, key: str) -> Any:
+        if self._lazy(key):
+            self._fill()
+        return dict.__getitem__(self, key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        if self._lazy(key):
+            self._fill()
+        return dict.get(self, key, default)
+
+    def __contains__(self, key: object) -> bool:
+        return self._lazy(key) or dict.__contains__(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        self._fill()
+        return dict.__iter__(self)
+
+    def __len__(self) -> int:
+        self._fill()
+        return dict.__len__(self)
+
+    def __eq__(self, other: object) -> bool:
+        self._fill()
+        if isinstance(other, LazyInfo):
+            other._fill()
+        return dict.__eq__(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def keys(self) -> Any:
+        self._fill()
+        return dict.keys(self)
+
+    def values(self) -> Any:
+        self._fill()
+        return dict.values(self)
+
+    def items(self) -> Any:
+        self._fill()
+        return dict.items(self)
+
+    def copy(self) -> dict[str, Any]:
+        self._fill()
+        return dict(dict.items(self))
+
+    def pop(self, key: str, *default: Any) -> Any:
+        if self._lazy(key):
+            self._fill()
+        return dict.pop(self, key, *default)
+
+    def __repr__(self) -> str:
+        self._fill()
+        return f"LazyInfo({dict.__repr__(self)})"
+
+
+class _StepInfos:
+    """Builds the env-and-shield info dicts of a step's agents (world numbering) on demand;
+    ``keys`` the keys every one of them has."""
+
+    __slots__ = ("_build", "_infos", "keys")
+
+    def __init__(self, build: Any, keys: frozenset[str]) -> None:
+        self._build, self._infos, self.keys = build, None, keys
+
+    def info(self, agent: int) -> dict[str, Any]:
+        if self._infos is None:
+            self._infos = self._build()
+        return self._infos[agent]
+
+
+class CopyView:
+    """Copy ``copy`` of a :class:`BatchedVecEnv` as the parallel env's read-only attributes
+    (what ``get_attr`` and ``env_method`` reach): ``agents`` (acting now), ``possible_agents``,
+    ``config``, ``max_cycles``, ``state()``, ``world_state()``."""
+
+    def __init__(self, venv: BatchedVecEnv, copy: int) -> None:
+        self._venv, self.copy = venv, copy
+        self.config = venv.config
+        self.max_cycles = venv.config.max_cycles
+        self.possible_agents = venv.possible_agents
+
+    @property
+    def agents(self) -> list[str]:
+        venv, m = self._venv, self._venv.slots_per_copy
+        acting = venv._acting[venv._slot_agent[self.copy * m:(self.copy + 1) * m]]
+        return [a for a, on in zip(self.possible_agents, acting.tolist(), strict=True) if on]
+
+    def state(self) -> Array:
+        """The parallel env's ``state()`` of this copy (16N + 2,)."""
+        return self._venv.world.state_vector(self.copy)
+
+    def world_state(self) -> WorldState:
+        """The snapshot of this copy's pairs (as the parallel env's ``world_state()``)."""
+        world = self._venv.world
+        return world.world_state(world._pair_rows(np.array([self.copy])))
+
+
+@dataclass(frozen=True)
+class _LastStep:
+    """The last step of the copies whose episode ended (sensed before their reset): copies
+    (K,), their pairs (KN,) and agents (2KN,) in world numbering, the sensing, rewards (2KN,),
+    the state, landed_at (KN,) and the episode lengths (K,)."""
+
+    copies: Array
+    pairs: Array
+    agents: Array
+    sensed: Sensed
+    rewards: Array
+    state: WorldState
+    landed_at: Array
+    length: Array
+
+
+class BatchedVecEnv(VecEnv):
+    """SB3 ``VecEnv`` of B AeroGround copies stepped as one world (module docstring).
+
+    Parameters
+    ----------
+    config : the scenario of every copy.
+    num_envs : B >= 1 copies; SB3's ``num_envs`` is B * 2N slots.
+    shield : the filter of every agent (None: the plain env); its link must be ideal.
+    seed : copy i is reset with ``seed + i`` at the first ``reset()`` (None: a random base).
+    landing_window : (low, high) s: each episode's signal time drawn uniformly from it by the
+        copy's own generator (reseeded with the copy's seed), as
+        :class:`train.training_env.RandomLandingTime`; None: ``config.landing_time``.
+    team : add the training records :data:`TEAM_KEY` and :data:`TEAM_EPISODE_KEY` to the
+        infos (``aeroground train`` does); without them every info is the parallel env's.
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int, shield: ShieldConfig | None = None,
+                 seed: int | None = None, landing_window: tuple[float, float] | None = None,
+                 team: bool = False) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
+                or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if shield is not None and not shield.link.ideal:
+            raise ValueError("the batched vector env needs an ideal link (ShieldConfig.link); "
+                             "use AeroGroundVecEnv for a lossy one")
+        if landing_window is not None and not 0.0 <= landing_window[0] <= landing_window[1]:
+            raise ValueError(f"landing_window needs 0 <= low <= high, got {landing_window}")
+        self.world = World(config, num_envs)
+        self.config, self.shield_config = config, shield
+        self.landing_window, self.team = landing_window, team
+        self.n_copies = b = self.world.n_copies
+        n = config.n_pairs
+        self.slots_per_copy = m = 2 * n
+        self.possible_agents = agent_names(n)
+        probe = AeroGroundEnv(config)  # the env's own spaces
+        obs_space = probe.observation_space(self.possible_agents[0])
+        act_space = gymnasium.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        p = self.world.n_total
+        c, k = np.arange(b)[:, None], np.arange(m)[None, :]
+        self._slot_agent = np.where(k < n, c * n + k, p + c * n + k - n).ravel()
+        self._used = np.arange(3)[None, :] < np.where(self.world.is_uav, 3, 2)[:, None]
+        self._names = [f"{self.world.agent_name(a)}" for a in range(2 * p)]
+        self.watcher = None if shield is None else Watcher(config, shield)
+        self.filter = None if shield is None else ShieldFilter(config, shield, self.watcher)
+        self._v_scale = np.where(self.world.is_uav, config.v_max, config.v_ugv_max)
+        self._acting = np.zeros(2 * p, dtype=bool)
+        self._selection: ConstraintSet | None = None
+        self._rows_cache = telemetry.AgentRowsCache(2 * p)
+        self._return = np.zeros(b)
+        self._collisions = np.zeros(b, dtype=np.int64)
+        self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(b)]
+        self._landing_rngs = [np.random.default_rng() for _ in range(b)]
+        self._actions: Array | None = None
+        self._started = False
+        self.last_filter: FilterResult | None = None
+        self.render_mode = None
+        self.envs = [CopyView(self, c) for c in range(b)]
+        self._info_keys = frozenset({*ENV_INFO_KEYS, *(() if shield is None else ("shield",))})
+        super().__init__(b * m, obs_space, act_space)
+        self.seed(seed)
+
+    # ---------------------------------------------------------------------------------------------
+    # the VecEnv API
+    # ---------------------------------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed the next ``reset()``: copy i gets ``seed + i`` (None: a random base seed).
+        Returns the seed of every slot (B * M,)."""
+        base = super().seed(seed)[0]
+        assert base is not None
+        m = self.slots_per_copy
+        self._seeds = [base + slot // m for slot in range(self.num_envs)]
+        return self._seeds
+
+    def reset(self) -> Array:
+        """Reset every copy (seeds and options from ``seed`` / ``set_options``, then cleared).
+        -> observations (B * M, D)."""
+        m = self.slots_per_copy
+        copies = np.arange(self.n_copies)
+        for c in copies.tolist():
+            seed = self._seeds[c * m]
+            if seed is not None:  # else the copy's streams go on (as env.reset())
+                self._rngs[c] = seeding.np_random(seed)[0]
+                self._landing_rngs[c] = np.random.default_rng(seed)
+        times, signals = zip(*(self._episode_options(c, self._options[c * m])
+                               for c in copies.tolist()), strict=True)
+        self.world.reset(copies, self._rngs, np.array(times), np.array(signals))
+        sensed = self.world.sense()
+        self._acting[:] = True
+        self._return[:], self._collisions[:] = 0.0, 0
+        self._reselect()
+        self.last_filter = None
+        self._reset_seeds()
+        self._reset_options()
+        self._actions = None
+        self._started = True
+        self._set_reset_infos(copies, sensed.contacts.counts, sensed.tracking_error)
+        return sensed.obs[self._slot_agent]
+
+    def step_async(self, actions: Array) -> None:
+        """Check and keep ``actions`` (B * M, 3) for :meth:`step_wait`."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        try:
+            acts = np.asarray(actions, dtype=np.float32)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"actions must be a numeric array of shape ({self.num_envs}, 3), "
+                             f"got {type(actions).__name__}") from err
+        if acts.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3): one row per slot "
+                             f"(copy * {self.slots_per_copy} + agent), got {acts.shape}")
+        world_acts = np.empty_like(acts)
+        world_acts[self._slot_agent] = acts
+        read = self._acting[:, None] & self._used
+        bad = np.flatnonzero((read & ~np.isfinite(world_acts)).any(axis=1))
+        if len(bad):
+            slot = int(np.flatnonzero(self._slot_agent == bad[0])[0])
+            c, k = divmod(slot, self.slots_per_copy)
+            raise ValueError(f"action of slot {slot} (copy {c}, agent "
+                             f"{self.possible_agents[k]!r}) is not finite: {acts[slot]}")
+        self._actions = np.where(read, world_acts, 0.0)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step every copy with the kept actions. -> observations (B * M, D), rewards (B * M,)
+        float32, dones (B * M,) bool, infos (B * M); see the module docstring."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() needs step_async(actions) first")
+        acts, self._actions = self._actions, None
+        world, p, m = self.world, self.world.n_total, self.slots_per_copy
+        acting = self._acting
+        policy = array_actions(acts[:p], acts[p:, :2], acting, self._names)
+        applied, filt, used = self._filter(policy.uav, policy.ugv)
+        moved = world.advance(array_actions(applied[:p], applied[p:, :2], acting, self._names))
+        term, trunc = world.done_flags(self.config.stop_when_landed, self.config.max_cycles)
+        still = acting & ~(term | trunc)
+        ended = ~still.reshape(2, self.n_copies, -1).any(axis=(0, 2))
+        ending = np.flatnonzero(ended)
+        last = None
+        if len(ending):  # the copies' last step: sense it before they are reset
+            last = self._last_step(ending, moved.just_docked)
+            self._reset_copies(ending)
+        sensed = world.sense()
+        rewards = world.rewards(sensed, moved.just_docked)
+        error, counts, new_contacts = (sensed.tracking_error, sensed.contacts.counts,
+                                       sensed.new_contacts)
+        fresh = (counts, error.copy())  # the reset copies' first sensing, for reset_infos
+        if last is not None:  # the ended copies' rows: their last step, not the new episode
+            rewards[last.agents], error[last.agents] = last.rewards, last.sensed.tracking_error
+            counts = counts.copy()
+            counts[last.agents] = last.sensed.contacts.counts
+            new_contacts[ending] = last.sensed.new_contacts
+        if filt is not None and self.shield_config.intervention_penalty > 0:
+            rewards -= intervention_penalty(self.shield_config.intervention_penalty,
+                                            filt.intervention)
+        rewards = np.where(acting, rewards, 0.0)
+        self._return += rewards.reshape(2, self.n_copies, -1).sum(axis=(0, 2))
+        self._collisions += new_contacts.sum(axis=1)
+        landed, landed_at = world.landed.copy(), world.landed_at.copy()
+        if last is not None:
+            landed[last.pairs], landed_at[last.pairs] = last.state.landed, last.landed_at
+        before = self._selection
+        self._reselect()
+        after = self._selection
+        step = _StepInfos(lambda: self._agent_infos(counts, error, policy.clipped, landed,
+                                                    landed_at, filt, used, after, last),
+                          self._info_keys)
+        infos = self._slot_infos(step, acting, term, trunc, ended, last, new_contacts, filt,
+                                 used, landed)
+        self._acting = still
+        if len(ending):
+            self._acting[last.agents] = True
+            self._return[ending], self._collisions[ending] = 0.0, 0
+            self._set_reset_infos(ending, *fresh)
+        self.last_filter = filt
+        del before
+        out_obs = sensed.obs[self._slot_agent]
+        out_obs[~acting[self._slot_agent] & ~ended.repeat(m)] = 0.0
+        return (out_obs, rewards[self._slot_agent].astype(np.float32), ended.repeat(m), infos)
+
+    def close(self) -> None:
+        pass
+
+    def get_images(self) -> Sequence[Array | None]:
+        raise NotImplementedError("the batched vector env does not render; use "
+                                  "AeroGroundVecEnv (vector_env(..., render_mode=...))")
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """``getattr`` of each slot's copy (a :class:`CopyView`), one value per slot."""
+        return [getattr(self.envs[c], attr_name) for c in self._copies(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """``setattr`` on the views of the slots' copies (once per copy)."""
+        for c in dict.fromkeys(self._copies(indices)):
+            setattr(self.envs[c], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        """Call a method of the slots' copies (views), once per copy; the copy's result is
+        returned for each of its slots."""
+        copies = self._copies(indices)
+        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs)
+                   for c in dict.fromkeys(copies)}
+        return [results[c] for c in copies]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """False for every slot: the copies are arrays of one world, not wrapped env objects."""
+        return [False for _ in self._copies(indices)]
+
+    # ---------------------------------------------------------------------------------------------
+    def _copies(self, indices: VecEnvIndices) -> list[int]:
+        """The copy of every slot in ``indices`` (None: all; negative slots count from the
+        end; IndexError out of range)."""
+        slots = range(self.num_envs)
+        if indices is None:
+            chosen: Sequence[int] = slots
+        elif isinstance(indices, (int, np.integer)):
+            chosen = [slots[indices]]
+        else:
+            chosen = [slots[i] for i in indices]
+        return [slot // self.slots_per_copy for slot in chosen]
+
+    def _episode_options(self, copy: int, options: dict[str, Any] | None) -> tuple[float, bool]:
+        """(signal time, signal at once) of copy ``copy``'s next episode."""
+        default = self.config.landing_time
+        if self.landing_window is not None:
+            low, high = self.landing_window
+            default = float(self._landing_rngs[copy].uniform(low, high))
+        return reset_options(options, default)
+
+    def _reset_copies(self, copies: Array) -> None:
+        """Auto-reset of the copies whose episode ended (no seed: their streams go on)."""
+        times, signals = zip(*(self._episode_options(c, None) for c in copies.tolist()),
+                             strict=True)
+        self.world.reset(copies, [self._rngs[c] for c in copies.tolist()], np.array(times),
+                         np.array(signals))
+
+    def _reselect(self) -> None:
+        if self.watcher is not None:
+            self._selection = self.watcher.select(self.world.world_state())
+
+    def _filter(self, uav: Array, ugv: Array) -> tuple[Array, FilterResult | None,
+                                                       ConstraintSet | None]:
+        """The normalized commands to apply (2P, 3) (float32 with the shield, as
+        ``CBFShield`` hands them to the env), the filter's result and the rows it used (None
+        without a shield). uav (P, 3), ugv (P, 2) the policy's clipped actions."""
+        if self.filter is None:
+            cmd = np.zeros((len(self._acting), 3))
+            p = self.world.n_total
+            cmd[:p], cmd[p:, :2] = uav, ugv
+            return cmd, None, None
+        assert self._selection is not None and self.shield_config is not None
+        state = self.world.world_state()
+        u_nominal = self.filter.nominal(uav, ugv)
+        age = np.zeros(len(self._acting), dtype=int)
+        result, used = self.filter.filter(state, u_nominal, self._selection, age)
+        applied = result.u_safe if self.shield_config.enabled else result.u_nominal
+        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
+        return normalized, result, used
+
+    def _last_step(self, ending: Array, just_docked: Array) -> _LastStep:
+        """The last step of the copies ``ending`` (K,), sensed before they are reset."""
+        world = self.world
+        pairs = world._pair_rows(ending)
+        sensed = world.sense(ending)
+        return _LastStep(ending, pairs, np.concatenate([pairs, pairs + world.n_total]), sensed,
+                         world.rewards(sensed, just_docked[pairs], ending),
+                         world.world_state(pairs), world.landed_at[pairs].copy(),
+                         world.steps[ending].copy())
+
+    def _set_reset_infos(self, copies: Array, counts: Array, error: Array) -> None:
+        """``reset_infos`` of the slots of ``copies`` (just reset): the env's and the shield's
+        reset infos (no filter yet: idle), built on first read. counts (2P, 4), error (2P,)
+        the world's sensing after the reset."""
+        p = self.world.n_total
+        no = np.zeros(2 * p, dtype=bool)
+        landed, landed_at = self.world.landed.copy(), self.world.landed_at.copy()
+        after = self._selection
+        idle = None if after is None else FilterResult.idle(2 * p)
+        step = _StepInfos(lambda: self._agent_infos(counts, error, no, landed, landed_at, idle,
+                                                    after, after, None), self._info_keys)
+        m = self.slots_per_copy
+        for c in copies.tolist():
+            for slot in range(c * m, (c + 1) * m):
+                self.reset_infos[slot] = LazyInfo(step, int(self._slot_agent[slot]))
+
+    def _agent_infos(self, counts: Array, error: Array, policy_clipped: Array, landed: Array,
+                     landed_at: Array, filt: FilterResult | None, used: ConstraintSet | None,
+                     after: ConstraintSet | None, last: _LastStep | None) -> list[dict]:
+        """The env's (and the shield's) info dict of every agent (2P,) of a step, as
+        ``CBFShield``/the env build them; the ended copies' barrier values come from the
+        Watcher's rows at their last state."""
+        n = self.world.n_total
+        names = range(2 * n)
+        infos = env_infos(names, range(2 * n), n, counts, error,
+                          policy_clipped if filt is None else np.zeros(2 * n, dtype=bool),
+                          landed, landed_at)
+        if filt is None or used is None or after is None or self.watcher is None:
+            return infos
+        rows_after = self._rows_cache(after)
+        if last is not None:
+            local = telemetry.agent_rows(self.watcher.select(last.state), len(last.agents))
+            rows_after = telemetry.replace_agents(rows_after, last.agents, local)
+        shield = telemetry.agent_infos(names, range(2 * n), n, filt, used,
+                                       self._rows_cache(used), rows_after)
+        telemetry.extend_env_infos(infos, shield, range(2 * n), policy_clipped)  # type: ignore
+        return infos
+
+    def _team_records(self, new_contacts: Array, filt: FilterResult | None,
+                      used: ConstraintSet | None) -> list[dict[str, Any]]:
+        """Every copy's :data:`TEAM_KEY` record of this step."""
+        b, copy_of = self.n_copies, self.world.copy_of_agent
+        zeros = np.zeros(b)
+        agents = inter_n = inter = rows = relaxed = fallback = zeros
+        if filt is not None and used is not None:
+            f = filt.filtered
+            agents = np.bincount(copy_of[f], minlength=b)
+            big = f & (filt.intervention > INTERVENED_TOL)
+            inter_n = np.bincount(copy_of[big], minlength=b)
+            inter = np.bincount(copy_of[f], weights=filt.intervention[f], minlength=b)
+            rows = (np.bincount(copy_of[used.uav.agents], weights=used.uav.n_active,
+                                minlength=b)
+                    + np.bincount(copy_of[used.ugv.agents], weights=used.ugv.n_active,
+                                  minlength=b))
+            relaxed = np.bincount(copy_of[f & (filt.status == Status.RELAXED)], minlength=b)
+            fallback = np.bincount(copy_of[f & (filt.status == Status.FALLBACK)], minlength=b)
+        return [{"collisions": new_contacts[c], "agents": int(agents[c]),
+                 "intervened": int(inter_n[c]), "intervention": float(inter[c]),
+                 "rows": float(rows[c]), "relaxed": int(relaxed[c]),
+                 "fallback": int(fallback[c])} for c in range(b)]
+
+    def _slot_infos(self, step: _StepInfos, acting: Array, term: Array, trunc: Array,
+                    ended: Array, last: _LastStep | None, new_contacts: Array,
+                    filt: FilterResult | None, used: ConstraintSet | None,
+                    landed: Array) -> list[Any]:
+        """The infos (B * M,) of a step (module docstring)."""
+        m, n = self.slots_per_copy, self.world.n
+        slot_acting = acting[self._slot_agent].reshape(self.n_copies, m)
+        first = slot_acting.argmax(axis=1)  # every copy has an acting agent before its step
+        infos: list[Any] = [{}] * self.num_envs
+        for slot in np.flatnonzero(slot_acting.ravel()).tolist():
+            infos[slot] = LazyInfo(step, int(self._slot_agent[slot]))
+        team: list[dict[str, Any]] = []
+        if self.team:
+            team = self._team_records(new_contacts, filt, used)
+            for c, k in enumerate(first.tolist()):
+                infos[c * m + k] = LazyInfo(step, int(self._slot_agent[c * m + k]),
+                                            {TEAM_KEY: team[c]})
+        if last is None:
+            return infos
+        obs = last.sensed.obs
+        for i, c in enumerate(last.copies.tolist()):
+            episode = {"return": float(self._return[c]), "length": int(last.length[i]),
+                       "landed": int(landed[c * n:(c + 1) * n].sum()), "n_pairs": n,
+                       "collisions": int(self._collisions[c])}
+            for k in range(m):
+                slot, agent = c * m + k, int(self._slot_agent[c * m + k])
+                row = i * n + k if k < n else (len(last.copies) + i) * n + k - n
+                extra: dict[str, Any] = {}
+                if self.team and k == first[c]:
+                    extra = {TEAM_KEY: team[c], TEAM_EPISODE_KEY: episode}
+                if acting[agent] and trunc[agent] and not term[agent]:
+                    extra["TimeLimit.truncated"] = True
+                info: Any = LazyInfo(step, agent, dict(extra)) if acting[agent] else extra
+                extra["final_info"] = info if acting[agent] else dict(extra)
+                extra["terminal_observation"] = (obs[row].copy() if acting[agent]
+                                                 else np.zeros_like(obs[row]))
+                infos[slot] = LazyInfo(step, agent, extra) if acting[agent] else extra
+        return infos
