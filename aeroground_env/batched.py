@@ -64,28 +64,27 @@ summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions`` (ev
 
 
 class LazyInfo(dict):
-    """One slot's info, a ``dict``: the ``extra`` keys at once; the agent's env and shield keys
-    (``keys``, known in advance) are filled in, for the whole step at once, on the first read
-    of one of them or of the whole dict (iteration, ``len``, ``==``, ``dict(info)``, ...).
-    Looking up any other key (SB3's ``info.get("episode")``) costs nothing."""
+    """One slot's info, a ``dict``: its own keys (``extra``) at once; the agent's env and shield
+    keys (known in advance) are filled in, for the whole step at once, on the first read of one
+    of them or of the whole dict (iteration, ``len``, ``==``, ``dict(info)``, ...). Looking up
+    any other key (SB3's ``info.get("episode")``) costs nothing. Made by :func:`_lazy`."""
 
-    __slots__ = ("_agent", "_keys", "_step")
-
-    def __init__(self, step: _StepInfos, agent: int, extra: dict[str, Any] | None = None) -> None:
-        super().__init__(extra or {})
-        self._step: _StepInfos | None = step
-        self._agent, self._keys = agent, step.keys
+    __slots__ = ("_agent", "_step")
+    _step: _StepInfos | None
+    _agent: int
 
     def _fill(self) -> None:
-        if self._step is not None:
-            step, self._step = self._step, None
+        step = self._step
+        if step is not None:
+            self._step = None
             for key, value in step.info(self._agent).items():
-                if not dict.__contains__(self, key):  # extra and set keys win
+                if not dict.__contains__(self, key):  # its own and set keys win
                     dict.__setitem__(self, key, value)
 
     def _lazy(self, key: object) -> bool:
         """Whether ``key`` is still to be filled in."""
-        return self._step is not None and key in self._keys and not dict.__contains__(self, key)
+        step = self._step
+        return step is not None and key in step.keys and not dict.__contains__(self, key)
 
     def __getitem__(self, key: str) -> Any:
         if self._lazy(key):
@@ -142,6 +141,21 @@ class LazyInfo(dict):
         return f"LazyInfo({dict.__repr__(self)})"
 
 
+def _lazy_infos(step: _StepInfos, agents: list[int]) -> list[LazyInfo]:
+    """The :class:`LazyInfo` of each of ``agents`` of ``step`` (no own keys), made in bulk."""
+    infos = [LazyInfo() for _ in agents]
+    for info, agent in zip(infos, agents, strict=True):
+        info._step, info._agent = step, agent
+    return infos
+
+
+def _lazy(step: _StepInfos, agent: int, extra: dict[str, Any] | None = None) -> LazyInfo:
+    """The :class:`LazyInfo` of world agent ``agent`` of ``step``, with its own keys ``extra``."""
+    info = LazyInfo() if extra is None else LazyInfo(extra)
+    info._step, info._agent = step, agent
+    return info
+
+
 class _StepInfos:
     """Builds the env-and-shield info dicts of a step's agents (world numbering) on demand;
     ``keys`` the keys every one of them has."""
@@ -164,6 +178,7 @@ class CopyView:
 
     def __init__(self, venv: BatchedVecEnv, copy: int) -> None:
         self._venv, self.copy = venv, copy
+        self.render_mode = None
         self.config = venv.config
         self.max_cycles = venv.config.max_cycles
         self.possible_agents = venv.possible_agents
@@ -240,6 +255,7 @@ class BatchedVecEnv(VecEnv):
         p = self.world.n_total
         c, k = np.arange(b)[:, None], np.arange(m)[None, :]
         self._slot_agent = np.where(k < n, c * n + k, p + c * n + k - n).ravel()
+        self._slot_agent_list: list[int] = self._slot_agent.tolist()
         self._used = np.arange(3)[None, :] < np.where(self.world.is_uav, 3, 2)[:, None]
         self._names = [f"{self.world.agent_name(a)}" for a in range(2 * p)]
         self.watcher = None if shield is None else Watcher(config, shield)
@@ -479,10 +495,9 @@ class BatchedVecEnv(VecEnv):
         idle = None if after is None else FilterResult.idle(2 * p)
         step = _StepInfos(lambda: self._agent_infos(counts, error, no, landed, landed_at, idle,
                                                     after, after, None), self._info_keys)
-        m = self.slots_per_copy
+        m, agents = self.slots_per_copy, self._slot_agent_list
         for c in copies.tolist():
-            for slot in range(c * m, (c + 1) * m):
-                self.reset_infos[slot] = LazyInfo(step, int(self._slot_agent[slot]))
+            self.reset_infos[c * m:(c + 1) * m] = _lazy_infos(step, agents[c * m:(c + 1) * m])
 
     def _agent_infos(self, counts: Array, error: Array, policy_clipped: Array, landed: Array,
                      landed_at: Array, filt: FilterResult | None, used: ConstraintSet | None,
@@ -537,15 +552,17 @@ class BatchedVecEnv(VecEnv):
         m, n = self.slots_per_copy, self.world.n
         slot_acting = acting[self._slot_agent].reshape(self.n_copies, m)
         first = slot_acting.argmax(axis=1)  # every copy has an acting agent before its step
-        infos: list[Any] = [{}] * self.num_envs
-        for slot in np.flatnonzero(slot_acting.ravel()).tolist():
-            infos[slot] = LazyInfo(step, int(self._slot_agent[slot]))
+        if slot_acting.all():
+            infos = _lazy_infos(step, self._slot_agent_list)
+        else:
+            infos = [{}] * self.num_envs
+            for slot in np.flatnonzero(slot_acting.ravel()).tolist():
+                infos[slot] = _lazy(step, self._slot_agent_list[slot])
         team: list[dict[str, Any]] = []
         if self.team:
             team = self._team_records(new_contacts, filt, used)
             for c, k in enumerate(first.tolist()):
-                infos[c * m + k] = LazyInfo(step, int(self._slot_agent[c * m + k]),
-                                            {TEAM_KEY: team[c]})
+                dict.__setitem__(infos[c * m + k], TEAM_KEY, team[c])
         if last is None:
             return infos
         obs = last.sensed.obs
@@ -561,9 +578,9 @@ class BatchedVecEnv(VecEnv):
                     extra = {TEAM_KEY: team[c], TEAM_EPISODE_KEY: episode}
                 if acting[agent] and trunc[agent] and not term[agent]:
                     extra["TimeLimit.truncated"] = True
-                info: Any = LazyInfo(step, agent, dict(extra)) if acting[agent] else extra
+                info: Any = _lazy(step, agent, dict(extra)) if acting[agent] else extra
                 extra["final_info"] = info if acting[agent] else dict(extra)
                 extra["terminal_observation"] = (obs[row].copy() if acting[agent]
                                                  else np.zeros_like(obs[row]))
-                infos[slot] = LazyInfo(step, agent, extra) if acting[agent] else extra
+                infos[slot] = _lazy(step, agent, extra) if acting[agent] else extra
         return infos
