@@ -1,19 +1,30 @@
-"""``python -m benchmarks.vector``: agent-steps/s of the native vector env against SuperSuit's.
+"""``python -m benchmarks.vector``: agent-steps/s of the env's training paths, side by side.
 
-With random actions and the shield on, for each N (pairs) and UAV model: (a) today's training
-path, ``train.vec.make_vec_env`` over ``copies`` (8) copies of ``CBFShield(parallel_env(...))``,
-and (b) the native vector env (what ``aeroground_env.vector_env(B, n_pairs=N, ...)`` builds)
-with B in ``batches`` (1, 8, 64; B = 64 at N >= 10 only with ``--all``: one step of it is 64
-shielded env steps). Both paths get the same copies, a :class:`TimedShield`, which also yields
-each path's own overhead: the time per copy-step spent outside the shield's ``step`` and
-``reset`` (auto-resets happen within the timed steps).
+With random actions, shielded and unshielded, for each N (pairs) and UAV model:
 
-An agent-step is one slot of one vector step (B * 2N per step); only the ``step`` calls are
+* ``pettingzoo``: one ``CBFShield(parallel_env(...))`` (or the bare ``parallel_env``) stepped
+  with dict actions, reset when its episode ends;
+* ``supersuit``: today's training path, ``train.vec.make_vec_env`` over ``copies`` (8) of them;
+* ``per-copy``: :class:`aeroground_env.AeroGroundVecEnv` (one env object per copy) with B in
+  ``per_copy`` (8);
+* ``vector_env``: what ``aeroground_env.vector_env(B, shield=..., n_pairs=N, ...)`` returns, the
+  batched world (:class:`aeroground_env.batched.BatchedVecEnv`: one Watcher and one QP call per
+  step across all copies), with B in ``batches`` (1, 8, 64, 256).
+
+An agent-step is one slot of one vector step (B * 2N per step; the PettingZoo env counts the
+agents it was given actions for); only ``step`` calls (and the PettingZoo env's resets) are
 timed. Each row is timed in ``rounds`` alternating slices of ``seconds / rounds`` (after
 ``warmup`` steps) and the best slice counts, so that a burst of load from another process on a
-shared machine hits one slice rather than one row. The ratio is (b) over (a) at the same N and
-model. ``--quick``: N = 3, B in (1, 8), short slices; ``--json``: the result as JSON instead of
-the table.
+shared machine hits one slice rather than one row. The ratio is a row's rate over the
+``supersuit`` row's at the same N, model and shield setting.
+
+The paths built from ``CBFShield`` objects get a :class:`TimedShield`, which also yields the
+path's own overhead: the time per copy-step spent outside the shield's ``step`` and ``reset``
+(auto-resets happen within the timed steps). The batched world and the unshielded paths have no
+shield object to time: n/a.
+
+``--quick``: N = 3, B in (1, 8, 64), short slices; ``--json``: the result as JSON instead of
+the table. ``aeroground bench --vector`` prints the same table.
 """
 
 from __future__ import annotations
@@ -29,9 +40,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 import aeroground_env
-from aeroground_env import AeroGroundVecEnv
 from benchmarks.bench import machine
 from shields import CBFShield, ShieldConfig
+
+ACCEPT_PAIRS, ACCEPT_RATIO = 3, 50.0
+"""The target: ``vector_env`` at its largest B >= 50x the SuperSuit path at N = 3, shield on."""
 
 
 @dataclass(frozen=True)
@@ -42,21 +55,23 @@ class VectorBenchConfig:
     """Numbers N of UAV-UGV pairs."""
     models: tuple[str, ...] = ("kinematic", "dynamic")
     """UAV models."""
-    batches: tuple[int, ...] = (1, 8, 64)
-    """B, env copies of the native vector env."""
+    batches: tuple[int, ...] = (1, 8, 64, 256)
+    """B, env copies of ``vector_env`` (the batched world)."""
+    per_copy: tuple[int, ...] = (8,)
+    """B of the per-copy ``AeroGroundVecEnv`` (empty: no such rows)."""
     copies: int = 8
     """Env copies of the SuperSuit pipeline (today's training default)."""
-    seconds: float = 3.0
+    shield: tuple[bool, ...] = (True, False)
+    """Shield settings (on, off)."""
+    seconds: float = 2.0
     """Timed seconds per row, split into ``rounds`` slices that alternate between the rows of
     one N and model; the fastest slice of a row counts."""
-    rounds: int = 3
+    rounds: int = 4
     warmup: int = 2
-    """Untimed vector steps first."""
+    """Untimed steps first."""
     max_cycles: int = 100
     """Episode length: auto-resets happen inside the timed steps (a row of B copies resets
     about B / max_cycles copies per step, as in training)."""
-    full: bool = False
-    """Also B = 64 at N >= 10 (one step of it is 64 shielded steps of a large env)."""
 
 
 class TimedShield(CBFShield):
@@ -81,61 +96,120 @@ class TimedShield(CBFShield):
             TimedShield.spent[0] += time.perf_counter() - t0
 
 
-def _shielded_copy(n: int, model: str, max_cycles: int) -> TimedShield:
-    return TimedShield(aeroground_env.parallel_env(n_pairs=n, uav_model=model,
-                                                   max_cycles=max_cycles), ShieldConfig())
-
-
-def _builders(n: int, model: str, cfg: VectorBenchConfig) -> list[tuple[str, int, Callable]]:
-    """(path, copies, make) of every row at one N and model (``AeroGroundVecEnv`` of shielded
-    copies is what ``vector_env(b, n_pairs=n, ...)`` builds, with the timed shield)."""
-    from train.vec import make_vec_env
-
-    rows: list[tuple[str, int, Callable]] = [
-        ("supersuit", cfg.copies,
-         partial(make_vec_env, partial(_shielded_copy, n, model, cfg.max_cycles), cfg.copies, 0))]
-    for b in cfg.batches:
-        if b >= 64 and n >= 10 and not cfg.full:
-            continue
-        rows.append(("vector_env", b, partial(AeroGroundVecEnv, partial(
-            _shielded_copy, n, model, cfg.max_cycles), b, seed=0)))
-    return rows
+def _copy(n: int, model: str, max_cycles: int, shield: bool) -> Any:
+    """One PettingZoo env: ``TimedShield(parallel_env)`` or the bare ``parallel_env``."""
+    env = aeroground_env.parallel_env(n_pairs=n, uav_model=model, max_cycles=max_cycles)
+    return TimedShield(env, ShieldConfig()) if shield else env
 
 
 class _Timer:
-    """Steps one vector env with random actions; ``run(seconds)`` -> agent-steps/s."""
+    """Steps one env with random actions; ``run(seconds)`` -> agent-steps/s of one slice.
 
-    def __init__(self, venv: Any, copies: int, seed: int) -> None:
-        self.venv, self.copies = venv, copies
+    ``timed``: the env's steps go through :class:`TimedShield` (``copies`` of them per step),
+    so that the rest of a step is the path's own overhead."""
+
+    def __init__(self, env: Any, copies: int, timed: bool, seed: int) -> None:
+        self.env, self.copies, self.timed = env, copies, timed
         self.rng = np.random.default_rng(seed)
-        venv.reset()
         self.steps = 0
         self.overhead: list[float] = []  # seconds per copy-step outside the shield, per slice
 
-    def step(self) -> float:
-        """One vector step with fresh random actions -> its seconds (drawing them excluded)."""
-        actions = self.rng.uniform(-1.0, 1.0, (self.venv.num_envs, 3)).astype(np.float32)
-        t0 = time.perf_counter()
-        self.venv.step(actions)
-        self.steps += 1
-        return time.perf_counter() - t0
+    def step(self) -> tuple[float, int]:
+        """One step with fresh random actions -> (its seconds, drawing them excluded;
+        agent-steps)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.env.close()
 
     def run(self, seconds: float) -> float:
-        steps, elapsed, t0 = 0, 0.0, time.perf_counter()
+        steps, agent_steps, elapsed, t0 = 0, 0, 0.0, time.perf_counter()
         TimedShield.spent[0] = 0.0
         while steps < 1 or time.perf_counter() - t0 < seconds:
-            elapsed += self.step()
-            steps += 1
-        self.overhead.append((elapsed - TimedShield.spent[0]) / (steps * self.copies))
-        return steps * self.venv.num_envs / elapsed
+            dt, k = self.step()
+            elapsed, agent_steps, steps = elapsed + dt, agent_steps + k, steps + 1
+        self.steps += steps
+        if self.timed:
+            self.overhead.append((elapsed - TimedShield.spent[0]) / (steps * self.copies))
+        return agent_steps / elapsed
+
+
+class _VecTimer(_Timer):
+    """An SB3 ``VecEnv``: one (num_envs, 3) action array per step."""
+
+    def __init__(self, env: Any, copies: int, timed: bool, seed: int) -> None:
+        super().__init__(env, copies, timed, seed)
+        self.slots = env.num_envs
+        env.reset()
+
+    def step(self) -> tuple[float, int]:
+        actions = self.rng.uniform(-1.0, 1.0, (self.slots, 3)).astype(np.float32)
+        t0 = time.perf_counter()
+        self.env.step(actions)
+        return time.perf_counter() - t0, self.slots
+
+
+class _ParallelTimer(_Timer):
+    """A PettingZoo parallel env: dict actions for its live agents, reset (timed) once none is
+    left."""
+
+    def __init__(self, env: Any, copies: int, timed: bool, seed: int) -> None:
+        super().__init__(env, copies, timed, seed)
+        self.slots = len(env.possible_agents)
+        self.dims = {a: env.action_space(a).shape[0] for a in env.possible_agents}
+        env.reset(seed=seed)
+
+    def step(self) -> tuple[float, int]:
+        dt = 0.0
+        if not self.env.agents:
+            t0 = time.perf_counter()
+            self.env.reset()
+            dt = time.perf_counter() - t0
+        draws = self.rng.uniform(-1.0, 1.0, (len(self.env.agents), 3)).astype(np.float32)
+        actions = {a: u[:self.dims[a]] for a, u in zip(self.env.agents, draws, strict=True)}
+        t0 = time.perf_counter()
+        self.env.step(actions)
+        return dt + time.perf_counter() - t0, len(actions)
+
+
+@dataclass(frozen=True)
+class _Spec:
+    """One row to build: its path, copies (B), shield setting and maker."""
+
+    path: str
+    copies: int
+    shield: bool
+    make: Callable[[], _Timer]
+
+
+def _specs(n: int, model: str, cfg: VectorBenchConfig) -> list[_Spec]:
+    """Every row at one N and model, the SuperSuit row of each shield setting first."""
+    from aeroground_env import AeroGroundVecEnv
+    from train.vec import make_vec_env
+
+    specs = []
+    for on in cfg.shield:
+        copy = partial(_copy, n, model, cfg.max_cycles, on)
+        specs.append(_Spec("supersuit", cfg.copies, on, lambda c=copy, on=on: _VecTimer(
+            make_vec_env(c, cfg.copies, 0), cfg.copies, on, seed=0)))
+        specs.append(_Spec("pettingzoo", 1, on, lambda c=copy, on=on: _ParallelTimer(
+            c(), 1, on, seed=0)))
+        specs.extend(_Spec("per-copy", b, on, lambda c=copy, b=b, on=on: _VecTimer(
+            AeroGroundVecEnv(c, b, seed=0), b, on, seed=0)) for b in cfg.per_copy)
+        shield = ShieldConfig() if on else None
+        specs.extend(_Spec("vector_env", b, on, lambda b=b, shield=shield: _VecTimer(
+            aeroground_env.vector_env(b, shield=shield, seed=0, n_pairs=n, uav_model=model,
+                                      max_cycles=cfg.max_cycles), b, False, seed=0))
+                     for b in cfg.batches)
+    return specs
 
 
 def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
     """Every row at one N and model, timed in alternating slices."""
-    specs = _builders(n, model, cfg)
+    specs = _specs(n, model, cfg)
     timers = []
-    for _, copies, make in specs:
-        timer = _Timer(make(), copies, seed=0)
+    for spec in specs:
+        timer = spec.make()
         for _ in range(cfg.warmup):
             timer.step()
         timers.append(timer)
@@ -143,57 +217,89 @@ def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
     for _ in range(cfg.rounds):
         for i, timer in enumerate(timers):
             best[i] = max(best[i], timer.run(cfg.seconds / cfg.rounds))
-    base = best[0]
+    base = {s.shield: rate for s, rate in zip(specs, best, strict=True) if s.path == "supersuit"}
     rows = []
-    for (path, copies, _), rate, timer in zip(specs, best, timers, strict=True):
-        timer.venv.close()
-        rows.append({"pairs": n, "model": model, "path": path, "copies": copies,
-                     "slots": timer.venv.num_envs, "steps": timer.steps,
-                     "agent_steps_per_s": rate, "vs_supersuit": rate / base,
-                     "overhead_us_per_copy_step": 1e6 * float(np.median(timer.overhead))})
+    for spec, rate, timer in zip(specs, best, timers, strict=True):
+        timer.close()
+        overhead = 1e6 * float(np.median(timer.overhead)) if timer.overhead else None
+        rows.append({"pairs": n, "model": model, "shield": spec.shield, "path": spec.path,
+                     "impl": type(timer.env).__name__, "copies": spec.copies,
+                     "slots": timer.slots, "steps": timer.steps, "agent_steps_per_s": rate,
+                     "vs_supersuit": rate / base[spec.shield],
+                     "overhead_us_per_copy_step": overhead})
     return rows
+
+
+def acceptance(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """``vector_env`` at its largest B over the SuperSuit path, shield on, at N = 3 (else the
+    smallest N measured), per model; None without such rows."""
+    mine = [r for r in rows if r["path"] == "vector_env" and r["shield"]]
+    if not mine:
+        return None
+    pairs = ACCEPT_PAIRS if any(r["pairs"] == ACCEPT_PAIRS for r in mine) \
+        else min(r["pairs"] for r in mine)
+    mine = [r for r in mine if r["pairs"] == pairs]
+    batch = max(r["copies"] for r in mine)
+    ratios = {r["model"]: r["vs_supersuit"] for r in mine if r["copies"] == batch}
+    return {"pairs": pairs, "batch": batch, "ratios": ratios,
+            "met": all(v >= ACCEPT_RATIO for v in ratios.values())
+            if pairs == ACCEPT_PAIRS else None}
+
+
+def acceptance_line(result: dict[str, Any]) -> str:
+    """One line: the acceptance figure (and whether the target is met)."""
+    acc = result.get("acceptance")
+    if acc is None:
+        return "vector_env vs SuperSuit path, shield on: not measured"
+    figures = ", ".join(f"{v:.1f}x ({m})" for m, v in acc["ratios"].items())
+    line = f"vector_env B={acc['batch']} vs SuperSuit path, N={acc['pairs']}, shield on: {figures}"
+    if acc["met"] is not None:
+        line += f"  (target >= {ACCEPT_RATIO:g}x: {'met' if acc['met'] else 'NOT met'})"
+    return line
 
 
 def run(cfg: VectorBenchConfig) -> dict[str, Any]:
     rows = [row for n in cfg.pairs for model in cfg.models for row in measure(n, model, cfg)]
-    return {"machine": machine(), "config": asdict(cfg), "rows": rows}
+    return {"machine": machine(), "config": asdict(cfg), "rows": rows,
+            "acceptance": acceptance(rows)}
 
 
 def table(result: dict[str, Any]) -> str:
-    """Plain-text report, one line per row."""
-    head = ("N", "model", "path", "copies", "slots", "steps", "agent-steps/s", "vs (a)",
-            "overhead us")
+    """Plain-text report, one line per row, then the acceptance line."""
+    head = ("N", "model", "shield", "path", "B", "slots", "steps", "agent-steps/s",
+            "vs supersuit", "overhead us")
     lines = ["  ".join(f"{h:>13}" for h in head)]
     for r in result["rows"]:
-        label = "(a) supersuit" if r["path"] == "supersuit" else "(b) vector_env"
-        vals = (r["pairs"], r["model"], label, r["copies"], r["slots"], r["steps"],
-                f"{r['agent_steps_per_s']:.0f}", f"{r['vs_supersuit']:.2f}",
-                f"{r['overhead_us_per_copy_step']:.0f}")
+        over = r["overhead_us_per_copy_step"]
+        vals = (r["pairs"], r["model"], "on" if r["shield"] else "off", r["path"], r["copies"],
+                r["slots"], r["steps"], f"{r['agent_steps_per_s']:.0f}",
+                f"{r['vs_supersuit']:.2f}", "n/a" if over is None else f"{over:.0f}")
         lines.append("  ".join(f"{v:>13}" for v in vals))
     m, c = result["machine"], result["config"]
-    lines.append(f"random actions, shield on, max_cycles={c['max_cycles']}; best of "
-                 f"{c['rounds']} slices of {c['seconds'] / c['rounds']:.2f} s per row; overhead: "
-                 f"us per copy-step outside CBFShield step/reset (median over slices)")
+    lines.append(f"random actions, max_cycles={c['max_cycles']}; best of {c['rounds']} slices "
+                 f"of {c['seconds'] / c['rounds']:.2f} s per row; vs supersuit: over the "
+                 f"supersuit row ({c['copies']} copies) of the same N, model and shield; "
+                 f"overhead: us per copy-step outside CBFShield step/reset (median over "
+                 f"slices; n/a without CBFShield objects)")
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
                  f"NumPy {m['numpy']}")
+    lines.append(acceptance_line(result))
     return "\n".join(lines)
 
 
-QUICK = VectorBenchConfig(pairs=(3,), batches=(1, 8), seconds=0.6, rounds=2, warmup=1)
+QUICK = VectorBenchConfig(pairs=(3,), batches=(1, 8, 64), seconds=0.4, rounds=2, warmup=1)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.vector", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="a small run (N = 3, B in 1, 8)")
+    p.add_argument("--quick", action="store_true", help="a small run (N = 3, B in 1, 8, 64)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--seconds", type=float, help="timed seconds per row")
-    p.add_argument("--all", action="store_true", help="also B = 64 at N >= 10")
     args = p.parse_args(argv)
     cfg = QUICK if args.quick else VectorBenchConfig()
     if args.seconds is not None:
         cfg = replace(cfg, seconds=args.seconds)
-    cfg = replace(cfg, full=args.all)
     result = run(cfg)
     print(json.dumps(result, indent=2) if args.json else table(result))
 

@@ -173,14 +173,36 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--json", action="store_true", help="print one JSON object")
     stress.set_defaults(func=_stress)
 
-    bench = sub.add_parser("bench", help="speed of the env and the shield vs N, and vs mpe2",
+    bench = sub.add_parser("bench", help="speed of the env and the shield vs N, vs mpe2, and of "
+                           "the vector envs (--vector)",
                            description="Measure env, Watcher and QP (fast, clarabel, cvxpy) "
-                           "times side by side for several N, and mpe2 simple_spread.")
-    bench.add_argument("--pairs", type=int_list, default=(2, 10, 50, 100, 1000),
-                       help="values of N (default 2,10,50,100,1000)")
+                           "times side by side for several N, and mpe2 simple_spread. With "
+                           "--vector, also the agent-steps/s of the PettingZoo env, today's "
+                           "SuperSuit-style path, the per-copy vector env and vector_env (the "
+                           "batched world) for several B, shielded and unshielded, each with its "
+                           "ratio to the SuperSuit path, and the vector_env-vs-SuperSuit line of "
+                           "the acceptance target (benchmarks.vector).")
+    bench.add_argument("--pairs", type=int_list, default=None,
+                       help="values of N of the env/shield table (default 2,10,50,100,1000; "
+                       "--quick: 2,10)")
     bench.add_argument("--models", type=word_list(UAV_MODELS), default=UAV_MODELS,
-                       help="UAV models (default both)")
-    bench.add_argument("--steps", type=positive_int, default=40, help="timed steps per config")
+                       help="UAV models, of both tables (default both)")
+    bench.add_argument("--steps", type=positive_int, default=None,
+                       help="timed steps per config of the env/shield table (default 40; "
+                       "--quick: 10)")
+    bench.add_argument("--vector", action="store_true",
+                       help="also the vector-env table and the vector_env-vs-SuperSuit line "
+                       "(a few minutes by default; --quick: under a minute)")
+    bench.add_argument("--vector-only", action="store_true",
+                       help="the vector-env table alone (implies --vector)")
+    bench.add_argument("--vector-pairs", type=int_list, default=None,
+                       help="values of N of the vector-env table (default 3,10; --quick: 3)")
+    bench.add_argument("--vector-batches", type=int_list, default=None,
+                       help="B of vector_env (default 1,8,64,256; --quick: 1,8,64)")
+    bench.add_argument("--vector-seconds", type=float, default=None,
+                       help="timed seconds per vector-env row (default 2; --quick: 0.4)")
+    bench.add_argument("--quick", action="store_true",
+                       help="short settings for both tables (see the defaults above)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=_bench)
 
@@ -315,12 +337,31 @@ def _stress(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from benchmarks import vector
     from benchmarks.bench import BenchConfig, run_bench, table
 
-    if any(p < 1 for p in args.pairs):
-        raise ValueError(f"--pairs must be positive, got {args.pairs}")
-    result = run_bench(BenchConfig(pairs=args.pairs, models=args.models, steps=args.steps))
-    _emit(args, result, table(result))
+    quick = args.quick
+    pairs = args.pairs or ((2, 10) if quick else BenchConfig.pairs)
+    cfg = vector.QUICK if quick else vector.VectorBenchConfig()
+    seconds = cfg.seconds if args.vector_seconds is None else args.vector_seconds
+    cfg = dataclasses.replace(cfg, models=args.models, pairs=args.vector_pairs or cfg.pairs,
+                              batches=args.vector_batches or cfg.batches, seconds=seconds)
+    if any(p < 1 for p in (*pairs, *cfg.pairs)):
+        raise ValueError(f"--pairs and --vector-pairs must be positive, got {pairs}, {cfg.pairs}")
+    if any(b < 1 for b in cfg.batches):
+        raise ValueError(f"--vector-batches must be positive, got {cfg.batches}")
+    if cfg.seconds <= 0:
+        raise ValueError(f"--vector-seconds must be positive, got {cfg.seconds}")
+    payload: dict[str, Any] = {}
+    texts = []
+    if not args.vector_only:
+        payload = run_bench(BenchConfig(pairs=pairs, models=args.models,
+                                        steps=args.steps or (10 if quick else 40)))
+        texts.append(table(payload))
+    if args.vector or args.vector_only:
+        payload["vector"] = result = vector.run(cfg)
+        texts.append("vector envs, agent-steps/s (benchmarks.vector):\n" + vector.table(result))
+    _emit(args, payload, "\n\n".join(texts))
     return 0
 
 

@@ -1,0 +1,45 @@
+"""The vector-env benchmark runs end to end on tiny settings (no timing is asserted)."""
+
+from __future__ import annotations
+
+import json
+
+from benchmarks import vector
+from train.cli import main
+
+
+def test_vector_bench_rows_ratios_and_acceptance() -> None:
+    cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(1, 2),
+                                   per_copy=(2,), copies=2, seconds=0.02, rounds=1, warmup=1,
+                                   max_cycles=4)  # resets inside the timed steps
+    result = vector.run(cfg)
+    rows = result["rows"]
+    assert [(r["path"], r["copies"], r["shield"]) for r in rows] == [
+        (path, b, on) for on in (True, False) for path, b in
+        (("supersuit", 2), ("pettingzoo", 1), ("per-copy", 2), ("vector_env", 1),
+         ("vector_env", 2))]
+    for r in rows:
+        assert r["agent_steps_per_s"] > 0 and r["slots"] == 2 * r["copies"]
+        timed = r["shield"] and r["path"] != "vector_env"  # built from CBFShield objects
+        assert (r["overhead_us_per_copy_step"] is not None) == timed
+        if r["path"] == "supersuit":
+            assert r["vs_supersuit"] == 1.0
+        if r["path"] == "vector_env":
+            assert r["impl"] == "BatchedVecEnv"
+    acc = result["acceptance"]
+    assert acc["pairs"] == 1 and acc["batch"] == 2 and acc["met"] is None  # not at N = 3
+    assert set(acc["ratios"]) == {"kinematic"}
+    text = vector.table(result)
+    assert text.splitlines()[-1].startswith("vector_env B=2 vs SuperSuit path, N=1, shield on:")
+    assert "n/a" in text
+
+
+def test_bench_vector_only_prints_the_ratio(capsys) -> None:
+    argv = ["bench", "--vector-only", "--quick", "--models", "kinematic", "--vector-pairs", "1",
+            "--vector-batches", "1", "--vector-seconds", "0.01"]
+    assert main([*argv, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload) == {"vector"} and payload["vector"]["acceptance"]["batch"] == 1
+    assert main(argv) == 0
+    assert "vector_env B=1 vs SuperSuit path, N=1, shield on:" in capsys.readouterr().out
+    assert main(["bench", "--vector-only", "--vector-batches", "0"]) == 2
