@@ -370,7 +370,11 @@ class BatchedVecEnv(VecEnv):
             rewards -= intervention_penalty(self.shield_config.intervention_penalty,
                                             filt.intervention)
         rewards = np.where(acting, rewards, 0.0)
-        self._return += rewards.reshape(2, self.n_copies, -1).sum(axis=(0, 2))
+        slot_rewards = rewards[self._slot_agent].reshape(self.n_copies, -1)
+        step_return = np.zeros(self.n_copies)
+        for k in range(slot_rewards.shape[1]):  # in slot order, as TeamTelemetry sums a step
+            step_return += slot_rewards[:, k]
+        self._return += step_return
         self._collisions += new_contacts.sum(axis=1)
         landed, landed_at = world.landed.copy(), world.landed_at.copy()
         if last is not None:

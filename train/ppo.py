@@ -22,10 +22,14 @@ policy independent of N (the observation size depends only on the K observed nei
 safe. ``--shield off`` uses the same wrapper with ``enabled=False``: identical telemetry, the
 policy's actions applied unfiltered (the baseline for the training-collision count).
 
-*Vector env.* :class:`aeroground_env.vector.AeroGroundVecEnv` over ``make_env`` copies (one slot
-per agent, actions padded to 3, docked UAVs kept as dead slots until their copy's episode ends,
-working seeds; the semantics of the SuperSuit pipeline :func:`train.vec.make_vec_env`, which
-it replaces and is tested against step for step), then ``VecMonitor``
+*Vector env.* :func:`train.training_env.training_vec_env`: by default an
+:class:`aeroground_env.batched.BatchedVecEnv`, the ``n_envs`` copies as one array world shielded
+in one call, with the telemetry records and signal times of ``make_env``; ``--vec-backend
+per_copy`` (and, with a warning, a shield link that is not ideal) an
+:class:`aeroground_env.vector.AeroGroundVecEnv` over ``make_env`` copies. Both have one slot per
+agent, actions padded to 3, docked UAVs kept as dead slots until their copy's episode ends and
+working seeds (the semantics of the SuperSuit pipeline :func:`train.vec.make_vec_env`, which
+they replace and are tested against step for step), and give the same run. Then ``VecMonitor``
 and ``VecNormalize`` (observations, and rewards unless disabled); the observation statistics are
 saved inside every checkpoint and applied by :class:`agents.PPOPolicy`.
 
@@ -52,7 +56,6 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +71,7 @@ from train.training_env import (
     RandomLandingTime,
     TeamTelemetry,
     make_env,
+    training_vec_env,
 )
 
 __all__ = [
@@ -87,6 +91,7 @@ __all__ = [
     "make_env",
     "resume",
     "train",
+    "training_vec_env",
 ]
 
 
@@ -192,7 +197,6 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from aeroground_env.vector import AeroGroundVecEnv
     from agents.learned import ObservationScaling, PPOPolicy
     from train import vec
     from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
@@ -207,8 +211,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     before = {} if state is None else state.progress
 
     # vector env: n_envs copies x 2N agent slots (a resumed run seeds them past the first part)
-    raw = VecMonitor(AeroGroundVecEnv(partial(make_env, config), config.n_envs,
-                                      seed=config.seed + done))
+    raw = VecMonitor(training_vec_env(config, seed=config.seed + done))
     tensorboard = str(out / "tb") if config.tensorboard else None
     venv, model = (_new_model(config, raw, tensorboard) if state is None
                    else _restore_model(state, out, raw, tensorboard))

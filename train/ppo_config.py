@@ -16,6 +16,9 @@ from typing import Any
 from aeroground_env.config import UAV_MODELS, EnvConfig, RewardWeights
 from shields import ShieldConfig
 
+VEC_BACKENDS: tuple[str, ...] = ("batched", "per_copy")
+"""How the training vector env is built (:attr:`TrainConfig.vec_backend`)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -39,6 +42,12 @@ class TrainConfig:
     """Output folder: final model, checkpoints, TensorBoard logs, train_result.json."""
     n_envs: int = 4
     """Env copies stepped together (each gives 2N SB3 slots)."""
+    vec_backend: str = "batched"
+    """How the copies are stepped: 'batched' (all of them as one array world,
+    ``aeroground_env.batched.BatchedVecEnv``) or 'per_copy' (one ``make_env`` env object per copy,
+    ``aeroground_env.vector.AeroGroundVecEnv``). Both give the same observations, rewards, dones
+    and infos, so the same training run; 'batched' falls back to 'per_copy' (with a warning) for
+    a shield link that is not ideal (see ``train.training_env.training_vec_env``)."""
     n_steps: int = 128
     """Steps per slot per PPO rollout (rollout size n_envs * 2N * n_steps)."""
     batch_size: int = 768
@@ -141,6 +150,7 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("seed", _is_int(0), "an integer >= 0"),
     ("out", lambda v: isinstance(v, str) and bool(v), "a non-empty path"),
     ("n_envs", _is_int(1), "an integer >= 1"),
+    ("vec_backend", lambda v: v in VEC_BACKENDS, f"one of {VEC_BACKENDS}"),
     ("n_steps", _is_int(2), "an integer >= 2"),
     ("batch_size", _is_int(2), "an integer >= 2"),
     ("n_epochs", _is_int(1), "an integer >= 1"),

@@ -1,13 +1,20 @@
-"""The training env of both engines and its telemetry: ``make_env(TrainConfig)``.
+"""The training env of both engines and its telemetry: ``make_env(TrainConfig)``, and the SB3
+training vector env of its copies, ``training_vec_env(TrainConfig, seed)``.
 
 :class:`TeamTelemetry` adds one env-level record per env step (and one per episode) to the infos,
 which the SB3 statistics (:class:`train.ppo_stats.TrainingStats`) and the RLlib callback
 (:mod:`train.rllib_metrics`) read; :class:`RandomLandingTime` draws each episode's signal time.
+:func:`training_vec_env` steps the copies as one array world
+(:class:`aeroground_env.batched.BatchedVecEnv`, which writes the same records itself) or, with
+``vec_backend="per_copy"``, as ``make_env`` objects in an
+:class:`aeroground_env.vector.AeroGroundVecEnv`.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import warnings
+from functools import partial
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
@@ -19,8 +26,15 @@ from shields.qp import Status
 from train.ppo_config import TrainConfig
 from train.rollout import step_counts
 
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
+
 Array = np.ndarray
 
+# The batched env writes these records itself under aeroground_env.batched.TEAM_KEY and
+# TEAM_EPISODE_KEY. That module imports stable-baselines3 (and torch), which importing train.ppo
+# must not, so the keys are spelled here again and training_vec_env refuses to build it if they
+# ever differ (tests/train/test_ppo.py checks it too).
 STEP_KEY = "team"
 """Info key of the per-step team record (in the info of the first agent that acted)."""
 EPISODE_KEY = "team_episode"
@@ -109,12 +123,51 @@ class RandomLandingTime(BaseParallelWrapper):
         return self.env.reset(seed=seed, options=options)
 
 
+def landing_window(config: TrainConfig) -> tuple[float, float] | None:
+    """The range ``(low, high)`` s each training episode draws its signal time from:
+    ``landing_time`` -/+ ``landing_time_jitter`` (low clipped at 0); None without jitter."""
+    if config.landing_time_jitter == 0:
+        return None
+    return (max(0.0, config.landing_time - config.landing_time_jitter),
+            config.landing_time + config.landing_time_jitter)
+
+
 def make_env(config: TrainConfig) -> BaseParallelWrapper:
     """One training env: ``TeamTelemetry(CBFShield(parallel_env(config.env_config())))``, in a
-    :class:`RandomLandingTime` when ``landing_time_jitter > 0``."""
+    :class:`RandomLandingTime` over :func:`landing_window` when ``landing_time_jitter > 0``."""
     env = aeroground_env.parallel_env(config=config.env_config())
     telemetry = TeamTelemetry(CBFShield(env, config.shield_config()))
-    if config.landing_time_jitter == 0:
-        return telemetry
-    return RandomLandingTime(telemetry, max(0.0, config.landing_time - config.landing_time_jitter),
-                             config.landing_time + config.landing_time_jitter)
+    window = landing_window(config)
+    return telemetry if window is None else RandomLandingTime(telemetry, *window)
+
+
+def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
+    """The SB3 vector env ``aeroground train`` samples from: ``config.n_envs`` copies of
+    :func:`make_env`'s env, copy i reset with ``seed + i`` first.
+
+    ``vec_backend="batched"``: a :class:`aeroground_env.batched.BatchedVecEnv` (every copy one
+    slice of one array world, shielded in one call) with the training records and the signal
+    time of :func:`landing_window`; ``"per_copy"``: an
+    :class:`aeroground_env.vector.AeroGroundVecEnv` of :func:`make_env` objects. Both give the
+    same observations, rewards, dones and infos, so the same run (tests/train/test_ppo.py trains
+    both and compares the weights); of the records, only the episode ``return`` may differ, by
+    a rounding error (the batched env adds a step's rewards in another order). The batched
+    world has no lossy link, so a shield link that is not ideal falls back to ``"per_copy"``
+    with a ``UserWarning``.
+    """
+    from aeroground_env.vector import AeroGroundVecEnv
+
+    shield = config.shield_config()
+    if config.vec_backend == "batched" and not shield.link.ideal:
+        warnings.warn("the batched training env needs an ideal shield link; this run steps "
+                      "one env object per copy (vec_backend 'per_copy')", UserWarning,
+                      stacklevel=2)
+    elif config.vec_backend == "batched":
+        from aeroground_env.batched import TEAM_EPISODE_KEY, TEAM_KEY, BatchedVecEnv
+
+        if (TEAM_KEY, TEAM_EPISODE_KEY) != (STEP_KEY, EPISODE_KEY):
+            raise RuntimeError(f"the batched env's record keys {(TEAM_KEY, TEAM_EPISODE_KEY)} "
+                               f"are not train's {(STEP_KEY, EPISODE_KEY)}")
+        return BatchedVecEnv(config.env_config(), config.n_envs, shield, seed=seed,
+                             landing_window=landing_window(config), team=True)
+    return AeroGroundVecEnv(partial(make_env, config), config.n_envs, seed=seed)

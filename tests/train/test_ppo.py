@@ -33,6 +33,7 @@ from train.ppo import (
     config_from_args,
     make_env,
     train,
+    training_vec_env,
 )
 from train.rollout import run_episode
 from train.vec import BlackDeath, PadActions, make_vec_env
@@ -91,6 +92,62 @@ def test_training_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch
                                        checkpoint_every=0, eval_episodes=0, tensorboard=False))
     assert result.timesteps >= 64 and result.tensorboard_dir is None
     assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
+
+
+@pytest.mark.parametrize("shield", [
+    pytest.param({"intervention_penalty": 0.1}, id="shield-on-penalty"),
+    pytest.param({"shield": False}, id="shield-off"),
+])
+def test_batched_and_per_copy_vector_envs_train_the_same_policy(shield, tmp_path) -> None:
+    """The default batched world and one make_env object per copy give the same run: the same
+    weights and observation statistics to the bit, the same training totals and episodes
+    (returns included: the batched env sums a step's rewards in slot order, as TeamTelemetry)."""
+    from aeroground_env.batched import BatchedVecEnv
+    from aeroground_env.vector import AeroGroundVecEnv
+    from train.resume import read_state
+
+    config = dataclasses.replace(SMOKE, **shield, timesteps=512, seed=3, checkpoint_every=0,
+                                 eval_episodes=0, tensorboard=False)
+    assert config.vec_backend == "batched"
+    runs = {}
+    for backend, kind in (("batched", BatchedVecEnv), ("per_copy", AeroGroundVecEnv)):
+        run = dataclasses.replace(config, vec_backend=backend, out=str(tmp_path / backend))
+        assert isinstance(training_vec_env(run, seed=0), kind)
+        result = train(run)
+        runs[backend] = (result, PPOPolicy.load(result.model_path),
+                         read_state(run.out, "sb3").progress["stats"])
+    (batched, policy, stats), (per_copy, reference, expected) = runs["batched"], runs["per_copy"]
+    weights, ref_weights = policy.model.policy.state_dict(), reference.model.policy.state_dict()
+    assert weights.keys() == ref_weights.keys()
+    for name, value in weights.items():
+        assert value.equal(ref_weights[name]), name
+    np.testing.assert_array_equal(policy.scaling.mean, reference.scaling.mean)
+    np.testing.assert_array_equal(policy.scaling.var, reference.scaling.var)
+    assert batched.timesteps == per_copy.timesteps >= config.timesteps
+    assert (batched.env_steps, batched.episodes, batched.collisions) == (
+        per_copy.env_steps, per_copy.episodes, per_copy.collisions)
+    assert batched.episodes >= 2
+    assert stats == expected
+
+
+def test_training_records_have_the_batched_env_keys() -> None:
+    from aeroground_env.batched import TEAM_EPISODE_KEY, TEAM_KEY
+
+    assert (STEP_KEY, EPISODE_KEY) == (TEAM_KEY, TEAM_EPISODE_KEY)
+
+
+def test_a_lossy_shield_link_trains_on_one_env_object_per_copy(monkeypatch) -> None:
+    from aeroground_env.batched import BatchedVecEnv
+    from aeroground_env.vector import AeroGroundVecEnv
+    from shields.link import LinkConfig
+
+    lossy = ShieldConfig(link=LinkConfig(loss=0.1))
+    monkeypatch.setattr(TrainConfig, "shield_config", lambda self: lossy)
+    with pytest.warns(UserWarning, match="ideal shield link"):
+        venv = training_vec_env(SMOKE, seed=0)
+    assert isinstance(venv, AeroGroundVecEnv) and not isinstance(venv, BatchedVecEnv)
+    assert all(telemetry.shield.link is not None for telemetry in venv.get_attr("env"))
+    assert venv.reset().shape[0] == venv.num_envs
 
 
 def test_train_result_summary_names_the_model_and_the_evaluation(trained) -> None:
@@ -265,6 +322,8 @@ def test_config_validation_names_the_field() -> None:
         TrainConfig(net_arch=())
     with pytest.raises(ValueError, match="landing_time_jitter"):
         TrainConfig(landing_time_jitter=-1.0)
+    with pytest.raises(ValueError, match=r"vec_backend must be one of \('batched', 'per_copy'\)"):
+        TrainConfig(vec_backend="gpu")
 
 
 def test_importing_agents_and_the_config_does_not_import_torch() -> None:
