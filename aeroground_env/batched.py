@@ -39,7 +39,13 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from aeroground_env.actions import agent_names, array_actions
 from aeroground_env.config import EnvConfig
-from aeroground_env.env import ENV_INFO_KEYS, AeroGroundEnv, env_infos
+from aeroground_env.env import (
+    ENV_INFO_KEYS,
+    TEAM_EPISODE_KEY,
+    TEAM_KEY,
+    AeroGroundEnv,
+    env_infos,
+)
 from aeroground_env.rewards import intervention_penalty
 from aeroground_env.state import WorldState
 from aeroground_env.world import Sensed, World, reset_options
@@ -53,15 +59,6 @@ from shields.watcher import ConstraintSet, Watcher
 __all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView", "LazyInfo"]
 
 Array = np.ndarray
-
-TEAM_KEY = "team"
-"""Info key of a copy's per-step record (in the info of its first acting slot): ``collisions``
-(4,) new contact events by kind, ``agents`` filtered, ``intervened``, ``intervention`` (m/s
-summed), ``rows`` (active rows summed), ``relaxed`` and ``fallback`` QP statuses."""
-TEAM_EPISODE_KEY = "team_episode"
-"""Info key of a copy's per-episode record (on its last step): ``return`` (every agent's rewards
-summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions`` (events)."""
-
 
 class LazyInfo(dict):
     """One slot's info, a ``dict``: its own keys (``extra``) at once; the agent's env and shield

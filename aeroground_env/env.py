@@ -19,7 +19,8 @@ from aeroground_env.config import EnvConfig
 from aeroground_env.state import WorldState
 from aeroground_env.world import NonFiniteStateError, World, reset_options
 
-__all__ = ["ENV_INFO_KEYS", "AeroGroundEnv", "NonFiniteStateError", "StepTelemetry", "env_infos"]
+__all__ = ["ENV_INFO_KEYS", "TEAM_EPISODE_KEY", "TEAM_KEY", "AeroGroundEnv", "NonFiniteStateError",
+           "StepTelemetry", "env_infos"]
 
 Array = np.ndarray
 
@@ -296,6 +297,17 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
                          telemetry.tracking_error, telemetry.clipped, self._world.landed,
                          self._world.landed_at)
 
+
+TEAM_KEY = "team"
+"""Info key of the training env's per-step team record (one per env copy and step, in the info
+of the copy's first acting agent): ``collisions`` (4,) new contact events by kind, ``agents``
+filtered, ``intervened``, ``intervention`` (m/s summed), ``rows`` (active rows summed),
+``relaxed`` and ``fallback`` QP statuses. Written by :class:`train.training_env.TeamTelemetry`
+and by :class:`aeroground_env.batched.BatchedVecEnv` (``team=True``)."""
+TEAM_EPISODE_KEY = "team_episode"
+"""Info key of the per-episode team record (on the episode's last step): ``return`` (every
+agent's rewards summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions``
+(events)."""
 
 ENV_INFO_KEYS: tuple[str, ...] = ("collisions", "cost", "clipped", "tracking_error", "landed",
                                   "landing_time")

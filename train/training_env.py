@@ -21,6 +21,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 import aeroground_env
 from aeroground_env.collisions import KINDS
+from aeroground_env.env import TEAM_EPISODE_KEY, TEAM_KEY
 from shields import CBFShield
 from shields.qp import Status
 from train.ppo_config import TrainConfig
@@ -31,14 +32,10 @@ if TYPE_CHECKING:
 
 Array = np.ndarray
 
-# The batched env writes these records itself under aeroground_env.batched.TEAM_KEY and
-# TEAM_EPISODE_KEY. That module imports stable-baselines3 (and torch), which importing train.ppo
-# must not, so the keys are spelled here again and training_vec_env refuses to build it if they
-# ever differ (tests/train/test_ppo.py checks it too).
-STEP_KEY = "team"
-"""Info key of the per-step team record (in the info of the first agent that acted)."""
-EPISODE_KEY = "team_episode"
-"""Info key of the per-episode team record (added on the episode's last step)."""
+STEP_KEY = TEAM_KEY
+"""Info key of the per-step team record (:data:`aeroground_env.env.TEAM_KEY`)."""
+EPISODE_KEY = TEAM_EPISODE_KEY
+"""Info key of the per-episode team record (:data:`aeroground_env.env.TEAM_EPISODE_KEY`)."""
 
 
 class TeamTelemetry(BaseParallelWrapper):
@@ -163,11 +160,8 @@ def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
                       "one env object per copy (vec_backend 'per_copy')", UserWarning,
                       stacklevel=2)
     elif config.vec_backend == "batched":
-        from aeroground_env.batched import TEAM_EPISODE_KEY, TEAM_KEY, BatchedVecEnv
+        from aeroground_env.batched import BatchedVecEnv
 
-        if (TEAM_KEY, TEAM_EPISODE_KEY) != (STEP_KEY, EPISODE_KEY):
-            raise RuntimeError(f"the batched env's record keys {(TEAM_KEY, TEAM_EPISODE_KEY)} "
-                               f"are not train's {(STEP_KEY, EPISODE_KEY)}")
         return BatchedVecEnv(config.env_config(), config.n_envs, shield, seed=seed,
                              landing_window=landing_window(config), team=True)
     return AeroGroundVecEnv(partial(make_env, config), config.n_envs, seed=seed)

@@ -14,7 +14,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from aeroground_env import AeroGroundEnv, EnvConfig
-from aeroground_env.batched import TEAM_EPISODE_KEY, TEAM_KEY, BatchedVecEnv, LazyInfo
+from aeroground_env.batched import BatchedVecEnv, LazyInfo
+from aeroground_env.env import TEAM_EPISODE_KEY, TEAM_KEY
 from aeroground_env.vector import AeroGroundVecEnv
 from agents.nominal import NominalPolicy
 from shields import CBFShield, ShieldConfig

@@ -130,12 +130,6 @@ def test_batched_and_per_copy_vector_envs_train_the_same_policy(shield, tmp_path
     assert stats == expected
 
 
-def test_training_records_have_the_batched_env_keys() -> None:
-    from aeroground_env.batched import TEAM_EPISODE_KEY, TEAM_KEY
-
-    assert (STEP_KEY, EPISODE_KEY) == (TEAM_KEY, TEAM_EPISODE_KEY)
-
-
 def test_a_lossy_shield_link_trains_on_one_env_object_per_copy(monkeypatch) -> None:
     from aeroground_env.batched import BatchedVecEnv
     from aeroground_env.vector import AeroGroundVecEnv
