@@ -104,7 +104,9 @@ class TrainResult:
     (agent-steps) and env_steps trained; episodes finished; collisions by kind (events over all
     training steps of every env copy); landing_rate over the last 100 training episodes;
     evaluation the final evaluation under the shield (None when disabled); resumed_at the step
-    counts at which the run was stopped and resumed (seconds and counts cover all its parts).
+    counts at which the run was stopped and resumed (seconds and counts cover all its parts);
+    pretrain the behaviour-cloning warm start (:class:`train.pretrain.CloneReport`, None
+    without one; its seconds are in total_seconds, not in wall_seconds).
     """
 
     config: TrainConfig
@@ -121,6 +123,7 @@ class TrainResult:
     landing_rate: float
     evaluation: EvalSummary | None = field(default=None)
     resumed_at: tuple[int, ...] = ()
+    pretrain: dict[str, Any] | None = None
 
     @property
     def collisions_total(self) -> int:
@@ -215,6 +218,12 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     tensorboard = str(out / "tb") if config.tensorboard else None
     venv, model = (_new_model(config, raw, tensorboard) if state is None
                    else _restore_model(state, out, raw, tensorboard))
+    warm = before.get("pretrain")
+    if state is None and config.pretrain_steps:
+        from train.pretrain import clone
+
+        warm = clone(model, venv, env_config, config.pretrain_steps, config.pretrain_epochs,
+                     seed=config.seed).as_dict()
     if not config.tensorboard:
         # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
         model.set_logger(Logger(folder=None, output_formats=[]))
@@ -235,7 +244,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     stats = TrainingStats() if state is None else TrainingStats.from_state(before["stats"])
     earlier = [str(p) for p in before.get("checkpoints", [])]
     resumed_at = [*before.get("resumed_at", []), *([done] if state is not None else [])]
-    callbacks: list[Any] = [vec.InfoLogger(stats)]
+    callbacks: list[Any] = [vec.InfoLogger(stats), vec.CurveLogger(stats, out / "curve.csv")]
     checkpointer = None
     if config.checkpoint_every:
         checkpointer = vec.PeriodicCheckpoint(
@@ -257,7 +266,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
             else:
                 earlier.append(str(path))
         progress = {"stats": stats.state(), "checkpoints": checkpoints(),
-                    "resumed_at": resumed_at,
+                    "resumed_at": resumed_at, "pretrain": warm,
                     "wall_seconds": before.get("wall_seconds", 0.0) + time.perf_counter() - t0,
                     "total_seconds": before.get("total_seconds", 0.0)
                     + time.perf_counter() - started}
@@ -280,6 +289,11 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     save_point(int(model.num_timesteps), complete=True)
 
     model_path = snapshot().save(out / "ppo_final.zip")
+    if (out / "curve.csv").stat().st_size > len(",".join(vec.CurveLogger.COLUMNS)) + 1:
+        from train.report import curve_plot
+
+        curve_plot(out / "curve.csv", out / "curve.png",
+                   f"{command_line(config).split(' --out')[0]}")
     evaluation = None
     if config.eval_episodes:
         evaluation = evaluate(PPOPolicy.load(model_path), env_config, range(config.eval_episodes))
@@ -290,7 +304,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
         total_seconds=before.get("total_seconds", 0.0) + time.perf_counter() - started,
         timesteps=int(model.num_timesteps), env_steps=stats.env_steps, episodes=stats.episodes,
         collisions=stats.collisions_by_kind(), landing_rate=stats.landing_rate,
-        evaluation=evaluation, resumed_at=tuple(resumed_at),
+        evaluation=evaluation, resumed_at=tuple(resumed_at), pretrain=warm,
     )
     (out / "train_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result

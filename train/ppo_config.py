@@ -68,6 +68,11 @@ class TrainConfig:
     """Initial log standard deviation of the Gaussian policy (normalized action units)."""
     net_arch: tuple[int, ...] = (128, 128)
     """Hidden layer sizes of the policy and of the value network (separate networks)."""
+    pretrain_steps: int = 0
+    """Vector steps of the nominal controller rolled through the training env before PPO, for
+    a behaviour-cloning warm start of the actor (:mod:`train.pretrain`); 0: PPO from scratch."""
+    pretrain_epochs: int = 30
+    """Passes of the warm start's regression over its demonstrations."""
     normalize_reward: bool = True
     """Scale rewards by a running estimate of the return's standard deviation (VecNormalize)."""
     landing_time: float = 6.0
@@ -162,6 +167,8 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("log_std_init", _is_float(-20.0, 2.0), "in [-20, 2]"),
     ("net_arch", lambda v: isinstance(v, tuple) and len(v) > 0 and all(_is_int(1)(x) for x in v),
      "a non-empty tuple of integers >= 1"),
+    ("pretrain_steps", _is_int(0), "an integer >= 0"),
+    ("pretrain_epochs", _is_int(1), "an integer >= 1"),
     ("normalize_reward", lambda v: isinstance(v, bool), "True or False"),
     ("landing_time", _is_float(0.0), "a finite number >= 0"),
     ("landing_time_jitter", _is_float(0.0), "a finite number >= 0"),

@@ -35,6 +35,7 @@ stop request.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -265,6 +266,36 @@ class InfoLogger(BaseCallback):
     def _on_rollout_end(self) -> None:
         for key, value in self.aggregator.scalars().items():
             self.logger.record(key, value)
+
+
+class CurveLogger(BaseCallback):
+    """Append one row per rollout to ``path`` (CSV, header on creation; a resumed run goes on
+    appending): timesteps, env_steps, episodes, landing_rate (the running landing rate of
+    ``stats``, its last 100 episodes), collisions (events so far) and wall_s (seconds since this
+    callback's training start). The landing-rate curve of a run (``aeroground train``'s
+    ``OUT/curve.csv``; :func:`train.report.curve_plot` draws it)."""
+
+    COLUMNS = ("timesteps", "env_steps", "episodes", "landing_rate", "collisions", "wall_s")
+
+    def __init__(self, stats: Any, path: Path) -> None:
+        super().__init__()
+        self.stats, self.path = stats, Path(path)
+        self._t0 = 0.0
+
+    def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()
+        if not self.path.exists():
+            self.path.write_text(",".join(self.COLUMNS) + "\n")
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        s = self.stats
+        row = (self.model.num_timesteps, s.env_steps, s.episodes, f"{s.landing_rate:.6g}",
+               int(s.collisions.sum()), f"{time.perf_counter() - self._t0:.3f}")
+        with self.path.open("a") as fh:
+            fh.write(",".join(str(v) for v in row) + "\n")
 
 
 class ProgressBar(BaseCallback):
