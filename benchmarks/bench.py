@@ -58,6 +58,10 @@ class BenchRow:
     fast_us_per_agent: float
     fast_us_per_agent_p99: float
     shield_us_per_agent: float
+    whole_shield_us_per_agent: float
+    """(shielded step - env step) / agents: Watcher, QP, bookkeeping and info dicts, us."""
+    compiled_us_per_agent: float
+    """The ``compiled`` QP backend on the same problems, us per agent (nan without numba)."""
     clarabel_us_per_agent: float
     clarabel_us_per_agent_p99: float
     cvxpy_us_per_agent: float
@@ -88,6 +92,10 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         obs_raw, *_ = raw.step(policy.act(obs_raw))
         obs, *_ = shielded.step(policy.act(obs))
     env_t, shield_t, watcher_t, fast_t, fast_per, slow = [], [], [], [], [], {}
+    compiled = importlib.util.find_spec("numba") is not None
+    compiled_per: list[float] = []
+    if compiled:  # compile outside the timed steps
+        solve(shielded.qp_problem(policy.act(obs))[1], "compiled")
     rows, intervened, rng = [], [], np.random.default_rng(0)
     for k in range(cfg.steps):
         actions = policy.act(obs_raw)
@@ -100,6 +108,10 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         solve(problem, "fast", fallback=fallback)
         fast_t.append(time.perf_counter() - t0)
         fast_per.append(fast_t[-1] / max(len(agents), 1))
+        if compiled:
+            t0 = time.perf_counter()
+            solve(problem, "compiled", fallback=fallback)
+            compiled_per.append((time.perf_counter() - t0) / max(len(agents), 1))
         if k < cfg.slow_steps:
             pick = rng.choice(len(agents), size=min(cfg.sample, len(agents)), replace=False)
             for backend in ("clarabel", "cvxpy"):
@@ -125,6 +137,8 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         fast_ms=1e3 * med(fast_t), fast_us_per_agent=1e6 * med(fast_per),
         fast_us_per_agent_p99=1e6 * p99(fast_per),
         shield_us_per_agent=1e6 * (med(watcher_t) + med(fast_t)) / agents_n,
+        whole_shield_us_per_agent=1e6 * (med(shield_t) - med(env_t)) / agents_n,
+        compiled_us_per_agent=1e6 * med(compiled_per) if compiled_per else float("nan"),
         clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
         clarabel_us_per_agent_p99=1e6 * p99(slow["clarabel"]),
         cvxpy_us_per_agent=1e6 * med(slow["cvxpy"]),
@@ -224,6 +238,9 @@ def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> di
         out["fast_vs_cvxpy_N50"] = kin[50]["cvxpy_us_per_agent"] / kin[50]["fast_us_per_agent"]
     if 1000 in kin:
         out["shield_us_per_agent_N1000"] = kin[1000]["shield_us_per_agent"]
+        out["whole_shield_us_per_agent_N1000"] = kin[1000]["whole_shield_us_per_agent"]
+        if np.isfinite(kin[1000]["compiled_us_per_agent"]):
+            out["compiled_us_per_agent_N1000"] = kin[1000]["compiled_us_per_agent"]
         out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
         if 10 in kin:
             out["per_agent_N1000_vs_N10"] = (kin[1000]["shield_us_per_agent"]
@@ -250,6 +267,9 @@ def machine() -> dict[str, Any]:
 TARGETS = (
     ("fast_vs_cvxpy_N50", ">=", 300.0, "fast vs cvxpy per agent-QP, N = 50"),
     ("shield_us_per_agent_N1000", "<=", 3.0, "us per agent-QP incl. Watcher, N = 1000"),
+    ("whole_shield_us_per_agent_N1000", "<=", 3.0,
+     "whole shield (with - without), us per agent, N = 1000"),
+    ("compiled_us_per_agent_N1000", "<=", 0.3, "compiled QP, us per agent, N = 1000"),
     ("shielded_vs_env_N100", "<=", 2.0, "shielded / unshielded step, N = 100 (kinematic)"),
     ("per_agent_N1000_vs_N10", "<=", 1.5, "shield time per agent, N = 1000 vs N = 10"),
     ("peak_mb_N1000", "<=", 500.0, "peak memory at N = 1000, MB"),
@@ -259,13 +279,15 @@ TARGETS = (
 def table(result: dict[str, Any]) -> str:
     """Plain-text report: per-configuration figures, mpe2, derived targets."""
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
-            "p99", "shield us/ag", "clarabel us/ag", "cvxpy us/ag", "ag-steps/s",
-            "shielded ag-steps/s", "peak MB")
+            "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "clarabel us/ag",
+            "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB")
     lines = ["  ".join(f"{h:>10}" for h in head)]
     for r in result["rows"]:
         vals = (r["pairs"], r["model"], r["env_ms"], r["shielded_ms"], r["watcher_ms"],
                 r["fast_ms"], r["fast_us_per_agent"], r["fast_us_per_agent_p99"],
-                r["shield_us_per_agent"], r["clarabel_us_per_agent"], r["cvxpy_us_per_agent"],
+                r["compiled_us_per_agent"], r["shield_us_per_agent"],
+                r["whole_shield_us_per_agent"], r["clarabel_us_per_agent"],
+                r["cvxpy_us_per_agent"],
                 r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])
         lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"
                                for v in vals))
