@@ -34,7 +34,6 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium.utils import seeding
-from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from aeroground_env.actions import agent_names, array_actions
@@ -48,6 +47,7 @@ from aeroground_env.env import (
 )
 from aeroground_env.rewards import intervention_penalty
 from aeroground_env.state import WorldState
+from aeroground_env.vector import CopySlotsVecEnv
 from aeroground_env.world import Sensed, World, reset_options
 from shields import telemetry
 from shields.config import ShieldConfig
@@ -212,7 +212,7 @@ class _LastStep:
     length: Array
 
 
-class BatchedVecEnv(VecEnv):
+class BatchedVecEnv(CopySlotsVecEnv):
     """SB3 ``VecEnv`` of B AeroGround copies stepped as one world (module docstring).
 
     Parameters
@@ -231,9 +231,7 @@ class BatchedVecEnv(VecEnv):
     def __init__(self, config: EnvConfig, num_envs: int, shield: ShieldConfig | None = None,
                  seed: int | None = None, landing_window: tuple[float, float] | None = None,
                  team: bool = False) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
-                or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = self.check_copies(num_envs)
         if shield is not None and not shield.link.ideal:
             raise ValueError("the batched vector env needs an ideal link (ShieldConfig.link); "
                              "use AeroGroundVecEnv for a lossy one")
@@ -277,15 +275,6 @@ class BatchedVecEnv(VecEnv):
     # ---------------------------------------------------------------------------------------------
     # the VecEnv API
     # ---------------------------------------------------------------------------------------------
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed the next ``reset()``: copy i gets ``seed + i`` (None: a random base seed).
-        Returns the seed of every slot (B * M,)."""
-        base = super().seed(seed)[0]
-        assert base is not None
-        m = self.slots_per_copy
-        self._seeds = [base + slot // m for slot in range(self.num_envs)]
-        return self._seeds
-
     def reset(self) -> Array:
         """Reset every copy (seeds and options from ``seed`` / ``set_options``, then cleared).
         -> observations (B * M, D)."""
@@ -329,9 +318,8 @@ class BatchedVecEnv(VecEnv):
         bad = np.flatnonzero((read & ~np.isfinite(world_acts)).any(axis=1))
         if len(bad):
             slot = int(np.flatnonzero(self._slot_agent == bad[0])[0])
-            c, k = divmod(slot, self.slots_per_copy)
-            raise ValueError(f"action of slot {slot} (copy {c}, agent "
-                             f"{self.possible_agents[k]!r}) is not finite: {acts[slot]}")
+            raise ValueError(f"action of slot {slot} ({self._describe(slot)}) is not finite: "
+                             f"{acts[slot]}")
         self._actions = np.where(read, world_acts, 0.0)
 
     def step_wait(self) -> VecEnvStepReturn:
@@ -402,41 +390,11 @@ class BatchedVecEnv(VecEnv):
         raise NotImplementedError("the batched vector env does not render; use "
                                   "AeroGroundVecEnv (vector_env(..., render_mode=...))")
 
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """``getattr`` of each slot's copy (a :class:`CopyView`), one value per slot."""
-        return [getattr(self.envs[c], attr_name) for c in self._copies(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """``setattr`` on the views of the slots' copies (once per copy)."""
-        for c in dict.fromkeys(self._copies(indices)):
-            setattr(self.envs[c], attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
-                   **method_kwargs: Any) -> list[Any]:
-        """Call a method of the slots' copies (views), once per copy; the copy's result is
-        returned for each of its slots."""
-        copies = self._copies(indices)
-        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs)
-                   for c in dict.fromkeys(copies)}
-        return [results[c] for c in copies]
-
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         """False for every slot: the copies are arrays of one world, not wrapped env objects."""
         return [False for _ in self._copies(indices)]
 
     # ---------------------------------------------------------------------------------------------
-    def _copies(self, indices: VecEnvIndices) -> list[int]:
-        """The copy of every slot in ``indices`` (None: all; negative slots count from the
-        end; IndexError out of range)."""
-        slots = range(self.num_envs)
-        if indices is None:
-            chosen: Sequence[int] = slots
-        elif isinstance(indices, (int, np.integer)):
-            chosen = [slots[indices]]
-        else:
-            chosen = [slots[i] for i in indices]
-        return [slot // self.slots_per_copy for slot in chosen]
-
     def _episode_options(self, copy: int, options: dict[str, Any] | None) -> tuple[float, bool]:
         """(signal time, signal at once) of copy ``copy``'s next episode."""
         default = self.config.landing_time

@@ -292,8 +292,10 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     if (out / "curve.csv").stat().st_size > len(",".join(vec.CurveLogger.COLUMNS)) + 1:
         from train.report import curve_plot
 
+        warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
         curve_plot(out / "curve.csv", out / "curve.png",
-                   f"{command_line(config).split(' --out')[0]}")
+                   f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
+                   f"shield {'on' if config.shield else 'off'}{warm_note}")
     evaluation = None
     if config.eval_episodes:
         evaluation = evaluate(PPOPolicy.load(model_path), env_config, range(config.eval_episodes))
