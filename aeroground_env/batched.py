@@ -193,7 +193,7 @@ class CopyView:
     def world_state(self) -> WorldState:
         """The snapshot of this copy's pairs (as the parallel env's ``world_state()``)."""
         world = self._venv.world
-        return world.world_state(world._pair_rows(np.array([self.copy])))
+        return world.world_state(world.pair_rows(np.array([self.copy])))
 
 
 @dataclass(frozen=True)
@@ -252,7 +252,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self._slot_agent = np.where(k < n, c * n + k, p + c * n + k - n).ravel()
         self._slot_agent_list: list[int] = self._slot_agent.tolist()
         self._used = np.arange(3)[None, :] < np.where(self.world.is_uav, 3, 2)[:, None]
-        self._names = [f"{self.world.agent_name(a)}" for a in range(2 * p)]
+        self._names = [self.world.agent_name(a) for a in range(2 * p)]
         self.watcher = None if shield is None else Watcher(config, shield)
         self.filter = None if shield is None else ShieldFilter(config, shield, self.watcher)
         self._v_scale = np.where(self.world.is_uav, config.v_max, config.v_ugv_max)
@@ -364,7 +364,6 @@ class BatchedVecEnv(CopySlotsVecEnv):
         landed, landed_at = world.landed.copy(), world.landed_at.copy()
         if last is not None:
             landed[last.pairs], landed_at[last.pairs] = last.state.landed, last.landed_at
-        before = self._selection
         self._reselect()
         after = self._selection
         step = _StepInfos(lambda: self._agent_infos(counts, error, policy.clipped, landed,
@@ -378,7 +377,6 @@ class BatchedVecEnv(CopySlotsVecEnv):
             self._return[ending], self._collisions[ending] = 0.0, 0
             self._set_reset_infos(ending, *fresh)
         self.last_filter = filt
-        del before
         out_obs = sensed.obs[self._slot_agent]
         out_obs[~acting[self._slot_agent] & ~ended.repeat(m)] = 0.0
         return (out_obs, rewards[self._slot_agent].astype(np.float32), ended.repeat(m), infos)
@@ -436,7 +434,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
     def _last_step(self, ending: Array, just_docked: Array) -> _LastStep:
         """The last step of the copies ``ending`` (K,), sensed before they are reset."""
         world = self.world
-        pairs = world._pair_rows(ending)
+        pairs = world.pair_rows(ending)
         sensed = world.sense(ending)
         return _LastStep(ending, pairs, np.concatenate([pairs, pairs + world.n_total]), sensed,
                          world.rewards(sensed, just_docked[pairs], ending),
@@ -514,7 +512,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         if slot_acting.all():
             infos = _lazy_infos(step, self._slot_agent_list)
         else:
-            infos = [{}] * self.num_envs
+            infos = [{} for _ in range(self.num_envs)]  # one dict per slot (callers may write)
             for slot in np.flatnonzero(slot_acting.ravel()).tolist():
                 infos[slot] = _lazy(step, self._slot_agent_list[slot])
         team: list[dict[str, Any]] = []

@@ -207,7 +207,7 @@ class World:
         the current state; the contact onsets are counted against the copies' last sensing
         (a copy reset since has none), which this one replaces."""
         cfg = self.config
-        rows = ALL if copies is None else self._pair_rows(np.asarray(copies, dtype=np.intp))
+        rows = ALL if copies is None else self.pair_rows(np.asarray(copies, dtype=np.intp))
         ws = self.world_state(rows)
         points, tree = ws.body_points, ws.body_tree
         q = len(points) // 2
@@ -237,7 +237,7 @@ class World:
     def rewards(self, sensed: Sensed, just_docked: Array, copies: Array | None = None) -> Array:
         """Rewards (2Q,) of the sensed view (``copies`` as given to :meth:`sense`) from its
         sensing and just_docked (Q,) bool."""
-        rows = ALL if copies is None else self._pair_rows(np.asarray(copies, dtype=np.intp))
+        rows = ALL if copies is None else self.pair_rows(np.asarray(copies, dtype=np.intp))
         signal = self.signal[self.copy_of_agent] if copies is None else np.tile(
             self.signal[self.copy_of_pair[rows]], 2)
         docked_rows = np.concatenate([just_docked, np.zeros(len(just_docked), dtype=bool)])
@@ -335,7 +335,8 @@ class World:
     # ---------------------------------------------------------------------------------------------
     # internals
     # ---------------------------------------------------------------------------------------------
-    def _pair_rows(self, copies: Array) -> Array:
+    def pair_rows(self, copies: Array) -> Array:
+        """The pair rows (K N,) of ``copies`` (K,), copy by copy."""
         return (copies[:, None] * self.n + np.arange(self.n)).ravel()
 
     def _forget_contacts(self, copies: Array, rows: Array) -> None:
