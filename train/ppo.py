@@ -38,13 +38,13 @@ into contact, counted from ``env.unwrapped.last_step.new_contacts``, once per en
 return (all agents summed), landing rate, episode collisions and length, the share of agent-steps
 the shield corrected, the mean correction and the mean active constraint rows per agent.
 
-*Defaults* are the recipe of the shipped ``agents/checkpoints/ppo_pairs3.zip`` (trained with
-``--intervention-penalty 0.3 --eval-episodes 20``; the exact command and figures are in
-``ppo_pairs3.json``): 1.5M agent-steps (about 23 min on 2 cores), a shorter episode (signal at
-3-9 s, 400 steps) in which the UGVs keep driving after every UAV has docked, tracking weight 0.3,
-landing bonus 30 instead of 10, initial action std e^-1. With a fixed signal time and episodes
-that end at the last dock, the policy learns to skip its task and wait over its UGV instead;
-with this recipe it learns to land only after about 1M steps (see the sidecar's experiments).
+*Defaults* are the from-scratch recipe of the previous release (1.5M agent-steps, a signal at
+3-9 s in 400-step episodes in which the UGVs keep driving after every UAV has docked, tracking
+weight 0.3, landing bonus 30, initial action std e^-1; it landed 85 % at N = 3). The shipped
+``agents/checkpoints/ppo_pairs3.zip`` is made by another command (exact command and figures in
+``ppo_pairs3.json``, README "Learning"): a behaviour-cloning warm start from the nominal
+controller (``--pretrain-steps 400``, :mod:`train.pretrain`), then 1M agent-steps of PPO on 64
+copies with tracking weight 3 and initial action std e^-2, under the shield.
 """
 
 from __future__ import annotations

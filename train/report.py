@@ -3,6 +3,7 @@ themselves are :mod:`train.metrics`)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -144,27 +145,41 @@ def _time_plot(t: Array, series: list[tuple[Array, str, str]], ylabel: str, titl
     return _save(fig, path)
 
 
-def curve_plot(csv_path: str | Path, path: str | Path, title: str = "") -> Path:
+def curve_plot(csv_path: str | Path, path: str | Path, title: str = "",
+               others: Mapping[str, str | Path] | None = None, label: str = "") -> Path:
     """The landing-rate curve of a training run: ``landing_rate`` (running, last 100 episodes)
     against agent-steps from its ``curve.csv`` (:class:`train.vec.CurveLogger`), with the
-    wall-clock minutes on a second axis. -> the PNG written."""
-    rows = np.genfromtxt(csv_path, delimiter=",", names=True, dtype=float, ndmin=1)
-    if rows.size == 0:
-        raise ValueError(f"{csv_path} has no rows yet")
+    run's wall-clock minutes on a second axis; ``others`` (label -> curve.csv) are drawn beside
+    it (dashed) for comparison, the run itself under ``label`` (then without the wall-clock
+    axis). -> the PNG written."""
+    rows = _curve_rows(csv_path)
     fig, axes = _figure()
     ax = axes[0, 0]
-    ax.plot(rows["timesteps"], 100 * rows["landing_rate"], lw=1.5)
+    ax.plot(rows["timesteps"], 100 * rows["landing_rate"], lw=1.5, label=label or None)
+    for other, other_path in (others or {}).items():
+        more = _curve_rows(other_path)
+        ax.plot(more["timesteps"], 100 * more["landing_rate"], lw=1.2, ls="--", label=other)
     ax.set_xlabel("agent-steps trained")
     ax.set_ylabel("UAVs landed, last 100 episodes [%]")
     ax.set_ylim(0, 102)
     ax.grid(alpha=0.3)
-    top = ax.secondary_xaxis("top", functions=(
-        lambda x: np.interp(x, rows["timesteps"], rows["wall_s"] / 60.0),
-        lambda m: np.interp(m, rows["wall_s"] / 60.0, rows["timesteps"])))
-    top.set_xlabel("wall clock [min]")
+    if others:
+        ax.legend(fontsize=8, loc="center right")
+    if not others:  # one run: its wall clock on top (runs of other speeds would not share it)
+        top = ax.secondary_xaxis("top", functions=(
+            lambda x: np.interp(x, rows["timesteps"], rows["wall_s"] / 60.0),
+            lambda m: np.interp(m, rows["wall_s"] / 60.0, rows["timesteps"])))
+        top.set_xlabel("wall clock [min]")
     ax.set_title(title or "training landing rate", fontsize=10)
     fig.tight_layout()
     return _save(fig, Path(path))
+
+
+def _curve_rows(csv_path: str | Path) -> Array:
+    rows = np.genfromtxt(csv_path, delimiter=",", names=True, dtype=float, ndmin=1)
+    if rows.size == 0:
+        raise ValueError(f"{csv_path} has no rows yet")
+    return rows
 
 
 def _landing_plot(episode: EpisodeMetrics, path: Path, pairs: int = 3) -> Path:
