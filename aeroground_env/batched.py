@@ -46,8 +46,8 @@ from aeroground_env.env import (
     env_infos,
 )
 from aeroground_env.rewards import intervention_penalty
+from aeroground_env.slots import CopySlotsVecEnv
 from aeroground_env.state import WorldState
-from aeroground_env.vector import CopySlotsVecEnv
 from aeroground_env.world import Sensed, World, reset_options
 from shields import telemetry
 from shields.config import ShieldConfig

@@ -45,7 +45,7 @@ agent) raise ``ValueError`` naming the slot, the copy and the agent.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -56,79 +56,16 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from aeroground_env.env import AeroGroundEnv
+from aeroground_env.slots import CopySlotsVecEnv
 from shields.config import ShieldConfig
 from shields.wrapper import CBFShield
 
-__all__ = ["DEFAULT_SHIELD", "AeroGroundVecEnv", "CopySlotsVecEnv", "vector_env"]
+__all__ = ["DEFAULT_SHIELD", "AeroGroundVecEnv", "vector_env"]
 
 Array = np.ndarray
 
 DEFAULT_SHIELD = ShieldConfig()
 """The shield :func:`vector_env` wraps every copy in unless told otherwise."""
-
-
-class CopySlotsVecEnv(VecEnv):
-    """What the vector envs of copies share: slot ``c * M + k`` is agent k of copy c, seeds
-    per copy, and the attribute methods reaching each slot's copy (``self.envs[c]``).
-    Subclasses set ``envs``, ``possible_agents`` and ``slots_per_copy`` (M) before
-    ``VecEnv.__init__``."""
-
-    envs: Sequence[Any]
-    possible_agents: list[str]
-    slots_per_copy: int
-
-    @staticmethod
-    def check_copies(num_envs: Any) -> int:
-        """``num_envs`` (copies) checked: an integer >= 1."""
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
-                or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        return int(num_envs)
-
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed the next ``reset()``: copy i gets ``seed + i`` (None: a random base seed).
-        Returns the seed of every slot (B * M,)."""
-        base = super().seed(seed)[0]
-        assert base is not None
-        m = self.slots_per_copy
-        self._seeds = [base + slot // m for slot in range(self.num_envs)]
-        return self._seeds
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """``getattr`` of each slot's copy (the env ``env_fn`` returned), one value per slot."""
-        return [getattr(self.envs[c], attr_name) for c in self._copies(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """``setattr`` on the copies of the slots (once per copy: its slots share it)."""
-        for c in dict.fromkeys(self._copies(indices)):
-            setattr(self.envs[c], attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
-                   **method_kwargs: Any) -> list[Any]:
-        """Call a method of the slots' copies, once per copy (its slots share it); the copy's
-        result is returned for each of its slots."""
-        copies = self._copies(indices)
-        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs)
-                   for c in dict.fromkeys(copies)}
-        return [results[c] for c in copies]
-
-    # ---------------------------------------------------------------------------------------------
-    def _copies(self, indices: VecEnvIndices) -> list[int]:
-        """The copy of every slot in ``indices`` (None: all; negative slots count from the
-        end; IndexError out of range)."""
-        slots = range(self.num_envs)
-        if indices is None:
-            chosen: Iterable[int] = slots
-        elif isinstance(indices, (int, np.integer)):
-            chosen = [slots[indices]]
-        else:
-            chosen = [slots[i] for i in indices]
-        return [slot // self.slots_per_copy for slot in chosen]
-
-    def _describe(self, slot: int) -> str:
-        c, k = divmod(slot, self.slots_per_copy)
-        return f"copy {c}, agent {self.possible_agents[k]!r}"
-
 
 
 class AeroGroundVecEnv(CopySlotsVecEnv):

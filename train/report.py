@@ -155,7 +155,8 @@ def curve_plot(csv_path: str | Path, path: str | Path, title: str = "",
     rows = _curve_rows(csv_path)
     fig, axes = _figure()
     ax = axes[0, 0]
-    ax.plot(rows["timesteps"], 100 * rows["landing_rate"], lw=1.5, label=label or None)
+    ax.plot(rows["timesteps"], 100 * rows["landing_rate"], lw=1.5, marker="." if rows.size < 2
+            else None, label=label or None)
     for other, other_path in (others or {}).items():
         more = _curve_rows(other_path)
         ax.plot(more["timesteps"], 100 * more["landing_rate"], lw=1.2, ls="--", label=other)
@@ -165,7 +166,7 @@ def curve_plot(csv_path: str | Path, path: str | Path, title: str = "",
     ax.grid(alpha=0.3)
     if others:
         ax.legend(fontsize=8, loc="center right")
-    if not others:  # one run: its wall clock on top (runs of other speeds would not share it)
+    if not others and rows.size >= 2:  # its wall clock on top (other runs would not share it)
         top = ax.secondary_xaxis("top", functions=(
             lambda x: np.interp(x, rows["timesteps"], rows["wall_s"] / 60.0),
             lambda m: np.interp(m, rows["wall_s"] / 60.0, rows["timesteps"])))
