@@ -203,9 +203,10 @@ class World:
         return Moved(just_docked, ugv.saturated)
 
     def sense(self, copies: Array | None = None) -> Sensed:
-        """Contacts, observations and tracking errors of ``copies`` (K,) (None: every copy) at
-        the current state; the contact onsets are counted against the copies' last sensing
-        (a copy reset since has none), which this one replaces."""
+        """Contacts, observations and tracking errors of ``copies`` (K,) ascending (None: every
+        copy) at the current state; the contact onsets are counted against the copies' last
+        sensing (a copy reset since has none), which this one replaces. ``new_contacts`` has
+        one row per copy, in ``copies`` order."""
         cfg = self.config
         rows = ALL if copies is None else self.pair_rows(np.asarray(copies, dtype=np.intp))
         ws = self.world_state(rows)
