@@ -289,13 +289,12 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     save_point(int(model.num_timesteps), complete=True)
 
     model_path = snapshot().save(out / "ppo_final.zip")
-    if (out / "curve.csv").stat().st_size > len(",".join(vec.CurveLogger.COLUMNS)) + 1:
-        from train.report import curve_plot
+    from train.report import curve_plot  # every run has a rollout, so a row, by now
 
-        warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
-        curve_plot(out / "curve.csv", out / "curve.png",
-                   f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
-                   f"shield {'on' if config.shield else 'off'}{warm_note}")
+    warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
+    curve_plot(out / "curve.csv", out / "curve.png",
+               f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
+               f"shield {'on' if config.shield else 'off'}{warm_note}")
     evaluation = None
     if config.eval_episodes:
         evaluation = evaluate(PPOPolicy.load(model_path), env_config, range(config.eval_episodes))

@@ -9,13 +9,13 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from stable_baselines3 import PPO  # noqa: E402
-from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
 
-from aeroground_env.batched import BatchedVecEnv  # noqa: E402
-from train.ppo import train  # noqa: E402
-from train.ppo_config import TrainConfig  # noqa: E402
-from train.pretrain import clone, demonstrations  # noqa: E402
+from aeroground_env.batched import BatchedVecEnv
+from train.ppo import train
+from train.ppo_config import TrainConfig
+from train.pretrain import clone, demonstrations
 
 
 def _model(config: TrainConfig):
