@@ -16,6 +16,7 @@ the physical one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -225,7 +226,7 @@ def velocity_controller(
         np.zeros_like(psi),
     ])
     err = att_des - state.att
-    err[:, 2] = np.angle(np.exp(1j * err[:, 2]))
+    err[:, 2] = wrap_angle(err[:, 2])
     thrust = np.clip(np.einsum("ni,ni->n", force, body_z_axis(state.att)), 0.0,
                      params.max_thrust * m * g)
     w = params.att_freq
@@ -263,6 +264,11 @@ def step_kinematic(pos: Array, u: Array, dt: float) -> Array:
 # --------------------------------------------------------------------------------------------------
 # UGV: unicycle + near-identity diffeomorphism
 # --------------------------------------------------------------------------------------------------
+def wrap_angle(angle: Array) -> Array:
+    """Angles (any shape) wrapped into (-pi, pi], rad."""
+    return np.pi - np.remainder(np.pi - angle, 2.0 * np.pi)
+
+
 def offset_point(pose: Array, offset: float) -> Array:
     """``eq:NID``: rho_o = (x, y) + o (cos theta, sin theta). pose (N, 3) -> (N, 2)."""
     return pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
@@ -333,26 +339,62 @@ def step_ugv(
     motion). Within a sub-step the heading then has a closed form: with delta = angle(u) - theta
     and sigma = s |u|, ``tan(delta/2)`` decays as ``exp(-sigma t / o)``. Without saturation (the
     default configuration never saturates inside the action box) the offset point moves exactly:
-    rho_o += u dt.
+    rho_o += u dt. Commands too slow to saturate at any heading take that closed form for the
+    whole step at once; the others take the sub-steps.
     """
     limits = dict(offset=offset, half_track=half_track, wheel_speed_max=wheel_speed_max,
                   omega_max=omega_max)
-    h = dt / n_substeps
     rho = offset_point(pose, offset)
     theta = pose[:, 2].astype(float)
-    speed = np.linalg.norm(u, axis=1)
+    speed = np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1])
     heading_u = np.arctan2(u[:, 1], u[:, 0])
     saturated = np.zeros(len(pose), dtype=bool)
-    for _ in range(n_substeps):
-        _, _, scale = _saturated_command(u, theta, **limits)
-        saturated |= scale < 1.0
-        rho = rho + (h * scale)[:, None] * u
-        delta = np.angle(np.exp(1j * (heading_u - theta)))
-        decay = np.exp(-scale * speed * h / offset)
-        delta = 2.0 * np.arctan2(np.sin(delta / 2.0) * decay, np.cos(delta / 2.0))
-        theta = heading_u - delta
-    theta = np.angle(np.exp(1j * theta))
+    # |v| + L |omega| <= |u| sqrt(1 + (L / o)^2) and |omega| <= |u| / o at every heading: below
+    # both limits (with room for rounding) no sub-step scales, and the sub-steps compose in
+    # closed form: tan(delta / 2) decays by exp(-|u| dt / o), the offset point moves u dt
+    free = ((speed * math.hypot(1.0, half_track / offset) <= SATURATION_ROOM * wheel_speed_max)
+            & (speed <= SATURATION_ROOM * omega_max * offset))
+    if free.all():
+        rho, theta = _unsaturated(rho, theta, u, speed, heading_u, dt, offset)
+    else:
+        rho[free], theta[free] = _unsaturated(rho[free], theta[free], u[free], speed[free],
+                                              heading_u[free], dt, offset)
+        sub = ~free  # the sub-steps one by one, where a wheel may saturate
+        rho[sub], theta[sub], saturated[sub] = _substeps(
+            rho[sub], theta[sub], u[sub], speed[sub], heading_u[sub], dt / n_substeps,
+            n_substeps, limits)
+    theta = wrap_angle(theta)
     centre = rho - offset * np.stack([np.cos(theta), np.sin(theta)], -1)
     v, omega, _ = _saturated_command(u, theta, **limits)
     r1, r2 = wheel_speeds(v, omega, half_track)
     return UgvStep(np.column_stack([centre, theta]), v, omega, r1, r2, saturated)
+
+
+SATURATION_ROOM = 1.0 - 1e-9
+"""Share of the wheel and yaw limits below which :func:`step_ugv` takes its closed form (the
+bound holds at every heading; the room keeps rounding from reaching the limit)."""
+
+
+def _unsaturated(rho: Array, theta: Array, u: Array, speed: Array, heading_u: Array, dt: float,
+                 offset: float) -> tuple[Array, Array]:
+    """:func:`step_ugv` where no wheel saturates: the sub-steps composed (M rows)."""
+    half = 0.5 * wrap_angle(heading_u - theta)
+    decay = np.exp(-speed * dt / offset)
+    return rho + dt * u, heading_u - 2.0 * np.arctan2(np.sin(half) * decay, np.cos(half))
+
+
+def _substeps(rho: Array, theta: Array, u: Array, speed: Array, heading_u: Array, h: float,
+              n_substeps: int, limits: dict[str, float]) -> tuple[Array, Array, Array]:
+    """:func:`step_ugv`'s sub-steps one by one, the wheel scale re-evaluated at each: offset
+    points rho (M, 2), headings theta (M,) -> (rho, theta, saturated (M,))."""
+    saturated = np.zeros(len(rho), dtype=bool)
+    offset = limits["offset"]
+    for _ in range(n_substeps):
+        _, _, scale = _saturated_command(u, theta, **limits)
+        saturated |= scale < 1.0
+        rho = rho + (h * scale)[:, None] * u
+        delta = wrap_angle(heading_u - theta)
+        decay = np.exp(-scale * speed * h / offset)
+        delta = 2.0 * np.arctan2(np.sin(delta / 2.0) * decay, np.cos(delta / 2.0))
+        theta = heading_u - delta
+    return rho, theta, saturated

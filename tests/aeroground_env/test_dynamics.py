@@ -146,3 +146,27 @@ def test_default_configuration_never_saturates_in_the_action_box() -> None:
     worst = np.sqrt(2) * cfg.v_ugv_max * np.hypot(1.0, cfg.half_track / cfg.offset)
     assert worst <= cfg.wheel_speed_max
     assert np.sqrt(2) * cfg.v_ugv_max / cfg.offset <= cfg.omega_max
+
+
+def test_ugv_closed_form_step_equals_its_sub_steps() -> None:
+    """Commands too slow to saturate take the closed form; mixed with saturating ones, each
+    row gets what the sub-steps one by one give."""
+    pose = np.column_stack([RNG.uniform(0, 5, (60, 2)), RNG.uniform(-np.pi, np.pi, 60)])
+    u = RNG.uniform(-0.5, 0.5, (60, 2))
+    u[::3] *= 10.0  # these saturate
+    result = dynamics.step_ugv(pose, u, n_substeps=5, **UGV)
+    assert 0 < result.saturated.sum() < len(u)
+    limits = {k: UGV[k] for k in ("offset", "half_track", "wheel_speed_max", "omega_max")}
+    rho, theta, saturated = dynamics._substeps(
+        dynamics.offset_point(pose, 0.1), pose[:, 2].copy(), u, np.hypot(u[:, 0], u[:, 1]),
+        np.arctan2(u[:, 1], u[:, 0]), 0.05 / 5, 5, limits)
+    np.testing.assert_array_equal(result.saturated, saturated)
+    np.testing.assert_allclose(dynamics.offset_point(result.pose, 0.1), rho, atol=1e-13)
+    np.testing.assert_allclose(result.pose[:, 2], dynamics.wrap_angle(theta), atol=1e-13)
+
+
+def test_wrap_angle_range() -> None:
+    angles = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi + 1e-3, 0.0, 7.0])
+    wrapped = dynamics.wrap_angle(angles)
+    assert ((wrapped > -np.pi) & (wrapped <= np.pi)).all()
+    np.testing.assert_allclose(np.exp(1j * wrapped), np.exp(1j * angles), atol=1e-12)
