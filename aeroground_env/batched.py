@@ -17,8 +17,9 @@ World's (the env is a World of one copy) and the filter is the shield's own
 
 Infos
 -----
-An acting slot's info is a :class:`LazyInfo`: the env's and the shield's keys of that agent
-(those of ``CBFShield``'s infos), built for the whole step on the first read of one of them. The
+An acting slot's info is a :class:`~aeroground_env.infos.LazyInfo`: the env's and the shield's
+keys of that agent (those of ``CBFShield``'s infos), built for the whole step on the first read
+of one of them. The
 keys SB3 reads (``terminal_observation``, ``TimeLimit.truncated``, ``episode``) and the training
 records below cost nothing until read. The info of the first acting slot of every copy holds
 ``"team"``, the copy's step counts (:data:`TEAM_KEY`), and on the copy's last step
@@ -27,7 +28,7 @@ records below cost nothing until read. The info of the first acting slot of ever
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,6 +46,7 @@ from aeroground_env.env import (
     AeroGroundEnv,
     env_infos,
 )
+from aeroground_env.infos import StepInfos, lazy_info, lazy_infos
 from aeroground_env.rewards import intervention_penalty
 from aeroground_env.slots import CopySlotsVecEnv
 from aeroground_env.state import WorldState
@@ -56,117 +58,9 @@ from shields.qp import Status
 from shields.telemetry import INTERVENED_TOL, FilterResult
 from shields.watcher import ConstraintSet, Watcher
 
-__all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView", "LazyInfo"]
+__all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView"]
 
 Array = np.ndarray
-
-class LazyInfo(dict):
-    """One slot's info, a ``dict``: its own keys (``extra``) at once; the agent's env and shield
-    keys (known in advance) are filled in, for the whole step at once, on the first read of one
-    of them or of the whole dict (iteration, ``len``, ``==``, ``dict(info)``, ...). Looking up
-    any other key (SB3's ``info.get("episode")``) costs nothing. Made by :func:`_lazy`."""
-
-    __slots__ = ("_agent", "_step")
-    _step: _StepInfos | None
-    _agent: int
-
-    def _fill(self) -> None:
-        step = self._step
-        if step is not None:
-            self._step = None
-            for key, value in step.info(self._agent).items():
-                if not dict.__contains__(self, key):  # its own and set keys win
-                    dict.__setitem__(self, key, value)
-
-    def _lazy(self, key: object) -> bool:
-        """Whether ``key`` is still to be filled in."""
-        step = self._step
-        return step is not None and key in step.keys and not dict.__contains__(self, key)
-
-    def __getitem__(self, key: str) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.__getitem__(self, key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.get(self, key, default)
-
-    def __contains__(self, key: object) -> bool:
-        return self._lazy(key) or dict.__contains__(self, key)
-
-    def __iter__(self) -> Iterator[str]:
-        self._fill()
-        return dict.__iter__(self)
-
-    def __len__(self) -> int:
-        self._fill()
-        return dict.__len__(self)
-
-    def __eq__(self, other: object) -> bool:
-        self._fill()
-        if isinstance(other, LazyInfo):
-            other._fill()
-        return dict.__eq__(self, other)
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def keys(self) -> Any:
-        self._fill()
-        return dict.keys(self)
-
-    def values(self) -> Any:
-        self._fill()
-        return dict.values(self)
-
-    def items(self) -> Any:
-        self._fill()
-        return dict.items(self)
-
-    def copy(self) -> dict[str, Any]:
-        self._fill()
-        return dict(dict.items(self))
-
-    def pop(self, key: str, *default: Any) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.pop(self, key, *default)
-
-    def __repr__(self) -> str:
-        self._fill()
-        return f"LazyInfo({dict.__repr__(self)})"
-
-
-def _lazy_infos(step: _StepInfos, agents: list[int]) -> list[LazyInfo]:
-    """The :class:`LazyInfo` of each of ``agents`` of ``step`` (no own keys), made in bulk."""
-    infos = [LazyInfo() for _ in agents]
-    for info, agent in zip(infos, agents, strict=True):
-        info._step, info._agent = step, agent
-    return infos
-
-
-def _lazy(step: _StepInfos, agent: int, extra: dict[str, Any] | None = None) -> LazyInfo:
-    """The :class:`LazyInfo` of world agent ``agent`` of ``step``, with its own keys ``extra``."""
-    info = LazyInfo() if extra is None else LazyInfo(extra)
-    info._step, info._agent = step, agent
-    return info
-
-
-class _StepInfos:
-    """Builds the env-and-shield info dicts of a step's agents (world numbering) on demand;
-    ``keys`` the keys every one of them has."""
-
-    __slots__ = ("_build", "_infos", "keys")
-
-    def __init__(self, build: Any, keys: frozenset[str]) -> None:
-        self._build, self._infos, self.keys = build, None, keys
-
-    def info(self, agent: int) -> dict[str, Any]:
-        if self._infos is None:
-            self._infos = self._build()
-        return self._infos[agent]
-
 
 class CopyView:
     """Copy ``copy`` of a :class:`BatchedVecEnv` as the parallel env's read-only attributes
@@ -366,7 +260,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
             landed[last.pairs], landed_at[last.pairs] = last.state.landed, last.landed_at
         self._reselect()
         after = self._selection
-        step = _StepInfos(lambda: self._agent_infos(counts, error, policy.clipped, landed,
+        step = StepInfos(lambda: self._agent_infos(counts, error, policy.clipped, landed,
                                                     landed_at, filt, used, after, last),
                           self._info_keys)
         infos = self._slot_infos(step, acting, term, trunc, ended, last, new_contacts, filt,
@@ -450,11 +344,11 @@ class BatchedVecEnv(CopySlotsVecEnv):
         landed, landed_at = self.world.landed.copy(), self.world.landed_at.copy()
         after = self._selection
         idle = None if after is None else FilterResult.idle(2 * p)
-        step = _StepInfos(lambda: self._agent_infos(counts, error, no, landed, landed_at, idle,
+        step = StepInfos(lambda: self._agent_infos(counts, error, no, landed, landed_at, idle,
                                                     after, after, None), self._info_keys)
         m, agents = self.slots_per_copy, self._slot_agent_list
         for c in copies.tolist():
-            self.reset_infos[c * m:(c + 1) * m] = _lazy_infos(step, agents[c * m:(c + 1) * m])
+            self.reset_infos[c * m:(c + 1) * m] = lazy_infos(step, agents[c * m:(c + 1) * m])
 
     def _agent_infos(self, counts: Array, error: Array, policy_clipped: Array, landed: Array,
                      landed_at: Array, filt: FilterResult | None, used: ConstraintSet | None,
@@ -473,9 +367,10 @@ class BatchedVecEnv(CopySlotsVecEnv):
         if last is not None:
             local = telemetry.agent_rows(self.watcher.select(last.state), len(last.agents))
             rows_after = telemetry.replace_agents(rows_after, last.agents, local)
-        shield = telemetry.agent_infos(names, range(2 * n), n, filt, used,
-                                       self._rows_cache(used), rows_after)
-        telemetry.extend_env_infos(infos, shield, range(2 * n), policy_clipped)  # type: ignore
+        layer = telemetry.ShieldInfos(n, filt, used, after, policy_clipped,
+                                      rows=lambda: (self._rows_cache(used), rows_after))
+        for agent, info in infos.items():
+            layer.extend(agent, info)
         return infos
 
     def _team_records(self, new_contacts: Array, filt: FilterResult | None,
@@ -501,7 +396,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
                  "rows": float(rows[c]), "relaxed": int(relaxed[c]),
                  "fallback": int(fallback[c])} for c in range(b)]
 
-    def _slot_infos(self, step: _StepInfos, acting: Array, term: Array, trunc: Array,
+    def _slot_infos(self, step: StepInfos, acting: Array, term: Array, trunc: Array,
                     ended: Array, last: _LastStep | None, new_contacts: Array,
                     filt: FilterResult | None, used: ConstraintSet | None,
                     landed: Array) -> list[Any]:
@@ -510,11 +405,11 @@ class BatchedVecEnv(CopySlotsVecEnv):
         slot_acting = acting[self._slot_agent].reshape(self.n_copies, m)
         first = slot_acting.argmax(axis=1)  # every copy has an acting agent before its step
         if slot_acting.all():
-            infos = _lazy_infos(step, self._slot_agent_list)
+            infos = lazy_infos(step, self._slot_agent_list)
         else:
             infos = [{} for _ in range(self.num_envs)]  # one dict per slot (callers may write)
             for slot in np.flatnonzero(slot_acting.ravel()).tolist():
-                infos[slot] = _lazy(step, self._slot_agent_list[slot])
+                infos[slot] = lazy_info(step, self._slot_agent_list[slot])
         team: list[dict[str, Any]] = []
         if self.team:
             team = self._team_records(new_contacts, filt, used)
@@ -535,9 +430,9 @@ class BatchedVecEnv(CopySlotsVecEnv):
                     extra = {TEAM_KEY: team[c], TEAM_EPISODE_KEY: episode}
                 if acting[agent] and trunc[agent] and not term[agent]:
                     extra["TimeLimit.truncated"] = True
-                info: Any = _lazy(step, agent, dict(extra)) if acting[agent] else extra
+                info: Any = lazy_info(step, agent, dict(extra)) if acting[agent] else extra
                 extra["final_info"] = info if acting[agent] else dict(extra)
                 extra["terminal_observation"] = (obs[row].copy() if acting[agent]
                                                  else np.zeros_like(obs[row]))
-                infos[slot] = _lazy(step, agent, extra) if acting[agent] else extra
+                infos[slot] = lazy_info(step, agent, extra) if acting[agent] else extra
         return infos

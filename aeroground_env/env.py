@@ -16,6 +16,7 @@ from aeroground_env import observations, tasks
 from aeroground_env.actions import ActionBatch, agent_names, array_actions, stack_actions
 from aeroground_env.collisions import KINDS, Contacts
 from aeroground_env.config import EnvConfig
+from aeroground_env.infos import AgentInfos, lazy_infos
 from aeroground_env.state import WorldState
 from aeroground_env.world import NonFiniteStateError, World, reset_options
 
@@ -80,7 +81,9 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
 
     Infos, per agent: ``collisions`` (dict kind -> bodies overlapped this step, kinds AA, AG, GG,
     wall), ``cost`` (number of those overlaps, > 0 in collision), ``clipped`` (bool),
-    ``tracking_error`` (m), ``landed`` (bool) and ``landing_time`` (s, or None).
+    ``tracking_error`` (m), ``landed`` (bool) and ``landing_time`` (s, or None). Each is a
+    ``dict`` built on its first read (:class:`aeroground_env.infos.LazyInfo`): unread infos
+    cost nothing.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -127,6 +130,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self.is_uav = self._world.is_uav
         self.partner = self._world.partner
         self.last_step: StepTelemetry | None = None
+        self.step_infos: AgentInfos | None = None
+        """What builds the last reset's or step's infos (wrappers extend it)."""
         self.np_random, self.np_random_seed = seeding.np_random()
         self._renderer: Any = None
 
@@ -292,10 +297,16 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             raise RuntimeError(f"call reset() before {what}")
 
     def _infos(self, names: list[str], telemetry: StepTelemetry) -> dict[str, dict[str, Any]]:
+        """The step's infos, each built on its first read (:mod:`aeroground_env.infos`); the
+        step's source is :attr:`step_infos` (wrappers extend it before handing them on)."""
         counts = telemetry.contacts.counts
-        return env_infos(names, self.agent_index, self.config.n_pairs, counts,
-                         telemetry.tracking_error, telemetry.clipped, self._world.landed,
-                         self._world.landed_at)
+        build = EnvInfoBuilder(self.config.n_pairs, counts, telemetry.tracking_error,
+                               telemetry.clipped, self._world.landed.copy(),
+                               self._world.landed_at.copy())
+        self.step_infos = AgentInfos(build, ENV_INFO_KEYS_SET)
+        index = self.agent_index
+        return dict(zip(names, lazy_infos(self.step_infos, [index[a] for a in names]),
+                        strict=True))
 
 
 TEAM_KEY = "team"
@@ -314,29 +325,47 @@ ENV_INFO_KEYS: tuple[str, ...] = ("collisions", "cost", "clipped", "tracking_err
 """The keys of every agent's info dict (:func:`env_infos`)."""
 
 
-def env_infos(names: Iterable[Any], index: Mapping[Any, int], n_pairs: int, counts: Array,
-              tracking_error: Array, clipped: Array, landed: Array,
-              landed_at: Array) -> dict[Any, dict[str, Any]]:
-    """The env's info dict of each of ``names`` (row ``index[name]`` of the (2N, ...) arrays):
-    counts (2N, 4) bodies overlapped per kind, tracking_error (2N,), clipped (2N,) bool, landed
-    (N,) bool, landed_at (N,) s (NaN: airborne). Plain Python values, gathered once: this runs
-    for every agent on every step."""
-    n = n_pairs
-    cost = counts.sum(axis=1).astype(float).tolist()
-    counts_l = counts.tolist()
-    clipped_l, error = clipped.tolist(), tracking_error.tolist()
-    landed_l = landed.tolist()
-    landed_at_l = [None if np.isnan(t) else t for t in landed_at.tolist()]
-    infos = {}
-    for name in names:
-        i = index[name]
+ENV_INFO_KEYS_SET = frozenset(ENV_INFO_KEYS)
+
+
+class EnvInfoBuilder:
+    """One agent's env info dict (row i of the step's (2N, ...) arrays): counts (2N, 4) bodies
+    overlapped per kind, tracking_error (2N,), clipped (2N,) bool, landed (N,) bool, landed_at
+    (N,) s (NaN: airborne). The arrays become Python lists on the first agent built (plain
+    values; this runs for every agent read). Keeps the arrays it is given: pass ones that
+    later steps do not write into."""
+
+    __slots__ = ("_arrays", "_lists", "n_pairs")
+
+    def __init__(self, n_pairs: int, counts: Array, tracking_error: Array, clipped: Array,
+                 landed: Array, landed_at: Array) -> None:
+        self.n_pairs = n_pairs
+        self._arrays = (counts, tracking_error, clipped, landed, landed_at)
+        self._lists: tuple[list, ...] | None = None
+
+    def __call__(self, i: int) -> dict[str, Any]:
+        if self._lists is None:
+            counts, error, clipped, landed, landed_at = self._arrays
+            self._lists = (counts.sum(axis=1).astype(float).tolist(), counts.tolist(),
+                           clipped.tolist(), error.tolist(), landed.tolist(),
+                           [None if np.isnan(t) else t for t in landed_at.tolist()])
+        cost, counts_l, clipped_l, error_l, landed_l, landed_at_l = self._lists
         aa, ag, gg, wall = counts_l[i]  # KINDS order; a literal is 5x faster than dict(zip())
-        infos[name] = {
+        pair = i % self.n_pairs
+        return {
             "collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall},
             "cost": cost[i],
             "clipped": clipped_l[i],
-            "tracking_error": error[i],
-            "landed": landed_l[i % n],
-            "landing_time": landed_at_l[i % n],
+            "tracking_error": error_l[i],
+            "landed": landed_l[pair],
+            "landing_time": landed_at_l[pair],
         }
-    return infos
+
+
+def env_infos(names: Iterable[Any], index: Mapping[Any, int], n_pairs: int, counts: Array,
+              tracking_error: Array, clipped: Array, landed: Array,
+              landed_at: Array) -> dict[Any, dict[str, Any]]:
+    """The env's info dict of each of ``names`` (row ``index[name]``), built now (plain dicts;
+    the arrays as :class:`EnvInfoBuilder`)."""
+    build = EnvInfoBuilder(n_pairs, counts, tracking_error, clipped, landed, landed_at)
+    return {name: build(index[name]) for name in names}

@@ -4,11 +4,14 @@ coming step (:class:`StepForecast`).
 
 A block's rows are laid out, per agent, as box rows first (:data:`UAV_BOX_ROWS` or
 :data:`UGV_BOX_ROWS`), then (UAVs) the landing funnel's :data:`AGC_ROWS` rows, then the rows of
-the data slots, padded with zero rows (kind :data:`PAD`) to the capacity.
+the data slots, padded with zero rows (kind :data:`PAD`) to the most rows any agent of the
+block has (at most the capacity).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +33,8 @@ RELAX_UNSHARED, RELAX_FUNNEL = 0.3, 0.05
 
 @dataclass(frozen=True)
 class ConstraintData:
-    """The Watcher's message, one row per agent of ``possible_agents`` (2N), D slots each.
+    """The Watcher's message, one row per agent of ``possible_agents`` (2N), D slots each (D:
+    the most slots any agent fills, at most its ``limit``).
 
     kind (2N, D) int8 barrier kind per slot (PAD where empty); other (2N, D) the other agent's
     index (-1 when empty); point, vel (2N, D, 3) the other agent's point (UAV centre, platform-top
@@ -57,24 +61,48 @@ class ConstraintData:
     speed_cap: Array
     escape: Array
 
+    @property
+    def slots(self) -> int:
+        """D, the slots per agent (the most any agent fills; empty slots are padding)."""
+        return self.kind.shape[1]
+
+    def widened(self, slots: int) -> ConstraintData:
+        """This data with D padded to ``slots`` empty slots per agent (>= D)."""
+        extra = slots - self.slots
+        if extra <= 0:
+            return self
+
+        def pad(x: Array, fill: float) -> Array:
+            return np.pad(x, [(0, 0), (0, extra)] + [(0, 0)] * (x.ndim - 2),
+                          constant_values=fill)
+
+        return dataclasses.replace(self, kind=pad(self.kind, PAD), other=pad(self.other, -1),
+                                   point=pad(self.point, 0.0), vel=pad(self.vel, 0.0),
+                                   shared=pad(self.shared, False), escape=pad(self.escape, 0.0))
+
     def take(self, rows: Array, source: ConstraintData) -> ConstraintData:
-        """This data with the agents ``rows`` replaced by ``source``'s (both of equal shape)."""
-        def mix(mine: Array, theirs: Array) -> Array:
-            out = mine.copy()
+        """This data with the agents ``rows`` replaced by ``source``'s (the narrower of the two
+        padded to the other's slots)."""
+        width = max(self.slots, source.slots)
+        mine, source = self.widened(width), source.widened(width)
+
+        def mix(ours: Array, theirs: Array) -> Array:
+            out = ours.copy()
             out[rows] = theirs[rows]
             return out
 
-        return ConstraintData(mix(self.kind, source.kind), mix(self.other, source.other),
-                              mix(self.point, source.point), mix(self.vel, source.vel),
-                              mix(self.shared, source.shared), mix(self.count, source.count),
-                              mix(self.overflow, source.overflow), self.limit,
-                              mix(self.stamp, source.stamp), mix(self.speed_cap, source.speed_cap),
-                              mix(self.escape, source.escape))
+        return ConstraintData(mix(mine.kind, source.kind), mix(mine.other, source.other),
+                              mix(mine.point, source.point), mix(mine.vel, source.vel),
+                              mix(mine.shared, source.shared), mix(mine.count, source.count),
+                              mix(mine.overflow, source.overflow), mine.limit,
+                              mix(mine.stamp, source.stamp), mix(mine.speed_cap, source.speed_cap),
+                              mix(mine.escape, source.escape))
 
 
 @dataclass(frozen=True)
 class RowBlock:
-    """Constraint rows of the M filtered agents of one kind, padded to capacity C.
+    """Constraint rows of the M filtered agents of one kind, padded to C rows each (the most any
+    of them has, at most the capacity).
 
     agents (M,) indices into ``possible_agents``; A (M, C, d), b (M, C) rows of ``A u >= -b``;
     h (M, C) barrier values at the shield's radii, h_true (M, C) at the env's radii (< 0: the
@@ -101,7 +129,6 @@ class RowBlock:
         return np.count_nonzero(self.kind != PAD, axis=1)
 
 
-@dataclass(frozen=True)
 class ConstraintSet:
     """Every agent's rows at one instant (env step ``step``), with the data they came from.
 
@@ -109,13 +136,29 @@ class ConstraintSet:
     scalability figures: ``full_rows_uav = 2N + 4`` and ``full_rows_ugv = N + 3`` rows per agent
     without pruning; ``links_star = 2N`` links to the Watcher versus ``links_full = 2N (2N - 1)``
     in a fully connected network.
+
+    ``uav`` may be given as a function that builds the block: it is then built on the first
+    read of :attr:`uav` (the Watcher's UAV rows at a snapshot serve only its barrier values
+    once the filter builds the UAVs' rows on this step's forecast, so they cost nothing until
+    an info or a summary reads them). Read-only.
     """
 
-    uav: RowBlock
-    ugv: RowBlock
-    data: ConstraintData
-    step: int
-    n_pairs: int
+    __slots__ = ("_uav", "data", "n_pairs", "step", "ugv")
+
+    def __init__(self, uav: RowBlock | Callable[[], RowBlock], ugv: RowBlock,
+                 data: ConstraintData, step: int, n_pairs: int) -> None:
+        for name, value in (("_uav", uav), ("ugv", ugv), ("data", data), ("step", step),
+                            ("n_pairs", n_pairs)):
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"ConstraintSet is read-only (tried to set {name!r})")
+
+    @property
+    def uav(self) -> RowBlock:
+        if not isinstance(self._uav, RowBlock):
+            object.__setattr__(self, "_uav", self._uav())
+        return self._uav
 
     @property
     def full_rows_uav(self) -> int:

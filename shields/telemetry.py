@@ -22,7 +22,7 @@ rows (arrays in ``possible_agents`` order, 2N rows); :mod:`shields.wrapper` call
 | watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
 | speed_cap    | m/s: capacity dropped rows, so the speed box shrank to this (None: no cap) |
 
-The env's own keys are extended, not replaced (:func:`extend_env_infos`):
+The env's own keys are extended, not replaced (:meth:`ShieldInfos.extend`):
 
 - ``cost`` (Safety-Gymnasium convention) = the env's ``cost`` (its collision count) plus
   ``violations``: > 0 when the agent is in collision or outside the paper's safe set;
@@ -37,7 +37,7 @@ box and the funnel: its sign is what it tells); ``last_summary.h_min`` has it pe
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -186,40 +186,82 @@ class AgentRowsCache:
         return rows
 
 
-def agent_infos(
-    names: Iterable[str], index: Mapping[str, int], n_pairs: int, result: FilterResult,
-    before: ConstraintSet, rows_before: AgentRows, rows_after: AgentRows,
-) -> dict[str, dict[str, Any]]:
-    """``infos[name]["shield"]`` (the table above) for each of ``names``: ``before`` is the set
-    the filters used (its statistics ``rows_before``), ``rows_after`` those of the Watcher's set
-    after the step (barrier values: h_min falls back to the rows used when the agent has none
-    after, e.g. just docked). Plain Python values (this runs for every agent on every step)."""
-    n = n_pairs
-    h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
-    h_min = np.where(np.isfinite(h_min), h_min, np.nan)
-    status = [STATUS_LABELS[s] for s in result.status.tolist()]
-    per_kind = rows_before.per_kind[:, [k for k, _ in REPORTED_KINDS]].tolist()
-    n_active, overflow = rows_before.n_active.tolist(), rows_before.overflow.tolist()
-    binding, age = result.binding.tolist(), result.age.tolist()
-    watchdog, violations = result.watchdog.tolist(), rows_after.violations.tolist()
-    inter, slack = result.intervention.tolist(), result.slack.tolist()
-    h_list = [None if h != h else h for h in h_min.tolist()]  # None: no rows at all
-    full = (before.full_rows_uav, before.full_rows_ugv)
-    cap = [None if c == np.inf else c for c in before.data.speed_cap.tolist()]
-    u_nom = [*result.u_nominal[:n], *result.u_nominal[n:, :2]]  # row views, UGVs 2-D
-    u_safe = [*result.u_safe[:n], *result.u_safe[n:, :2]]
-    out = {}
-    for name in names:
-        i = index[name]
+class ShieldInfos:
+    """The shield's part of one step's infos, per agent on its first read: ``"shield"`` (the
+    table above), ``cost`` plus the violations, ``clipped`` or-ed with the policy-side clip
+    (an :class:`aeroground_env.infos.AgentInfos` layer, or :meth:`extend` by hand).
+
+    result : the filters' result; before : the set the filters used; after : the Watcher's set
+    after the step (its barrier values); policy_clipped : (2N,) bool the policy's actions
+    clipped by ``stack_actions`` (None: keep the env's flag, e.g. at reset). rows : the two
+    sets' row statistics (``rows_before``, ``rows_after``), computed on the first agent built
+    (default: :func:`agent_rows` of ``before`` and ``after``); h_min falls back to the rows used
+    when an agent has none after (e.g. just docked). Plain Python values.
+    """
+
+    keys = frozenset({"shield", "cost", "clipped"})
+
+    def __init__(self, n_pairs: int, result: FilterResult, before: ConstraintSet,
+                 after: ConstraintSet, policy_clipped: Array | None = None,
+                 rows: Callable[[], tuple[AgentRows, AgentRows]] | None = None) -> None:
+        self.n_pairs, self.result, self.before, self.after = n_pairs, result, before, after
+        self.policy_clipped = policy_clipped
+        self._rows = rows
+        self._columns: tuple[list, ...] | None = None
+        self._row_stats: tuple[AgentRows, AgentRows] | None = None
+
+    @property
+    def rows_after(self) -> AgentRows:
+        """Row statistics of the set after the step (2N,), computed once."""
+        return self._stats()[1]
+
+    def _stats(self) -> tuple[AgentRows, AgentRows]:
+        if self._row_stats is None:
+            n_agents = 2 * self.n_pairs
+            self._row_stats = (self._rows() if self._rows is not None else
+                               (agent_rows(self.before, n_agents), agent_rows(self.after,
+                                                                              n_agents)))
+        return self._row_stats
+
+    def _lists(self) -> tuple[list, ...]:
+        if self._columns is None:
+            n, result, before = self.n_pairs, self.result, self.before
+            rows_before, rows_after = self._stats()
+            h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
+            clipped = None if self.policy_clipped is None else self.policy_clipped.tolist()
+            self._columns = (
+                rows_before.n_active.tolist(),
+                rows_before.per_kind[:, [k for k, _ in REPORTED_KINDS]].tolist(),
+                [before.full_rows_uav] * n + [before.full_rows_ugv] * n,
+                rows_before.overflow.tolist(),
+                result.binding.tolist(),
+                result.intervention.tolist(),
+                [h if -np.inf < h < np.inf else None for h in h_min.tolist()],  # None: no rows
+                rows_after.violations.tolist(),
+                [STATUS_LABELS[k] for k in result.status.tolist()],
+                result.slack.tolist(),
+                [*result.u_nominal[:n], *result.u_nominal[n:, :2]],  # row views, UGVs 2-D
+                [*result.u_safe[:n], *result.u_safe[n:, :2]],
+                result.age.tolist(),
+                result.watchdog.tolist(),
+                [None if c == np.inf else c for c in before.data.speed_cap.tolist()],
+                clipped,
+            )
+        return self._columns
+
+    def report(self, i: int) -> dict[str, Any]:
+        """``infos[agent]["shield"]`` of agent row ``i``."""
+        (n_active, per_kind, full, overflow, binding, inter, h_min, violations, status, slack,
+         u_nom, u_safe, age, watchdog, cap, _) = self._lists()
         aa, ago, agc, gg, box = per_kind[i]
-        out[name] = {
+        return {
             "n_active": n_active[i],
             "active": {"AA": aa, "AGO": ago, "AGC": agc, "GG": gg, "box": box},
-            "n_full": full[i >= n],
+            "n_full": full[i],
             "overflow": overflow[i],
             "binding": binding[i],
             "intervention": inter[i],
-            "h_min": h_list[i],
+            "h_min": h_min[i],
             "violations": violations[i],
             "status": status[i],
             "slack": slack[i],
@@ -229,24 +271,27 @@ def agent_infos(
             "watchdog": watchdog[i],
             "speed_cap": cap[i],
         }
-    return out
 
-
-def extend_env_infos(
-    infos: dict[str, dict[str, Any]], shield: Mapping[str, dict[str, Any]],
-    index: Mapping[str, int], policy_clipped: Array | None = None,
-) -> None:
-    """Extend the env's info dicts in place: ``"shield"`` added, the shield's violations added to
-    the env's ``cost``, and ``clipped`` or-ed with the policy-side clip ``policy_clipped``
-    (2N,) bool, rows ``index[name]`` (None: keep the env's flag, e.g. at reset).
-    ``shield`` is :func:`agent_infos` for the same agents."""
-    clipped = None if policy_clipped is None else policy_clipped.tolist()
-    for name, info in infos.items():
-        report = shield[name]
+    def extend(self, i: int, info: dict[str, Any]) -> None:
+        """Extend agent row ``i``'s env info in place (module docstring): ``"shield"`` added,
+        the violations added to ``cost``, ``clipped`` or-ed with the policy-side clip."""
+        report = self.report(i)
         info["shield"] = report
         info["cost"] = info["cost"] + report["violations"]
+        clipped = self._lists()[-1]
         if clipped is not None:
-            info["clipped"] = info["clipped"] or clipped[index[name]]
+            info["clipped"] = info["clipped"] or clipped[i]
+
+
+def agent_infos(
+    names: Iterable[str], index: Mapping[str, int], n_pairs: int, result: FilterResult,
+    before: ConstraintSet, rows_before: AgentRows, rows_after: AgentRows,
+) -> dict[str, dict[str, Any]]:
+    """``infos[name]["shield"]`` (the table above) for each of ``names``, built now:
+    :meth:`ShieldInfos.report` with the row statistics given (``rows_before`` of ``before``,
+    ``rows_after`` of the set after the step)."""
+    layer = ShieldInfos(n_pairs, result, before, before, rows=lambda: (rows_before, rows_after))
+    return {name: layer.report(index[name]) for name in names}
 
 
 def step_summary(

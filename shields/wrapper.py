@@ -67,15 +67,12 @@ class CBFShield(BaseParallelWrapper):
         """The per-step filter math (:mod:`shields.filter`), on any world state."""
         self._summary_inputs: tuple | None = None
         self._summary_cache: ShieldSummary | None = None
-        self.last_h_min: Array | None = None
-        """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
-        rows, e.g. docked)."""
+        self._layer: telemetry.ShieldInfos | None = None
         self.last_filter: FilterResult | None = None
         self._selection: ConstraintSet | None = None
         self._state: WorldState | None = None
         n = base.config.n_pairs
         self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
-        self._agent_rows = telemetry.AgentRowsCache(2 * n)
         self._v_scale = np.concatenate([np.full(n, base.config.v_max),
                                         np.full(n, base.config.v_ugv_max)])
 
@@ -187,19 +184,28 @@ class CBFShield(BaseParallelWrapper):
 
     def _report(self, infos: dict[str, dict[str, Any]], result: FilterResult,
                 before: ConstraintSet, policy_clipped: Array | None) -> None:
-        """Extend the env's ``infos`` with the shield's telemetry (:mod:`shields.telemetry`):
+        """Extend the env's ``infos`` with the shield's telemetry (:class:`telemetry.ShieldInfos`):
         ``before`` is the set the filters used, the current selection the one after the step.
         ``policy_clipped`` (2N,) the policy's actions clipped to [-1, 1] by ``stack_actions``
         (None at reset): the env's own flag is always False here, since it gets the filtered,
-        already normalized commands."""
+        already normalized commands. Straight from the env, its infos are not built yet: the
+        shield's keys join them, built on first read; through another wrapper, now."""
         assert self._selection is not None
         base = self._base
-        rows_before = self._agent_rows(before)
-        rows_after = self._agent_rows(self._selection)
-        self.last_h_min = rows_after.h_min
-        shield = telemetry.agent_infos(infos, base.agent_index, base.config.n_pairs, result,
-                                       before, rows_before, rows_after)
-        telemetry.extend_env_infos(infos, shield, base.agent_index, policy_clipped)
+        layer = telemetry.ShieldInfos(base.config.n_pairs, result, before, self._selection,
+                                      policy_clipped)
+        self._layer = layer
+        if self.env is base and base.step_infos is not None:
+            base.step_infos.extend(layer)
+            return
+        for name, info in infos.items():
+            layer.extend(base.agent_index[name], info)
+
+    @property
+    def last_h_min(self) -> Array | None:
+        """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
+        rows, e.g. docked); None before the first reset."""
+        return None if self._layer is None else self._layer.rows_after.h_min
 
     def _rows_in_use(self, deliver: bool = True) -> tuple[ConstraintSet, Array]:
         """The rows each agent's filter has now, and the age (2N,) of the data behind them;

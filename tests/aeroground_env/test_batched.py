@@ -14,8 +14,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from aeroground_env import AeroGroundEnv, EnvConfig
-from aeroground_env.batched import BatchedVecEnv, LazyInfo
+from aeroground_env.batched import BatchedVecEnv
 from aeroground_env.env import TEAM_EPISODE_KEY, TEAM_KEY
+from aeroground_env.infos import LazyInfo
 from aeroground_env.vector import AeroGroundVecEnv
 from agents.nominal import NominalPolicy
 from shields import CBFShield, ShieldConfig
