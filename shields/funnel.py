@@ -21,6 +21,9 @@ Array = np.ndarray
 FUNNEL_SPEED_MIN = 0.1
 """m/s: the horizontal speed relative to its platform that the quadrotor's speed row always
 allows over its funnel (landing UAVs keep pace with their platform, well under it)."""
+_PIECES = ((0, 0), (0, 1), (1, 0), (1, 1))
+"""The chord piece (0: lower, 1: upper) each of the funnel's :data:`AGC_ROWS` rows takes on the
+x and y axes."""
 FUNNEL_SPEED_RAMP = 0.05
 """m above the funnel over which the quadrotor's allowed horizontal speed ramps down to
 :data:`FUNNEL_SPEED_MIN`."""
@@ -64,15 +67,18 @@ def funnel_rows(rel: Array, platform_vel: Array, nominal: Array | None, *,
     half = 0.5 * convex[:, None]
     base_grad, base_b = fun.rows(xi)
     p = len(rel)
+    # each horizontal axis's w^2 <= (a + z) w - a z on a chord piece [a, z], w = u dt - delta:
+    # the lower piece [lo, brk] or the upper [brk, hi]; rows (0, 0), (0, 1), (1, 0), (1, 1)
+    # take the (x, y) pieces
+    ends = ((lo + brk, lo * brk), (brk + hi, brk * hi))  # (a + z, a z) per piece, (P, 2) each
+    slope = [half * total for total, _ in ends]
+    term = [half * (total * delta + product) / dt for total, product in ends]
     grad = np.repeat(base_grad[:, None, :], AGC_ROWS, axis=1)
-    b = np.repeat(base_b[:, None], AGC_ROWS, axis=1)
-    for c, (px, py) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        for axis, piece in ((0, px), (1, py)):
-            a = np.where(piece == 0, lo[:, axis], brk[:, axis])
-            z = np.where(piece == 0, brk[:, axis], hi[:, axis])
-            # w^2 <= (a + z) w - a z on [a, z], w = u dt - delta
-            grad[:, c, axis] -= half[:, 0] * (a + z)
-            b[:, c] += half[:, 0] * ((a + z) * delta[:, axis] + a * z) / dt
+    b = np.empty((p, AGC_ROWS))
+    for c, (px, py) in enumerate(_PIECES):
+        grad[:, c, 0] -= slope[px][:, 0]
+        grad[:, c, 1] -= slope[py][:, 1]
+        b[:, c] = base_b + term[px][:, 0] + term[py][:, 1]
     real = np.ones((p, AGC_ROWS), dtype=bool)
     real[:, 1:] = (convex > 0.0)[:, None]
     return FunnelRows(fun.h, grad, b, real)

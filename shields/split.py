@@ -107,7 +107,7 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     :data:`CORNER_RATE` over its speed limit): the weight of the even split by capacity in
     :func:`part`."""
     away = own - point
-    away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
+    away /= np.maximum(np.sqrt(np.einsum("pd,pd->p", away, away)), 1e-12)[:, None]
     walls = np.minimum(escape(limits, state, agent, own, away, rate=CORNER_RATE),
                        escape(limits, state, other, point, -away, rate=CORNER_RATE))
     limit = np.where(agent < state.n_pairs, limits.v_max, limits.v_ugv_max)

@@ -5,9 +5,9 @@ own UGV) the kind of barrier, the neighbour's point and velocity at the Watcher'
 whether that neighbour runs a filter of its own. The agent's filter turns it into the paper's
 rows ``A u >= -b`` with its own current state (:meth:`Watcher.rows`), adding its box rows, which
 need no data; on the ideal link the rows equal the Watcher's own (:meth:`Watcher.select`).
-Rows come padded with zero rows to the capacity C: box rows first, then (UAVs) the landing
-funnel, then the AA / AGO (UAV) or GG (UGV) rows, most urgent first (lowest speed at which the
-row holds whatever the agent commands).
+Rows come padded with zero rows to the most any agent of the block has (at most the capacity
+C): box rows first, then (UAVs) the landing funnel, then the AA / AGO (UAV) or GG (UGV) rows,
+most urgent first (lowest speed at which the row holds whatever the agent commands).
 
 Proximity bound. A neighbour row ``2 r.u_i - 2 r.v_j >= -xi(|r|^2 - s^2)`` is satisfied by every
 admissible input once ``xi(d^2 - s^2) >= 2 d (V_i + V_j)``, where V_i bounds the agent's command
@@ -39,6 +39,7 @@ that used to live here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -217,9 +218,9 @@ class Watcher:
         kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
         i, j, kind = i[kind != PAD], j[kind != PAD], kind[kind != PAD]  # UGVs ignore UAVs
         if prune:
-            dist = np.linalg.norm(points.own(i) - points.of(j, kind)[0], axis=1)
+            rel = points.own(i) - points.of(j, kind)[0]
             reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]])
-            near = dist <= reach[kind]
+            near = np.einsum("pd,pd->p", rel, rel) <= np.square(reach)[kind]
             i, j, kind = i[near], j[near], kind[near]
         agent, other = i, j
         shared = np.where(kind == AA, ~landed[j % n], kind == GG)
@@ -263,8 +264,10 @@ class Watcher:
         a shared barrier (:func:`shields.split.part`, whose other part the neighbour keeps), or
         ``xi(h) - 2 |r| V_o`` with V_o the other's worst speed. The quadrotor uses its
         second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop)."""
-        d = np.maximum(np.linalg.norm(own - point, axis=1), 1e-9)
-        h = self._values(own, point, kind)
+        rel = own - point
+        square = np.einsum("pd,pd->p", rel, rel)
+        d = np.maximum(np.sqrt(square), 1e-9)
+        h = square - self.radius[kind] ** 2  # the barrier values at the shield's radii
         uav = kind != GG
         second_order = self.dynamic & uav
         xi = np.where(second_order, self.rate * h, self.xi(h))
@@ -279,24 +282,23 @@ class Watcher:
         :func:`shields.split.escape_speeds`."""
         return split.escape_speeds(self.escape_limits, state, agent, other, own, point)
 
-    def _values(self, own: Array, point: Array, kind: Array) -> Array:
-        """Barrier values of candidate rows at the shield's radii: own, point (P, 3)."""
-        rel = own - point
-        return np.einsum("pd,pd->p", rel, rel) - self.radius[kind] ** 2
-
     def rows(self, state: WorldState, data: ConstraintData, age: Array,
              age_margin: bool = False, forecast: StepForecast | None = None) -> ConstraintSet:
         """The rows of every filtered agent from its own current state and its (possibly stale)
         data. age (2N,) steps since each agent's data was taken: with ``age_margin`` the pairwise
         radii grow with it, and the own UGV's platform is dead-reckoned (module docstring).
         ``forecast``: this step's UGV motion and UAV nominals (ideal link); without it the other
-        agents' points are dead-reckoned with the velocities in the data."""
+        agents' points are dead-reckoned with the velocities in the data. The UAVs' block is
+        built on its first read (:class:`ConstraintSet`): the filter builds its own on the
+        step's forecast (:meth:`uav_rows`), and these serve barrier values only. The inputs
+        are not changed later (the state is a snapshot; data and age are not written to)."""
         n = state.n_pairs
-        flying = np.flatnonzero(~state.landed)
-        uav = self._block(flying, state.uav_pos[flying], state.uav_vel[flying], data, age,
-                          age_margin, forecast, is_uav=True)
         ugv = self._block(np.arange(n) + n, state.ugv_offset_pos, state.ugv_offset_vel, data,
                           age, age_margin, None, is_uav=False)
+
+        def uav() -> RowBlock:  # built on first read (ConstraintSet)
+            return self.uav_rows(state, data, age, age_margin, forecast)
+
         return ConstraintSet(uav, ugv, data, state.step, state.pairs_per_copy)
 
     def uav_rows(self, state: WorldState, data: ConstraintData, age: Array, age_margin: bool,
@@ -318,7 +320,7 @@ class Watcher:
         box = walls.of(own)
         n_box = box.h.shape[1]
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
-        slots = int(data.limit[agents].max(initial=0))
+        slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
         cap = n_box + n_fun + slots
         A = np.zeros((m, cap, d))
         b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
@@ -339,14 +341,15 @@ class Watcher:
         row = np.repeat(np.arange(m), count)
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         src = agents[row]
-        k = data.kind[src, col]
-        who = data.other[src, col]
-        point, vel = data.point[src, col, :d], data.vel[src, col, :d]
+        slot = src * data.kind.shape[1] + col  # the occupied slots, flat
+        k = data.kind.reshape(-1)[slot]
+        who = data.other.reshape(-1)[slot]
+        point, vel = data.point.reshape(-1, 3)[slot, :d], data.vel.reshape(-1, 3)[slot, :d]
         elapsed = age[src] * dt
         funnel = k == AGC
         if elapsed.any():  # dead-reckon the own UGV's platform (module docstring)
             point = np.where(funnel[:, None], point + vel * elapsed[:, None], point)
-        shared = data.shared[src, col]
+        shared = data.shared.reshape(-1)[slot]
         if forecast is not None:  # this step's motion of platforms and docked UAVs is known
             n = len(forecast.platform)
             moved = np.zeros_like(vel)
@@ -362,8 +365,8 @@ class Watcher:
         bar = barriers.sphere(rel, vel, radius)
         hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
         split_row = shared & (self.config.pairwise == "shared")
-        escape = data.escape[src, col]
-        dist = np.linalg.norm(own[row] - point, axis=1)
+        escape = data.escape.reshape(-1, 3)[slot]
+        dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
         if second_order:
             w = own_vel[row] - vel
             curvature = 2.0 * np.einsum("pd,pd->p", w, w)
@@ -403,14 +406,15 @@ class Watcher:
                                   xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
                                   v_max=cfg.v_max, dt=dt)
                 hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
-                extra = (row[funnel][:, None], n_box + np.arange(n_fun)[None, :])
-                extra_real = fun.real[:, 1:]
-                A[extra] = np.where(extra_real[..., None], fun.grad[:, 1:], 0.0)
-                b[extra] = np.where(extra_real, fun.b[:, 1:], 0.0)
-                kind[extra] = np.where(fun.real[:, 1:], AGC, PAD)
+                # the extra rows, where real (a UAV has all or none: the funnel is convex
+                # there); elsewhere they stay padding
+                real = fun.real[:, 1]
+                at = (row[funnel][real], slice(n_box, n_box + n_fun))
+                A[at], b[at] = fun.grad[real, 1:], fun.b[real, 1:]
+                kind[at] = AGC
                 # the extra rows share the main row's h: telemetry reads it there only
-                h[extra] = h_true[extra] = np.where(fun.real[:, 1:], np.inf, 0.0)
-                other[extra] = np.where(fun.real[:, 1:], who[funnel][:, None], -1)
+                h[at] = h_true[at] = np.inf
+                other[at] = who[funnel][real, None]
         col = col + n_box + n_fun
         A[row, col] = grad
         b[row, col] = bv
@@ -471,8 +475,13 @@ class _Points:
         n = len(self.uav)
         table = _KIND_TABLE[kind]  # 0: UAV centres, 1: platforms, 2: offset points
         row = table * n + other % n
-        return (np.concatenate([self.uav, self.platform, self.offset])[row],
-                np.concatenate([self.uav_vel, self.platform_vel, self.offset_vel])[row])
+        return self._stacked[0][row], self._stacked[1][row]
+
+    @functools.cached_property
+    def _stacked(self) -> tuple[Array, Array]:
+        """Every point and every velocity (3N, 3): UAV centres, platforms, offset points."""
+        return (np.concatenate([self.uav, self.platform, self.offset]),
+                np.concatenate([self.uav_vel, self.platform_vel, self.offset_vel]))
 
     def own(self, agent: Array) -> Array:
         """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""
@@ -500,8 +509,8 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
     holds for any command) first, at most ``limit[agent]`` each; also the indices of the
     candidates that capacity dropped."""
     n_agents = len(limit)
-    slots = int(limit.max(initial=0))
     per_agent = np.bincount(agent, minlength=n_agents)
+    slots = int(np.minimum(per_agent, limit).max(initial=0))  # the most any agent keeps
     order = np.lexsort((h, agent))
     start = np.cumsum(per_agent) - per_agent
     owner = agent[order]

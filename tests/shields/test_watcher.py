@@ -40,7 +40,13 @@ def test_pruned_rows_are_a_subset_ordered_and_padded(make_state) -> None:
     cfg = EnvConfig(n_pairs=40, uav_model="kinematic")
     ws = make_state(cfg, np.random.default_rng(0), spread=0.4)
     sel = Watcher(cfg).select(ws)
-    assert sel.uav.A.shape == (40, 20, 3) and sel.ugv.A.shape == (40, 20, 2)
+    # padded to the most rows any agent of the block has (box, the funnel's 4 rows, its data
+    # slots), at most the capacity (20); the data to the most slots any agent fills
+    count = sel.data.count
+    assert sel.uav.A.shape == (40, 6 + 3 + count[:40].max(), 3)
+    assert sel.ugv.A.shape == (40, 4 + count[40:].max(), 2)
+    assert sel.uav.A.shape[1] <= 20 and sel.ugv.A.shape[1] <= 20
+    assert sel.data.kind.shape[1] == count.max() > 0
     real = sel.uav.kind != PAD
     assert np.all(sel.uav.A[~real] == 0) and np.all(sel.uav.b[~real] == 0)
     assert np.all(real[:, :6]) and np.all(sel.uav.kind[:, :6] == BOX)
