@@ -279,8 +279,24 @@ class Watcher:
     def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
                       point: Array) -> Array:
         """(P, 3) escape speeds of the pairs (agent, other) at the snapshot: see
-        :func:`shields.split.escape_speeds`."""
-        return split.escape_speeds(self.escape_limits, state, agent, other, own, point)
+        :func:`shields.split.escape_speeds`. Each unordered pair is computed once: where both
+        orders are rows (a shared barrier's two agents), the reversed one reads the same speeds
+        with the two agents' swapped (bit for bit what it would compute itself)."""
+        n2 = 2 * state.n_pairs
+        first = agent < other
+        key = np.minimum(agent, other) * n2 + np.maximum(agent, other)
+        mine = np.flatnonzero(first)
+        order = mine[np.argsort(key[mine])]
+        at = np.minimum(np.searchsorted(key[order], key), max(len(order) - 1, 0))
+        found = order[at] if len(order) else np.zeros(len(key), dtype=np.intp)
+        same_kind = (agent < state.n_pairs) == (other < state.n_pairs)
+        mirrored = ~first & same_kind & (key[found] == key) if len(order) else np.zeros_like(first)
+        compute = ~mirrored
+        out = np.empty((len(agent), 3))
+        out[compute] = split.escape_speeds(self.escape_limits, state, agent[compute],
+                                           other[compute], own[compute], point[compute])
+        out[mirrored] = out[found[mirrored]][:, [1, 0, 2]]
+        return out
 
     def rows(self, state: WorldState, data: ConstraintData, age: Array,
              age_margin: bool = False, forecast: StepForecast | None = None) -> ConstraintSet:
@@ -485,9 +501,8 @@ class _Points:
 
     def own(self, agent: Array) -> Array:
         """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""
-        n = len(self.uav)
-        idx = agent % n
-        return np.where((agent < n)[:, None], self.uav[idx], self.offset[idx])
+        n = len(self.uav)  # UAV a: row a of the stacked points; UGV a (n <= a < 2n): a + n
+        return self._stacked[0][np.where(agent < n, agent, agent + n)]
 
 
 def _points(state: WorldState, platform_height: float) -> _Points:

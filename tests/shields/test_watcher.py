@@ -298,3 +298,29 @@ def test_funnel_rows_read_their_own_uavs_nominal_when_another_uav_is_docked(make
     assert (blocks[0].kind == AGC).any()
     np.testing.assert_array_equal(blocks[0].A, blocks[1].A)
     np.testing.assert_array_equal(blocks[0].b, blocks[1].b)
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_escape_speeds_of_both_orders_are_computed_once_and_mirrored_exactly(
+        make_state, model: str) -> None:
+    """The Watcher computes a shared pair's escape speeds once and reads the reverse order
+    swapped: bit for bit what each order computes on its own (split.escape_speeds), also for
+    rows without their reverse and for pairs of two kinds."""
+    from shields import split
+    from shields.watcher import _points
+
+    cfg = EnvConfig(n_pairs=30, uav_model=model)
+    ws = make_state(cfg, np.random.default_rng(4), spread=0.3)
+    watcher = Watcher(cfg)
+    data = watcher.select(ws).data
+    rows, cols = np.nonzero(data.shared)
+    assert len(rows) > 10
+    agent, other = rows, data.other[rows, cols]
+    extra = np.array([[0, 30], [30, 0], [1, 2]])  # a UAV-UGV pair both ways, a lone order
+    agent, other = np.concatenate([agent, extra[:, 0]]), np.concatenate([other, extra[:, 1]])
+    kind = np.concatenate([data.kind[rows, cols], [AGO, GG, AA]])
+    points = _points(ws, cfg.platform_height)
+    own, point = points.own(agent), points.of(other, kind)[0]
+    got = watcher.escape_speeds(ws, agent, other, own, point)
+    want = split.escape_speeds(watcher.escape_limits, ws, agent, other, own, point)
+    np.testing.assert_array_equal(got, want)
