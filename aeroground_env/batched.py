@@ -149,7 +149,6 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self._names = [self.world.agent_name(a) for a in range(2 * p)]
         self.watcher = None if shield is None else Watcher(config, shield)
         self.filter = None if shield is None else ShieldFilter(config, shield, self.watcher)
-        self._v_scale = np.where(self.world.is_uav, config.v_max, config.v_ugv_max)
         self._acting = np.zeros(2 * p, dtype=bool)
         self._selection: ConstraintSet | None = None
         self._rows_cache = telemetry.AgentRowsCache(2 * p)
@@ -226,7 +225,8 @@ class BatchedVecEnv(CopySlotsVecEnv):
         acting = self._acting
         policy = array_actions(acts[:p], acts[p:, :2], acting, self._names)
         applied, filt, used = self._filter(policy.uav, policy.ugv)
-        moved = world.advance(array_actions(applied[:p], applied[p:, :2], acting, self._names))
+        moved = world.advance(array_actions(applied[:p], applied[p:, :2], acting, self._names),
+                              None if filt is None else filt.plan)
         term, trunc = world.done_flags(self.config.stop_when_landed, self.config.max_cycles)
         still = acting & ~(term | trunc)
         ended = ~still.reshape(2, self.n_copies, -1).any(axis=(0, 2))
@@ -322,8 +322,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         age = np.zeros(len(self._acting), dtype=int)
         result, used = self.filter.filter(state, u_nominal, self._selection, age)
         applied = result.u_safe if self.shield_config.enabled else result.u_nominal
-        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
-        return normalized, result, used
+        return self.filter.normalized(applied), result, used
 
     def _last_step(self, ending: Array, just_docked: Array) -> _LastStep:
         """The last step of the copies ``ending`` (K,), sensed before they are reset."""

@@ -304,6 +304,23 @@ class UgvStep:
     saturated: Array
 
 
+@dataclass(frozen=True, eq=False)
+class UgvPlan:
+    """A :func:`step_ugv` result with its inputs, so that whoever steps the same poses (N, 3)
+    with the same commands u (N, 2) m/s can reuse it (:meth:`World.advance
+    <aeroground_env.world.World.advance>`: a shield forecasts the UGVs' step to build the UAVs'
+    rows, then the env takes that very step)."""
+
+    pose: Array
+    u: Array
+    step: UgvStep
+
+    def matches(self, pose: Array, u: Array) -> bool:
+        """Whether this is the step of ``pose`` under ``u`` (bit for bit)."""
+        return (pose.shape == self.pose.shape and u.shape == self.u.shape
+                and np.array_equal(pose, self.pose) and np.array_equal(u, self.u))
+
+
 def _saturated_command(
     u: Array, theta: Array, offset: float, half_track: float, wheel_speed_max: float,
     omega_max: float,

@@ -16,6 +16,7 @@ from aeroground_env import observations, tasks
 from aeroground_env.actions import ActionBatch, agent_names, array_actions, stack_actions
 from aeroground_env.collisions import KINDS, Contacts
 from aeroground_env.config import EnvConfig
+from aeroground_env.dynamics import UgvPlan
 from aeroground_env.infos import AgentInfos, lazy_infos
 from aeroground_env.state import WorldState
 from aeroground_env.world import NonFiniteStateError, World, reset_options
@@ -173,17 +174,19 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
                                            self.config.n_pairs))
 
     def step_arrays(
-        self, uav: Array, ugv: Array
+        self, uav: Array, ugv: Array, plan: UgvPlan | None = None
     ) -> tuple[
         dict[str, Array], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
     ]:
         """``step`` with the actions as arrays in ``possible_agents`` order: uav (N, 3), ugv
         (N, 2) normalized commands (rows of finished agents are ignored). For wrappers that
-        already hold their actions as arrays; the same checks (finite, clipped and flagged)."""
+        already hold their actions as arrays; the same checks (finite, clipped and flagged).
+        ``plan``: the UGVs' step a wrapper already computed for these commands (a shield's
+        forecast), used if it is exactly this step's (else the env computes its own)."""
         self._check_running()
         given = np.zeros(2 * self.config.n_pairs, dtype=bool)
         given[[self.agent_index[a] for a in self.agents]] = True
-        return self._advance(array_actions(uav, ugv, given, self.possible_agents))
+        return self._advance(array_actions(uav, ugv, given, self.possible_agents), plan)
 
     def _check_running(self) -> None:
         if self._world.tasks is None:
@@ -192,13 +195,13 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             raise RuntimeError("the episode is over (no active agents): call reset()")
 
     def _advance(
-        self, batch: ActionBatch
+        self, batch: ActionBatch, plan: UgvPlan | None = None
     ) -> tuple[
         dict[str, Array], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
     ]:
         """Physics, bookkeeping and the five dicts of one step."""
         world = self._world
-        moved = world.advance(batch)
+        moved = world.advance(batch, plan)
         sensed = world.sense()
         rewards = world.rewards(sensed, moved.just_docked)
         self.last_step = StepTelemetry(sensed.contacts, sensed.new_contacts[0],

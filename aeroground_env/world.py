@@ -180,16 +180,18 @@ class World:
     # ---------------------------------------------------------------------------------------------
     # one step
     # ---------------------------------------------------------------------------------------------
-    def advance(self, batch: ActionBatch) -> Moved:
+    def advance(self, batch: ActionBatch, plan: dynamics.UgvPlan | None = None) -> Moved:
         """Physics and bookkeeping of one step of every copy: batch uav (P, 3), ugv (P, 2)
-        normalized commands (rows of docked UAVs are ignored)."""
+        normalized commands (rows of docked UAVs are ignored). ``plan``: the UGVs' step
+        already computed for this state and these commands (a shield's forecast), used only
+        if it is exactly that (:meth:`~aeroground_env.dynamics.UgvPlan.matches`)."""
         cfg = self.config
         self._snapshot = None  # the world changes from here on
-        ugv = dynamics.step_ugv(
-            self.ugv_pose, batch.ugv * cfg.v_ugv_max, offset=cfg.offset,
-            half_track=cfg.half_track, wheel_speed_max=cfg.wheel_speed_max,
-            omega_max=cfg.omega_max, dt=cfg.dt, n_substeps=cfg.ugv_substeps,
-        )
+        u = batch.ugv * cfg.v_ugv_max
+        if plan is not None and plan.matches(self.ugv_pose, u):
+            ugv = plan.step
+        else:
+            ugv = ugv_step(self.ugv_pose, u, cfg)
         self.ugv_pose, self.ugv_v, self.ugv_omega = ugv.pose, ugv.v, ugv.omega
         self._move_uavs(batch.uav)
         self.steps += 1
@@ -508,3 +510,11 @@ def _replace_rows(old: tasks.Tasks | None, rows: Array, new: tasks.Tasks,
         base[rows] = value
         fields[f] = base
     return tasks.Tasks(**fields)
+
+
+def ugv_step(pose: Array, u: Array, config: EnvConfig) -> dynamics.UgvStep:
+    """The env's unicycle step of UGVs at ``pose`` (P, 3) under commands u (P, 2) m/s."""
+    return dynamics.step_ugv(pose, u, offset=config.offset, half_track=config.half_track,
+                             wheel_speed_max=config.wheel_speed_max,
+                             omega_max=config.omega_max, dt=config.dt,
+                             n_substeps=config.ugv_substeps)

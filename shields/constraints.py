@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env.dynamics import UgvPlan
+
 Array = np.ndarray
 
 #: row kind codes (``RowBlock.kind``); 0 is a padding row
@@ -184,9 +186,12 @@ class StepForecast:
     platform (N, 3) displacement of every UGV's platform-top centre over the step and
     docked (N, 3) of every docked UAV, from the UGVs' filtered commands of this very step
     (UGVs are filtered first: they do not avoid UAVs); nominal (N, 3) the UAVs' nominal
-    velocities, m/s (where the funnel's piecewise curvature rows are exact).
+    velocities, m/s (where the funnel's piecewise curvature rows are exact); plan the UGVs'
+    step itself (:class:`aeroground_env.dynamics.UgvPlan`: the env reuses it), None when not
+    known.
     """
 
     platform: Array
     docked: Array
     nominal: Array
+    plan: UgvPlan | None = None

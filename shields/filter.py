@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from aeroground_env.config import EnvConfig
-from aeroground_env.dynamics import step_ugv
+from aeroground_env.dynamics import UgvPlan
 from aeroground_env.state import WorldState
+from aeroground_env.world import ugv_step
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
 from shields.qp import QPProblem, QPSolution, solve
@@ -94,7 +95,7 @@ class ShieldFilter:
             filtered[rows] = True
         intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
-                            age, self.watchdog(age)), stages.used
+                            age, self.watchdog(age), stages.plan), stages.used
 
     def stages(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
                age: Array) -> _Stages:
@@ -111,12 +112,14 @@ class ShieldFilter:
         forecast = None
         if self.config.link.ideal:
             applied = ugv_sol.u if self.config.enabled else u_nominal[n:]
-            forecast = self._forecast(state, applied[:, :2], u_nominal[:n])
+            forecast = self._forecast(state, self.env_velocity(applied[:, :2],
+                                                               cfg.v_ugv_max),
+                                      u_nominal[:n])
         uav_block = self.watcher.uav_rows(state, sel.data, age, self.config.link.age_margin,
                                           forecast)
         uav = self._stage(uav_block, target, fallback, cfg.v_max, cap)
         used = ConstraintSet(uav_block, sel.ugv, sel.data, sel.step, sel.n_pairs)
-        return _Stages(uav, ugv, ugv_sol, used)
+        return _Stages(uav, ugv, ugv_sol, used, None if forecast is None else forecast.plan)
 
     def qp_problem(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
                    age: Array) -> tuple[Array, QPProblem, Array]:
@@ -166,13 +169,28 @@ class ShieldFilter:
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
         return _Stage(rows, problem, fallback[rows])
 
+    def normalized(self, u: Array) -> Array:
+        """The env's commands (2P, 3) float32 for velocities u (2P, 3) m/s, UAVs first: what
+        the shield hands the env (UGV rows: third entry 0)."""
+        n = len(u) // 2
+        scale = np.concatenate([np.full(n, self.env_config.v_max),
+                                np.full(n, self.env_config.v_ugv_max)])
+        return np.clip(u / scale[:, None], -1.0, 1.0).astype(np.float32)
+
+    @staticmethod
+    def env_velocity(u: Array, speed: float) -> Array:
+        """The velocity (P, d) m/s the env applies when handed ``u`` (P, d) m/s as a float32
+        command of one kind (``speed`` its per-axis limit): as :meth:`normalized`, then back
+        as the env reads it."""
+        return np.clip(u / speed, -1.0, 1.0).astype(np.float32).astype(float) * speed
+
     def _forecast(self, state: WorldState, ugv_u: Array, uav_nominal: Array) -> StepForecast:
         """Where every platform and docked UAV goes this step under the UGV commands ugv_u
-        (P, 2) m/s (uav_nominal (P, 3) m/s): the env's own unicycle step (pure), so exact."""
+        (P, 2) m/s as the env applies them (uav_nominal (P, 3) m/s): the env's own unicycle
+        step, so exact; it comes with the step (``StepForecast.plan``) for the env to reuse."""
         cfg = self.env_config
-        moved = step_ugv(np.asarray(state.ugv_pose), ugv_u, offset=cfg.offset,
-                         half_track=cfg.half_track, wheel_speed_max=cfg.wheel_speed_max,
-                         omega_max=cfg.omega_max, dt=cfg.dt, n_substeps=cfg.ugv_substeps)
+        pose = np.asarray(state.ugv_pose)
+        moved = ugv_step(pose, ugv_u, cfg)
         platform = np.zeros((state.n_pairs, 3))
         platform[:, :2] = moved.pose[:, :2] - state.ugv_pose[:, :2]
         turn = moved.pose[:, 2] - state.ugv_pose[:, 2]
@@ -181,7 +199,7 @@ class ShieldFilter:
         docked = platform.copy()
         docked[:, 0] += c * arm[:, 0] - s_ * arm[:, 1] - arm[:, 0]
         docked[:, 1] += s_ * arm[:, 0] + c * arm[:, 1] - arm[:, 1]
-        return StepForecast(platform, docked, uav_nominal)
+        return StepForecast(platform, docked, uav_nominal, UgvPlan(pose, ugv_u, moved))
 
 
 @dataclass(frozen=True)
@@ -196,12 +214,14 @@ class _Stage:
 
 @dataclass(frozen=True)
 class _Stages:
-    """Both kinds' QPs of a step, the UGVs' solution (solved first) and the rows used."""
+    """Both kinds' QPs of a step, the UGVs' solution (solved first), the rows used and the
+    UGVs' forecast step (None off the ideal link)."""
 
     uav: _Stage
     ugv: _Stage
     ugv_sol: QPSolution
     used: ConstraintSet
+    plan: UgvPlan | None
 
 
 def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]:

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from aeroground_env.dynamics import UgvPlan
 from shields.qp import Status
 from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSet, RowBlock
 
@@ -66,7 +67,9 @@ class FilterResult:
 
     u_nominal, u_safe (2N, 3) m/s (UGV rows use 2 columns); intervention (2N,); status (2N,)
     int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP;
-    age (2N,) steps of the data used; watchdog (2N,) bool the safe behaviour replaced the policy.
+    age (2N,) steps of the data used; watchdog (2N,) bool the safe behaviour replaced the policy;
+    plan the UGVs' step under the applied commands, forecast for the UAVs' rows (the env reuses
+    it; None off the ideal link).
     """
 
     u_nominal: Array
@@ -78,6 +81,7 @@ class FilterResult:
     filtered: Array
     age: Array
     watchdog: Array
+    plan: UgvPlan | None = None
 
     @classmethod
     def idle(cls, n_agents: int) -> FilterResult:

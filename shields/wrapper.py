@@ -73,8 +73,6 @@ class CBFShield(BaseParallelWrapper):
         self._state: WorldState | None = None
         n = base.config.n_pairs
         self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
-        self._v_scale = np.concatenate([np.full(n, base.config.v_max),
-                                        np.full(n, base.config.v_ugv_max)])
 
     # explicit forwards (no reliance on the wrapper's __getattr__)
     @property
@@ -118,10 +116,10 @@ class CBFShield(BaseParallelWrapper):
         result, before = self.filter.filter(self._state, u_nominal, before, age)
         qp_seconds = time.perf_counter() - t0
         applied = result.u_safe if self.config.enabled else result.u_nominal
-        normalized = np.clip(applied / self._v_scale[:, None], -1.0, 1.0).astype(np.float32)
-        if self.env is base:  # no wrapper in between: hand the arrays over directly
-            obs, rewards, terminated, truncated, infos = base.step_arrays(normalized[:n],
-                                                                          normalized[n:, :2])
+        normalized = self.filter.normalized(applied)
+        if self.env is base:  # no wrapper in between: hand the arrays (and the UGVs' step)
+            obs, rewards, terminated, truncated, infos = base.step_arrays(
+                normalized[:n], normalized[n:, :2], result.plan)
         else:
             env_actions = {}
             for name in base.agents:

@@ -173,3 +173,35 @@ def test_a_body_pressed_on_a_wall_is_one_wall_event() -> None:
         events += int(env.last_step.new_contacts[KINDS.index("wall")])
         steps_at_wall += infos["uav_0"]["collisions"]["wall"]
     assert steps_at_wall > 10 and events == 1
+
+
+def test_a_shields_ugv_forecast_is_the_envs_step_and_only_an_exact_one_is_reused() -> None:
+    """The shield forecasts the UGVs' step on the very commands it hands the env (float32,
+    then m/s as the env reads them): the env reuses that step, and its trajectory is the one
+    it computes itself; a plan for other commands or poses is ignored."""
+    from aeroground_env.actions import array_actions
+    from aeroground_env.dynamics import UgvPlan
+    from aeroground_env.world import ugv_step
+    from agents import NominalPolicy
+    from shields import CBFShield
+
+    shield = CBFShield(aeroground_env.parallel_env(n_pairs=4, landing_time=1.0))
+    obs, _ = shield.reset(seed=2)
+    policy, world = NominalPolicy(shield), shield.unwrapped.world
+    for _ in range(30):
+        pose = world.ugv_pose.copy()
+        obs, *_ = shield.step(policy.act(obs))
+        plan = shield.last_filter.plan
+        assert plan is not None and world.ugv_pose is plan.step.pose  # reused
+        own = ugv_step(pose, plan.u, world.config)
+        np.testing.assert_array_equal(own.pose, world.ugv_pose)
+    n, cfg = world.n, world.config
+    given = np.ones(2 * n, dtype=bool)
+    batch = array_actions(np.zeros((n, 3)), np.full((n, 2), 0.5), given, shield.possible_agents)
+    u = batch.ugv * cfg.v_ugv_max
+    for wrong in (UgvPlan(world.ugv_pose.copy(), u + 1e-12, ugv_step(world.ugv_pose, u, cfg)),
+                  UgvPlan(world.ugv_pose + 1e-12, u, ugv_step(world.ugv_pose, u + 1.0, cfg))):
+        pose = world.ugv_pose.copy()
+        world.advance(batch, wrong)
+        assert world.ugv_pose is not wrong.step.pose
+        np.testing.assert_array_equal(world.ugv_pose, ugv_step(pose, u, cfg).pose)

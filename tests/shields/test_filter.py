@@ -27,8 +27,17 @@ def _random_actions(env, rng, drift=0.0):
 
 def _assert_same_result(got: FilterResult, want: FilterResult) -> None:
     for field in dataclasses.fields(FilterResult):
-        np.testing.assert_array_equal(getattr(got, field.name), getattr(want, field.name),
-                                      err_msg=field.name)
+        mine, theirs = getattr(got, field.name), getattr(want, field.name)
+        if field.name == "plan":  # the UGVs' forecast step: its inputs and its result
+            assert (mine is None) == (theirs is None)
+            if mine is None:
+                continue
+            for part, value in zip((mine.pose, mine.u, *dataclasses.astuple(mine.step)),
+                                   (theirs.pose, theirs.u, *dataclasses.astuple(theirs.step)),
+                                   strict=True):
+                np.testing.assert_array_equal(part, value, err_msg=field.name)
+            continue
+        np.testing.assert_array_equal(mine, theirs, err_msg=field.name)
 
 
 def _independent_filter(shield: CBFShield) -> ShieldFilter:
@@ -97,6 +106,9 @@ class _Spy:
 
     def nominal(self, uav, ugv):
         return self.inner.nominal(uav, ugv)
+
+    def normalized(self, u):
+        return self.inner.normalized(u)
 
     def filter(self, state, u_nominal, sel, age):
         out = self.inner.filter(state, u_nominal, sel, age)
