@@ -131,6 +131,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self.is_uav = self._world.is_uav
         self.partner = self._world.partner
         self.last_step: StepTelemetry | None = None
+        self._acting = np.zeros(2 * n, dtype=bool)
         self.step_infos: AgentInfos | None = None
         """What builds the last reset's or step's infos (wrappers extend it)."""
         self.np_random, self.np_random_seed = seeding.np_random()
@@ -155,6 +156,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         world.reset(np.zeros(1, dtype=np.intp), [self.np_random], np.array([landing_time]),
                     np.array([signal]))
         self.agents = self.possible_agents[:]
+        self._acting = np.ones(len(self.possible_agents), dtype=bool)  # rows of self.agents
         sensed = world.sense()
         n = self.config.n_pairs
         zeros2n = np.zeros(2 * n, dtype=bool)
@@ -184,9 +186,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         ``plan``: the UGVs' step a wrapper already computed for these commands (a shield's
         forecast), used if it is exactly this step's (else the env computes its own)."""
         self._check_running()
-        given = np.zeros(2 * self.config.n_pairs, dtype=bool)
-        given[[self.agent_index[a] for a in self.agents]] = True
-        return self._advance(array_actions(uav, ugv, given, self.possible_agents), plan)
+        return self._advance(array_actions(uav, ugv, self._acting.copy(), self.possible_agents),
+                             plan)
 
     def _check_running(self) -> None:
         if self._world.tasks is None:
@@ -216,6 +217,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             terminated[name] = done_l[i]
             truncated[name] = cut_l[i]  # also when it terminates on that step (RLlib, TorchRL)
         self.agents = [a for a in acting if not (terminated[a] or truncated[a])]
+        self._acting &= ~(done | cut)
         obs = sensed.obs
         rew = rewards.tolist()
         obs_d = {a: obs[self.agent_index[a]] for a in acting}

@@ -93,7 +93,8 @@ class ShieldFilter:
                                                                         > stage.problem.lo)
             binding[rows] = sol.active.sum(axis=1) + on_bound.sum(axis=1)
             filtered[rows] = True
-        intervention = np.linalg.norm(u_safe - u_nominal, axis=1)
+        change = u_safe - u_nominal
+        intervention = np.sqrt(np.einsum("pd,pd->p", change, change))
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
                             age, self.watchdog(age), stages.plan), stages.used
 
@@ -237,11 +238,13 @@ def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]
         axis = np.abs(grad).argmax(axis=1)
         sign = grad[np.arange(n_box), axis]
         bound = -block.b[:, :n_box] / sign
-        for j in range(n_box):
-            if sign[j] > 0:
-                lo[:, axis[j]] = np.maximum(lo[:, axis[j]], bound[:, j])
+        for side, out, tighter in ((sign > 0, lo, np.maximum), (sign < 0, hi, np.minimum)):
+            axes = axis[side]
+            if len(set(axes.tolist())) == len(axes):  # a box: one row per axis and side
+                out[:, axes] = tighter(out[:, axes], bound[:, side])
             else:
-                hi[:, axis[j]] = np.minimum(hi[:, axis[j]], bound[:, j])
+                for j in np.flatnonzero(side):
+                    out[:, axis[j]] = tighter(out[:, axis[j]], bound[:, j])
     inner = np.minimum(speed, cap / np.sqrt(d))[:, None]
     lo_c, hi_c = np.maximum(lo, -inner), np.minimum(hi, inner)
     clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins

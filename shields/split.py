@@ -108,12 +108,15 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     :func:`part`."""
     away = own - point
     away /= np.maximum(np.sqrt(np.einsum("pd,pd->p", away, away)), 1e-12)[:, None]
-    walls = np.minimum(escape(limits, state, agent, own, away, rate=CORNER_RATE),
-                       escape(limits, state, other, point, -away, rate=CORNER_RATE))
+    p = len(agent)
+    # both agents of every pair in one call per measure (escape works row by row)
+    both, at, direction = (np.concatenate([agent, other]), np.concatenate([own, point]),
+                           np.concatenate([away, -away]))
+    pinned = escape(limits, state, both, at, direction, rate=CORNER_RATE)
+    free = escape(limits, state, both, at, direction, funnel=True)
+    walls = np.minimum(pinned[:p], pinned[p:])
     limit = np.where(agent < state.n_pairs, limits.v_max, limits.v_ugv_max)
-    return np.column_stack([escape(limits, state, agent, own, away, funnel=True),
-                            escape(limits, state, other, point, -away, funnel=True),
-                            np.clip(1.0 - walls / limit, 0.0, 1.0)])
+    return np.column_stack([free[:p], free[p:], np.clip(1.0 - walls / limit, 0.0, 1.0)])
 
 
 def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array, direction: Array,

@@ -353,6 +353,10 @@ class Watcher:
             b[:, :n_box] = box.rows(self.xi)[1]
         h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
         kind[:, :n_box] = BOX
+        relax = np.ones((m, cap))
+        relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
+        if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
+            return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
         count = data.count[agents]  # slots fill from the left
         row = np.repeat(np.arange(m), count)
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
@@ -439,8 +443,6 @@ class Watcher:
                                          radius**2 - self.true_radius[k] ** 2)
         kind[row, col] = k
         other[row, col] = who
-        relax = np.ones((m, cap))
-        relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
         relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split_row, 1.0, RELAX_UNSHARED))
         return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
 
