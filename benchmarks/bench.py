@@ -59,7 +59,13 @@ class BenchRow:
     fast_us_per_agent_p99: float
     shield_us_per_agent: float
     whole_shield_us_per_agent: float
-    """(shielded step - env step) / agents: Watcher, QP, bookkeeping and info dicts, us."""
+    """(shielded step - env step) / agents, the default ``fast`` QP: Watcher, QP, bookkeeping
+    and the info dicts (built on first read: not read here), us."""
+    whole_compiled_us_per_agent: float
+    """The same with ``ShieldConfig(backend="compiled")`` (nan without numba), us."""
+    whole_read_us_per_agent: float
+    """The same (``compiled`` where numba is, else ``fast``) with every agent's info read after
+    every step, minus the env's step with its infos read (the next ``steps`` steps), us."""
     compiled_us_per_agent: float
     """The ``compiled`` QP backend on the same problems, us per agent (nan without numba)."""
     clarabel_us_per_agent: float
@@ -77,22 +83,28 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     """One configuration, in its own process."""
     import aeroground_env
     from agents import NominalPolicy
-    from shields import CBFShield
+    from shields import CBFShield, ShieldConfig
     from shields.qp import solve
 
     n, model, cfg = args
     kwargs = dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
                   max_cycles=10 * (cfg.steps + cfg.warmup))
+    compiled = importlib.util.find_spec("numba") is not None
     raw = aeroground_env.parallel_env(**kwargs)
     shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
+    # the whole shield on the compiled QP, and with every info read (the same episode)
+    fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
+                        ShieldConfig(backend="compiled" if compiled else "fast"))
     policy = NominalPolicy(raw)
     obs_raw, _ = raw.reset(seed=0)
     obs, _ = shielded.reset(seed=0)
+    obs_c, _ = fastest.reset(seed=0)
     for _ in range(cfg.warmup):
         obs_raw, *_ = raw.step(policy.act(obs_raw))
         obs, *_ = shielded.step(policy.act(obs))
+        obs_c, *_ = fastest.step(policy.act(obs_c))
     env_t, shield_t, watcher_t, fast_t, fast_per, slow = [], [], [], [], [], {}
-    compiled = importlib.util.find_spec("numba") is not None
+    fastest_t, env_read_t, fastest_read_t = [], [], []
     compiled_per: list[float] = []
     if compiled:  # compile outside the timed steps
         solve(shielded.qp_problem(policy.act(obs))[1], "compiled")
@@ -124,10 +136,25 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         t0 = time.perf_counter()
         obs, *_ = shielded.step(actions)
         shield_t.append(time.perf_counter() - t0)
+        actions = policy.act(obs_c)
+        t0 = time.perf_counter()
+        obs_c, *_ = fastest.step(actions)
+        fastest_t.append(time.perf_counter() - t0)
         summary = shielded.last_summary
         watcher_t.append(summary.watcher_seconds)
         rows.append(summary.rows_mean_uav)
         intervened.append(summary.n_intervened / max(summary.n_filtered, 1))
+    # then every agent's info read after each step, in steps of their own (the infos read
+    # stay alive until the next step's: they would tax the other timings' collections)
+    for _ in range(cfg.steps):
+        actions = policy.act(obs_raw)
+        t0 = time.perf_counter()
+        obs_raw, *_, infos = raw.step(actions)
+        env_read_t.append(time.perf_counter() - t0 + _read_all(infos))
+        actions = policy.act(obs_c)
+        t0 = time.perf_counter()
+        obs_c, *_, infos = fastest.step(actions)
+        fastest_read_t.append(time.perf_counter() - t0 + _read_all(infos))
     agents_n = 2 * n
     med = lambda xs: float(np.median(xs))  # noqa: E731
     p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
@@ -138,6 +165,9 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         fast_us_per_agent_p99=1e6 * p99(fast_per),
         shield_us_per_agent=1e6 * (med(watcher_t) + med(fast_t)) / agents_n,
         whole_shield_us_per_agent=1e6 * (med(shield_t) - med(env_t)) / agents_n,
+        whole_compiled_us_per_agent=(1e6 * (med(fastest_t) - med(env_t)) / agents_n
+                                     if compiled else float("nan")),
+        whole_read_us_per_agent=1e6 * (med(fastest_read_t) - med(env_read_t)) / agents_n,
         compiled_us_per_agent=1e6 * med(compiled_per) if compiled_per else float("nan"),
         clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
         clarabel_us_per_agent_p99=1e6 * p99(slow["clarabel"]),
@@ -148,6 +178,14 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         rows_mean=float(np.mean(rows)), intervened_share=float(np.mean(intervened)),
     ))
+
+
+def _read_all(infos: dict[str, dict[str, Any]]) -> float:
+    """Seconds to read every key of every agent's info (each is built on its first read)."""
+    t0 = time.perf_counter()
+    for info in infos.values():
+        len(info)
+    return time.perf_counter() - t0
 
 
 MPE_SPREAD = "simple_spread_v4"
@@ -241,6 +279,8 @@ def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> di
         out["whole_shield_us_per_agent_N1000"] = kin[1000]["whole_shield_us_per_agent"]
         if np.isfinite(kin[1000]["compiled_us_per_agent"]):
             out["compiled_us_per_agent_N1000"] = kin[1000]["compiled_us_per_agent"]
+            out["whole_compiled_us_per_agent_N1000"] = kin[1000]["whole_compiled_us_per_agent"]
+        out["whole_read_us_per_agent_N1000"] = kin[1000]["whole_read_us_per_agent"]
         out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
         if 10 in kin:
             out["per_agent_N1000_vs_N10"] = (kin[1000]["shield_us_per_agent"]
@@ -268,7 +308,9 @@ TARGETS = (
     ("fast_vs_cvxpy_N50", ">=", 300.0, "fast vs cvxpy per agent-QP, N = 50"),
     ("shield_us_per_agent_N1000", "<=", 3.0, "us per agent-QP incl. Watcher, N = 1000"),
     ("whole_shield_us_per_agent_N1000", "<=", 3.0,
-     "whole shield (with - without), us per agent, N = 1000"),
+     "whole shield (with - without), fast QP, us per agent, N = 1000"),
+    ("whole_compiled_us_per_agent_N1000", "<=", 3.0,
+     "whole shield (with - without), compiled QP, us per agent, N = 1000"),
     ("compiled_us_per_agent_N1000", "<=", 0.3, "compiled QP, us per agent, N = 1000"),
     ("shielded_vs_env_N100", "<=", 2.0, "shielded / unshielded step, N = 100 (kinematic)"),
     ("per_agent_N1000_vs_N10", "<=", 1.5, "shield time per agent, N = 1000 vs N = 10"),
@@ -279,14 +321,16 @@ TARGETS = (
 def table(result: dict[str, Any]) -> str:
     """Plain-text report: per-configuration figures, mpe2, derived targets."""
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
-            "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "clarabel us/ag",
+            "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "whole compiled",
+            "whole read", "clarabel us/ag",
             "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB")
     lines = ["  ".join(f"{h:>10}" for h in head)]
     for r in result["rows"]:
         vals = (r["pairs"], r["model"], r["env_ms"], r["shielded_ms"], r["watcher_ms"],
                 r["fast_ms"], r["fast_us_per_agent"], r["fast_us_per_agent_p99"],
                 r["compiled_us_per_agent"], r["shield_us_per_agent"],
-                r["whole_shield_us_per_agent"], r["clarabel_us_per_agent"],
+                r["whole_shield_us_per_agent"], r["whole_compiled_us_per_agent"],
+                r["whole_read_us_per_agent"], r["clarabel_us_per_agent"],
                 r["cvxpy_us_per_agent"],
                 r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])
         lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"
