@@ -80,7 +80,11 @@ class BenchRow:
 
 
 def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
-    """One configuration, in its own process."""
+    """One configuration, in its own process: three loops of ``cfg.steps`` steps each, on the
+    same episode (the landing signal comes during the first): (1) the env's, the shielded
+    (``fast``) and the compiled-QP shield's steps side by side, nothing else between them (each
+    agent's actions computed outside the timed region); (2) the Watcher, the QP per backend on
+    the shield's problems, and the shield's summary; (3) steps with every agent's info read."""
     import aeroground_env
     from agents import NominalPolicy
     from shields import CBFShield, ShieldConfig
@@ -92,30 +96,38 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     compiled = importlib.util.find_spec("numba") is not None
     raw = aeroground_env.parallel_env(**kwargs)
     shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
-    # the whole shield on the compiled QP, and with every info read (the same episode)
     fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
                         ShieldConfig(backend="compiled" if compiled else "fast"))
+    envs = (raw, shielded, fastest)
     policy = NominalPolicy(raw)
-    obs_raw, _ = raw.reset(seed=0)
-    obs, _ = shielded.reset(seed=0)
-    obs_c, _ = fastest.reset(seed=0)
-    for _ in range(cfg.warmup):
-        obs_raw, *_ = raw.step(policy.act(obs_raw))
-        obs, *_ = shielded.step(policy.act(obs))
-        obs_c, *_ = fastest.step(policy.act(obs_c))
-    env_t, shield_t, watcher_t, fast_t, fast_per, slow = [], [], [], [], [], {}
-    fastest_t, env_read_t, fastest_read_t = [], [], []
-    compiled_per: list[float] = []
+    obs = [env.reset(seed=0)[0] for env in envs]
     if compiled:  # compile outside the timed steps
-        solve(shielded.qp_problem(policy.act(obs))[1], "compiled")
-    rows, intervened, rng = [], [], np.random.default_rng(0)
-    for k in range(cfg.steps):
-        actions = policy.act(obs_raw)
+        solve(shielded.qp_problem(policy.act(obs[1]))[1], "compiled")
+
+    def step(k: int, read: bool = False) -> float:
+        """Seconds of env k's step on its policy's actions (and of reading its infos); an
+        episode that ended starts again, untimed."""
+        if not envs[k].agents:
+            obs[k] = envs[k].reset(seed=k + 1)[0]
+        actions = policy.act(obs[k])
         t0 = time.perf_counter()
-        obs_raw, *_ = raw.step(actions)
-        env_t.append(time.perf_counter() - t0)
-        actions = policy.act(obs)
-        agents, problem, fallback = shielded.qp_problem(actions)
+        obs[k], *_, infos = envs[k].step(actions)
+        elapsed = time.perf_counter() - t0
+        return elapsed + (_read_all(infos) if read else 0.0)
+
+    for _ in range(cfg.warmup):
+        for k in range(3):
+            step(k)
+    env_t, shield_t, fastest_t = [], [], []
+    for _ in range(cfg.steps):  # (1)
+        env_t.append(step(0))
+        shield_t.append(step(1))
+        fastest_t.append(step(2))
+    watcher_t, fast_t, fast_per, slow = [], [], [], {}
+    compiled_per: list[float] = []
+    rows, intervened, rng = [], [], np.random.default_rng(0)
+    for k in range(cfg.steps):  # (2)
+        agents, problem, fallback = shielded.qp_problem(policy.act(obs[1]))
         t0 = time.perf_counter()
         solve(problem, "fast", fallback=fallback)
         fast_t.append(time.perf_counter() - t0)
@@ -133,28 +145,16 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
                     t0 = time.perf_counter()
                     solve(one, backend, fallback=fallback[[i]])
                     slow.setdefault(backend, []).append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        obs, *_ = shielded.step(actions)
-        shield_t.append(time.perf_counter() - t0)
-        actions = policy.act(obs_c)
-        t0 = time.perf_counter()
-        obs_c, *_ = fastest.step(actions)
-        fastest_t.append(time.perf_counter() - t0)
+        step(1)
         summary = shielded.last_summary
         watcher_t.append(summary.watcher_seconds)
         rows.append(summary.rows_mean_uav)
         intervened.append(summary.n_intervened / max(summary.n_filtered, 1))
-    # then every agent's info read after each step, in steps of their own (the infos read
-    # stay alive until the next step's: they would tax the other timings' collections)
+    # (3): the infos read stay alive until the next step's, so they get steps of their own
+    env_read_t, fastest_read_t = [], []
     for _ in range(cfg.steps):
-        actions = policy.act(obs_raw)
-        t0 = time.perf_counter()
-        obs_raw, *_, infos = raw.step(actions)
-        env_read_t.append(time.perf_counter() - t0 + _read_all(infos))
-        actions = policy.act(obs_c)
-        t0 = time.perf_counter()
-        obs_c, *_, infos = fastest.step(actions)
-        fastest_read_t.append(time.perf_counter() - t0 + _read_all(infos))
+        env_read_t.append(step(0, read=True))
+        fastest_read_t.append(step(2, read=True))
     agents_n = 2 * n
     med = lambda xs: float(np.median(xs))  # noqa: E731
     p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731

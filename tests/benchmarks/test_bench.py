@@ -1,0 +1,23 @@
+"""The speed bench's measurement runs end to end on a tiny configuration (its figures are
+timings: only their presence and signs are checked here; speed lives in the bench itself)."""
+
+from __future__ import annotations
+
+import math
+
+from benchmarks.bench import BenchConfig, _measure, derived
+
+
+def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
+    cfg = BenchConfig(pairs=(2,), models=("kinematic",), steps=4, warmup=2, sample=2,
+                      slow_steps=1)
+    row = _measure((2, "kinematic", cfg))
+    assert row["pairs"] == 2 and row["agents"] == 4
+    for key in ("env_ms", "shielded_ms", "watcher_ms", "fast_ms", "clarabel_us_per_agent",
+                "cvxpy_us_per_agent", "agent_steps_per_s", "peak_mb"):
+        assert row[key] > 0, key
+    for key in ("whole_shield_us_per_agent", "whole_compiled_us_per_agent",
+                "whole_read_us_per_agent"):  # differences of medians: any sign, but a number
+        assert isinstance(row[key], float) and (math.isfinite(row[key]) or math.isnan(row[key]))
+    assert math.isfinite(row["whole_read_us_per_agent"])
+    assert derived([row], []) == {}  # no N = 1000 or 50 row: no targets
