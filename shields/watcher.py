@@ -39,7 +39,6 @@ that used to live here.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from dataclasses import dataclass
 
@@ -478,45 +477,34 @@ def uav_floor(config: EnvConfig) -> float:
 @dataclass(frozen=True)
 class _Points:
     """The points barriers are taken between, in ``possible_agents`` numbering: UAV centres,
-    UGV platform-top centres (seen by UAVs) and UGV offset points (seen by UGVs)."""
+    UGV platform-top centres (seen by UAVs) and UGV offset points (seen by UGVs), stacked in
+    that order: point, vel (3N, 3)."""
 
-    uav: Array
-    uav_vel: Array
-    platform: Array
-    platform_vel: Array
-    offset: Array
-    offset_vel: Array
+    point: Array
+    vel: Array
 
     def of(self, other: Array, kind: Array) -> tuple[Array, Array]:
         """Point and velocity (P, 3) of each ``other`` agent in a row of ``kind``: a UAV's
         centre (AA), a UGV's platform-top centre (AGO, AGC) or offset point (GG)."""
-        n = len(self.uav)
+        n = len(self.point) // 3
         table = _KIND_TABLE[kind]  # 0: UAV centres, 1: platforms, 2: offset points
         row = table * n + other % n
-        return self._stacked[0][row], self._stacked[1][row]
-
-    @functools.cached_property
-    def _stacked(self) -> tuple[Array, Array]:
-        """Every point and every velocity (3N, 3): UAV centres, platforms, offset points."""
-        return (np.concatenate([self.uav, self.platform, self.offset]),
-                np.concatenate([self.uav_vel, self.platform_vel, self.offset_vel]))
+        return self.point[row], self.vel[row]
 
     def own(self, agent: Array) -> Array:
         """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""
-        n = len(self.uav)  # UAV a: row a of the stacked points; UGV a (n <= a < 2n): a + n
-        return self._stacked[0][np.where(agent < n, agent, agent + n)]
+        n = len(self.point) // 3  # UAV a: row a; UGV a (n <= a < 2n): its offset point, a + n
+        return self.point[np.where(agent < n, agent, agent + n)]
 
 
 def _points(state: WorldState, platform_height: float) -> _Points:
     n = state.n_pairs
-    zeros = np.zeros((n, 1))
-    return _Points(
-        uav=state.uav_pos, uav_vel=state.uav_vel,
-        platform=np.column_stack([state.ugv_pose[:, :2], np.full(n, platform_height)]),
-        platform_vel=np.column_stack([state.ugv_vel, zeros]),
-        offset=np.column_stack([state.ugv_offset_pos, zeros]),
-        offset_vel=np.column_stack([state.ugv_offset_vel, zeros]),
-    )
+    point, vel = np.zeros((3 * n, 3)), np.zeros((3 * n, 3))
+    point[:n], vel[:n] = state.uav_pos, state.uav_vel
+    point[n:2 * n, :2], point[n:2 * n, 2] = state.ugv_pose[:, :2], platform_height
+    vel[n:2 * n, :2] = state.ugv_vel
+    point[2 * n:, :2], vel[2 * n:, :2] = state.ugv_offset_pos, state.ugv_offset_vel
+    return _Points(point, vel)
 
 
 def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
