@@ -100,18 +100,18 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
                         ShieldConfig(backend="compiled" if compiled else "fast"))
     envs = (raw, shielded, fastest)
     policy = NominalPolicy(raw)
-    obs = [env.reset(seed=0)[0] for env in envs]
+    current = [env.reset(seed=0)[0] for env in envs]  # each env's latest observations
     if compiled:  # compile outside the timed steps
-        solve(shielded.qp_problem(policy.act(obs[1]))[1], "compiled")
+        solve(shielded.qp_problem(policy.act(current[1]))[1], "compiled")
 
     def step(k: int, read: bool = False) -> float:
         """Seconds of env k's step on its policy's actions (and of reading its infos); an
         episode that ended starts again, untimed."""
         if not envs[k].agents:
-            obs[k] = envs[k].reset(seed=k + 1)[0]
-        actions = policy.act(obs[k])
+            current[k] = envs[k].reset(seed=k + 1)[0]
+        actions = policy.act(current[k])
         t0 = time.perf_counter()
-        obs[k], *_, infos = envs[k].step(actions)
+        current[k], *_, infos = envs[k].step(actions)
         elapsed = time.perf_counter() - t0
         return elapsed + (_read_all(infos) if read else 0.0)
 
@@ -127,7 +127,7 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     compiled_per: list[float] = []
     rows, intervened, rng = [], [], np.random.default_rng(0)
     for k in range(cfg.steps):  # (2)
-        agents, problem, fallback = shielded.qp_problem(policy.act(obs[1]))
+        agents, problem, fallback = shielded.qp_problem(policy.act(current[1]))
         t0 = time.perf_counter()
         solve(problem, "fast", fallback=fallback)
         fast_t.append(time.perf_counter() - t0)
