@@ -20,9 +20,10 @@ Infos
 An acting slot's info is a :class:`~aeroground_env.infos.LazyInfo`: the env's and the shield's
 keys of that agent (those of ``CBFShield``'s infos), built for the whole step on the first read
 of one of them. The keys SB3 reads (``terminal_observation``, ``TimeLimit.truncated``,
-``episode``) and the training records below cost nothing until read. The info of the first acting slot of every copy holds
-``"team"``, the copy's step counts (:data:`TEAM_KEY`), and on the copy's last step
-``"team_episode"`` (:data:`TEAM_EPISODE_KEY`); :class:`train.ppo_stats.TrainingStats` reads both.
+``episode``) and the training records below cost nothing until read. The info of the first
+acting slot of every copy holds ``"team"``, the copy's step counts (:data:`TEAM_KEY`), and on
+the copy's last step ``"team_episode"`` (:data:`TEAM_EPISODE_KEY`);
+:class:`train.ppo_stats.TrainingStats` reads both.
 """
 
 from __future__ import annotations

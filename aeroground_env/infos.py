@@ -18,14 +18,22 @@ What fills it is the step's *source*, an object with ``keys`` (the keys it fills
 
 A source reads only what it captured at its step (arrays of its own, snapshots), so an info
 read several steps later still describes its own step.
+
+What a ``dict`` subclass cannot do: code that reads a dict's storage without calling its
+methods sees an unread info as empty. In the standard library that is ``json``'s C encoder
+(``json.dumps(info)`` gives ``{}``; with ``indent`` it is right); outside it, C extensions such
+as dm-tree's ``flatten`` and orjson. Read the infos first: :func:`plain` (or ``dict(info)``).
+Everything that goes through the dict's methods (``in``, ``get``, ``[]``, iteration, ``len``,
+``==`` and ``!=``, ``|``, ``dict(info)``, ``{**info}``, ``copy``, ``pickle``) sees the full
+info.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Protocol
 
-__all__ = ["AgentInfos", "InfoLayer", "LazyInfo", "StepInfos", "lazy_info", "lazy_infos"]
+__all__ = ["AgentInfos", "InfoLayer", "LazyInfo", "StepInfos", "lazy_info", "lazy_infos", "plain"]
 
 
 class InfoSource(Protocol):
@@ -53,7 +61,7 @@ class LazyInfo(dict):
     _agent: int
 
     def _fill(self) -> None:
-        step = self._step
+        step = getattr(self, "_step", None)  # unset when built by the constructor alone
         if step is not None:
             self._step = None
             for key, value in step.info(self._agent).items():
@@ -62,7 +70,7 @@ class LazyInfo(dict):
 
     def _lazy(self, key: object) -> bool:
         """Whether ``key`` is still to be filled in."""
-        step = self._step
+        step = getattr(self, "_step", None)
         return step is not None and key in step.keys and not dict.__contains__(self, key)
 
     def __getitem__(self, key: str) -> Any:
@@ -107,7 +115,20 @@ class LazyInfo(dict):
             other._fill()
         return dict.__eq__(self, other)
 
+    def __ne__(self, other: object) -> bool:
+        return not self.__eq__(other)
+
     __hash__ = None  # type: ignore[assignment]
+
+    def __or__(self, other: Any) -> Any:
+        return self.copy() | other
+
+    def __ror__(self, other: Any) -> Any:
+        return other | self.copy()
+
+    def __reversed__(self) -> Iterator[str]:
+        self._fill()
+        return dict.__reversed__(self)
 
     def keys(self) -> Any:
         self._fill()
@@ -140,6 +161,14 @@ class LazyInfo(dict):
     def __repr__(self) -> str:
         self._fill()
         return f"LazyInfo({dict.__repr__(self)})"
+
+
+def plain(infos: Mapping[Any, dict[str, Any]]) -> dict[Any, dict[str, Any]]:
+    """``infos`` (agent -> info) with every info a plain ``dict``, read now: for code that
+    reads a dict's storage without its methods (the ``json`` module's C encoder, dm-tree,
+    orjson), which would see an unread :class:`LazyInfo` as empty."""
+    return {agent: info.copy() if isinstance(info, LazyInfo) else info
+            for agent, info in infos.items()}
 
 
 def lazy_info(step: InfoSource, agent: int, own: dict[str, Any] | None = None) -> LazyInfo:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -155,6 +156,10 @@ class ConstraintSet:
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"ConstraintSet is read-only (tried to set {name!r})")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Copied, deep-copied and pickled with its UAV block built."""
+        return (ConstraintSet, (self.uav, self.ugv, self.data, self.step, self.n_pairs))
 
     @property
     def uav(self) -> RowBlock:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import aeroground_env
+import aeroground_env.infos
 from aeroground_env.env import ENV_INFO_KEYS, env_infos
 from aeroground_env.infos import AgentInfos, LazyInfo, lazy_info
 from agents import AdversarialPolicy, NominalPolicy
@@ -135,3 +136,37 @@ def test_lazy_info_pickles_and_copies_as_the_plain_dict() -> None:
         assert all(type(v) is dict for v in clone.values())
         assert _plain(clone) == _plain(infos)
     assert type(infos["uav_0"].copy()) is dict and type(copy.copy(infos["uav_1"])) is dict
+
+
+def test_lazy_info_operators_and_plain_copies() -> None:
+    """The dict operations Python routes through the class see the whole info; for the C
+    readers that do not (json's encoder), plain() gives plain dicts."""
+    import json
+
+    env = aeroground_env.parallel_env(n_pairs=2)
+    obs, _ = env.reset(seed=0)
+    _, _, _, _, infos = env.step(NominalPolicy(env).act(obs))
+    full = {k: dict(v) for k, v in infos.items()}
+    step = env.unwrapped.step_infos
+    unequal = lazy_info(step, 0).__ne__  # an unread info against its own values
+    assert unequal(full["uav_0"]) is False and unequal({}) is True
+    assert (lazy_info(step, 1) | {}) == full["uav_1"]
+    assert ({} | lazy_info(step, 1)) == full["uav_1"]
+    assert list(reversed(lazy_info(step, 2))) == list(reversed(full["ugv_0"]))
+    rebuilt = type(infos["uav_0"])({"a": 1})  # built by the constructor alone: a plain mapping
+    assert rebuilt["a"] == 1 and dict(rebuilt) == {"a": 1}
+    flat = aeroground_env.infos.plain(infos)
+    assert all(type(v) is dict for v in flat.values()) and flat == full
+    assert json.loads(json.dumps(flat)) == json.loads(json.dumps(full))
+
+
+def test_constraint_sets_copy_and_pickle_with_their_uav_block() -> None:
+    shield = CBFShield(aeroground_env.parallel_env(n_pairs=3))
+    obs, _ = shield.reset(seed=0)
+    shield.step(NominalPolicy(shield).act(obs))
+    for rows in (shield.selection, shield.last_rows):
+        for clone in (copy.copy(rows), copy.deepcopy(rows), pickle.loads(pickle.dumps(rows))):
+            np.testing.assert_array_equal(clone.uav.A, rows.uav.A)
+            np.testing.assert_array_equal(clone.ugv.b, rows.ugv.b)
+            assert clone.step == rows.step and clone.n_pairs == rows.n_pairs
+    copy.deepcopy(shield)
