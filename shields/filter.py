@@ -173,17 +173,15 @@ class ShieldFilter:
     def normalized(self, u: Array) -> Array:
         """The env's commands (2P, 3) float32 for velocities u (2P, 3) m/s, UAVs first: what
         the shield hands the env (UGV rows: third entry 0)."""
-        n = len(u) // 2
-        scale = np.concatenate([np.full(n, self.env_config.v_max),
-                                np.full(n, self.env_config.v_ugv_max)])
-        return np.clip(u / scale[:, None], -1.0, 1.0).astype(np.float32)
+        n, cfg = len(u) // 2, self.env_config
+        return np.concatenate([_command(u[:n], cfg.v_max), _command(u[n:], cfg.v_ugv_max)])
 
     @staticmethod
     def env_velocity(u: Array, speed: float) -> Array:
         """The velocity (P, d) m/s the env applies when handed ``u`` (P, d) m/s as a float32
         command of one kind (``speed`` its per-axis limit): as :meth:`normalized`, then back
         as the env reads it."""
-        return np.clip(u / speed, -1.0, 1.0).astype(np.float32).astype(float) * speed
+        return _command(u, speed).astype(float) * speed
 
     def _forecast(self, state: WorldState, ugv_u: Array, uav_nominal: Array) -> StepForecast:
         """Where every platform and docked UAV goes this step under the UGV commands ugv_u
@@ -250,6 +248,11 @@ def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]
     clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins
     lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
     return np.clip(lo_c, -speed, speed), np.clip(hi_c, -speed, speed)
+
+
+def _command(u: Array, speed: float) -> Array:
+    """Velocities u (P, d) m/s of one kind as the env's normalized float32 commands (P, d)."""
+    return np.clip(u / speed, -1.0, 1.0).astype(np.float32)
 
 
 def _n_box(block: RowBlock) -> int:

@@ -174,8 +174,8 @@ def replace_agents(rows: AgentRows, agents: Array, local: AgentRows) -> AgentRow
 
 
 class AgentRowsCache:
-    """:func:`agent_rows` of the last two constraint sets seen (on the ideal link a step's
-    'before' set is the previous step's 'after', so each set is scattered once)."""
+    """:func:`agent_rows` of the last two constraint sets seen (the batched env reads the
+    Watcher's set of a step for both that step's infos and its copies' reset infos)."""
 
     def __init__(self, n_agents: int) -> None:
         self.n_agents = n_agents
