@@ -245,7 +245,9 @@ class EnvConfig:
             if getattr(self, name) < collision[key]:
                 raise ValueError(
                     f"{name}={getattr(self, name)} is below the bodies' collision distance "
-                    f"{collision[key]:.3f} in its space: the barrier could not prevent contact"
+                    f"{collision[key]:.3f} in its space (a docked UAV counts as part of its "
+                    f"platform, land_tol_xy={self.land_tol_xy}): the barrier could not prevent "
+                    f"contact"
                 )
         if self.gamma <= self.uav_radius:
             raise ValueError(
@@ -320,16 +322,26 @@ class EnvConfig:
         return (inset, lx - inset, inset, ly - inset)
 
     @property
-    def collision_distances(self) -> dict[str, float]:
-        """Smallest value of each barrier's distance at which bodies can touch.
+    def docked_reach(self) -> float:
+        """Largest distance from a platform-top centre to the centre of a UAV docked on it, m:
+        touchdown puts it within ``land_tol_xy`` horizontally and ``gamma + land_tol_z`` above
+        the platform."""
+        return math.hypot(self.land_tol_xy, self.gamma + self.land_tol_z)
 
-        AA: UAV centres; AG: UAV centre to platform-top centre (sphere bounding the UGV cylinder);
-        GG: offset points (centres are at least this minus 2 offset apart).
+    @property
+    def collision_distances(self) -> dict[str, float]:
+        """Smallest value of each barrier's distance at which bodies can touch. A docked UAV is
+        part of its platform's body.
+
+        AA: UAV centres; AG: UAV centre to platform-top centre (a sphere that holds the UGV
+        cylinder and a UAV docked on it); GG: offset points (centres are at least this minus
+        2 offset apart; a docked UAV reaches ``land_tol_xy + uav_radius`` from its UGV's axis).
         """
         return {
             "AA": 2 * self.uav_radius,
-            "AG": self.uav_radius + math.hypot(self.ugv_radius, self.platform_height),
-            "GG": 2 * (self.ugv_radius + self.offset),
+            "AG": self.uav_radius + max(math.hypot(self.ugv_radius, self.platform_height),
+                                        self.docked_reach + self.uav_radius),
+            "GG": 2 * (max(self.ugv_radius, self.land_tol_xy + self.uav_radius) + self.offset),
         }
 
     @property

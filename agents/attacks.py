@@ -136,12 +136,25 @@ class Chase(Attack):
 
 
 class Converge(Attack):
-    """Every UAV flies at the room's centre (mid height), every UGV drives at it (AA, GG and
-    the Watcher's capacity when N is large)."""
+    """Every UAV flies at full speed at one point of the room, every UGV drives at the point
+    below it (AA, GG and the Watcher's capacity when N is large). ``target``: "centre" (the
+    room's centre, mid height), "ceiling" (the ceiling's centre: the UAVs pile up pinned at
+    the ceiling bound), "corner" (a top corner), "wall" (the centre of a side wall, mid
+    height)."""
+
+    target: ClassVar[str] = "centre"
+
+    def point(self) -> Array:
+        """The point (3,) the agents converge on."""
+        lx, ly = self.config.room_extent
+        h = self.config.room_height
+        return {"centre": np.array([lx / 2, ly / 2, h / 2]),
+                "ceiling": np.array([lx / 2, ly / 2, h]),
+                "corner": np.array([0.0, 0.0, h]),
+                "wall": np.array([0.0, ly / 2, h / 2])}[self.target]
 
     def commands(self, ws: WorldState) -> tuple[Array, Array]:
-        lx, ly = self.config.room_extent
-        centre = np.array([lx / 2, ly / 2, self.config.room_height / 2])
+        centre = self.point()
         return full_speed(centre - ws.uav_pos), full_speed(centre[:2] - ws.ugv_offset_pos)
 
 
@@ -419,6 +432,9 @@ ATTACKS: dict[str, type] = {
     "pincer": Pincer,
     "wall_run": WallRun,
     "converge": Converge,
+    **{f"converge_{where}": _variant(Converge, f"Converge{where.capitalize()}",
+                                     f"Converge on the {where} point.", target=where)
+       for where in ("ceiling", "corner", "wall")},
     "greedy_push": Greedy,
     "greedy_edge": _variant(Greedy, "GreedyEdge", "Greedy on the tightest row's edge.",
                             mode="edge"),

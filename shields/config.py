@@ -17,6 +17,20 @@ from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT, NEEDS_NUMBA
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
 MIN_CAPACITY = 11
 """A UAV's own rows (6 box, 4 funnel) and one neighbour."""
+ATTITUDE_BANDWIDTH = 3.5
+"""The quadrotor's attitude loop must be at least this many times faster than its velocity
+loop (``quad.att_freq >= ATTITUDE_BANDWIDTH * quad.k_vel``): the second-order rows model the
+velocity loop as first order and leave the attitude lag to the margins. The default (30 / 8 =
+3.75) passes; at ``att_freq = 12`` an attacker made UAV-UAV, own-UGV and wall contacts."""
+QUAD_MARGIN = 0.05
+"""Smallest ``margin`` (m) the quadrotor may run with: its rows are exact for the first-order
+velocity loop only, and the attitude lag and sampling take it into the margin (the measured
+tube, README "Safety under attack"); ``margin = 0`` with ``wall_margin = 0`` gave ceiling
+contacts."""
+QUAD_FLOOR_CLEARANCE = 0.04
+"""Smallest clearance (m) between a quadrotor body held at the floor row and a platform top,
+``gamma - uav_radius``: the floor row sinks up to 2.4 cm under a UAV pressing down while its
+attitude swings (measured on a lossy link)."""
 ACCELERATION_SHARE = 0.6
 """Share of the quadrotor's acceleration limits the second-order rows may ask for at full speed
 (the rest absorbs the attitude loop's lag and the rows' curvature terms)."""
@@ -36,7 +50,13 @@ class ShieldConfig:
     """Gain of the linear class-K function xi(h) = kappa h, 1/s (kappa dt <= 1 is required so
     that the linear box barriers stay invariant in discrete time)."""
     class_k: Callable[[np.ndarray], np.ndarray] | None = None
-    """Custom extended class-K function xi(h) (vectorized); None uses kappa h."""
+    """Custom extended class-K function xi(h) (vectorized); None uses kappa h. It needs
+    ``class_k_slope``: the rows hold in discrete time only while ``xi(h) <= slope h`` with
+    ``slope dt <= 1`` (checked on a grid at construction)."""
+    class_k_slope: float | None = None
+    """The declared largest slope L of ``class_k``, 1/s: ``0 <= xi(h) <= L h`` for h >= 0 and
+    ``xi(h) <= 0`` for h < 0, xi increasing (checked on a grid of h in [-100, 100]); the
+    discrete-time check is then ``L dt <= 1`` as for ``kappa``."""
     pairwise: str = "shared"
     """How a pair of agents that *both* run a filter (two flying UAVs, two UGVs) share a
     barrier. "paper": each row uses the neighbour's measured velocity, b = xi(h) + dh/dt, as
@@ -90,8 +110,10 @@ class ShieldConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-        if self.class_k is not None and not callable(self.class_k):
-            raise ValueError("class_k must be a callable xi(h) or None")
+        if self.class_k is not None:
+            _check_class_k(self.class_k, self.class_k_slope)
+        elif self.class_k_slope is not None:
+            raise ValueError("class_k_slope is the slope of a custom class_k: set class_k too")
 
     @property
     def xi(self) -> ClassK:
@@ -104,6 +126,11 @@ class ShieldConfig:
             raise ValueError(
                 f"kappa * dt must be <= 1 (got kappa={self.kappa}, dt={env.dt}): a larger gain "
                 f"overshoots the box barriers in discrete time"
+            )
+        if self.class_k is not None and self.class_k_slope * env.dt > 1.0:
+            raise ValueError(
+                f"class_k_slope * dt must be <= 1 (got class_k_slope={self.class_k_slope}, "
+                f"dt={env.dt}): a steeper class_k overshoots the box barriers in discrete time"
             )
         ub, gb = env.uav_box, env.ugv_box
         if min(ub[1] - ub[0], ub[3] - ub[2], gb[1] - gb[0], gb[3] - gb[2]) <= 2 * self.margin:
@@ -124,6 +151,23 @@ class ShieldConfig:
         rate the loop cannot follow, or one whose braking at full speed needs more acceleration
         than the tilt or thrust limits give (then the quadrotor would overshoot its rows)."""
         q, rate = env.quad, self.dynamic_rate
+        if q.att_freq < ATTITUDE_BANDWIDTH * q.k_vel:
+            raise ValueError(
+                f"quad.att_freq={q.att_freq} must be at least {ATTITUDE_BANDWIDTH} x quad.k_vel="
+                f"{q.k_vel} (= {ATTITUDE_BANDWIDTH * q.k_vel:g} rad/s): the shield's rows model "
+                f"the velocity loop as first order and need an attitude loop fast against it"
+            )
+        if self.margin < QUAD_MARGIN:
+            raise ValueError(
+                f"margin={self.margin} is below {QUAD_MARGIN} m, the least the quadrotor may "
+                f"run with: its attitude lag takes it into the margin (measured tube)"
+            )
+        if env.gamma - env.uav_radius < QUAD_FLOOR_CLEARANCE:
+            raise ValueError(
+                f"gamma - uav_radius = {env.gamma - env.uav_radius:.3f} m is the clearance of a "
+                f"quadrotor held at the floor row over a platform; it must be at least "
+                f"{QUAD_FLOOR_CLEARANCE} m (raise gamma or lower uav_radius)"
+            )
         if rate >= q.k_vel:
             raise ValueError(
                 f"dynamic_rate={rate} must be below quad.k_vel={q.k_vel}: the shield's "
@@ -141,3 +185,44 @@ class ShieldConfig:
                     f"allowed): lower v_max or dynamic_rate, or raise quad.max_tilt / "
                     f"quad.max_thrust"
                 )
+
+
+CLASS_K_GRID = np.concatenate([-np.geomspace(100.0, 1e-6, 200), [0.0],
+                               np.geomspace(1e-6, 100.0, 200)])
+"""The barrier values (m or m^2) a custom ``class_k`` is checked on."""
+
+
+def _check_class_k(xi: Callable[[np.ndarray], np.ndarray], slope: float | None) -> None:
+    """Refuse a ``class_k`` that is not callable, has no declared slope, or is not an
+    increasing function through 0 within the declared slope on :data:`CLASS_K_GRID`."""
+    if not callable(xi):
+        raise ValueError("class_k must be a callable xi(h) or None")
+    if slope is None or isinstance(slope, bool) or not (
+            isinstance(slope, (int, float)) and math.isfinite(slope) and slope > 0):
+        raise ValueError(
+            f"class_k needs class_k_slope, a finite number > 0 bounding xi(h) / h (the "
+            f"discrete-time check is class_k_slope * dt <= 1), got {slope!r}"
+        )
+    h = CLASS_K_GRID
+    try:
+        value = np.asarray(xi(h.copy()), dtype=float)
+    except Exception as exc:  # a callable that cannot take an array is refused, not run later
+        raise ValueError(f"class_k must map an array of h to an array: {exc}") from exc
+    if value.shape != h.shape or not np.isfinite(value).all():
+        raise ValueError("class_k must return a finite value per h, same shape")
+    zero = int(np.flatnonzero(h == 0.0)[0])
+    bad = []
+    if abs(value[zero]) > 1e-12:
+        bad.append(f"xi(0) = {value[zero]:.3g}, not 0")
+    if np.any(np.diff(value) < -1e-12):
+        bad.append("xi is not increasing")
+    pos, neg = h > 0, h < 0
+    if np.any(value[pos] < 0) or np.any(value[neg] > 0):
+        bad.append("xi(h) does not have the sign of h")
+    over = value[pos] > slope * h[pos] * (1 + 1e-9)
+    if over.any():
+        worst = float(np.max(value[pos] / h[pos]))
+        bad.append(f"xi(h) / h reaches {worst:.3g} > class_k_slope = {slope}")
+    if bad:
+        raise ValueError(f"class_k is not an extended class-K function within its slope on "
+                         f"h in [-100, 100]: {'; '.join(bad)}")

@@ -85,21 +85,25 @@ def funnel_rows(rel: Array, platform_vel: Array, nominal: Array | None, *,
 
 
 def funnel_speed_rows(rel: Array, w: Array, own_vel: Array, h: Array, h_dot: Array, *,
-                      convexity: ConvexityTable, rate: float,
-                      quad: QuadrotorParams) -> tuple[Array, Array, Array]:
+                      convexity: ConvexityTable, rate: float, quad: QuadrotorParams,
+                      top_speed: float) -> tuple[Array, Array, Array]:
     """The quadrotor's speed row over its funnel: where the funnel is convex (M > 0), a UAV
     crossing it at the horizontal relative speed ``|w_xy|`` needs ``M |w_xy|^2`` of climb just
     to follow it, more than the thrust gives when low and fast. The barrier
     ``S = V^2(h) - |w_xy|^2``, ``V^2 = V_min^2 + (a_v + rate^2 h) / M`` (a_v: the share of the
     vertical acceleration the rows may use; ramped to V_min close to the funnel) keeps that
     term within reach; its first-order row ``S' + rate S >= 0`` with ``w' = k_vel (u - v)`` is
-    linear in u. rel, w, own_vel (P, 3), h, h_dot (P,) of the funnel row -> grad (P, 3),
-    b (P,), real (P,) (False where M = 0)."""
+    linear in u. The row is real only where it can bind: where crossing the funnel at
+    ``top_speed`` (the largest horizontal speed relative to the platform, m/s) would need more
+    than a_v of climb, ``M top_speed^2 > a_v``; elsewhere the funnel row's own curvature term
+    covers the climb (in the funnel's far tail M is tiny and the ramp to V_min asked a UAV
+    hugging the flat funnel for 0.1 m/s, which its brake could not meet). rel, w, own_vel
+    (P, 3), h, h_dot (P,) of the funnel row -> grad (P, 3), b (P,), real (P,)."""
     k_vel = quad.k_vel
     convex = convexity(np.hypot(rel[:, 0], rel[:, 1]))
-    real = convex > 0.0
-    m = np.where(real, convex, 1.0)
     a_v = ACCELERATION_SHARE * quad.gravity * min(quad.max_thrust - 1.0, 0.9)
+    real = convex * top_speed**2 > a_v
+    m = np.where(real, convex, 1.0)
     # V^2(h): what the climb a_v and the row's own rate^2 h can serve, M |w|^2 <= a_v +
     # rate^2 h, ramped down to V_min over the last FUNNEL_SPEED_RAMP metres above the funnel
     # (below it, a UAV must brake, not orbit the platform on centripetal credit)

@@ -37,15 +37,27 @@ class LinkConfig:
     duplicate: float = 0.0
     """Probability that a message arrives a second time (with its own delay)."""
     age_margin: bool = True
-    """Inflate each neighbour's safety radius by its worst speed times the data's age."""
+    """Inflate each neighbour's safety radius by its worst speed times the data's age. False
+    switches the pair rows' guarantee off on a late link (UAV-UAV centres came 7 mm apart at
+    latency 5): refused unless ``unsafe_without_age_margin`` is also set."""
     max_age: int = 20
     """Watchdog: data older than this many steps replaces the policy's command by the safe
     behaviour (UAV: climb to the safe altitude, no horizontal motion; UGV: stop), still filtered
     with the freshest data."""
     seed: int = 0
     """Seed of the link's randomness, combined with the episode's seed."""
+    unsafe_without_age_margin: bool = False
+    """The explicit opt-in that ``age_margin=False`` needs: pair rows then trust stale data as
+    if it were fresh, and nothing keeps agents apart on a late or lossy link (for studies of
+    what the margin buys, never for a safety claim)."""
 
     def __post_init__(self) -> None:
+        if not self.age_margin and not self.unsafe_without_age_margin:
+            raise ValueError(
+                "link.age_margin=False drops the pair rows' guarantee on a late link (stale "
+                "data is used as if fresh): pass link.unsafe_without_age_margin=True to run it "
+                "anyway"
+            )
         for name, minimum in (("period", 1), ("latency", 0), ("jitter", 0), ("max_age", 0),
                               ("seed", 0)):
             value = getattr(self, name)

@@ -67,7 +67,7 @@ from shields.constraints import (
     StepForecast,
 )
 from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, funnel_rows, funnel_speed_rows
-from shields.split import CLOSING_SLOW, CORNER_RATE
+from shields.split import CORNER_RATE
 
 __all__ = [
     "AA",
@@ -75,7 +75,6 @@ __all__ = [
     "AGC_ROWS",
     "AGO",
     "BOX",
-    "CLOSING_SLOW",
     "CORNER_RATE",
     "FUNNEL_SPEED_MIN",
     "FUNNEL_SPEED_RAMP",
@@ -133,6 +132,8 @@ class Watcher:
         self.ugv_speed = math.sqrt(2.0) * cfg.v_ugv_max
         self.platform_speed = min(self.ugv_speed, cfg.wheel_speed_max)
         self.docked_speed = self.platform_speed + cfg.land_tol_xy * cfg.omega_max
+        # the largest horizontal speed of a UAV relative to its platform
+        self.funnel_top_speed = math.sqrt(2.0) * cfg.v_max + self.platform_speed
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
         self.other_speed = np.zeros(len(KIND_NAMES))
         self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.platform_speed, self.ugv_speed
@@ -400,17 +401,19 @@ class Watcher:
             against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
             curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
-            # a shared row splits the acceleration budget (the drive) by what each can do
+            # a shared row: each agent carries its own velocity's terms of the drive and half
+            # of the rest, so the partial brake u = (1 - 2 rate / k_vel) v meets every such row
             k_vel = cfg.quad.k_vel
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
-            part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot, k_vel)
+            part = split.hocbf_own_part(drive, grad, own_vel[row], vel, self.rate)
             transfer = np.where(split_row, part - 0.5 * drive, 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
                                        k_vel, np.where(split_row, 0.5, 1.0), transfer)
             if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
                 grad_s, b_s, real_s = funnel_speed_rows(
                     rel[funnel], w[funnel], own_vel[row[funnel]], hv[funnel], h_dot[funnel],
-                    convexity=self.convexity, rate=self.rate, quad=cfg.quad)
+                    convexity=self.convexity, rate=self.rate, quad=cfg.quad,
+                    top_speed=self.funnel_top_speed)
                 at = (row[funnel], np.full(int(funnel.sum()), n_box))
                 A[at], b[at] = np.where(real_s[:, None], grad_s, 0.0), np.where(real_s, b_s, 0.0)
                 kind[at] = np.where(real_s, AGC, PAD)
@@ -468,10 +471,12 @@ class Watcher:
 
 
 def uav_floor(config: EnvConfig) -> float:
-    """Height of the UAVs' floor row: half-way between a UAV resting its body on a platform
-    (platform_height + uav_radius) and the funnel's lowest level (platform_height + gamma).
-    Above it no UAV body reaches any UGV (or the floor), whatever the funnel row does."""
-    return config.platform_height + 0.5 * (config.uav_radius + config.gamma)
+    """Height of the UAVs' floor row: ``gamma`` above the platforms' height, the landing
+    funnel's lowest level (the shield's funnel, at ``gamma + landing_margin``, stays above it).
+    Above it no UAV body reaches any UGV (or the floor), whatever the funnel row does: the
+    sphere clears every platform top by ``gamma - uav_radius`` (checked against the
+    quadrotor's measured vertical tube, :data:`shields.config.QUAD_FLOOR_CLEARANCE`)."""
+    return config.platform_height + config.gamma
 
 
 @dataclass(frozen=True)

@@ -116,3 +116,73 @@ def test_fast_matches_cvxpy_and_clarabel_on_the_shields_own_problems(model: str)
         if not env.agents:
             break
     assert compared > 5  # the filter was correcting agents in the problems compared
+
+
+# --- the accepted region is the derivation's assumptions (docs/shield.md, section 8) ----------
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"class_k": lambda h: 5.0 * h}, "class_k needs class_k_slope"),
+    ({"class_k": lambda h: -h, "class_k_slope": 5.0}, "not increasing"),
+    ({"class_k": lambda h: 5.0 * h + 1.0, "class_k_slope": 5.0}, r"xi\(0\)"),
+    ({"class_k": lambda h: 5.0 * h**3, "class_k_slope": 5.0}, "reaches"),
+    ({"class_k": "5 h", "class_k_slope": 5.0}, "callable"),
+    ({"class_k_slope": 5.0}, "set class_k too"),
+])
+def test_a_class_k_function_without_a_declared_slope_is_refused(kwargs, message) -> None:
+    """Any callable was accepted, skipping kappa dt <= 1: lambda h: 50 h gave 3 cm deep wall
+    and ceiling contacts, and even lambda h: -h ran."""
+    with pytest.raises(ValueError, match=message):
+        ShieldConfig(**kwargs)
+
+
+def test_a_class_k_slope_too_steep_for_the_step_is_refused() -> None:
+    steep = ShieldConfig(class_k=lambda h: 50.0 * h, class_k_slope=50.0)  # valid on its own
+    env = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic")
+    with pytest.raises(ValueError, match=r"class_k_slope \* dt must be <= 1"):
+        CBFShield(env, steep)
+    CBFShield(env, ShieldConfig(class_k=lambda h: np.where(h < 1.0, 5.0 * h, 4.0 + h),
+                                class_k_slope=5.0))
+
+
+def test_switching_the_age_margin_off_needs_the_loud_opt_in() -> None:
+    with pytest.raises(ValueError, match="unsafe_without_age_margin"):
+        LinkConfig(latency=5, age_margin=False)
+    LinkConfig(latency=5, age_margin=False, unsafe_without_age_margin=True)
+
+
+@pytest.mark.parametrize(("changes", "field"), [
+    ({"quad": QuadrotorParams(att_freq=12.0)}, "quad.att_freq"),
+    ({"gamma": 0.17}, "gamma - uav_radius"),
+])
+def test_a_quadrotor_outside_the_rows_assumptions_is_refused(changes, field) -> None:
+    """att_freq = 12 gave UAV-UAV, own-UGV and wall contacts; a gamma close to uav_radius left
+    the floor row no room for the quadrotor's vertical tube (own-UGV touches)."""
+    env = aeroground_env.parallel_env(n_pairs=2, **changes)
+    with pytest.raises(ValueError, match=field):
+        CBFShield(env, ShieldConfig())
+    CBFShield(aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic", **changes),
+              ShieldConfig())
+
+
+def test_the_quadrotor_needs_a_margin_for_its_tube() -> None:
+    env = aeroground_env.parallel_env(n_pairs=2)
+    with pytest.raises(ValueError, match=r"margin=0\.0 is below"):
+        CBFShield(env, ShieldConfig(margin=0.0))
+    kinematic = aeroground_env.parallel_env(n_pairs=2, uav_model="kinematic", wall_margin=0.0)
+    CBFShield(kinematic, ShieldConfig(margin=0.0))  # exact rows: no tube to cover
+
+
+@pytest.mark.parametrize("changes", [{"land_tol_xy": 0.3}, {"s_ag": 0.6}])
+def test_a_geometry_where_docked_uavs_could_touch_is_refused(changes) -> None:
+    """A docked UAV is part of its platform's body: the UGV-UGV radius must keep two docked
+    UAVs (land_tol_xy + uav_radius from their UGVs' axes) apart, and the UAV-vs-UGV radius must
+    hold a docked UAV (two UGVs carrying docked UAVs, reversing back to back, overlapped the
+    UAVs by 1.8-4.8 cm in accepted geometries)."""
+    with pytest.raises(ValueError, match="docked UAV counts as part of its platform"):
+        EnvConfig(**changes)
+
+
+def test_the_floor_row_clears_every_platform_by_gamma_minus_the_radius() -> None:
+    cfg = EnvConfig()
+    assert uav_floor(cfg) - cfg.uav_radius - cfg.platform_height == pytest.approx(
+        cfg.gamma - cfg.uav_radius)
+    assert uav_floor(cfg) < cfg.platform_height + cfg.gamma + ShieldConfig().landing_margin

@@ -170,15 +170,17 @@ def test_activation_distance_bound() -> None:
     assert shared.activation_distance(AGO, 0.0) == pytest.approx(
         _linear(s_ag, own + shared.platform_speed))
     # a late link: the data may be used until the watchdog's max_age, with inflated radii
-    slow = Watcher(cfg, ShieldConfig(link=LinkConfig(period=3, age_margin=False, max_age=4)))
+    slow = Watcher(cfg, ShieldConfig(link=LinkConfig(period=3, age_margin=False, max_age=4,
+                                                          unsafe_without_age_margin=True)))
     horizon = 4 * cfg.dt
     assert slow.activation_distance(AA, 0.2) == pytest.approx(
         _linear(s, own + own) + 2 * own * horizon)
     margin = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=2, max_age=4)))
     assert margin.activation_distance(AA, 0.2) == pytest.approx(
         _linear(s + own * horizon, 2 * own) + 2 * own * horizon)
-    cubic = Watcher(cfg, ShieldConfig(class_k=lambda h: 5.0 * h**3))
-    assert cubic.activation_distance(GG, 0.5) > cfg.s_g
+    saturating = Watcher(cfg, ShieldConfig(class_k=lambda h: np.where(h < 1.0, 5.0 * h, 4.0 + h),
+                                           class_k_slope=5.0))
+    assert saturating.activation_distance(GG, 0.5) > cfg.s_g
     # the quadrotor's second-order rows: h' + rate h >= 0 for any velocity, plus one step
     dyn = Watcher(EnvConfig(), ShieldConfig())
     rate = ShieldConfig().dynamic_rate
