@@ -572,7 +572,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the campaign, print the summary, write the CSV and summary to ``--out``. Exit code
-    1 when any episode had a contact, a crossing or an exception."""
+    1 when any episode had a contact, a crossing, an exception or a fallback QP (a hard row the
+    backup should have met)."""
     config, out = parse_args(argv)
     start = time.perf_counter()
     rows = run_campaign(config)
@@ -582,7 +583,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if out is not None:
         write_csv(rows, Path(out) / "attacks.csv")
         (Path(out) / "attacks_summary.md").write_text(text + "\n")
-    failed = any(r.total_contacts or r.total_crossings or r.exception for r in rows)
+    failed = any(r.total_contacts or r.total_crossings or r.exception
+                 or r.statuses.get("fallback", 0) for r in rows)
     return 1 if failed else 0
 
 

@@ -42,7 +42,7 @@ from aeroground_env.dynamics import offset_point
 from shields import ShieldConfig
 from shields.filter import ShieldFilter, box_bounds
 from shields.qp import Status
-from shields.watcher import AA, PAD, Watcher
+from shields.watcher import AA, AGC, AGO, PAD, Watcher
 
 Array = np.ndarray
 TOL = 1e-9
@@ -107,7 +107,9 @@ def crowd(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> 
     side = math.ceil(math.sqrt(n))
     spacing = config.s_g + shield.margin + 0.05
     k = np.arange(n)
-    xy = np.column_stack([gb[1] - (k % side) * spacing, gb[3] - (k // side) * spacing])
+    inset = shield.margin + config.offset + 0.05  # offset points inside the shield's box
+    xy = np.column_stack([gb[1] - inset - (k % side) * spacing,
+                          gb[3] - inset - (k // side) * spacing])
     pose = np.column_stack([xy, np.zeros(n)])
     zeros = np.zeros((n, 2))
     return WorldState(
@@ -115,6 +117,79 @@ def crowd(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> 
         ugv_omega=np.zeros(n), ugv_offset_pos=offset_point(pose, config.offset),
         ugv_offset_vel=zeros, landed=np.zeros(n, dtype=bool), landing_signal=False, t=0.0,
         step=0, platform_height=config.platform_height)
+
+
+def platforms(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> WorldState:
+    """One state: UGVs packed (offset points at least the shield's UGV-UGV radius apart)
+    driving at random, a share of them carrying a docked UAV, and the other UAVs flying low
+    among them, inside the safe set: at least the shield's radii from every other platform,
+    every flying UAV and every docked one, above their own funnel and the floor row."""
+    n = config.n_pairs
+    watcher = Watcher(config, shield)
+    gb = config.ugv_box
+    m = shield.margin
+    g_lo = np.array([gb[0] + m, gb[2] + m])
+    g_r = config.s_g + m
+    extent = g_r * (1.0 + math.ceil(math.sqrt(n))) * rng.uniform(1.0, 1.5)
+    g_hi = np.minimum(np.array([gb[1] - m, gb[3] - m]), g_lo + extent)
+    offsets = np.zeros((0, 2))
+    while len(offsets) < n:
+        o = rng.uniform(g_lo, g_hi)
+        if len(offsets) == 0 or np.min(np.sum((offsets - o) ** 2, axis=1)) >= g_r**2:
+            offsets = np.vstack([offsets, o])
+    theta = rng.uniform(-np.pi, np.pi, n)
+    heading = np.column_stack([np.cos(theta), np.sin(theta)])
+    pose = np.column_stack([offsets - config.offset * heading, theta])
+    offset_vel = rng.uniform(-1.0, 1.0, (n, 2)) * config.v_ugv_max
+    top = np.column_stack([pose[:, :2], np.full(n, config.platform_height)])
+    landed = rng.random(n) < 0.3
+    pos = top + np.array([0.0, 0.0, config.gamma + 0.5 * config.land_tol_z])
+    vel = np.zeros((n, 3))
+    box = watcher.uav_box
+    for i in np.flatnonzero(~landed):
+        for _ in range(200):
+            p = np.array([*rng.uniform(g_lo - 1.0, g_hi + 1.0),
+                          rng.uniform(watcher.floor, 1.5)])
+            j = int(rng.integers(n))
+            if j != i and rng.random() < 0.6:  # on another platform's sphere, rammed by it
+                d = rng.normal(size=3)
+                d[2] = abs(d[2])
+                p = top[j] + (watcher.radius[AGO] + 1e-9) * d / np.linalg.norm(d)
+            p = np.clip(p, box.lower, box.upper)
+            rel = p - top[i]
+            l2 = rel[0] ** 2 + rel[1] ** 2
+            funnel = rel[2] - config.beta * config.alpha * l2 * np.exp(-config.alpha * l2) \
+                - watcher.gamma
+            others = np.arange(n) != i
+            far_top = np.all(np.sum((top[others] - p) ** 2, axis=1)
+                             >= watcher.radius[AGO] ** 2)
+            placed = np.flatnonzero(landed | (np.arange(n) < i))
+            placed = placed[placed != i]
+            far_uav = len(placed) == 0 or np.all(np.sum((pos[placed] - p) ** 2, axis=1)
+                                                 >= watcher.radius[AA] ** 2)
+            if funnel >= 0 and far_top and far_uav:
+                pos[i] = p
+                if j != i and not landed[j]:  # UGV j drives at it at full speed
+                    to = p[:2] - offsets[j]
+                    offset_vel[j] = to / np.max(np.abs(to)) * config.v_ugv_max
+                break
+        else:  # no room: this UAV docks instead
+            landed[i] = True
+    v = np.einsum("nd,nd->n", offset_vel, heading)
+    omega = (heading[:, 0] * offset_vel[:, 1] - heading[:, 1] * offset_vel[:, 0]) / config.offset
+    centre_vel = v[:, None] * heading
+    flying = ~landed
+    vel[flying] = rng.uniform(-1.0, 1.0, (int(flying.sum()), 3)) * config.v_max
+    vel[landed, :2] = centre_vel[landed]
+    return WorldState(
+        uav_pos=pos, uav_vel=vel, uav_att=np.zeros((n, 3)), ugv_pose=pose,
+        ugv_vel=centre_vel, ugv_omega=omega, ugv_offset_pos=offset_point(pose, config.offset),
+        ugv_offset_vel=offset_vel, landed=landed, landing_signal=True, t=0.0, step=0,
+        platform_height=config.platform_height)
+
+
+SCENES = {"crowd": crowd, "platforms": platforms}
+"""The samplers by name."""
 
 
 def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.Generator,
@@ -125,30 +200,33 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
     sel = watcher.select(state)
     u_nominal = np.zeros((2 * n, 3))
     u_nominal[:n] = rng.uniform(-1.0, 1.0, (n, 3)) * cfg.v_max
+    u_nominal[n:, :2] = state.ugv_offset_vel  # the UGVs keep driving (rammers ram)
     result, used = shield_filter.filter(state, u_nominal, sel, np.zeros(2 * n, dtype=int))
-    block = used.uav
-    if cfg.uav_model == "dynamic":
-        backup = (1.0 - 2.0 * watcher.rate / cfg.quad.k_vel) * state.uav_vel[block.agents]
-    else:
-        backup = np.zeros((len(block.agents), 3))
-    value = np.einsum("mcd,md->mc", block.A, backup) + block.b
-    real = block.kind != PAD
-    lo, hi = box_bounds(block, cfg.v_max, used.data.speed_cap[block.agents])
-    inside = np.all((backup >= lo - TOL) & (backup <= hi + TOL), axis=1)
-    bad_row = real & (value < -TOL)
-    failed = bad_row.any(axis=1) | ~inside
-    report.backup_failures += int(np.count_nonzero(failed))
-    if real.any():
-        report.worst_backup_row = min(report.worst_backup_row, float(value[real].min()))
-    for code in np.unique(block.kind[bad_row]):
-        name = ("pad", "box", "AGC", "AA", "AGO", "GG")[int(code)]
-        report.failures_by_kind[name] = report.failures_by_kind.get(name, 0) + int(
-            np.count_nonzero(block.kind[bad_row] == code))
-    status = result.status[:n]
+    caps = np.minimum(used.data.speed_cap, shield_filter.platform_caps(state, sel))
+    for block, speed in ((used.uav, cfg.v_max), (used.ugv, cfg.v_ugv_max)):
+        if block is used.uav:
+            backup = shield_filter.backup(state, block.agents)
+        else:
+            backup = np.zeros((len(block.agents), 2))  # a UGV's backup: stop
+        value = np.einsum("mcd,md->mc", block.A, backup) + block.b
+        real = (block.kind != PAD) & (block.kind != AGC)  # the funnel may give way (soft)
+        lo, hi = box_bounds(block, speed, caps[block.agents])
+        inside = np.all((backup >= lo - TOL) & (backup <= hi + TOL), axis=1)
+        bad_row = real & (value < -TOL)
+        failed = bad_row.any(axis=1) | ~inside
+        report.backup_failures += int(np.count_nonzero(failed))
+        if real.any():
+            report.worst_backup_row = min(report.worst_backup_row, float(value[real].min()))
+        for code in np.unique(block.kind[bad_row]):
+            name = ("pad", "box", "AGC", "AA", "AGO", "GG")[int(code)]
+            report.failures_by_kind[name] = report.failures_by_kind.get(name, 0) + int(
+                np.count_nonzero(block.kind[bad_row] == code))
+    status = result.status[result.filtered]
     report.relaxed += int(np.count_nonzero(status == Status.RELAXED))
     report.fallback += int(np.count_nonzero(status == Status.FALLBACK))
-    if cfg.uav_model == "kinematic":
-        nxt = state.uav_pos + result.u_safe[:n] * cfg.dt
+    flying = ~np.asarray(state.landed)
+    if cfg.uav_model == "kinematic" and flying.sum() > 1:
+        nxt = state.uav_pos[flying] + result.u_safe[:n][flying] * cfg.dt
         radius = watcher.radius[AA]
         d2 = np.sum((nxt[:, None] - nxt[None]) ** 2, axis=-1)
         np.fill_diagonal(d2, np.inf)
@@ -157,19 +235,22 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
             (nxt < box.lower - TOL) | (nxt > box.upper + TOL), axis=1)
         report.successor_failures += int(np.count_nonzero(out))
     report.samples += 1
-    report.agent_states += n
+    report.agent_states += int(np.count_nonzero(result.filtered))
 
 
-def run(model: str, agent_states: int, n_pairs: int, seed: int = 0) -> SampledReport:
-    """Check at least ``agent_states`` agent-states of crowds of ``n_pairs`` UAVs."""
+def run(model: str, agent_states: int, n_pairs: int, seed: int = 0,
+        scene: str = "crowd") -> SampledReport:
+    """Check at least ``agent_states`` filtered agent-states of ``scene`` states of
+    ``n_pairs`` pairs."""
     config = EnvConfig(n_pairs=n_pairs, uav_model=model)
     shield = ShieldConfig()
     shield_filter = ShieldFilter(config, shield, Watcher(config, shield))
     rng = np.random.default_rng(seed)
-    report = SampledReport(model)
+    report = SampledReport(f"{model} {scene}")
+    sample = SCENES[scene]
     start = time.perf_counter()
     while report.agent_states < agent_states:
-        check_state(crowd(config, shield, rng), shield_filter, rng, report)
+        check_state(sample(config, shield, rng), shield_filter, rng, report)
     report.seconds = time.perf_counter() - start
     return report
 
@@ -181,8 +262,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--states", type=int, default=100_000, help="agent-states to check")
     p.add_argument("--pairs", type=int, default=16, help="UAVs per sampled crowd")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scene", choices=tuple(SCENES), default="crowd")
     a = p.parse_args(argv)
-    report = run(a.model, a.states, a.pairs, a.seed)
+    report = run(a.model, a.states, a.pairs, a.seed, a.scene)
     print(report.line())
     if report.failures_by_kind:
         print("backup failures by row kind:", report.failures_by_kind)

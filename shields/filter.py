@@ -24,9 +24,19 @@ from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
-from shields.qp import QPProblem, QPSolution, solve
+from shields.qp import QPProblem, QPSolution, Status, solve
 from shields.telemetry import FilterResult
-from shields.watcher import BOX, PAD, ConstraintSet, RowBlock, StepForecast, Watcher
+from shields.watcher import (
+    AA,
+    AGC,
+    AGO,
+    BOX,
+    PAD,
+    ConstraintSet,
+    RowBlock,
+    StepForecast,
+    Watcher,
+)
 
 __all__ = ["ShieldFilter", "box_bounds"]
 
@@ -83,8 +93,7 @@ class ShieldFilter:
         slack = np.zeros(n2)
         binding = np.zeros(n2, dtype=int)
         filtered = np.zeros(n2, dtype=bool)
-        uav_sol = solve(stages.uav.problem, self.config.backend,
-                        slack_weight=self.config.slack_weight, fallback=stages.uav.fallback)
+        uav_sol = self._solve(stages.uav)
         for stage, sol in ((stages.uav, uav_sol), (stages.ugv, stages.ugv_sol)):
             rows = stage.rows
             u_safe[rows], status[rows], slack[rows] = sol.u, sol.status, sol.slack
@@ -107,9 +116,10 @@ class ShieldFilter:
         n = state.n_pairs
         target, fallback = self._targets(state, u_nominal, age)
         cap = sel.data.speed_cap
-        ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, cap)
-        ugv_sol = solve(ugv.problem, self.config.backend, slack_weight=self.config.slack_weight,
-                        fallback=ugv.fallback)
+        ugv_cap = np.minimum(cap, self.platform_caps(state, sel))
+        ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, ugv_cap,
+                          np.zeros((n, 3)))
+        ugv_sol = self._solve(ugv)
         forecast = None
         if self.config.link.ideal:
             applied = ugv_sol.u if self.config.enabled else u_nominal[n:]
@@ -118,7 +128,8 @@ class ShieldFilter:
                                       u_nominal[:n])
         uav_block = self.watcher.uav_rows(state, sel.data, age, self.config.link.age_margin,
                                           forecast)
-        uav = self._stage(uav_block, target, fallback, cfg.v_max, cap)
+        uav = self._stage(uav_block, target, fallback, cfg.v_max, cap,
+                          self.backup(state, uav_block.agents))
         used = ConstraintSet(uav_block, sel.ugv, sel.data, sel.step, sel.n_pairs)
         return _Stages(uav, ugv, ugv_sol, used, None if forecast is None else forecast.plan)
 
@@ -143,6 +154,48 @@ class ShieldFilter:
         """Agents whose data is too old to follow their policy: age (2P,) -> (2P,) bool."""
         return age > self.config.link.max_age
 
+    def backup(self, state: WorldState, uavs: Array) -> Array:
+        """The command (M, 3) m/s that meets every hard row of the UAVs ``uavs`` (M,) at once
+        (``docs/shield.md``, lemmas 1-3): stop for kinematic UAVs, the partial brake
+        ``(1 - 2 rate / k_vel) v`` for the quadrotor. (A UGV's is stop.)"""
+        if self.env_config.uav_model == "kinematic":
+            return np.zeros((len(uavs), 3))
+        brake = 1.0 - 2.0 * self.watcher.rate / self.env_config.quad.k_vel
+        return brake * np.asarray(state.uav_vel)[uavs]
+
+    def platform_caps(self, state: WorldState, sel: ConstraintSet) -> Array:
+        """Speed caps (2P,) m/s on the UGVs' offset points (inf elsewhere) that keep every
+        flying UAV's rows against their platforms, and the UAVs docked on them, met by the
+        UAV's backup (``docs/shield.md``, lemma 3): a UGV may close on a flying UAV's sphere
+        only as fast as the UAV's budget allows, ``xi(h) / (2 |r|)`` (first order) or
+        ``rate h / (4 |r|)`` (the quadrotor's rows), over ``1 + land_tol_xy / offset`` for a
+        docked UAV (it also swings with its platform's turn). A UGV's platform-top centre (and
+        a docked UAV) moves no faster than its offset point, so capping the offset point's
+        speed caps them (0 where the row is already violated: the UGV stops)."""
+        cfg, watcher, data = self.env_config, self.watcher, sel.data
+        n = state.n_pairs
+        caps = np.full(2 * n, np.inf)
+        uav_rows = data.kind[:n]
+        docked_row = (uav_rows == AA) & ~data.shared[:n]
+        mask = (uav_rows == AGO) | docked_row
+        if not mask.any():
+            return caps
+        agent, slot = np.nonzero(mask)
+        other = data.other[agent, slot]
+        rel = np.asarray(state.uav_pos)[agent] - data.point[agent, slot]
+        dist = np.maximum(np.sqrt(np.einsum("pd,pd->p", rel, rel)), 1e-9)
+        kind = uav_rows[agent, slot]
+        h = dist * dist - watcher.radius[kind] ** 2
+        if cfg.uav_model == "dynamic":
+            speed = watcher.rate * h / (4.0 * dist)
+        else:
+            speed = watcher.xi(h) / (2.0 * dist)
+        docked = docked_row[agent, slot]
+        speed = np.where(docked, speed / (1.0 + cfg.land_tol_xy / cfg.offset), speed)
+        ugv = np.where(docked, other % n, other - n) + n  # the platform's UGV, agent index
+        np.minimum.at(caps, ugv, np.maximum(speed, 0.0))
+        return caps
+
     # ---------------------------------------------------------------------------------------------
     def _targets(self, state: WorldState, u_nominal: Array, age: Array) -> tuple[Array, Array]:
         """What each filter projects (2P, 3): the nominal, or the safe behaviour for agents whose
@@ -154,11 +207,12 @@ class ShieldFilter:
 
     @staticmethod
     def _stage(block: RowBlock, target: Array, fallback: Array, speed: float,
-               cap: Array) -> _Stage:
+               cap: Array, backup: Array) -> _Stage:
         """One kind's batched QP: its box rows become hard bounds on u (with the speed box and
-        the capacity's speed cap (2P,)), the other rows (pairs, funnel) soft ones (``shields.qp``
-        relaxes only those); columns that are padding for every agent are left out. target,
-        fallback (2P, 3)."""
+        the speed cap (2P,): capacity's, and for UGVs the platform caps), the other rows
+        (pairs, funnel) rows of the QP; columns that are padding for every agent are left out.
+        target, fallback (2P, 3); backup (M, 3) the command that meets the block's hard rows
+        (:meth:`_solve`)."""
         rows = block.agents
         m, _, d = block.A.shape
         n_box = _n_box(block)
@@ -168,7 +222,41 @@ class ShieldFilter:
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
-        return _Stage(rows, problem, fallback[rows])
+        return _Stage(rows, problem, fallback[rows], block.kind[:, keep] == AGC,
+                      np.clip(backup, lo, hi))
+
+    def _solve(self, stage: _Stage) -> QPSolution:
+        """A stage's QPs with every row hard but the landing funnel's (``docs/shield.md``,
+        section 4). Where the hard problem is infeasible, each row the stage's backup command
+        does not meet is loosened to what the backup achieves, and the problem is solved again
+        with every row hard (feasible: the backup meets it). Status "relaxed": only funnel rows
+        were loosened (the floor row still keeps the body off every UGV); "fallback": a row
+        the derivation says the backup meets had to be loosened, or the solver failed (then
+        the backup itself): a failure the tests and campaigns count. slack: the largest
+        loosening."""
+        config = self.config
+        sol = solve(stage.problem, config.backend, slack_weight=config.slack_weight,
+                    fallback=stage.fallback)
+        bad = np.flatnonzero(sol.status == Status.RELAXED)
+        if not len(bad):
+            return sol
+        problem = stage.problem.subset(bad)
+        at_backup = np.einsum("mcd,md->mc", problem.A, stage.backup[bad]) + problem.b
+        short = np.maximum(-at_backup, 0.0)
+        loosened = QPProblem(problem.u_nom, problem.A, problem.b + short, problem.lo,
+                             problem.hi, problem.relax)
+        again = solve(loosened, config.backend, slack_weight=config.slack_weight,
+                      fallback=stage.backup[bad])
+        ok = again.status == Status.OPTIMAL
+        funnel_only = ~np.any((short > 0) & ~stage.soft[bad], axis=1)
+        u, status = sol.u.copy(), sol.status.copy()
+        slack, active = sol.slack.copy(), sol.active.copy()
+        u[bad] = np.where(ok[:, None], again.u, stage.backup[bad])
+        status[bad] = np.where(ok & funnel_only, Status.RELAXED, Status.FALLBACK)
+        slack[bad] = short.max(axis=1, initial=0.0)
+        real = np.abs(problem.A).sum(axis=2) > 0
+        active[bad] = real & (np.einsum("mcd,md->mc", problem.A, u[bad]) + problem.b <= 1e-9)
+        return QPSolution(u, status, slack, active)
 
     def normalized(self, u: Array) -> Array:
         """The env's commands (2P, 3) float32 for velocities u (2P, 3) m/s, UAVs first: what
@@ -209,6 +297,10 @@ class _Stage:
     rows: Array
     problem: QPProblem
     fallback: Array
+    soft: Array
+    """(M, c) the rows that may give way (the landing funnel's)."""
+    backup: Array
+    """(M, 3) the command that meets every hard row (clipped into the bounds)."""
 
 
 @dataclass(frozen=True)
