@@ -65,7 +65,9 @@ class SampledReport:
 
     @property
     def failures(self) -> int:
-        return self.backup_failures + self.relaxed + self.fallback + self.successor_failures
+        """Backup misses, fallback QPs and successors outside the set ("relaxed" is not one:
+        only the landing funnel may give way, and is reported apart)."""
+        return self.backup_failures + self.fallback + self.successor_failures
 
     def line(self) -> str:
         return (f"{self.model}: {self.agent_states} agent-states in {self.samples} samples "

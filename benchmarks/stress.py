@@ -120,7 +120,8 @@ def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
     key, config = task
     uav_model, pairs, policy_name, margin, latency, loss, seed = key
     link = LinkConfig(latency=latency, loss=loss, jitter=config.jitter if latency else 0,
-                      age_margin=margin)
+                      age_margin=margin, unsafe_without_age_margin=not margin)
+    # (the margin-off cells measure what the margin buys: the study the opt-in is for)
     env = CBFShield(aeroground_env.parallel_env(n_pairs=pairs, uav_model=uav_model,
                                                 landing_time=config.landing_time,
                                                 max_cycles=config.max_cycles),

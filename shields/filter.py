@@ -14,6 +14,7 @@ kind's box rows become hard bounds on u, the other rows soft ones (``shields.qp`
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,7 +131,10 @@ class ShieldFilter:
                                           forecast)
         uav = self._stage(uav_block, target, fallback, cfg.v_max, cap,
                           self.backup(state, uav_block.agents))
-        used = ConstraintSet(uav_block, sel.ugv, sel.data, sel.step, sel.n_pairs)
+        # the rows used, with the speed caps applied (reported as info["shield"]["speed_cap"])
+        data = dataclasses.replace(sel.data, speed_cap=ugv_cap) if np.isfinite(
+            ugv_cap).any() else sel.data
+        used = ConstraintSet(uav_block, sel.ugv, data, sel.step, sel.n_pairs)
         return _Stages(uav, ugv, ugv_sol, used, None if forecast is None else forecast.plan)
 
     def qp_problem(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,

@@ -40,7 +40,7 @@ Keys (``[,z]``: UAVs only; ``collisions_*`` follow :data:`aeroground_env.collisi
 | shield_slack                             | float | the relaxed problem's slack (0 otherwise)     |
 | shield_age                               | int   | age of the constraint data used, steps        |
 | shield_watchdog                          | int   | 1: data too old, safe behaviour filtered      |
-| shield_speed_cap                         | float | capacity's speed cap, m/s (nan: none)         |
+| shield_speed_cap                         | float | speed cap (capacity, platform), m/s (nan: no) |
 | shield_u_nominal_{x,y[,z]}               | float | the policy's velocity command, m/s            |
 | shield_u_safe_{x,y[,z]}                  | float | the filter's velocity, m/s                    |
 

@@ -14,13 +14,13 @@ rows (arrays in ``possible_agents`` order, 2N rows); :mod:`shields.wrapper` call
 | intervention | abs(u_safe - u_nominal), m/s                                                |
 | h_min        | smallest barrier value after the step, env radii (< 0: violation; None: no rows) |
 | violations   | rows with h < 0 after the step (env radii)                               |
-| status       | "optimal", "relaxed" (infeasible: slack used) or "fallback"              |
-| slack        | the relaxed problem's slack (0 otherwise)                                |
+| status       | "optimal", "relaxed" (only the funnel gave way) or "fallback" (a failure) |
+| slack        | the largest loosening of a row when relaxed or fallback (0 otherwise)    |
 | u_nominal    | the policy's velocity command, m/s                                       |
 | u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
 | age          | age of the constraint data used, steps (0 on the ideal link)             |
 | watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
-| speed_cap    | m/s: capacity dropped rows, so the speed box shrank to this (None: no cap) |
+| speed_cap    | m/s: the speed box shrank to this (capacity dropped rows; UGVs: a UAV near) |
 
 The env's own keys are extended, not replaced (:meth:`ShieldInfos.extend`):
 

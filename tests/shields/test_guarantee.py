@@ -186,3 +186,31 @@ def test_the_floor_row_clears_every_platform_by_gamma_minus_the_radius() -> None
     assert uav_floor(cfg) - cfg.uav_radius - cfg.platform_height == pytest.approx(
         cfg.gamma - cfg.uav_radius)
     assert uav_floor(cfg) < cfg.platform_height + cfg.gamma + ShieldConfig().landing_margin
+
+
+# --- lemmas 1-3 on sampled states (benchmarks/sampled.py; the campaign: docs/shield.md) -------
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("scene", ["crowd", "platforms"])
+def test_the_backup_meets_every_hard_row_on_sampled_states(model, scene) -> None:
+    """Crowds pinned at the bounds, UAVs on other platforms' spheres while those UGVs ram them,
+    docked UAVs: one command (stop, or the quadrotor's partial brake) meets every hard row of
+    every agent, every hard QP is solved, and (kinematic) the successor stays in the set."""
+    from benchmarks.sampled import run
+
+    report = run(model, 1500, 12, seed=1, scene=scene)
+    assert report.agent_states >= 1500
+    assert report.failures == 0, report.line()
+    if scene == "crowd":  # no platform near: nothing may give way
+        assert report.relaxed == 0, report.line()
+
+
+def test_without_the_platform_caps_the_sampled_check_finds_rammed_uavs(monkeypatch) -> None:
+    """The check can fail: UGVs that do not yield leave the UAVs' backup short of their rows
+    against platforms and docked UAVs."""
+    from benchmarks.sampled import run
+    from shields.filter import ShieldFilter
+
+    monkeypatch.setattr(ShieldFilter, "platform_caps",
+                        lambda self, state, sel: np.full(2 * state.n_pairs, np.inf))
+    report = run("kinematic", 1500, 12, seed=1, scene="platforms")
+    assert report.backup_failures > 0 and {"AGO"} <= set(report.failures_by_kind)
