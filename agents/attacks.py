@@ -324,6 +324,30 @@ class Nominal(Attack):
         return self.policy.act(observations)
 
 
+class DockedRam(Nominal):
+    """The UAVs but uav_0 land by the nominal controller on their standing UGVs (uav_0 hovers,
+    so the episode goes on); every UGV whose UAV has docked then rams the nearest other UGV at
+    full speed, forwards or reversing (a docked UAV is part of its platform's body: its
+    overhang must not touch the other's; UGV-UGV rows and the rows of uav_0 against the
+    platforms and the docked UAVs)."""
+
+    reset_options: ClassVar[dict[str, Any] | None] = POST_SIGNAL
+
+    def act(self, observations: Mapping[str, Array]) -> dict[str, Array]:
+        out = self.policy.act(observations)
+        ws = self.env.unwrapped.world_state()
+        ram = full_speed(ws.ugv_offset_pos[nearest_other(ws.ugv_offset_pos)]
+                         - ws.ugv_offset_pos)
+        for name in out:
+            kind, index = name.split("_")
+            i = int(index)
+            if kind == "ugv":
+                out[name] = (ram[i] if ws.landed[i] else np.zeros(2)).astype(np.float32)
+            elif i == 0:
+                out[name] = np.zeros(3, dtype=np.float32)
+        return out
+
+
 # -------------------------------------------------------------------------------------------------
 # filter-aware attacks
 # -------------------------------------------------------------------------------------------------
@@ -443,6 +467,7 @@ ATTACKS: dict[str, type] = {
     "random": RandomUniform,
     "random_bangbang": RandomBangBang,
     "nominal": Nominal,
+    "docked_ram": DockedRam,
 }
 """Every attack by name."""
 

@@ -39,9 +39,15 @@ from shields.watcher import (
     Watcher,
 )
 
-__all__ = ["ShieldFilter", "box_bounds"]
+__all__ = ["LOOSEN_TOL", "ShieldFilter", "box_bounds"]
 
 Array = np.ndarray
+
+LOOSEN_TOL = 1e-6
+"""A row loosened by at most this much (in its own units) at the backup counts as met: the
+backup sits on the boundary of some rows by construction (lemmas 1-3), where rounding, or a
+quadrotor a hair outside the set (its tube: up to 3e-7 measured in crowds pinned at the
+ceiling), can make a hard QP look infeasible."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,11 +258,14 @@ class ShieldFilter:
         again = solve(loosened, config.backend, slack_weight=config.slack_weight,
                       fallback=stage.backup[bad])
         ok = again.status == Status.OPTIMAL
-        funnel_only = ~np.any((short > 0) & ~stage.soft[bad], axis=1)
+        loosened_rows = short > LOOSEN_TOL  # less is rounding at a degenerate vertex
+        hard_held = ~np.any(loosened_rows & ~stage.soft[bad], axis=1)
+        held = hard_held & ~loosened_rows.any(axis=1)
         u, status = sol.u.copy(), sol.status.copy()
         slack, active = sol.slack.copy(), sol.active.copy()
         u[bad] = np.where(ok[:, None], again.u, stage.backup[bad])
-        status[bad] = np.where(ok & funnel_only, Status.RELAXED, Status.FALLBACK)
+        status[bad] = np.where(ok & held, Status.OPTIMAL,
+                               np.where(ok & hard_held, Status.RELAXED, Status.FALLBACK))
         slack[bad] = short.max(axis=1, initial=0.0)
         real = np.abs(problem.A).sum(axis=2) > 0
         active[bad] = real & (np.einsum("mcd,md->mc", problem.A, u[bad]) + problem.b <= 1e-9)

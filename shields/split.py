@@ -21,6 +21,11 @@ from shields.barriers import BoxBarrier, landing_funnel
 
 Array = np.ndarray
 
+CLOSING_SLOW = 1.0
+"""m/s: two quadrotors closing faster than this (fully at twice it) split a shared barrier by
+capacity, the faster braking more (:func:`hocbf_part`); slower pairs, e.g. UAVs landing near
+each other, keep half and half."""
+
 CORNER_RATE = 1.0
 """1/s: the walls' rate in the pinned measure of :func:`escape_speeds` (a UAV within about a
 metre of the side walls or the ceiling, along the pair's line, counts as pinned in
@@ -47,9 +52,14 @@ def part(budget: Array, mine: Array, theirs: Array, cornered: Array) -> Array:
     agents alike (the clip commutes with ``q -> budget - q``): each part is then met by the
     agent standing still, so one command (stop) meets every shared row of an agent at once
     (``docs/shield.md``, lemma 1). (P,)."""
-    even = 0.5 * (budget + theirs - mine)
-    q = cornered * even + (1.0 - cornered) * reciprocal_part(budget, mine, theirs)
+    q = _blend(budget, mine, theirs, cornered)
     return np.clip(q, np.minimum(budget, 0.0), np.maximum(budget, 0.0))
+
+
+def _blend(budget: Array, mine: Array, theirs: Array, cornered: Array) -> Array:
+    """:func:`part` before its clip."""
+    even = 0.5 * (budget + theirs - mine)
+    return cornered * even + (1.0 - cornered) * reciprocal_part(budget, mine, theirs)
 
 
 def first_order_part(escape: Array, dist: Array) -> Callable[[Array], Array]:
@@ -62,17 +72,34 @@ def first_order_part(escape: Array, dist: Array) -> Callable[[Array], Array]:
     return of
 
 
-def hocbf_own_part(drive: Array, grad: Array, own_vel: Array, other_vel: Array,
-                   rate: float) -> Array:
+def hocbf_part(drive: Array, escape: Array, rel: Array, own_vel: Array, other_vel: Array,
+               dist: Array, h_dot: Array, k_vel: float, rate: float) -> Array:
     """This quadrotor's part (P,) of a shared second-order barrier's ``drive`` (P,),
-    ``curvature + 2 rate grad.(v_i - v_j) + rate^2 h``: its own velocity's term
-    ``2 rate grad.v_i`` and half of the rest, ``(curvature + rate^2 h) / 2`` (both >= 0 in the
-    safe set: ``curvature = 2 |v_i - v_j|^2``). The neighbour's part (grad -> -grad) adds up to
-    the drive. With it the row ``k_vel grad.(u_i - v_i) + part >= 0`` holds at the partial
-    brake ``u_i = (1 - 2 rate / k_vel) v_i`` whatever the neighbour does, so one command meets
-    every such row of an agent at once (``docs/shield.md``, lemma 2). grad, own_vel, other_vel
-    (P, d) -> (P,)."""
-    return 0.5 * drive + rate * np.einsum("pd,pd->p", grad, own_vel + other_vel)
+    ``curvature + 2 rate grad.(v_i - v_j) + rate^2 h`` with ``grad = 2 r``.
+
+    By capacity first: i's most is ``k_vel (X_i - 2 r.v_i)``, j's ``k_vel (X_j + 2 r.v_j)``
+    (X: the escape speeds times ``2 |r|``), and two quadrotors closing faster than
+    :data:`CLOSING_SLOW` split by capacity too (each can brake what it flies). Then the part is
+    kept where each agent's partial brake ``u = (1 - 2 rate / k_vel) v`` meets its row
+    ``k_vel grad.(u - v) + part >= 0``: between its own velocity's term ``2 rate grad.v_i``
+    and that plus the rest of the drive, ``curvature + rate^2 h`` (>= 0 in the safe set:
+    ``curvature = 2 |v_i - v_j|^2``). The clip commutes with ``q -> drive - q`` (j's range is
+    the complement), so the two parts still add up to the drive, and one command meets every
+    such row of an agent at once (``docs/shield.md``, lemma 2). escape (P, 3), rel = r,
+    own_vel, other_vel (P, 3); dist = ``|r|``, h_dot = ``h'`` (P,)."""
+    reach = np.column_stack([escape[:, 0] - np.einsum("pd,pd->p", rel, own_vel)
+                             / np.maximum(dist, 1e-12),
+                             escape[:, 1] + np.einsum("pd,pd->p", rel, other_vel)
+                             / np.maximum(dist, 1e-12)])
+    closing = -h_dot / np.maximum(2.0 * dist, 1e-12)
+    fast = np.clip((closing - CLOSING_SLOW) / CLOSING_SLOW, 0.0, 1.0)
+    q = _blend(drive, 2.0 * k_vel * dist * reach[:, 0], 2.0 * k_vel * dist * reach[:, 1],
+               np.maximum(escape[:, 2], fast))
+    own = 4.0 * rate * np.einsum("pd,pd->p", rel, own_vel)  # 2 rate grad.v_i
+    other = -4.0 * rate * np.einsum("pd,pd->p", rel, other_vel)  # 2 rate grad_j.v_j
+    rest = drive - own - other
+    lo = own + np.minimum(rest, 0.0)
+    return np.clip(q, lo, lo + np.abs(rest))
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,7 @@ from shields.constraints import (
     StepForecast,
 )
 from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, funnel_rows, funnel_speed_rows
-from shields.split import CORNER_RATE
+from shields.split import CLOSING_SLOW, CORNER_RATE
 
 __all__ = [
     "AA",
@@ -75,6 +75,7 @@ __all__ = [
     "AGC_ROWS",
     "AGO",
     "BOX",
+    "CLOSING_SLOW",
     "CORNER_RATE",
     "FUNNEL_SPEED_MIN",
     "FUNNEL_SPEED_RAMP",
@@ -401,11 +402,12 @@ class Watcher:
             against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
             curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
-            # a shared row: each agent carries its own velocity's terms of the drive and half
-            # of the rest, so the partial brake u = (1 - 2 rate / k_vel) v meets every such row
+            # a shared row splits the drive by what each can do, kept where the partial brake
+            # u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
             k_vel = cfg.quad.k_vel
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
-            part = split.hocbf_own_part(drive, grad, own_vel[row], vel, self.rate)
+            part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot, k_vel,
+                                    self.rate)
             transfer = np.where(split_row, part - 0.5 * drive, 0.0)
             bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
                                        k_vel, np.where(split_row, 0.5, 1.0), transfer)

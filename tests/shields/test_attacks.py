@@ -54,6 +54,8 @@ def test_attack_gets_no_contact_through(episodes, attack: str, model: str, n_pai
     assert not touching, f"{_where(r)}: contacts {touching}"
     crossed = {k: v for k, v in r.crossings.items() if v}
     assert not crossed, f"{_where(r)}: crossings {crossed}"
+    # a hard row the backup should meet was loosened (a relaxed pair row): a failure
+    assert r.statuses["fallback"] == 0, f"{_where(r)}: {r.statuses['fallback']} fallback QPs"
     if model == "kinematic":
         below = {k: v for k, v in r.rows_below.items() if v}
         assert not below, (f"{_where(r)}: env-radius rows below -1e-6 (first at step "
