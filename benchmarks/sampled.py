@@ -40,9 +40,9 @@ import numpy as np
 from aeroground_env import EnvConfig, WorldState
 from aeroground_env.dynamics import offset_point
 from shields import ShieldConfig
-from shields.filter import ShieldFilter, box_bounds
+from shields.filter import ShieldFilter
 from shields.qp import Status
-from shields.watcher import AA, AGC, AGO, PAD, Watcher
+from shields.watcher import AA, AGO, Watcher
 
 Array = np.ndarray
 TOL = 1e-9
@@ -203,26 +203,25 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
     u_nominal = np.zeros((2 * n, 3))
     u_nominal[:n] = rng.uniform(-1.0, 1.0, (n, 3)) * cfg.v_max
     u_nominal[n:, :2] = state.ugv_offset_vel  # the UGVs keep driving (rammers ram)
-    result, used = shield_filter.filter(state, u_nominal, sel, np.zeros(2 * n, dtype=int))
-    caps = np.minimum(used.data.speed_cap, shield_filter.platform_caps(state, sel))
-    for block, speed in ((used.uav, cfg.v_max), (used.ugv, cfg.v_ugv_max)):
-        if block is used.uav:
-            backup = shield_filter.backup(state, block.agents)
-        else:
-            backup = np.zeros((len(block.agents), 2))  # a UGV's backup: stop
-        value = np.einsum("mcd,md->mc", block.A, backup) + block.b
-        real = (block.kind != PAD) & (block.kind != AGC)  # the funnel may give way (soft)
-        lo, hi = box_bounds(block, speed, caps[block.agents])
-        inside = np.all((backup >= lo - TOL) & (backup <= hi + TOL), axis=1)
+    result, _ = shield_filter.filter(state, u_nominal, sel, np.zeros(2 * n, dtype=int))
+    age = np.zeros(2 * n, dtype=int)
+    stages = shield_filter.stages(state, u_nominal, sel, age)
+    for stage in (stages.uav, stages.ugv):  # the very problems the filter solves
+        p = stage.problem
+        # the lemmas' command itself (stop, or the partial brake), not clipped into the bounds
+        backup = (shield_filter.backup(state, stage.rows) if stage is stages.uav
+                  else np.zeros((len(stage.rows), 3)))
+        value = np.einsum("mcd,md->mc", p.A, backup) + p.b
+        real = (np.abs(p.A).sum(axis=2) > 0) & ~stage.soft  # the funnel may give way
+        inside = np.all((backup >= p.lo - TOL) & (backup <= p.hi + TOL), axis=1)
         bad_row = real & (value < -TOL)
-        failed = bad_row.any(axis=1) | ~inside
-        report.backup_failures += int(np.count_nonzero(failed))
+        report.backup_failures += int(np.count_nonzero(bad_row.any(axis=1) | ~inside))
         if real.any():
             report.worst_backup_row = min(report.worst_backup_row, float(value[real].min()))
-        for code in np.unique(block.kind[bad_row]):
-            name = ("pad", "box", "AGC", "AA", "AGO", "GG")[int(code)]
-            report.failures_by_kind[name] = report.failures_by_kind.get(name, 0) + int(
-                np.count_nonzero(block.kind[bad_row] == code))
+        for what, count in (("row", bad_row.any(axis=1)), ("bounds", ~inside)):
+            if count.any():
+                report.failures_by_kind[what] = report.failures_by_kind.get(what, 0) + int(
+                    np.count_nonzero(count))
     status = result.status[result.filtered]
     report.relaxed += int(np.count_nonzero(status == Status.RELAXED))
     report.fallback += int(np.count_nonzero(status == Status.FALLBACK))

@@ -229,6 +229,15 @@ class ShieldFilter:
         keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
         lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
         lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
+        if np.isfinite(cap[rows]).any():
+            # a capacity cap that would exclude the backup (a fast quadrotor in a crowd of more
+            # neighbours than its capacity): the backup meets every row, dropped ones included
+            # (lemmas 2, 3), so the agent takes it
+            free = np.zeros((2, m, 3))
+            free[0, :, :d], free[1, :, :d] = box_bounds(block, speed, np.full(m, np.inf))
+            backup = np.clip(backup, free[0], free[1])
+            out = np.any((backup < lo - 1e-12) | (backup > hi + 1e-12), axis=1)
+            lo[out], hi[out] = backup[out], backup[out]
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])

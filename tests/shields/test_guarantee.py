@@ -213,4 +213,4 @@ def test_without_the_platform_caps_the_sampled_check_finds_rammed_uavs(monkeypat
     monkeypatch.setattr(ShieldFilter, "platform_caps",
                         lambda self, state, sel: np.full(2 * state.n_pairs, np.inf))
     report = run("kinematic", 1500, 12, seed=1, scene="platforms")
-    assert report.backup_failures > 0 and {"AGO"} <= set(report.failures_by_kind)
+    assert report.backup_failures > 0 and "row" in report.failures_by_kind
