@@ -229,30 +229,37 @@ class ShieldFilter:
         keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
         lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
         lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
+        held = backup
         if np.isfinite(cap[rows]).any():
             # a capacity cap that would exclude the backup (a fast quadrotor in a crowd of more
             # neighbours than its capacity): the backup meets every row, dropped ones included
             # (lemmas 2, 3), so the agent takes it
             free = np.zeros((2, m, 3))
             free[0, :, :d], free[1, :, :d] = box_bounds(block, speed, np.full(m, np.inf))
-            backup = np.clip(backup, free[0], free[1])
-            out = np.any((backup < lo - 1e-12) | (backup > hi + 1e-12), axis=1)
-            lo[out], hi[out] = backup[out], backup[out]
+            held = np.clip(backup, free[0], free[1])
+            out = np.any((held < lo - 1e-12) | (held > hi + 1e-12), axis=1)
+            lo[out], hi[out] = held[out], held[out]
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
-        return _Stage(rows, problem, fallback[rows], block.kind[:, keep] == AGC,
-                      np.clip(backup, lo, hi))
+        held = np.clip(held, lo, hi)
+        # a backup the bounds move (a wall or ceiling whose set the state has left: the
+        # quadrotor's tube) no longer carries the lemmas' promise for this agent's rows
+        inside = (block.h[:, keep] >= 0.0) & np.all(np.abs(held - backup) <= 1e-12,
+                                                     axis=1)[:, None]
+        return _Stage(rows, problem, fallback[rows], block.kind[:, keep] == AGC, held, inside)
 
     def _solve(self, stage: _Stage) -> QPSolution:
         """A stage's QPs with every row hard but the landing funnel's (``docs/shield.md``,
         section 4). Where the hard problem is infeasible, each row the stage's backup command
         does not meet is loosened to what the backup achieves, and the problem is solved again
-        with every row hard (feasible: the backup meets it). Status "relaxed": only funnel rows
-        were loosened (the floor row still keeps the body off every UGV); "fallback": a row
-        the derivation says the backup meets had to be loosened, or the solver failed (then
-        the backup itself): a failure the tests and campaigns count. slack: the largest
-        loosening."""
+        with every row hard (feasible: the backup meets it). Status "relaxed": only rows the
+        lemmas make no promise for were loosened: the funnel's (the floor row still keeps the
+        body off every UGV), or a row whose set the state had already left (h < 0: the
+        quadrotor's tube; never for first-order agents, whose rows are exact); "fallback": a
+        row whose set the state is in, and that the derivation says the backup meets, had to be
+        loosened, or the solver failed (then the backup itself): a failure the tests and
+        campaigns count. slack: the largest loosening."""
         config = self.config
         sol = solve(stage.problem, config.backend, slack_weight=config.slack_weight,
                     fallback=stage.fallback)
@@ -268,8 +275,11 @@ class ShieldFilter:
                       fallback=stage.backup[bad])
         ok = again.status == Status.OPTIMAL
         loosened_rows = short > LOOSEN_TOL  # less is rounding at a degenerate vertex
-        hard_held = ~np.any(loosened_rows & ~stage.soft[bad], axis=1)
-        held = hard_held & ~loosened_rows.any(axis=1)
+        # the lemmas promise the backup meets a hard row whose set the state is in; a row the
+        # state has already left (the quadrotor's tube) is loosened, but is no broken promise
+        promised = ~stage.soft[bad] & stage.inside[bad]
+        hard_held = ~np.any(loosened_rows & promised, axis=1)
+        held = ~loosened_rows.any(axis=1)
         u, status = sol.u.copy(), sol.status.copy()
         slack, active = sol.slack.copy(), sol.active.copy()
         u[bad] = np.where(ok[:, None], again.u, stage.backup[bad])
@@ -323,6 +333,9 @@ class _Stage:
     """(M, c) the rows that may give way (the landing funnel's)."""
     backup: Array
     """(M, 3) the command that meets every hard row (clipped into the bounds)."""
+    inside: Array
+    """(M, c) the state is in the row's set (h >= 0 at the shield's radii) and in its walls'
+    (the bounds leave the backup as it is): the lemmas' promise holds for the row."""
 
 
 @dataclass(frozen=True)
