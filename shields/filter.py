@@ -8,8 +8,10 @@ B env copies laid out as one state (P = B N, agents ordered [all UAVs, all UGVs]
 env config gives only the physical constants (speed limits, the UGV's unicycle step).
 
 One call of :meth:`ShieldFilter.filter` (README "The shield"): the UGVs' batched QP first (they
-avoid UGVs only), then the UAVs', whose rows know where every platform goes this step; each
-kind's box rows become hard bounds on u, the other rows soft ones (``shields.qp``).
+avoid UGVs, and yield to the flying UAVs near their platforms: :meth:`platform_caps`), then the
+UAVs', whose rows know where every platform goes this step. Each kind's box rows become hard
+bounds on u; every other row is hard too but the landing funnel's, and one backup command per
+agent meets them all (:meth:`backup`, :meth:`_solve`; ``docs/shield.md``, section 0).
 """
 
 from __future__ import annotations
@@ -256,7 +258,8 @@ class ShieldFilter:
         with every row hard (feasible: the backup meets it). Status "relaxed": only rows the
         lemmas make no promise for were loosened: the funnel's (the floor row still keeps the
         body off every UGV), or a row whose set the state had already left (h < 0: the
-        quadrotor's tube; never for first-order agents, whose rows are exact); "fallback": a
+        quadrotor's tube, or stale data on a lossy link; on the ideal link never for
+        first-order agents, whose rows are exact); "fallback": a
         row whose set the state is in, and that the derivation says the backup meets, had to be
         loosened, or the solver failed (then the backup itself): a failure the tests and
         campaigns count. slack: the largest loosening."""
@@ -279,11 +282,11 @@ class ShieldFilter:
         # state has already left (the quadrotor's tube) is loosened, but is no broken promise
         promised = ~stage.soft[bad] & stage.inside[bad]
         hard_held = ~np.any(loosened_rows & promised, axis=1)
-        held = ~loosened_rows.any(axis=1)
+        exact = ~loosened_rows.any(axis=1)
         u, status = sol.u.copy(), sol.status.copy()
         slack, active = sol.slack.copy(), sol.active.copy()
         u[bad] = np.where(ok[:, None], again.u, stage.backup[bad])
-        status[bad] = np.where(ok & held, Status.OPTIMAL,
+        status[bad] = np.where(ok & exact, Status.OPTIMAL,
                                np.where(ok & hard_held, Status.RELAXED, Status.FALLBACK))
         slack[bad] = short.max(axis=1, initial=0.0)
         real = np.abs(problem.A).sum(axis=2) > 0
