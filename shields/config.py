@@ -25,7 +25,7 @@ velocity loop as first order and leave the attitude lag to the margins. The defa
 QUAD_MARGIN = 0.05
 """Smallest ``margin`` (m) the quadrotor may run with: its rows are exact for the first-order
 velocity loop only, and the attitude lag and sampling take it into the margin (the measured
-tube, README "Safety under attack"); ``margin = 0`` with ``wall_margin = 0`` gave ceiling
+tube, docs/safety.md); ``margin = 0`` with ``wall_margin = 0`` gave ceiling
 contacts."""
 QUAD_FLOOR_CLEARANCE = 0.04
 """Smallest clearance (m) between a quadrotor body held at the floor row and a platform top,

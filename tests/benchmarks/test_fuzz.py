@@ -1,5 +1,5 @@
 """A fixed slice of the configuration fuzzer (the campaign: ``python -m benchmarks.fuzz``,
-figures in README "Safety under attack")."""
+figures in docs/safety.md)."""
 
 from __future__ import annotations
 
