@@ -12,15 +12,22 @@ funnel (far above its platform) and the UAV-UAV rows. For every state it checks
    stop (u = 0) for kinematic UAVs, the partial brake ``u = (1 - 2 rate / k_vel) v`` for the
    quadrotor;
 2. *hard QP*: every UAV's QP is solved with every row hard (status "optimal", no slack);
-3. *successor* (kinematic UAVs): one step of the env's own model under the filtered command
-   keeps every pair at least the shield's radius apart and every UAV inside the shield's box
-   (up to 1e-9). The quadrotor's rows are exact for its first-order velocity loop only: its
-   successor is judged by the attack campaign's measured tube, not here.
+3. *successor* (kinematic UAVs): one step of the env's own model under the filtered commands
+   (the UGVs' unicycle step included) keeps every pair (UAV-UAV, docked UAVs included, UAV
+   against other platforms, UGV-UGV) at least the shield's radius apart and every UAV inside
+   the shield's box (up to 1e-9). The quadrotor's rows are exact for its first-order velocity
+   loop only: its successor is judged by the attack campaign's measured tube, not here.
+
+``--age A`` (lemma 4): the filters hold data A steps old, taken at a past state from which
+every agent moved, at most its worst speed, to the sampled one (a random displacement within
+its reach); the link is a late one, so the rows are the late link's. The checks are the same,
+from the true (sampled) state.
 
 Usage::
 
     python -m benchmarks.sampled --model dynamic --states 1000000
     python -m benchmarks.sampled --model kinematic --states 1000000
+    python -m benchmarks.sampled --model kinematic --scene platforms --age 5
 
 Each sample holds ``--pairs`` UAVs; ``--states`` counts agent-states (samples x UAVs). Exit
 code 1 when any check failed.
@@ -41,8 +48,9 @@ from aeroground_env import EnvConfig, WorldState
 from aeroground_env.dynamics import offset_point
 from shields import ShieldConfig
 from shields.filter import ShieldFilter
+from shields.link import LinkConfig
 from shields.qp import Status
-from shields.watcher import AA, AGO, Watcher
+from shields.watcher import AA, AGO, GG, Watcher
 
 Array = np.ndarray
 TOL = 1e-9
@@ -194,18 +202,51 @@ SCENES = {"crowd": crowd, "platforms": platforms}
 """The samplers by name."""
 
 
+def past_state(state: WorldState, watcher: Watcher, age: int,
+               rng: np.random.Generator) -> WorldState:
+    """A state ``age`` steps before ``state`` from which every agent reaches its point in
+    ``state`` at no more than its worst speed: each flying UAV and each UGV (translated, its
+    heading kept) displaced by a random vector within its reach; docked UAVs ride along."""
+    n, e = state.n_pairs, age * watcher.env_config.dt
+
+    def within(count: int, d: int, reach: float) -> Array:
+        v = rng.normal(size=(count, d))
+        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+        return v * reach * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / d)
+
+    shift = within(n, 2, watcher.platform_speed * e)
+    pose = np.asarray(state.ugv_pose).copy()
+    pose[:, :2] -= shift
+    pos = np.asarray(state.uav_pos).copy()
+    landed = np.asarray(state.landed)
+    pos[~landed] -= within(int((~landed).sum()), 3, watcher.uav_speed * e)
+    pos[landed, :2] -= shift[landed]
+    return WorldState(
+        uav_pos=pos, uav_vel=state.uav_vel, uav_att=state.uav_att, ugv_pose=pose,
+        ugv_vel=state.ugv_vel, ugv_omega=state.ugv_omega,
+        ugv_offset_pos=np.asarray(state.ugv_offset_pos) - shift,
+        ugv_offset_vel=state.ugv_offset_vel, landed=landed,
+        landing_signal=state.landing_signal, t=state.t, step=state.step,
+        platform_height=state.platform_height)
+
+
 def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.Generator,
-                report: SampledReport) -> None:
-    """Run the three checks of the module docstring on one state, counting into ``report``."""
+                report: SampledReport, age: int = 0) -> None:
+    """Run the three checks of the module docstring on one state, counting into ``report``
+    (the filters' data ``age`` steps old: :func:`past_state`)."""
     cfg, watcher = shield_filter.env_config, shield_filter.watcher
     n = state.n_pairs
-    sel = watcher.select(state)
+    ages = np.full(2 * n, age, dtype=int)
+    if age:
+        data = watcher.select(past_state(state, watcher, age, rng)).data
+        sel = watcher.rows(state, data, ages, shield_filter.config.link.age_margin)
+    else:
+        sel = watcher.select(state)
     u_nominal = np.zeros((2 * n, 3))
     u_nominal[:n] = rng.uniform(-1.0, 1.0, (n, 3)) * cfg.v_max
     u_nominal[n:, :2] = state.ugv_offset_vel  # the UGVs keep driving (rammers ram)
-    result, _ = shield_filter.filter(state, u_nominal, sel, np.zeros(2 * n, dtype=int))
-    age = np.zeros(2 * n, dtype=int)
-    stages = shield_filter.stages(state, u_nominal, sel, age)
+    result, _ = shield_filter.filter(state, u_nominal, sel, ages)
+    stages = shield_filter.stages(state, u_nominal, sel, ages)
     for stage in (stages.uav, stages.ugv):  # the very problems the filter solves
         p = stage.problem
         # the lemmas' command itself (stop, or the partial brake), not clipped into the bounds
@@ -225,33 +266,56 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
     status = result.status[result.filtered]
     report.relaxed += int(np.count_nonzero(status == Status.RELAXED))
     report.fallback += int(np.count_nonzero(status == Status.FALLBACK))
-    flying = ~np.asarray(state.landed)
-    if cfg.uav_model == "kinematic" and flying.sum() > 1:
-        nxt = state.uav_pos[flying] + result.u_safe[:n][flying] * cfg.dt
-        radius = watcher.radius[AA]
-        d2 = np.sum((nxt[:, None] - nxt[None]) ** 2, axis=-1)
-        np.fill_diagonal(d2, np.inf)
-        box = watcher.uav_box
-        out = (np.min(d2, axis=1) < radius**2 - TOL) | np.any(
-            (nxt < box.lower - TOL) | (nxt > box.upper + TOL), axis=1)
-        report.successor_failures += int(np.count_nonzero(out))
+    if cfg.uav_model == "kinematic":
+        report.successor_failures += int(np.count_nonzero(
+            successor_outside(state, shield_filter, result.u_safe)))
     report.samples += 1
     report.agent_states += int(np.count_nonzero(result.filtered))
 
 
+def successor_outside(state: WorldState, shield_filter: ShieldFilter, u_safe: Array) -> Array:
+    """(2N,) agents whose successor under the commands u_safe (2N, 3) m/s (kinematic UAVs; the
+    UGVs' unicycle step as the env takes it) leaves the shield's set: a flying UAV closer than
+    the shield's radius to another UAV (docked ones included) or another platform, or outside
+    the shield's box; a UGV's offset point closer than its radius to another's."""
+    cfg, watcher = shield_filter.env_config, shield_filter.watcher
+    n = state.n_pairs
+    applied = shield_filter.env_velocity(u_safe[n:, :2], cfg.v_ugv_max)
+    move = shield_filter._forecast(state, applied, u_safe[:n])
+    flying = ~np.asarray(state.landed)
+    uav = np.asarray(state.uav_pos) + np.where(flying[:, None], u_safe[:n] * cfg.dt, move.docked)
+    moved = move.plan.step.pose  # type: ignore[union-attr]
+    top = np.column_stack([moved[:, :2], np.full(n, cfg.platform_height)])
+    offset = offset_point(moved, cfg.offset)
+    out = np.zeros(2 * n, dtype=bool)
+
+    def close(a: Array, b: Array, radius: float) -> Array:
+        d2 = np.sum((a[:, None] - b[None]) ** 2, axis=-1)
+        np.fill_diagonal(d2, np.inf)
+        return d2 < radius**2 - TOL
+
+    aa = close(uav, uav, watcher.radius[AA]) & (flying[:, None] | flying[None, :])
+    ago = close(uav, top, watcher.radius[AGO])  # the own platform is the diagonal
+    box = watcher.uav_box
+    out[:n] = flying & (aa.any(axis=1) | ago.any(axis=1) | np.any(
+        (uav < box.lower - TOL) | (uav > box.upper + TOL), axis=1))
+    out[n:] = close(offset, offset, watcher.radius[GG]).any(axis=1)
+    return out
+
+
 def run(model: str, agent_states: int, n_pairs: int, seed: int = 0,
-        scene: str = "crowd") -> SampledReport:
+        scene: str = "crowd", age: int = 0) -> SampledReport:
     """Check at least ``agent_states`` filtered agent-states of ``scene`` states of
-    ``n_pairs`` pairs."""
+    ``n_pairs`` pairs, the filters' data ``age`` steps old (a late link)."""
     config = EnvConfig(n_pairs=n_pairs, uav_model=model)
-    shield = ShieldConfig()
+    shield = ShieldConfig(link=LinkConfig(latency=age)) if age else ShieldConfig()
     shield_filter = ShieldFilter(config, shield, Watcher(config, shield))
     rng = np.random.default_rng(seed)
-    report = SampledReport(f"{model} {scene}")
+    report = SampledReport(f"{model} {scene}" + (f" age {age}" if age else ""))
     sample = SCENES[scene]
     start = time.perf_counter()
     while report.agent_states < agent_states:
-        check_state(sample(config, shield, rng), shield_filter, rng, report)
+        check_state(sample(config, shield, rng), shield_filter, rng, report, age)
     report.seconds = time.perf_counter() - start
     return report
 
@@ -264,8 +328,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--pairs", type=int, default=16, help="UAVs per sampled crowd")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene", choices=tuple(SCENES), default="crowd")
+    p.add_argument("--age", type=int, default=0, help="steps of age of the filters' data")
     a = p.parse_args(argv)
-    report = run(a.model, a.states, a.pairs, a.seed, a.scene)
+    if a.age < 0:
+        p.error(f"--age must be >= 0, got {a.age}")
+    report = run(a.model, a.states, a.pairs, a.seed, a.scene, a.age)
     print(report.line())
     if report.failures_by_kind:
         print("backup failures by row kind:", report.failures_by_kind)

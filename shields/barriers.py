@@ -65,6 +65,37 @@ def pairwise_rows(bar: Barrier, xi: ClassK, shared: Array,
     return A, np.where(shared, part(xi(bar.h)), b)
 
 
+def uncertain_rows(rel: Array, reach: Array) -> Array:
+    """The rows of ``2 r.u - 2 rho |u| >= -q`` as linear rows that imply it (P, 2^d, d).
+
+    An agent that knows the other's point only to within ``rho`` (stale data: the other may
+    have moved ``rho = V_j age dt`` since) has the true ``2 r_true.u >= 2 r.u - 2 rho |u|``.
+    With an orthonormal frame ``f_0 = r / |r|, f_1, ...`` and ``|u| <= sum_k |f_k.u|``, the
+    rows ``(2 r - 2 rho sum_k s_k f_k).u >= -q`` for every sign vector s imply the condition
+    (the factor lost is at most sqrt(d)). Each row is met by u = 0 when q >= 0. rel (P, d) the
+    agent's point minus the other's last known point, reach (P,) = rho, m."""
+    p, d = rel.shape
+    dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
+    frame = np.zeros((p, d, d))
+    normal = np.zeros((p, d))
+    normal[:, 0] = 1.0
+    far = dist > 1e-12
+    normal[far] = rel[far] / dist[far, None]
+    frame[:, 0] = normal
+    if d == 2:
+        frame[:, 1] = np.column_stack([-normal[:, 1], normal[:, 0]])
+    else:  # complete the frame from the axis least aligned with the normal
+        helper = np.zeros((p, d))
+        helper[np.arange(p), np.argmin(np.abs(normal), axis=1)] = 1.0
+        first = helper - np.einsum("pd,pd->p", helper, normal)[:, None] * normal
+        first /= np.linalg.norm(first, axis=1, keepdims=True)
+        frame[:, 1] = first
+        frame[:, 2] = np.cross(normal, first)
+    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
+    return 2.0 * rel[:, None, :] - 2.0 * reach[:, None, None] * np.einsum(
+        "sk,pkd->psd", signs, frame)
+
+
 def linear_class_k(kappa: float) -> ClassK:
     """xi(h) = kappa h, the default extended class-K function."""
 

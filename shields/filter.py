@@ -125,18 +125,18 @@ class ShieldFilter:
         n = state.n_pairs
         target, fallback = self._targets(state, u_nominal, age)
         cap = sel.data.speed_cap
-        ugv_cap = np.minimum(cap, self.platform_caps(state, sel))
+        ugv_cap = np.minimum(cap, self.platform_caps(state, sel, age))
         ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, ugv_cap,
                           np.zeros((n, 3)))
         ugv_sol = self._solve(ugv)
         forecast = None
-        if self.config.link.ideal:
+        link = self.config.link
+        if link.ideal or self.watcher.age_robust(link.age_margin):  # late link: own UGV only
             applied = ugv_sol.u if self.config.enabled else u_nominal[n:]
             forecast = self._forecast(state, self.env_velocity(applied[:, :2],
                                                                cfg.v_ugv_max),
                                       u_nominal[:n])
-        uav_block = self.watcher.uav_rows(state, sel.data, age, self.config.link.age_margin,
-                                          forecast)
+        uav_block = self.watcher.uav_rows(state, sel.data, age, link.age_margin, forecast)
         uav = self._stage(uav_block, target, fallback, cfg.v_max, cap,
                           self.backup(state, uav_block.agents))
         # the rows used, with the speed caps applied (reported as info["shield"]["speed_cap"])
@@ -175,7 +175,7 @@ class ShieldFilter:
         brake = 1.0 - 2.0 * self.watcher.rate / self.env_config.quad.k_vel
         return brake * np.asarray(state.uav_vel)[uavs]
 
-    def platform_caps(self, state: WorldState, sel: ConstraintSet) -> Array:
+    def platform_caps(self, state: WorldState, sel: ConstraintSet, age: Array) -> Array:
         """Speed caps (2P,) m/s on the UGVs' offset points (inf elsewhere) that keep every
         flying UAV's rows against their platforms, and the UAVs docked on them, met by the
         UAV's backup (``docs/shield.md``, lemma 3): a UGV may close on a flying UAV's sphere
@@ -183,12 +183,20 @@ class ShieldFilter:
         ``rate h / (4 |r|)`` (the quadrotor's rows), over ``1 + land_tol_xy / offset`` for a
         docked UAV (it also swings with its platform's turn). A UGV's platform-top centre (and
         a docked UAV) moves no faster than its offset point, so capping the offset point's
-        speed caps them (0 where the row is already violated: the UGV stops)."""
+        speed caps them (0 where the row is already violated: the UGV stops). On a late link
+        (lemma 5) ``h`` is the lower bound ``max(h-, 0)`` of the true barrier, ``rho`` the reach
+        of the UAV's data of age ``age`` (2P,) steps, and a first-order UAV's UGV keeps the half
+        of the budget the UAV's row leaves, ``xi(h) / (4 (|r| + rho))``; UAVs that have docked
+        since the data was taken count as docked."""
         cfg, watcher, data = self.env_config, self.watcher, sel.data
         n = state.n_pairs
         caps = np.full(2 * n, np.inf)
         uav_rows = data.kind[:n]
         docked_row = (uav_rows == AA) & ~data.shared[:n]
+        robust = watcher.age_robust(self.config.link.age_margin)
+        first_order = cfg.uav_model != "dynamic"
+        if robust:
+            docked_row |= (uav_rows == AA) & state.landed[data.other[:n] % n]
         mask = (uav_rows == AGO) | docked_row
         if not mask.any():
             return caps
@@ -197,9 +205,17 @@ class ShieldFilter:
         rel = np.asarray(state.uav_pos)[agent] - data.point[agent, slot]
         dist = np.maximum(np.sqrt(np.einsum("pd,pd->p", rel, rel)), 1e-9)
         kind = uav_rows[agent, slot]
-        h = dist * dist - watcher.radius[kind] ** 2
-        if cfg.uav_model == "dynamic":
+        reach = watcher.reach_speed[kind] * age[agent] * cfg.dt if robust else 0.0
+        gap = np.maximum(dist - reach, 0.0)  # a lower bound of the true barrier (lemma 5)
+        h = gap * gap - watcher.radius[kind] ** 2
+        if robust:
+            h = np.maximum(h, 0.0)
+        if not first_order:  # the platform's worst velocity in the quadrotor's row (on a
+            # late link a UAV that has docked since keeps a shared row: half of it)
             speed = watcher.rate * h / (4.0 * dist)
+            speed = np.where(data.shared[agent, slot], 0.5 * speed, speed)
+        elif robust:  # the half the UAV's late-link row leaves
+            speed = watcher.xi(h) / (4.0 * (dist + reach))
         else:
             speed = watcher.xi(h) / (2.0 * dist)
         docked = docked_row[agent, slot]
@@ -231,22 +247,22 @@ class ShieldFilter:
         keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
         lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
         lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
-        held = backup
-        if np.isfinite(cap[rows]).any():
-            # a capacity cap that would exclude the backup (a fast quadrotor in a crowd of more
-            # neighbours than its capacity): the backup meets every row, dropped ones included
-            # (lemmas 2, 3), so the agent takes it
-            free = np.zeros((2, m, 3))
-            free[0, :, :d], free[1, :, :d] = box_bounds(block, speed, np.full(m, np.inf))
-            held = np.clip(backup, free[0], free[1])
-            out = np.any((held < lo - 1e-12) | (held > hi + 1e-12), axis=1)
-            lo[out], hi[out] = held[out], held[out]
+        held = np.zeros((m, 3))
+        held[:, :d] = np.clip(backup[:, :d], -speed, speed)
+        out = np.any((held < lo - 1e-12) | (held > hi + 1e-12), axis=1)
+        # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
+        # neighbours than its capacity: the backup meets every row, dropped ones included,
+        # lemmas 2, 3, so the agent takes it), or a wall or ceiling whose set the state has
+        # already left (the quadrotor's tube: the bound widens to the backup, so that the pair
+        # rows stay hard; the wall is restored from inside the backup's reach)
+        collapse = out & np.isfinite(cap[rows])
+        lo[collapse], hi[collapse] = held[collapse], held[collapse]
+        lo, hi = np.minimum(lo, held), np.maximum(hi, held)
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
-        held = np.clip(held, lo, hi)
-        # a backup the bounds move (a wall or ceiling whose set the state has left: the
-        # quadrotor's tube) no longer carries the lemmas' promise for this agent's rows
+        # a backup the speed box moves (a quadrotor faster than the box) no longer carries the
+        # lemmas' promise for this agent's rows
         inside = (block.h[:, keep] >= 0.0) & np.all(np.abs(held - backup) <= 1e-12,
                                                      axis=1)[:, None]
         return _Stage(rows, problem, fallback[rows], block.kind[:, keep] == AGC, held, inside)

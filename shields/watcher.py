@@ -22,12 +22,16 @@ neighbours are proximal than the capacity allows, the most critical are kept and
 is counted.
 
 Stale data. When an agent's data is ``age`` steps old (a slow or lossy link), each neighbour
-may have moved up to ``V_j age dt`` since: :meth:`Watcher.rows` can inflate every pairwise
-safety radius by that much (the age-aware margin; sound, since the agent knows its own state).
-The landing funnel cannot take that worst case (a platform that may be anywhere within
-``V age dt`` leaves no room to land), so the filter dead-reckons its own UGV with the velocity it
-last reported instead: exact while the UGV keeps its velocity, as it does when it follows its
-task.
+may be up to ``rho = V_j age dt`` from its point in the data (``Watcher.reach_speed``). With the
+age-aware margin (the default) every pair row is then built for any neighbour within that
+reach (``docs/shield.md``, lemma 5): the barrier's lower bound ``(|r| - rho)^2 - s^2`` clipped
+at 0, half of its budget each, and, for first-order agents, the 2^d rows of
+:func:`~shields.barriers.uncertain_rows`; the quadrotor's rows against platforms take the
+platform's worst velocity under its cap. The landing funnel cannot take that worst case (a
+platform anywhere within ``rho`` leaves no room to land): the own platform is the pair's own
+measurement instead (:meth:`Watcher.own_platform_now`), with this step's motion of the own UGV.
+Without the margin (``link.unsafe_without_age_margin``) or in the "paper" pairwise mode the
+data is used as if fresh, and the own UGV is dead-reckoned with the velocity it last reported.
 
 Layout: the data types are in :mod:`shields.constraints`, the split of shared barriers and the
 escape speeds in :mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`,
@@ -138,6 +142,10 @@ class Watcher:
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
         self.other_speed = np.zeros(len(KIND_NAMES))
         self.other_speed[[AA, AGO, GG]] = self.uav_speed, self.platform_speed, self.ugv_speed
+        # ... and how far it may be from its last known point per second of the data's age (a
+        # UAV neighbour may have docked since and ride its platform)
+        self.reach_speed = self.other_speed.copy()
+        self.reach_speed[AA] = max(self.uav_speed, self.docked_speed)
         # the funnel's convexity within one step's relative horizontal displacement
         reach = (math.sqrt(2.0) * cfg.v_max + self.platform_speed) * cfg.dt
         self.convexity = barriers.ConvexityTable.make(cfg.alpha, cfg.beta, reach)
@@ -318,9 +326,30 @@ class Watcher:
 
         return ConstraintSet(uav, ugv, data, state.step, state.pairs_per_copy)
 
+    def age_robust(self, age_margin: bool) -> bool:
+        """Whether rows are built for data of any age (module docstring, "Stale data"): on a
+        non-ideal link, with the age-aware margin, in the shared pairwise mode."""
+        return age_margin and not self.config.link.ideal and self.config.pairwise == "shared"
+
+    def own_platform_now(self, state: WorldState, data: ConstraintData) -> ConstraintData:
+        """``data`` with each UAV's own platform (its funnel slot) at the state's current
+        point and velocity: the pair's own measurement, not the Watcher's snapshot."""
+        n = state.n_pairs
+        agent, slot = np.nonzero(data.kind[:n] == AGC)
+        if not len(agent):
+            return data
+        point, vel = data.point.copy(), data.vel.copy()
+        point[agent, slot, :2] = state.ugv_pose[agent, :2]
+        point[agent, slot, 2] = self.env_config.platform_height
+        vel[agent, slot] = 0.0
+        vel[agent, slot, :2] = state.ugv_vel[agent]
+        return dataclasses.replace(data, point=point, vel=vel)
+
     def uav_rows(self, state: WorldState, data: ConstraintData, age: Array, age_margin: bool,
                  forecast: StepForecast | None) -> RowBlock:
         """The flying UAVs' block of :meth:`rows` alone (the shield's second stage)."""
+        if self.age_robust(age_margin):
+            data = self.own_platform_now(state, data)
         flying = np.flatnonzero(~state.landed)
         return self._block(flying, state.uav_pos[flying], state.uav_vel[flying], data, age,
                            age_margin, forecast, is_uav=True)
@@ -333,12 +362,15 @@ class Watcher:
         cfg, dt = self.env_config, self.env_config.dt
         m, d = own.shape
         second_order = self.dynamic and is_uav
+        robust = self.age_robust(age_margin)  # the own platform is fresh (own_platform_now)
+        # first-order rows for data of any age: 2^d rows per pair (barriers.uncertain_rows)
+        spread = 2**d if (robust and not second_order) else 1
         walls = self.uav_box if is_uav else self.ugv_box
         box = walls.of(own)
         n_box = box.h.shape[1]
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
         slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
-        cap = n_box + n_fun + slots
+        cap = n_box + n_fun + slots * spread
         A = np.zeros((m, cap, d))
         b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
         kind = np.zeros((m, cap), dtype=np.int8)
@@ -368,27 +400,37 @@ class Watcher:
         point, vel = data.point.reshape(-1, 3)[slot, :d], data.vel.reshape(-1, 3)[slot, :d]
         elapsed = age[src] * dt
         funnel = k == AGC
-        if elapsed.any():  # dead-reckon the own UGV's platform (module docstring)
+        if elapsed.any() and not robust:  # dead-reckon the own UGV's platform (module docstring)
             point = np.where(funnel[:, None], point + vel * elapsed[:, None], point)
         shared = data.shared.reshape(-1)[slot]
         if forecast is not None:  # this step's motion of platforms and docked UAVs is known
-            n = len(forecast.platform)
+            n = len(forecast.platform)  # (on a late link: the own platform's only)
             moved = np.zeros_like(vel)
-            platform = (k == AGO) | funnel
-            docked = (k == AA) & ~shared
+            platform = funnel if robust else (k == AGO) | funnel
+            docked = (k == AA) & ~shared & (not robust)
             moved[platform] = forecast.platform[who[platform] % n, :d] / dt
             moved[docked] = forecast.docked[who[docked] % n, :d] / dt
             vel = np.where((platform | docked)[:, None], moved, vel)
         rel = own[row] - point
         radius = self.radius[k]
-        if age_margin:
+        if robust:  # how far the other may be from its point in the data (lemma 5)
+            reach = np.where(funnel, 0.0, self.reach_speed[k] * elapsed)
+        elif age_margin:
             radius = radius + self.other_speed[k] * elapsed
         bar = barriers.sphere(rel, vel, radius)
         hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
         split_row = shared & (self.config.pairwise == "shared")
         escape = data.escape.reshape(-1, 3)[slot]
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
+        if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
+            gap = np.maximum(dist - reach, 0.0)
+            hv = np.where(funnel, hv, gap * gap - radius**2)
         if second_order:
+            if robust:  # a platform's velocity is unknown: the worst its cap allows (lemma 3)
+                yielding = (k == AGO) | ((k == AA) & ~shared)
+                worst = self.rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
+                vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel,
+                               vel)
             w = own_vel[row] - vel
             curvature = 2.0 * np.einsum("pd,pd->p", w, w)
             if funnel.any():
@@ -402,14 +444,21 @@ class Watcher:
             against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
             curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
-            # a shared row splits the drive by what each can do, kept where the partial brake
-            # u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
             k_vel = cfg.quad.k_vel
-            drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * hv
-            part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot, k_vel,
-                                    self.rate)
+            level = hv
+            if robust:  # no credit from the data's velocities, the lower bound clipped at 0
+                curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
+                level = np.where(funnel, hv, np.maximum(hv, 0.0))
+            drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
+            if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
+                part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, own_vel[row])
+                        + 0.5 * (curvature + self.rate**2 * level))
+            else:  # a shared row splits the drive by what each can do, kept where the partial
+                # brake u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
+                part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot,
+                                        k_vel, self.rate)
             transfer = np.where(split_row, part - 0.5 * drive, 0.0)
-            bv = barriers.hocbf_offset(grad, own_vel[row], hv, h_dot, curvature, self.rate,
+            bv = barriers.hocbf_offset(grad, own_vel[row], level, h_dot, curvature, self.rate,
                                        k_vel, np.where(split_row, 0.5, 1.0), transfer)
             if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
                 grad_s, b_s, real_s = funnel_speed_rows(
@@ -424,6 +473,8 @@ class Watcher:
         else:
             bv = barriers.pairwise_rows(bar, self.xi, split_row,
                                         split.first_order_part(escape, dist))[1]
+            if robust:  # data of any age: half of the lower bound's budget each (lemma 5)
+                bv = np.where(funnel, bv, 0.5 * self.xi(np.maximum(hv, 0.0)))
             if funnel.any():
                 nominal = None if forecast is None else forecast.nominal[src[funnel], :2]
                 fun = funnel_rows(rel[funnel], vel[funnel], nominal, convexity=self.convexity,
@@ -439,7 +490,17 @@ class Watcher:
                 # the extra rows share the main row's h: telemetry reads it there only
                 h[at] = h_true[at] = np.inf
                 other[at] = who[funnel][real, None]
-        col = col + n_box + n_fun
+        col = col * spread + n_box + n_fun
+        weight = np.where(funnel, RELAX_FUNNEL, np.where(split_row, 1.0, RELAX_UNSHARED))
+        if spread > 1:  # the other rows of each uncertain pair (they share its h)
+            wide = ~funnel & (reach > 0.0)
+            rows = barriers.uncertain_rows(rel[wide], reach[wide])
+            grad = grad.copy()
+            grad[wide] = rows[:, 0]
+            for extra in range(1, spread):
+                at = (row[wide], col[wide] + extra)
+                A[at], b[at], h[at], h_true[at] = rows[:, extra], bv[wide], hv[wide], np.inf
+                kind[at], other[at], relax[at] = k[wide], who[wide], weight[wide]
         A[row, col] = grad
         b[row, col] = bv
         h[row, col] = hv
@@ -447,7 +508,7 @@ class Watcher:
                                          radius**2 - self.true_radius[k] ** 2)
         kind[row, col] = k
         other[row, col] = who
-        relax[row, col] = np.where(funnel, RELAX_FUNNEL, np.where(split_row, 1.0, RELAX_UNSHARED))
+        relax[row, col] = weight
         return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
 
     def _candidates(self, state: WorldState, radius: dict[int, float],

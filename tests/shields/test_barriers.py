@@ -170,3 +170,25 @@ def test_redundancy_distance_closed_form_and_meaning(kappa: float) -> None:
     assert kappa * (d * d - s * s) == pytest.approx(2 * d * v, rel=1e-7)
     cubic = barriers.redundancy_distance(s, v, lambda h: kappa * h**3)
     assert kappa * (cubic**2 - s * s) ** 3 == pytest.approx(2 * cubic * v, rel=1e-6)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_uncertain_rows_imply_the_condition_for_every_point_within_reach(d: int) -> None:
+    """A command meeting the 2^d rows meets ``2 r_true.u >= -q`` for every true point within
+    ``reach`` of the known one; stop meets them; with no reach they are the plain row."""
+    rng = np.random.default_rng(d)
+    p = 4000
+    rel, reach, q = rng.normal(size=(p, d)), rng.uniform(0.0, 1.0, p), rng.uniform(0.0, 2.0, p)
+    rows = barriers.uncertain_rows(rel, reach)
+    assert rows.shape == (p, 2**d, d)
+    u = rng.normal(size=(p, d)) * rng.uniform(0.0, 2.0, (p, 1))
+    meets = (np.einsum("psd,pd->ps", rows, u) >= -q[:, None]).all(axis=1)
+    assert 0.2 * p < meets.sum() < p
+    shift = rng.normal(size=(p, d))
+    shift *= (reach * rng.uniform(0.0, 1.0, p) / np.linalg.norm(shift, axis=1))[:, None]
+    true_rel = rel + shift  # where the other may really be
+    assert np.all(2.0 * np.einsum("pd,pd->p", true_rel[meets], u[meets]) >= -q[meets] - 1e-12)
+    worst = 2.0 * np.einsum("pd,pd->p", rel, u) - 2.0 * reach * np.linalg.norm(u, axis=1)
+    assert np.all(worst[meets] >= -q[meets] - 1e-12)
+    np.testing.assert_allclose(barriers.uncertain_rows(rel, np.zeros(p)),
+                               np.repeat(2.0 * rel[:, None], 2**d, axis=1))

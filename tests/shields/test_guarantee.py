@@ -3,6 +3,8 @@ walls under any link, and the backends agreeing on the new rows (docs/shield.md)
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -211,6 +213,51 @@ def test_without_the_platform_caps_the_sampled_check_finds_rammed_uavs(monkeypat
     from shields.filter import ShieldFilter
 
     monkeypatch.setattr(ShieldFilter, "platform_caps",
-                        lambda self, state, sel: np.full(2 * state.n_pairs, np.inf))
+                        lambda self, state, sel, age: np.full(2 * state.n_pairs, np.inf))
     report = run("kinematic", 1500, 12, seed=1, scene="platforms")
     assert report.backup_failures > 0 and "row" in report.failures_by_kind
+
+
+# --- lemma 4: first-order agents on a late link (data of any age up to max_age) ---------------
+@pytest.mark.parametrize("age", [1, 5, 20])
+@pytest.mark.parametrize("scene", ["crowd", "platforms"])
+def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) -> None:
+    """Every agent's data taken ``age`` steps before, at a past state from which everyone moved
+    at up to its worst speed: stop still meets every hard row, every hard QP is solved, and the
+    true successor stays in the shield's set (UAV-UAV, docked UAVs, other platforms, UGV-UGV,
+    the box)."""
+    from benchmarks.sampled import run
+
+    report = run("kinematic", 1500, 12, seed=2, scene=scene, age=age)
+    assert report.agent_states >= 1500
+    assert report.failures == 0, report.line()
+
+
+def test_the_previous_late_link_rows_fail_the_sampled_check(monkeypatch) -> None:
+    """The check can fail: the previous release's late-link rows (a radius inflated by the
+    neighbour's reach, the escape split, the platforms' stale velocities) leave stop short of
+    its rows and let successors out of the set."""
+    from benchmarks.sampled import run
+    from shields.watcher import Watcher
+
+    monkeypatch.setattr(Watcher, "age_robust", lambda self, age_margin: False)
+    report = run("kinematic", 1500, 12, seed=2, scene="platforms", age=5)
+    assert report.backup_failures > 0 and report.successor_failures > 0, report.line()
+
+
+def test_on_a_late_link_a_uav_lands_on_what_its_pair_measures() -> None:
+    """The own platform is the pair's own measurement: a UAV's funnel rows on a late link are
+    taken at its UGV's current platform, not at the Watcher's snapshot."""
+    from shields.watcher import AGC, Watcher
+
+    cfg = EnvConfig(n_pairs=3, uav_model="kinematic")
+    late = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=4)))
+    state = aeroground_env.parallel_env(config=cfg).unwrapped
+    state.reset(seed=3)
+    now = state.world_state()
+    data = late.select(now).data
+    moved = dataclasses.replace(now, ugv_pose=now.ugv_pose + np.array([0.3, -0.2, 0.0]))
+    fresh = late.own_platform_now(moved, data)
+    own = data.kind[:3] == AGC
+    np.testing.assert_allclose(fresh.point[:3][own][:, :2], moved.ugv_pose[:, :2])
+    assert not np.allclose(data.point[:3][own][:, :2], moved.ugv_pose[:, :2])

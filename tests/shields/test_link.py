@@ -86,11 +86,22 @@ def _trace(env: CBFShield, steps: int = 60) -> np.ndarray:
     return np.array(out)
 
 
-def test_an_instant_link_matches_the_ideal_one() -> None:
-    """Data rebuilt onboard from fresh messages gives exactly the Watcher's own rows."""
-    ideal = _trace(_shielded(LinkConfig()))
-    instant = _trace(_shielded(LinkConfig(duplicate=0.5)))  # not ideal, but always fresh
-    np.testing.assert_allclose(instant, ideal, atol=1e-12)
+def test_an_instant_link_does_not_depend_on_the_delivery() -> None:
+    """Data rebuilt onboard from fresh messages gives the same steps however the messages came
+    (duplicates discarded): the late-link rows at age 0."""
+    once = _trace(_shielded(LinkConfig(duplicate=0.5)))  # not ideal, but always fresh
+    twice = _trace(_shielded(LinkConfig(duplicate=0.9, seed=7)))
+    np.testing.assert_allclose(once, twice, atol=1e-12)
+
+
+def _pair_rows(block) -> dict[tuple[int, int, int], tuple[float, float]]:
+    """(agent, other, kind) -> (h, b) of each pair row's first row (its others have
+    h_true = inf: barriers.uncertain_rows)."""
+    out = {}
+    for m, c in zip(*np.nonzero((block.kind >= 3) & np.isfinite(block.h_true)), strict=True):
+        out[(int(block.agents[m]), int(block.other[m, c]), int(block.kind[m, c]))] = (
+            float(block.h[m, c]), float(block.b[m, c]))
+    return out
 
 
 def test_age_is_reported_and_the_margin_tightens() -> None:
@@ -106,10 +117,16 @@ def test_age_is_reported_and_the_margin_tightens() -> None:
     loose = env.watcher.rows(state, held, age, age_margin=False)
     seen = 0
     for t, lo in ((tight.uav, loose.uav), (tight.ugv, loose.ugv)):
-        pair = t.kind >= 3  # AA, AGO, GG rows: radius + V_j * age * dt
-        seen += int(pair.sum())
-        assert np.all(t.h[pair] < lo.h[pair]) and np.all(t.b[pair] < lo.b[pair])
-        assert np.array_equal(t.h[~pair], lo.h[~pair])  # box and funnel rows unchanged
+        rows_t, rows_lo = _pair_rows(t), _pair_rows(lo)  # AA, AGO, GG: the other's reach
+        assert rows_t.keys() == rows_lo.keys()
+        seen += len(rows_t)
+        for key, (h, _) in rows_t.items():
+            assert h < rows_lo[key][0], key  # a lower bound of the barrier
+        # each pair is 2^d rows once the data is late (barriers.uncertain_rows)
+        d = t.A.shape[2]
+        assert np.count_nonzero(t.kind >= 3) == 2**d * len(rows_t)
+        box = t.kind == 1
+        assert np.array_equal(t.h[box].reshape(-1), lo.h[lo.kind == 1].reshape(-1))
     assert seen > 0
 
 
