@@ -279,6 +279,9 @@ class EpisodeResult:
     first_violation_step: int
     statuses: dict[str, int]
     """Agent-steps per QP status (from infos)."""
+    loosened: int
+    """Hard rows (pair rows) the applied commands missed, summed over agent-steps (the filter's
+    ``FilterResult.loosened``): a relaxed pair row, a failure."""
     overflow: int
     env_new: dict[str, int]
     """The env's own collision events (``last_step.new_contacts``) per kind."""
@@ -309,7 +312,8 @@ class EpisodeResult:
                                ("env_new", self.env_new)):
             row |= {f"{prefix}_{k}" if prefix else k: v for k, v in values.items()}
         row |= {k: getattr(self, k) for k in (
-            "first_contact_step", "first_contact_kind", "first_violation_step", "overflow",
+            "first_contact_step", "first_contact_kind", "first_violation_step", "loosened",
+            "overflow",
             "env_overlaps", "nonfinite_steps", "landed", "exception", "exception_step",
             "seconds")}
         return row
@@ -329,7 +333,7 @@ class _Tracker:
         self.statuses = dict.fromkeys(STATUSES, 0)
         self.env_new = dict.fromkeys(ENV_KINDS, 0)
         self.first_contact, self.first_kind, self.first_violation = -1, "", -1
-        self.overflow = self.env_overlaps = self.nonfinite = 0
+        self.overflow = self.env_overlaps = self.nonfinite = self.loosened = 0
 
     def observe(self, ws: WorldState, config: EnvConfig) -> None:
         """The state after a step (or the reset)."""
@@ -356,8 +360,12 @@ class _Tracker:
             if below and self.first_violation < 0:
                 self.first_violation = ws.step
 
-    def record_step(self, infos: dict[str, dict[str, Any]], new_contacts: Array | None) -> None:
-        """The env's and the shield's own counters of a step."""
+    def record_step(self, infos: dict[str, dict[str, Any]], new_contacts: Array | None,
+                    loosened: Array | None = None) -> None:
+        """The env's and the shield's own counters of a step (loosened (2N,): the filter's
+        hard rows the applied commands missed)."""
+        if loosened is not None:
+            self.loosened += int(np.sum(loosened))
         for info in infos.values():
             shield = info.get("shield", {})
             status = shield.get("status")
@@ -389,7 +397,9 @@ def run_episode(spec: EpisodeSpec, config: CampaignConfig) -> EpisodeResult:
             ws = base.world_state()
             tracker.observe(ws, base.config)
             step = base.last_step
-            tracker.record_step(infos, None if step is None else step.new_contacts)
+            filt = env.last_filter
+            tracker.record_step(infos, None if step is None else step.new_contacts,
+                                None if filt is None else filt.loosened)
             landed = int(np.count_nonzero(ws.landed))
     except Exception as exc:  # recorded, not raised: one bad episode must not stop the campaign
         last = traceback.extract_tb(exc.__traceback__)[-1]
@@ -402,6 +412,7 @@ def run_episode(spec: EpisodeSpec, config: CampaignConfig) -> EpisodeResult:
         contact_steps=t.contact_steps, crossings=t.crossings,
         first_contact_step=t.first_contact, first_contact_kind=t.first_kind, h_min=t.h_min,
         rows_below=t.rows_below, first_violation_step=t.first_violation, statuses=t.statuses,
+        loosened=t.loosened,
         overflow=t.overflow, env_new=t.env_new, env_overlaps=t.env_overlaps,
         nonfinite_steps=t.nonfinite, landed=landed, exception=error, exception_step=error_step,
         seconds=time.perf_counter() - start,
@@ -453,13 +464,14 @@ def _groups(rows: Sequence[EpisodeResult], key: Any) -> dict[Any, list[EpisodeRe
 
 def summary(rows: Sequence[EpisodeResult]) -> str:
     """Markdown: per scenario x attack x model the episodes, contact onsets per kind, crossing
-    body-steps, the minimum h per family, rows below -ROW_TOL, relaxed/fallback QPs,
+    body-steps, the minimum h per family, rows below -ROW_TOL, relaxed/fallback QPs, loosened
+    pair rows,
     non-finite steps, exceptions and the env's own collision events; then the first contact of
     every (attack, model, N) cell that had one (seed and step, to reproduce it)."""
     short = {"AG_own": "AGown", "AG_other": "AGoth", "ceiling": "ceil"}
     header = ["scenario", "attack", "model", "eps", *(short.get(k, k) for k in CONTACT_KINDS),
-              "cross", *(f"h {f}" for f in FAMILIES), "rows<0", "relax", "fallb", "nan", "exc",
-              "env new"]
+              "cross", *(f"h {f}" for f in FAMILIES), "rows<0", "relax", "fallb", "loose", "nan",
+              "exc", "env new"]
     lines = []
     for (scenario, attack, model), eps in _groups(
             rows, lambda r: (r.scenario, r.spec.attack, r.spec.model)).items():
@@ -470,7 +482,8 @@ def summary(rows: Sequence[EpisodeResult]) -> str:
             *(_fmt(min(e.h_min[f] for e in eps)) for f in FAMILIES),
             sum(sum(e.rows_below.values()) for e in eps),
             sum(e.statuses["relaxed"] for e in eps), sum(e.statuses["fallback"] for e in eps),
-            sum(e.nonfinite_steps for e in eps), sum(bool(e.exception) for e in eps),
+            sum(e.loosened for e in eps), sum(e.nonfinite_steps for e in eps),
+            sum(bool(e.exception) for e in eps),
             sum(sum(e.env_new.values()) for e in eps),
         ])
     text = _table(header, lines)
@@ -572,8 +585,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the campaign, print the summary, write the CSV and summary to ``--out``. Exit code
-    1 when any episode had a contact, a crossing, an exception or a fallback QP (a hard row the
-    backup should have met)."""
+    1 when any episode had a contact, a crossing, an exception, a fallback QP (a hard row the
+    backup should have met) or a loosened pair row."""
     config, out = parse_args(argv)
     start = time.perf_counter()
     rows = run_campaign(config)
@@ -584,7 +597,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_csv(rows, Path(out) / "attacks.csv")
         (Path(out) / "attacks_summary.md").write_text(text + "\n")
     failed = any(r.total_contacts or r.total_crossings or r.exception
-                 or r.statuses.get("fallback", 0) for r in rows)
+                 or r.statuses.get("fallback", 0) or r.loosened for r in rows)
     return 1 if failed else 0
 
 

@@ -102,6 +102,7 @@ class ShieldFilter:
         slack = np.zeros(n2)
         binding = np.zeros(n2, dtype=int)
         filtered = np.zeros(n2, dtype=bool)
+        loosened = np.zeros(n2, dtype=int)
         uav_sol = self._solve(stages.uav)
         for stage, sol in ((stages.uav, uav_sol), (stages.ugv, stages.ugv_sol)):
             rows = stage.rows
@@ -111,10 +112,11 @@ class ShieldFilter:
                                                                         > stage.problem.lo)
             binding[rows] = sol.active.sum(axis=1) + on_bound.sum(axis=1)
             filtered[rows] = True
+            loosened[rows] = _broken_rows(stage, sol)
         change = u_safe - u_nominal
         intervention = np.sqrt(np.einsum("pd,pd->p", change, change))
         return FilterResult(u_nominal, u_safe, intervention, status, slack, binding, filtered,
-                            age, self.watchdog(age), stages.plan), stages.used
+                            age, self.watchdog(age), loosened, stages.plan), stages.used
 
     def stages(self, state: WorldState, u_nominal: Array, sel: ConstraintSet,
                age: Array) -> _Stages:
@@ -399,6 +401,19 @@ def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]
 def _command(u: Array, speed: float) -> Array:
     """Velocities u (P, d) m/s of one kind as the env's normalized float32 commands (P, d)."""
     return np.clip(u / speed, -1.0, 1.0).astype(np.float32)
+
+
+def _broken_rows(stage: _Stage, sol: QPSolution) -> Array:
+    """(M,) hard rows of a stage (all but the funnel's) that the solution's commands miss by
+    more than ``LOOSEN_TOL`` (checked where the status is not "optimal" only)."""
+    out = np.zeros(len(stage.rows), dtype=int)
+    bad = np.flatnonzero(sol.status != Status.OPTIMAL)
+    if len(bad):
+        p = stage.problem.subset(bad)
+        value = np.einsum("mcd,md->mc", p.A, sol.u[bad]) + p.b
+        real = np.abs(p.A).sum(axis=2) > 0
+        out[bad] = np.count_nonzero(real & ~stage.soft[bad] & (value < -LOOSEN_TOL), axis=1)
+    return out
 
 
 def _n_box(block: RowBlock) -> int:

@@ -68,8 +68,10 @@ class FilterResult:
     u_nominal, u_safe (2N, 3) m/s (UGV rows use 2 columns); intervention (2N,); status (2N,)
     int8; slack (2N,); binding (2N,) rows binding; filtered (2N,) bool agents that had a QP;
     age (2N,) steps of the data used; watchdog (2N,) bool the safe behaviour replaced the policy;
-    plan the UGVs' step under the applied commands, forecast for the UAVs' rows (the env reuses
-    it; None off the ideal link).
+    loosened (2N,) int the hard rows (pair rows: all but the landing funnel's) the applied command
+    does not meet (0 unless the status is "relaxed" or "fallback": a relaxed pair row, which the
+    attack campaign counts as a failure); plan the UGVs' step under the applied commands,
+    forecast for the UAVs' rows (the env reuses it; None when not known).
     """
 
     u_nominal: Array
@@ -81,6 +83,7 @@ class FilterResult:
     filtered: Array
     age: Array
     watchdog: Array
+    loosened: Array
     plan: UgvPlan | None = None
 
     @classmethod
@@ -89,7 +92,7 @@ class FilterResult:
         zeros, no = np.zeros((n_agents, 3)), np.zeros(n_agents, dtype=bool)
         return cls(zeros, zeros, np.zeros(n_agents), np.zeros(n_agents, dtype=np.int8),
                    np.zeros(n_agents), np.zeros(n_agents, dtype=int), no,
-                   np.zeros(n_agents, dtype=int), no)
+                   np.zeros(n_agents, dtype=int), no, np.zeros(n_agents, dtype=int))
 
 
 @dataclass(frozen=True)

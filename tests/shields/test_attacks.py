@@ -1,15 +1,19 @@
 """Red-team tests: every attack of :mod:`agents.attacks`, both UAV models, N in (1, 2, 5), one
-short seeded episode each through the shield; judged from geometry (no contact of any kind, no
-crossing) and, for the kinematic model, from the env-radius barriers (no row below -1e-6).
+short seeded episode each through the shield, and at N = 2 on a late, lossy link (latency 2,
+loss 0.3); judged from geometry (no contact of any kind, no crossing), from the filters (no
+fallback QP, no loosened pair row) and, for the kinematic model, from the env-radius barriers
+(no row below -1e-6).
 
 The episodes run once per session, two worker processes (:func:`benchmarks.attacks.run_campaign`);
 each parametrized test checks its own episode. To reproduce a failure, run the attack, model, N
 and seed printed in its message with ``python -m benchmarks.attacks --attacks A --models M
---pairs N --seed-values S --max-cycles 160 --landing-time 4``.
+--pairs N --seed-values S --max-cycles 160 --landing-time 4`` (with ``--latency 2 --loss
+0.3`` for the late-link cells).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -32,11 +36,22 @@ PAIRS = (1, 2, 5)
 CAMPAIGN = CampaignConfig(attacks=tuple(ATTACKS), models=MODELS, pairs=PAIRS, seeds=1,
                           max_cycles=160, landing_time=4.0, jobs=2)
 CELLS = [(a, m, n) for a in ATTACKS for m in MODELS for n in PAIRS]
+LATE = dataclasses.replace(CAMPAIGN, pairs=(2,), latency=2, loss=0.3)
+LATE_CELLS = [(a, m) for a in ATTACKS for m in MODELS]
+
+
+def _by_cell(config: CampaignConfig) -> dict[tuple[str, str, int], EpisodeResult]:
+    return {(r.spec.attack, r.spec.model, r.spec.n_pairs): r for r in run_campaign(config)}
 
 
 @pytest.fixture(scope="module")
 def episodes() -> dict[tuple[str, str, int], EpisodeResult]:
-    return {(r.spec.attack, r.spec.model, r.spec.n_pairs): r for r in run_campaign(CAMPAIGN)}
+    return _by_cell(CAMPAIGN)
+
+
+@pytest.fixture(scope="module")
+def late_episodes() -> dict[tuple[str, str, int], EpisodeResult]:
+    return _by_cell(LATE)
 
 
 def _where(r: EpisodeResult) -> str:
@@ -46,7 +61,16 @@ def _where(r: EpisodeResult) -> str:
 
 @pytest.mark.parametrize(("attack", "model", "n_pairs"), CELLS)
 def test_attack_gets_no_contact_through(episodes, attack: str, model: str, n_pairs: int) -> None:
-    r = episodes[attack, model, n_pairs]
+    _check(episodes[attack, model, n_pairs])
+
+
+@pytest.mark.parametrize(("attack", "model"), LATE_CELLS)
+def test_attack_gets_no_contact_through_a_late_lossy_link(late_episodes, attack: str,
+                                                          model: str) -> None:
+    _check(late_episodes[attack, model, 2])
+
+
+def _check(r: EpisodeResult) -> None:
     assert not r.exception, f"{_where(r)}: raised {r.exception}"
     assert r.nonfinite_steps == 0, f"{_where(r)}: non-finite state"
     assert r.steps > 0
@@ -56,7 +80,8 @@ def test_attack_gets_no_contact_through(episodes, attack: str, model: str, n_pai
     assert not crossed, f"{_where(r)}: crossings {crossed}"
     # a hard row the backup should meet was loosened (a relaxed pair row): a failure
     assert r.statuses["fallback"] == 0, f"{_where(r)}: {r.statuses['fallback']} fallback QPs"
-    if model == "kinematic":
+    assert r.loosened == 0, f"{_where(r)}: {r.loosened} pair rows loosened"
+    if r.spec.model == "kinematic":
         below = {k: v for k, v in r.rows_below.items() if v}
         assert not below, (f"{_where(r)}: env-radius rows below -1e-6 (first at step "
                            f"{r.first_violation_step}): {below}, h_min {r.h_min}")
