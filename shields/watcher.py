@@ -167,7 +167,11 @@ class Watcher:
         for any velocities beyond the same bound with that rate; one step of travel is added. On
         a non-ideal link the data may be used up to ``link.max_age`` steps later (then the
         watchdog takes over), while the neighbour may speed up to its worst speed and the
-        age-aware margin inflates its radius: the bound takes both into account.
+        age-aware margin inflates its radius: the bound takes both into account. The late
+        link's rows (lemma 5) take half of a lower bound of the budget, less a term of the
+        neighbour's reach rho: the bound then uses ``2 V_i`` and adds ``2 rho`` (with
+        ``D = |r| - rho - 2 rho`` beyond the redundancy distance, ``xi((|r| - rho)^2 - s^2) / 2
+        >= 2 (|r| + rho) V_i`` holds since that distance exceeds ``4 V_i / kappa``).
         """
         uav_row = kind in (AA, AGO)
         own = self.uav_speed if uav_row else self.ugv_speed
@@ -177,7 +181,8 @@ class Watcher:
         if kind == AA:  # a docked UAV rides its platform, which may turn this step
             other = max(other, self.docked_speed)
         speed = own + other
-        if self.config.pairwise == "shared" and kind in (AA, GG):
+        robust = self.age_robust(link.age_margin)  # every late row takes half (lemma 5)
+        if (self.config.pairwise == "shared" and kind in (AA, GG)) or robust:
             speed = max(speed, 2.0 * own)
         steps = 0 if link.ideal else link.max_age
         horizon = steps * self.env_config.dt
@@ -186,7 +191,9 @@ class Watcher:
         inflation = worst * steps * self.env_config.dt if (link.age_margin and not link.ideal) \
             else 0.0
         rate = self.rate if (self.dynamic and uav_row) else None
-        return self._redundancy(kind, speed, inflation, rate) + speed * horizon
+        # a late row's lower bound (|r| - rho)^2 - s^2 and its 2 rho |u| term: 2 rho more
+        extra = 2.0 * inflation if robust else 0.0
+        return self._redundancy(kind, speed, inflation, rate) + speed * horizon + extra
 
     def _redundancy(self, kind: int, speed: float, inflation: float = 0.0,
                     rate: float | None = None) -> float:

@@ -175,9 +175,14 @@ def test_activation_distance_bound() -> None:
     horizon = 4 * cfg.dt
     assert slow.activation_distance(AA, 0.2) == pytest.approx(
         _linear(s, own + own) + 2 * own * horizon)
+    # ... and the late rows (lemma 5): half of the budget, 2 rho more for the reach's term
     margin = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=2, max_age=4)))
+    rho = own * horizon
     assert margin.activation_distance(AA, 0.2) == pytest.approx(
-        _linear(s + own * horizon, 2 * own) + 2 * own * horizon)
+        _linear(s + rho, 2 * own) + 2 * own * horizon + 2 * rho)
+    rho_ag = margin.platform_speed * horizon
+    assert margin.activation_distance(AGO, 0.0) == pytest.approx(
+        _linear(s_ag + rho_ag, 2 * own) + 2 * own * horizon + 2 * rho_ag)
     saturating = Watcher(cfg, ShieldConfig(class_k=lambda h: np.where(h < 1.0, 5.0 * h, 4.0 + h),
                                            class_k_slope=5.0))
     assert saturating.activation_distance(GG, 0.5) > cfg.s_g
