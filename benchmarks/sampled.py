@@ -67,6 +67,10 @@ class SampledReport:
     relaxed: int = 0
     fallback: int = 0
     successor_failures: int = 0
+    overflow_samples: int = 0
+    """Samples where some agent's data dropped rows for capacity (its speed cap keeps them)."""
+    overflow_successor_failures: int = 0
+    """The successor failures of those samples (counted in ``successor_failures`` too)."""
     worst_backup_row: float = math.inf
     seconds: float = 0.0
     failures_by_kind: dict[str, int] = field(default_factory=dict)
@@ -81,8 +85,9 @@ class SampledReport:
         return (f"{self.model}: {self.agent_states} agent-states in {self.samples} samples "
                 f"({self.seconds:.0f} s): backup fails {self.backup_failures}, relaxed "
                 f"{self.relaxed}, fallback {self.fallback}, successor fails "
-                f"{self.successor_failures}; smallest backup row value "
-                f"{self.worst_backup_row:.3g}")
+                f"{self.successor_failures} ({self.overflow_successor_failures} in the "
+                f"{self.overflow_samples} samples with capacity overflow); smallest backup row "
+                f"value {self.worst_backup_row:.3g}")
 
 
 def crowd(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> WorldState:
@@ -266,9 +271,12 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
     status = result.status[result.filtered]
     report.relaxed += int(np.count_nonzero(status == Status.RELAXED))
     report.fallback += int(np.count_nonzero(status == Status.FALLBACK))
+    overflow = bool(np.any(sel.data.overflow))
+    report.overflow_samples += overflow
     if cfg.uav_model == "kinematic":
-        report.successor_failures += int(np.count_nonzero(
-            successor_outside(state, shield_filter, result.u_safe)))
+        outside = int(np.count_nonzero(successor_outside(state, shield_filter, result.u_safe)))
+        report.successor_failures += outside
+        report.overflow_successor_failures += outside if overflow else 0
     report.samples += 1
     report.agent_states += int(np.count_nonzero(result.filtered))
 

@@ -279,18 +279,38 @@ class Watcher:
         a row ``2 r.u >= -q`` holds for all ``|u| <= V = q / (2 |r|)``; q is this agent's part of
         a shared barrier (:func:`shields.split.part`, whose other part the neighbour keeps), or
         ``xi(h) - 2 |r| V_o`` with V_o the other's worst speed. The quadrotor uses its
-        second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop)."""
+        second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop).
+
+        On a late link (lemma 5) the cap must hold for as long as the data may be used: up to
+        ``link.max_age`` steps, over which this agent and the dropped neighbour may each travel
+        their worst speed, ``R`` in all. With the lower bound ``h- = (|r| - R)^2 - s^2``
+        (clipped at 0) the cap is ``q / (2 (|r| + R))``, ``q`` half of ``xi(h-)`` for a shared
+        row (the neighbour keeps the other half, in its row or its own cap) and
+        ``xi(h-) - 2 (|r| + R) V_o`` against a platform (whose UGV does not see the dropped
+        row)."""
         rel = own - point
         square = np.einsum("pd,pd->p", rel, rel)
         d = np.maximum(np.sqrt(square), 1e-9)
-        h = square - self.radius[kind] ** 2  # the barrier values at the shield's radii
         uav = kind != GG
+        reach = 0.0
+        if self.age_robust(self.config.link.age_margin):
+            horizon = self.config.link.max_age * self.env_config.dt
+            reach = (np.where(uav, self.uav_speed, self.ugv_speed) + self.reach_speed[kind]) \
+                * horizon
+            gap = np.maximum(d - reach, 0.0)
+            h = np.maximum(gap * gap - self.radius[kind] ** 2, 0.0)
+        else:
+            h = square - self.radius[kind] ** 2  # the barrier values at the shield's radii
         second_order = self.dynamic & uav
         xi = np.where(second_order, self.rate * h, self.xi(h))
         shared_row = shared & (self.config.pairwise == "shared")
         other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
-        q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
-        return np.maximum(0.0, q / (2.0 * d))
+        reach_d = d + reach
+        if np.any(reach):
+            q = np.where(shared_row, 0.5 * xi, xi - 2.0 * reach_d * other)
+        else:
+            q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
+        return np.maximum(0.0, q / (2.0 * reach_d))
 
     def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
                       point: Array) -> Array:

@@ -228,8 +228,10 @@ def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) ->
     the box)."""
     from benchmarks.sampled import run
 
-    report = run("kinematic", 1500, 12, seed=2, scene=scene, age=age)
-    assert report.agent_states >= 1500
+    # 6 pairs: every neighbour fits the default capacity, at any age (a row dropped for capacity
+    # on a late link is the open case: docs/shield.md, section 7)
+    report = run("kinematic", 1500, 6, seed=2, scene=scene, age=age)
+    assert report.agent_states >= 1500 and report.overflow_samples == 0
     assert report.failures == 0, report.line()
 
 
