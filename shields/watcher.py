@@ -256,7 +256,7 @@ class Watcher:
             escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
                                                 own[shared], point[shared])
         # most urgent first: the speed up to which a row holds for any command (the funnel: always)
-        urgency = self._speed_cap(own, point, kind, shared, escape)
+        urgency = self._speed_cap(own, point, kind, shared, escape, lifetime=False)
         urgency[kind == AGC] = -np.inf
         if prune:
             limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS
@@ -269,19 +269,22 @@ class Watcher:
                               stamp)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
-            np.minimum.at(speed_cap, agent[dropped], urgency[dropped])
+            cap = self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
+                                  escape[dropped])  # for as long as the data may be used
+            np.minimum.at(speed_cap, agent[dropped], cap)
             data = dataclasses.replace(data, speed_cap=speed_cap)
         return self.rows(state, data, np.zeros(2 * n))
 
     def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
-                   escape: Array) -> Array:
+                   escape: Array, lifetime: bool = True) -> Array:
         """Speed (P,) up to which an agent's rows that capacity dropped hold for every command:
         a row ``2 r.u >= -q`` holds for all ``|u| <= V = q / (2 |r|)``; q is this agent's part of
         a shared barrier (:func:`shields.split.part`, whose other part the neighbour keeps), or
         ``xi(h) - 2 |r| V_o`` with V_o the other's worst speed. The quadrotor uses its
         second-order rate: its rows then keep ``h' + rate h >= 0``. Clipped at 0 (stop).
 
-        On a late link (lemma 5) the cap must hold for as long as the data may be used: up to
+        On a late link (lemma 5, ``lifetime``: not for ordering the rows, which the snapshot's
+        urgency does) the cap must hold for as long as the data may be used: up to
         ``link.max_age`` steps, over which this agent and the dropped neighbour may each travel
         their worst speed, ``R`` in all. With the lower bound ``h- = (|r| - R)^2 - s^2``
         (clipped at 0) the cap is ``q / (2 (|r| + R))``, ``q`` half of ``xi(h-)`` for a shared
@@ -293,7 +296,7 @@ class Watcher:
         d = np.maximum(np.sqrt(square), 1e-9)
         uav = kind != GG
         reach = 0.0
-        if self.age_robust(self.config.link.age_margin):
+        if lifetime and self.age_robust(self.config.link.age_margin):
             horizon = self.config.link.max_age * self.env_config.dt
             reach = (np.where(uav, self.uav_speed, self.ugv_speed) + self.reach_speed[kind]) \
                 * horizon
