@@ -8,10 +8,11 @@ latencies from their own ranges). A sample is then either
 * **refused**: constructing the env and the shield raises ``ValueError`` whose message names a
   field (a refusal that names none counts as a failure), or
 * **accepted**: it runs one attack episode (attack, UAV model, N and seed drawn too), judged from
-  geometry by :mod:`benchmarks.attacks` (body contacts, crossings, exceptions, fallback QPs).
+  geometry by :mod:`benchmarks.attacks` (body contacts, crossings, exceptions, fallback QPs,
+  loosened pair rows).
 
-The claim it tests: no accepted configuration gives a contact, a crossing, an exception or a
-fallback QP. Usage::
+The claim it tests: no accepted configuration gives a contact, a crossing, an exception, a
+fallback QP or a loosened pair row. Usage::
 
     python -m benchmarks.fuzz --samples 4000 --out DIR
 
@@ -122,15 +123,17 @@ def judge(sample: Sample, max_cycles: int) -> dict[str, Any]:
     return {**row, "refused": "", "named": True, "steps": result.steps,
             "contacts": result.total_contacts, "crossings": result.total_crossings,
             "fallback": result.statuses.get("fallback", 0),
-            "relaxed": result.statuses.get("relaxed", 0), "exception": result.exception}
+            "relaxed": result.statuses.get("relaxed", 0), "loosened": result.loosened,
+            "exception": result.exception}
 
 
 def failed(row: dict[str, Any]) -> bool:
     """A refusal naming no field, or an accepted sample with a contact, a crossing, an
-    exception or a fallback QP."""
+    exception, a fallback QP or a loosened pair row."""
     if row["refused"]:
         return not row["named"]
-    return bool(row["contacts"] or row["crossings"] or row["exception"] or row["fallback"])
+    return bool(row["contacts"] or row["crossings"] or row["exception"] or row["fallback"]
+                or row.get("loosened", 0))
 
 
 def run(samples: int, seed: int = 0, max_cycles: int = 150) -> list[dict[str, Any]]:
@@ -148,7 +151,8 @@ def summary(rows: Sequence[dict[str, Any]]) -> str:
             f"(first field named: {dict(refused.most_common(8))}); failures {len(bad)} "
             f"(contacts {sum(r.get('contacts', 0) for r in accepted)}, crossings "
             f"{sum(r.get('crossings', 0) for r in accepted)}, fallback QPs "
-            f"{sum(r.get('fallback', 0) for r in accepted)}, exceptions "
+            f"{sum(r.get('fallback', 0) for r in accepted)}, loosened pair rows "
+            f"{sum(r.get('loosened', 0) for r in accepted)}, exceptions "
             f"{sum(bool(r.get('exception')) for r in accepted)}, unnamed refusals "
             f"{sum(1 for r in rows if r['refused'] and not r['named'])})")
 
