@@ -475,10 +475,13 @@ class Watcher:
             curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
             h_dot = np.einsum("pd,pd->p", grad, w)
             k_vel = cfg.quad.k_vel
-            level = hv
+            # a pair row the tube has taken a hair past its boundary (h < 0 at the shield's
+            # radius) asks to recover only as fast as the partial brake can (lemma 2's rest
+            # ``curvature + rate^2 h`` kept >= 0), so no pair row is loosened
+            floor = np.minimum(0.0, -curvature / self.rate**2)
+            level = np.where(funnel, hv, np.maximum(hv, floor))
             if robust:  # no credit from the data's velocities, the lower bound clipped at 0
                 curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
-                level = np.where(funnel, hv, np.maximum(hv, 0.0))
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
             if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
                 part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, own_vel[row])
