@@ -18,10 +18,13 @@ funnel (far above its platform) and the UAV-UAV rows. For every state it checks
    the shield's box (up to 1e-9). The quadrotor's rows are exact for its first-order velocity
    loop only: its successor is judged by the attack campaign's measured tube, not here.
 
-``--age A`` (lemma 4): the filters hold data A steps old, taken at a past state from which
+``--age A`` (lemmas 5, 6): the filters hold data A steps old, taken at a past state from which
 every agent moved, at most its worst speed, to the sampled one (a random displacement within
 its reach); the link is a late one, so the rows are the late link's. The checks are the same,
-from the true (sampled) state.
+from the true (sampled) state, and (lemma 6) the kinematic funnel is hard there: the backup
+must meet its rows and the successor must stay above the shield's funnel. The ``platforms``
+scene puts a share of the UAVs on their own funnel (or 1 mm or a few cm above it) while their
+UGV flees or drives at them.
 
 Usage::
 
@@ -170,6 +173,15 @@ def platforms(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator)
                 d = rng.normal(size=3)
                 d[2] = abs(d[2])
                 p = top[j] + (watcher.radius[AGO] + 1e-9) * d / np.linalg.norm(d)
+            elif rng.random() < 0.5:  # just above its own funnel, its UGV fleeing or driving
+                rho = rng.normal(size=2) * rng.uniform(0.0, 0.8)
+                l2 = float(rho @ rho)
+                lift = rng.choice([0.0, 1e-3, rng.uniform(0.0, 0.05)])
+                p = top[i] + np.array([*rho, config.beta * config.alpha * l2
+                                       * np.exp(-config.alpha * l2) + watcher.gamma + lift])
+                sign = rng.choice([-1.0, 1.0])  # away from its UAV, or at it
+                away = offsets[i] - p[:2]
+                offset_vel[i] = sign * away / max(np.max(np.abs(away)), 1e-9) * config.v_ugv_max
             p = np.clip(p, box.lower, box.upper)
             rel = p - top[i]
             l2 = rel[0] ** 2 + rel[1] ** 2
@@ -307,6 +319,11 @@ def successor_outside(state: WorldState, shield_filter: ShieldFilter, u_safe: Ar
     box = watcher.uav_box
     out[:n] = flying & (aa.any(axis=1) | ago.any(axis=1) | np.any(
         (uav < box.lower - TOL) | (uav > box.upper + TOL), axis=1))
+    if watcher.platform_yields(shield_filter.config.link.age_margin):  # its funnel is hard
+        rel = uav - top
+        l2 = rel[:, 0] ** 2 + rel[:, 1] ** 2
+        funnel = rel[:, 2] - cfg.beta * cfg.alpha * l2 * np.exp(-cfg.alpha * l2) - watcher.gamma
+        out[:n] |= flying & (funnel < -TOL)
     out[n:] = close(offset, offset, watcher.radius[GG]).any(axis=1)
     return out
 

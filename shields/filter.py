@@ -27,6 +27,7 @@ from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
+from shields.funnel import platform_speed_caps
 from shields.qp import QPProblem, QPSolution, Status, solve
 from shields.telemetry import FilterResult
 from shields.watcher import (
@@ -140,7 +141,8 @@ class ShieldFilter:
                                       u_nominal[:n])
         uav_block = self.watcher.uav_rows(state, sel.data, age, link.age_margin, forecast)
         uav = self._stage(uav_block, target, fallback, cfg.v_max, cap,
-                          self.backup(state, uav_block.agents))
+                          self.backup(state, uav_block.agents),
+                          soft_funnel=not self.watcher.platform_yields(link.age_margin))
         # the rows used, with the speed caps applied (reported as info["shield"]["speed_cap"])
         data = dataclasses.replace(sel.data, speed_cap=ugv_cap) if np.isfinite(
             ugv_cap).any() else sel.data
@@ -189,7 +191,8 @@ class ShieldFilter:
         (lemma 5) ``h`` is the lower bound ``max(h-, 0)`` of the true barrier, ``rho`` the reach
         of the UAV's data of age ``age`` (2P,) steps, and a first-order UAV's UGV keeps the half
         of the budget the UAV's row leaves, ``xi(h) / (4 (|r| + rho))``; UAVs that have docked
-        since the data was taken count as docked."""
+        since the data was taken count as docked; and each UGV yields to its own flying UAV's
+        funnel (:meth:`Watcher.platform_yields`, lemma 6: ``funnel.platform_speed_caps``)."""
         cfg, watcher, data = self.env_config, self.watcher, sel.data
         n = state.n_pairs
         caps = np.full(2 * n, np.inf)
@@ -199,6 +202,13 @@ class ShieldFilter:
         first_order = cfg.uav_model != "dynamic"
         if robust:
             docked_row |= (uav_rows == AA) & state.landed[data.other[:n] % n]
+        if watcher.platform_yields(self.config.link.age_margin):  # each to its UAV's funnel
+            uav = np.flatnonzero((uav_rows == AGC).any(axis=1) & ~np.asarray(state.landed))
+            top = np.column_stack([np.asarray(state.ugv_pose)[uav, :2],
+                                   np.full(len(uav), cfg.platform_height)])
+            caps[n + uav] = platform_speed_caps(
+                np.asarray(state.uav_pos)[uav] - top, convexity=watcher.convexity,
+                xi=watcher.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=watcher.gamma, dt=cfg.dt)
         mask = (uav_rows == AGO) | docked_row
         if not mask.any():
             return caps
@@ -237,12 +247,12 @@ class ShieldFilter:
 
     @staticmethod
     def _stage(block: RowBlock, target: Array, fallback: Array, speed: float,
-               cap: Array, backup: Array) -> _Stage:
+               cap: Array, backup: Array, soft_funnel: bool = True) -> _Stage:
         """One kind's batched QP: its box rows become hard bounds on u (with the speed box and
         the speed cap (2P,): capacity's, and for UGVs the platform caps), the other rows
         (pairs, funnel) rows of the QP; columns that are padding for every agent are left out.
         target, fallback (2P, 3); backup (M, 3) the command that meets the block's hard rows
-        (:meth:`_solve`)."""
+        (:meth:`_solve`); ``soft_funnel`` False: the funnel's rows are hard too (lemma 6)."""
         rows = block.agents
         m, _, d = block.A.shape
         n_box = _n_box(block)
@@ -267,7 +277,8 @@ class ShieldFilter:
         # lemmas' promise for this agent's rows
         inside = (block.h[:, keep] >= 0.0) & np.all(np.abs(held - backup) <= 1e-12,
                                                      axis=1)[:, None]
-        return _Stage(rows, problem, fallback[rows], block.kind[:, keep] == AGC, held, inside)
+        soft = (block.kind[:, keep] == AGC) & soft_funnel
+        return _Stage(rows, problem, fallback[rows], soft, held, inside)
 
     def _solve(self, stage: _Stage) -> QPSolution:
         """A stage's QPs with every row hard but the landing funnel's (``docs/shield.md``,

@@ -84,6 +84,27 @@ def funnel_rows(rel: Array, platform_vel: Array, nominal: Array | None, *,
     return FunnelRows(fun.h, grad, b, real)
 
 
+def platform_speed_caps(rel: Array, *, convexity: ConvexityTable, xi: ClassK, alpha: float,
+                        beta: float, gamma: float, dt: float) -> Array:
+    """How fast (P,) m/s each UAV's own platform may move this step so that the UAV's stop
+    still meets its funnel rows (``docs/shield.md``, lemma 6). With the UAV still, the
+    horizontal relative displacement is ``w = -delta``, ``|delta| <= V dt`` (the platform-top
+    centre moves no faster than the offset point), and ``h+ >= h + grad g . delta - M/2
+    |delta|^2``; so ``|grad g| V + M V^2 dt / 2 <= xi(h)`` keeps ``h+ >= (1 - kappa dt) h``:
+    the largest such V. M is the funnel's convexity within one step's reach (``convexity``,
+    clipped at 0), h the funnel at the shield's ``gamma``; h < 0 gives 0 (the platform stops).
+    rel (P, 3) UAV minus platform top -> (P,)."""
+    fun = landing_funnel(rel, np.zeros((len(rel), 2)), alpha, beta, gamma)
+    slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
+    curve = np.maximum(convexity(np.hypot(rel[:, 0], rel[:, 1])), 0.0) * dt
+    budget = np.maximum(xi(np.maximum(fun.h, 0.0)), 0.0)
+    # the positive root of curve V^2 / 2 + slope V = budget, in the form that stays exact
+    # as curve -> 0 (V = budget / slope) and as slope -> 0 (V = sqrt(2 budget / curve))
+    root = slope + np.sqrt(slope * slope + 2.0 * curve * budget)
+    speed = np.where(root > 0.0, 2.0 * budget / np.maximum(root, 1e-300), np.inf)
+    return np.where(budget > 0.0, speed, 0.0)
+
+
 def funnel_speed_rows(rel: Array, w: Array, own_vel: Array, h: Array, h_dot: Array, *,
                       convexity: ConvexityTable, rate: float, quad: QuadrotorParams,
                       top_speed: float) -> tuple[Array, Array, Array]:

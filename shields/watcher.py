@@ -29,8 +29,9 @@ at 0, half of its budget each, and, for first-order agents, the 2^d rows of
 :func:`~shields.barriers.uncertain_rows`; the quadrotor's rows against platforms take the
 platform's worst velocity under its cap. The landing funnel cannot take that worst case (a
 platform anywhere within ``rho`` leaves no room to land): the own platform is the pair's own
-measurement instead (:meth:`Watcher.own_platform_now`), with this step's motion of the own UGV.
-Without the margin (``link.unsafe_without_age_margin``) or in the "paper" pairwise mode the
+measurement instead (:meth:`Watcher.own_platform_now`), with this step's motion of the own UGV;
+for first-order UAVs the own UGV yields to that funnel and its rows are hard (lemma 6,
+:meth:`Watcher.platform_yields`). Without the margin (``link.unsafe_without_age_margin``) or in the "paper" pairwise mode the
 data is used as if fresh, and the own UGV is dead-reckoned with the velocity it last reported.
 
 Layout: the data types are in :mod:`shields.constraints`, the split of shared barriers and the
@@ -361,6 +362,13 @@ class Watcher:
         non-ideal link, with the age-aware margin, in the shared pairwise mode."""
         return age_margin and not self.config.link.ideal and self.config.pairwise == "shared"
 
+    def platform_yields(self, age_margin: bool) -> bool:
+        """Whether each UGV yields to its own UAV's landing funnel (``docs/shield.md``, lemma
+        6): for first-order UAVs with age-robust rows (:meth:`age_robust`), whose pair rows
+        are conservative enough to keep a UAV from following a platform that runs away. Its
+        funnel rows then break at the UAV's stop, which meets them, and are hard."""
+        return self.age_robust(age_margin) and not self.dynamic
+
     def own_platform_now(self, state: WorldState, data: ConstraintData) -> ConstraintData:
         """``data`` with each UAV's own platform (its funnel slot) at the state's current
         point and velocity: the pair's own measurement, not the Watcher's snapshot."""
@@ -510,6 +518,8 @@ class Watcher:
                 bv = np.where(funnel, bv, 0.5 * self.xi(np.maximum(hv, 0.0)))
             if funnel.any():
                 nominal = None if forecast is None else forecast.nominal[src[funnel], :2]
+                if robust:  # break the chords at the UAV's stop, which then meets them exactly
+                    nominal = np.zeros((int(funnel.sum()), 2))  # (lemma 6)
                 fun = funnel_rows(rel[funnel], vel[funnel], nominal, convexity=self.convexity,
                                   xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
                                   v_max=cfg.v_max, dt=dt)

@@ -38,6 +38,8 @@ CAMPAIGN = CampaignConfig(attacks=tuple(ATTACKS), models=MODELS, pairs=PAIRS, se
 CELLS = [(a, m, n) for a in ATTACKS for m in MODELS for n in PAIRS]
 LATE = dataclasses.replace(CAMPAIGN, pairs=(2,), latency=2, loss=0.3)
 LATE_CELLS = [(a, m) for a in ATTACKS for m in MODELS]
+# data up to 10 steps old: where the kinematic funnel gave way before its UGV yielded (lemma 6)
+LATER = dataclasses.replace(CAMPAIGN, models=("kinematic",), pairs=(2,), latency=10, loss=0.3)
 
 
 def _by_cell(config: CampaignConfig) -> dict[tuple[str, str, int], EpisodeResult]:
@@ -59,6 +61,11 @@ def _where(r: EpisodeResult) -> str:
             f" first contact step={r.first_contact_step} ({r.first_contact_kind or '-'})")
 
 
+@pytest.fixture(scope="module")
+def later_episodes() -> dict[tuple[str, str, int], EpisodeResult]:
+    return _by_cell(LATER)
+
+
 @pytest.mark.parametrize(("attack", "model", "n_pairs"), CELLS)
 def test_attack_gets_no_contact_through(episodes, attack: str, model: str, n_pairs: int) -> None:
     _check(episodes[attack, model, n_pairs])
@@ -68,6 +75,12 @@ def test_attack_gets_no_contact_through(episodes, attack: str, model: str, n_pai
 def test_attack_gets_no_contact_through_a_late_lossy_link(late_episodes, attack: str,
                                                           model: str) -> None:
     _check(late_episodes[attack, model, 2])
+
+
+@pytest.mark.parametrize("attack", ATTACKS)
+def test_attack_gets_no_contact_through_a_link_ten_steps_late(later_episodes,
+                                                              attack: str) -> None:
+    _check(later_episodes[attack, "kinematic", 2])
 
 
 def _check(r: EpisodeResult) -> None:

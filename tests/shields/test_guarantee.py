@@ -218,7 +218,7 @@ def test_without_the_platform_caps_the_sampled_check_finds_rammed_uavs(monkeypat
     assert report.backup_failures > 0 and "row" in report.failures_by_kind
 
 
-# --- lemma 4: first-order agents on a late link (data of any age up to max_age) ---------------
+# --- lemma 5: first-order agents on a late link (data of any age up to max_age) ---------------
 @pytest.mark.parametrize("age", [1, 5, 20])
 @pytest.mark.parametrize("scene", ["crowd", "platforms"])
 def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) -> None:
@@ -245,6 +245,65 @@ def test_the_previous_late_link_rows_fail_the_sampled_check(monkeypatch) -> None
     monkeypatch.setattr(Watcher, "age_robust", lambda self, age_margin: False)
     report = run("kinematic", 1500, 12, seed=2, scene="platforms", age=5)
     assert report.backup_failures > 0 and report.successor_failures > 0, report.line()
+
+
+# --- lemma 6: on a late link each UGV yields to its own UAV's funnel --------------------------
+@pytest.mark.parametrize("age", [5, 20])
+def test_on_a_late_link_the_kinematic_funnel_is_hard_on_sampled_states(age) -> None:
+    """UAVs just above their own funnel (on it, 1 mm above, a few cm above) while their UGVs
+    flee or drive at them, among rammed and docked neighbours, data ``age`` steps old: stop
+    meets every row, the funnel's included, no QP gives way, and the true successor stays
+    above the shield's funnel."""
+    from benchmarks.sampled import run
+
+    report = run("kinematic", 1500, 6, seed=3, scene="platforms", age=age)
+    assert report.agent_states >= 1500 and report.overflow_samples == 0
+    assert report.failures == 0 and report.relaxed == 0, report.line()
+
+
+def test_without_the_funnel_caps_the_sampled_check_finds_uavs_left_behind(monkeypatch) -> None:
+    """The check can fail: a UGV that does not yield to its UAV's funnel leaves the UAV's stop
+    short of its funnel rows."""
+    import shields.filter
+    from benchmarks.sampled import run
+
+    monkeypatch.setattr(shields.filter, "platform_speed_caps",
+                        lambda rel, **_: np.full(len(rel), np.inf))
+    report = run("kinematic", 1500, 6, seed=3, scene="platforms", age=5)
+    assert report.backup_failures > 0, report.line()
+
+
+def test_the_funnel_cap_keeps_a_still_uav_inside_its_funnel() -> None:
+    """``platform_speed_caps``: a platform that moves at its cap, in any direction, leaves a
+    still UAV's funnel at ``h+ >= (1 - kappa dt) h`` (exact funnel, no rows); below the funnel
+    the platform stops; high above it, it is free."""
+    from shields.barriers import landing_funnel
+    from shields.funnel import platform_speed_caps
+    from shields.watcher import Watcher
+
+    cfg = EnvConfig(n_pairs=1, uav_model="kinematic")
+    shield = ShieldConfig(link=LinkConfig(latency=5))
+    w = Watcher(cfg, shield)
+    rng = np.random.default_rng(0)
+    p = 20_000
+    rel = np.column_stack([rng.normal(size=(p, 2)) * 0.5, np.zeros(p)])
+    l2 = rel[:, 0] ** 2 + rel[:, 1] ** 2
+    rel[:, 2] = (cfg.beta * cfg.alpha * l2 * np.exp(-cfg.alpha * l2) + w.gamma
+                 + rng.choice([0.0, 1e-3, 0.02, 0.2], p))
+    kwargs = dict(convexity=w.convexity, xi=w.xi, alpha=cfg.alpha, beta=cfg.beta,
+                  gamma=w.gamma, dt=cfg.dt)
+    cap = np.minimum(platform_speed_caps(rel, **kwargs), w.platform_speed)
+    angle = rng.uniform(0.0, 2.0 * np.pi, p)
+    delta = cap[:, None] * cfg.dt * np.column_stack([np.cos(angle), np.sin(angle)])
+    zero = np.zeros((p, 2))
+    h = landing_funnel(rel, zero, cfg.alpha, cfg.beta, w.gamma).h
+    moved = rel - np.column_stack([delta, np.zeros(p)])
+    after = landing_funnel(moved, zero, cfg.alpha, cfg.beta, w.gamma).h
+    assert np.all(after >= (1.0 - shield.kappa * cfg.dt) * h - 1e-12)
+    assert np.any(cap < 0.1) and np.any(cap >= w.platform_speed)  # it binds, and not always
+    below = rel.copy()
+    below[:, 2] -= 0.01 + (h - h.min())
+    assert np.all(platform_speed_caps(below, **kwargs) == 0.0)
 
 
 def test_on_a_late_link_a_uav_lands_on_what_its_pair_measures() -> None:
