@@ -31,8 +31,9 @@ platform's worst velocity under its cap. The landing funnel cannot take that wor
 platform anywhere within ``rho`` leaves no room to land): the own platform is the pair's own
 measurement instead (:meth:`Watcher.own_platform_now`), with this step's motion of the own UGV;
 for first-order UAVs the own UGV yields to that funnel and its rows are hard (lemma 6,
-:meth:`Watcher.platform_yields`). Without the margin (``link.unsafe_without_age_margin``) or in the "paper" pairwise mode the
-data is used as if fresh, and the own UGV is dead-reckoned with the velocity it last reported.
+:meth:`Watcher.platform_yields`). Without the margin (``link.unsafe_without_age_margin``) or
+in the "paper" pairwise mode the data is used as if fresh, and the own UGV is dead-reckoned with
+the velocity it last reported.
 
 Layout: the data types are in :mod:`shields.constraints`, the split of shared barriers and the
 escape speeds in :mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`,
