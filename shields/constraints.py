@@ -49,7 +49,10 @@ class ConstraintData:
     the rows capacity dropped hold for any command (inf: nothing dropped; the QP's speed box is
     shrunk to it); escape (2N, D, 3) for a shared row, how fast this agent and the other can move
     apart along the row's direction at the snapshot, m/s, and whether the walls pin one of them
-    (:func:`shields.split.escape_speeds`; it sets how the pair splits the barrier).
+    (:func:`shields.split.escape_speeds`; it sets how the pair splits the barrier). On a late
+    link the slots after ``count`` may hold a UAV's rows against platforms and UAVs that capacity
+    dropped: no QP row is built from them, but the platforms yield to them (the speed caps of
+    ``ShieldFilter.platform_caps``).
     """
 
     kind: Array

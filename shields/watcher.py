@@ -275,6 +275,9 @@ class Watcher:
                                   escape[dropped])  # for as long as the data may be used
             np.minimum.at(speed_cap, agent[dropped], cap)
             data = dataclasses.replace(data, speed_cap=speed_cap)
+            if self.age_robust(self.config.link.age_margin):  # platforms yield to them still
+                data = _with_yield_rows(data, agent[dropped], other[dropped], kind[dropped],
+                                        shared[dropped], point[dropped], vel[dropped])
         return self.rows(state, data, np.zeros(2 * n))
 
     def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
@@ -654,3 +657,30 @@ def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, 
                           per_agent - count, limit, np.full(n_agents, step),
                           np.full(n_agents, np.inf), out_escape)
     return data, order[~kept]
+
+
+def _with_yield_rows(data: ConstraintData, agent: Array, other: Array, kind: Array,
+                     shared: Array, point: Array, vel: Array) -> ConstraintData:
+    """``data`` with the UAV rows against platforms and UAVs (AGO, AA) that capacity dropped
+    written after each agent's ``count`` rows (P candidates: agent, other, kind, shared (P,),
+    point, vel (P, 3)): no QP row is built from them, but on a late link the platforms still
+    yield to them (``ShieldFilter.platform_caps``; ``docs/shield.md``, section 7). The agent's
+    speed cap keeps the row itself, but against a platform that does not yield stop is not
+    enough once the data's lower bound has reached 0."""
+    keep = (kind == AGO) | (kind == AA)
+    if not keep.any():
+        return data
+    order = np.argsort(agent[keep], kind="stable")
+    agent, other, kind = agent[keep][order], other[keep][order], kind[keep][order]
+    shared, point, vel = shared[keep][order], point[keep][order], vel[keep][order]
+    per_agent = np.bincount(agent, minlength=len(data.count))
+    rank = np.arange(len(agent)) - (np.cumsum(per_agent) - per_agent)[agent]
+    col = data.count[agent] + rank
+    data = data.widened(int(col.max()) + 1)
+    out = {name: getattr(data, name).copy() for name in ("kind", "other", "point", "vel",
+                                                         "shared")}
+    for name, value in (("kind", kind), ("other", other), ("point", point), ("vel", vel),
+                        ("shared", shared)):
+        out[name][agent, col] = value
+    return dataclasses.replace(data, **out)
+

@@ -235,6 +235,28 @@ def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) ->
     assert report.failures == 0, report.line()
 
 
+def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_states() -> None:
+    """16 pairs, data 20 steps old: most agents' data drops rows for capacity. Each dropped row
+    still holds: the agent's speed cap keeps its own side, and the platforms yield to the rows
+    against them (``Watcher._with_yield_rows``)."""
+    from benchmarks.sampled import run
+
+    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
+    assert report.overflow_samples > 0
+    assert report.failures == 0, report.line()
+
+
+def test_without_the_yield_rows_overflowing_late_data_lets_platforms_ram(monkeypatch) -> None:
+    """The check can fail: a UAV that dropped its row against a platform stops (its speed cap),
+    and the platform, which never saw the row, drives into it."""
+    import shields.watcher
+    from benchmarks.sampled import run
+
+    monkeypatch.setattr(shields.watcher, "_with_yield_rows", lambda data, *_: data)
+    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
+    assert report.overflow_successor_failures > 0, report.line()
+
+
 def test_the_previous_late_link_rows_fail_the_sampled_check(monkeypatch) -> None:
     """The check can fail: the previous release's late-link rows (a radius inflated by the
     neighbour's reach, the escape split, the platforms' stale velocities) leave stop short of
