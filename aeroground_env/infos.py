@@ -11,7 +11,7 @@ What fills it is the step's *source*, an object with ``keys`` (the keys it fills
 ``info(agent) -> dict``:
 
 - :class:`AgentInfos`: each agent's dict built on its own first read (the parallel env's
-  step: the env's keys, :func:`aeroground_env.env.env_step_infos`, extended by layers such as
+  step: the env's keys, :func:`aeroground_env.env.env_infos`, extended by layers such as
   the shield's table, :class:`shields.telemetry.ShieldInfos`);
 - :class:`StepInfos`: every agent's dict of the step built at once on the first read of any
   (the batched vector env's copies).

@@ -4,7 +4,8 @@ Agent-steps per second (one env step of N pairs is 2N agent-steps) of random act
 shield on, for:
 
 * ``loop``: ``CBFShield(parallel_env(...))`` stepped in a plain Python loop (the reference);
-* ``sb3``: the SB3 training path, :func:`train.vec.make_vec_env` of ``copies`` env copies of
+* ``sb3``: the SuperSuit pipeline SB3 trained on before the batched world,
+  :func:`train.vec.make_vec_env` of ``copies`` env copies of
   :func:`train.ppo.make_env` (action padding, black death, SuperSuit's vector env, one process);
 * ``rllib``: RLlib's env runners (``copies`` Ray actors, one env each, the env of
   :func:`train.rllib.make_rllib_env`) sampling with ``random_actions=True``, and ``rllib-ppo``

@@ -4,7 +4,8 @@ With random actions, shielded and unshielded, for each N (pairs) and UAV model:
 
 * ``pettingzoo``: one ``CBFShield(parallel_env(...))`` (or the bare ``parallel_env``) stepped
   with dict actions, reset when its episode ends;
-* ``supersuit``: today's training path, ``train.vec.make_vec_env`` over ``copies`` (8) of them;
+* ``supersuit``: the SuperSuit pipeline (the training path before the batched world, kept as
+  the reference), ``train.vec.make_vec_env`` over ``copies`` (8) of them;
 * ``per-copy``: :class:`aeroground_env.AeroGroundVecEnv` (one env object per copy) with B in
   ``per_copy`` (8);
 * ``vector_env``: what ``aeroground_env.vector_env(B, shield=..., n_pairs=N, ...)`` returns, the
@@ -60,7 +61,8 @@ class VectorBenchConfig:
     per_copy: tuple[int, ...] = (8,)
     """B of the per-copy ``AeroGroundVecEnv`` (empty: no such rows)."""
     copies: int = 8
-    """Env copies of the SuperSuit pipeline (today's training default)."""
+    """Env copies of the SuperSuit pipeline (the reference: training samples from the batched
+    world)."""
     shield: tuple[bool, ...] = (True, False)
     """Shield settings (on, off)."""
     seconds: float = 2.0
