@@ -65,6 +65,14 @@ def pairwise_rows(bar: Barrier, xi: ClassK, shared: Array,
     return A, np.where(shared, part(xi(bar.h)), b)
 
 
+def reach_lower_bound(dist: Array, reach: Array | float, radius: Array | float) -> Array:
+    """A lower bound of the sphere barrier ``|r_true|^2 - s^2`` for a neighbour anywhere within
+    ``reach`` of its known point, ``dist = |r|`` away (``docs/shield.md``, lemma 5):
+    ``max(|r| - rho, 0)^2 - s^2``. dist (P,), reach and radius (P,) or scalars -> (P,)."""
+    gap = np.maximum(dist - reach, 0.0)
+    return gap * gap - radius**2
+
+
 def uncertain_rows(rel: Array, reach: Array) -> Array:
     """The rows of ``2 r.u - 2 rho |u| >= -q`` as linear rows that imply it (P, 2^d, d).
 

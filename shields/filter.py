@@ -25,6 +25,7 @@ from aeroground_env.config import EnvConfig
 from aeroground_env.dynamics import UgvPlan
 from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
+from shields.barriers import reach_lower_bound
 from shields.config import ShieldConfig
 from shields.fallback import fallback_velocity
 from shields.funnel import platform_speed_caps
@@ -218,8 +219,7 @@ class ShieldFilter:
         dist = np.maximum(np.sqrt(np.einsum("pd,pd->p", rel, rel)), 1e-9)
         kind = uav_rows[agent, slot]
         reach = watcher.reach_speed[kind] * age[agent] * cfg.dt if robust else 0.0
-        gap = np.maximum(dist - reach, 0.0)  # a lower bound of the true barrier (lemma 5)
-        h = gap * gap - watcher.radius[kind] ** 2
+        h = reach_lower_bound(dist, reach, watcher.radius[kind])  # of the true barrier (lemma 5)
         if robust:
             h = np.maximum(h, 0.0)
         if not first_order:  # the platform's worst velocity in the quadrotor's row (on a

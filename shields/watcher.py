@@ -305,8 +305,7 @@ class Watcher:
             horizon = self.config.link.max_age * self.env_config.dt
             reach = (np.where(uav, self.uav_speed, self.ugv_speed) + self.reach_speed[kind]) \
                 * horizon
-            gap = np.maximum(d - reach, 0.0)
-            h = np.maximum(gap * gap - self.radius[kind] ** 2, 0.0)
+            h = np.maximum(barriers.reach_lower_bound(d, reach, self.radius[kind]), 0.0)
         else:
             h = square - self.radius[kind] ** 2  # the barrier values at the shield's radii
         second_order = self.dynamic & uav
@@ -465,8 +464,7 @@ class Watcher:
         escape = data.escape.reshape(-1, 3)[slot]
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
         if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
-            gap = np.maximum(dist - reach, 0.0)
-            hv = np.where(funnel, hv, gap * gap - radius**2)
+            hv = np.where(funnel, hv, barriers.reach_lower_bound(dist, reach, radius))
         if second_order:
             if robust:  # a platform's velocity is unknown: the worst its cap allows (lemma 3)
                 yielding = (k == AGO) | ((k == AA) & ~shared)
@@ -494,6 +492,7 @@ class Watcher:
             level = np.where(funnel, hv, np.maximum(hv, floor))
             if robust:  # no credit from the data's velocities, the lower bound clipped at 0
                 curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
+                level = np.where(funnel, hv, np.maximum(hv, 0.0))
             drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
             if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
                 part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, own_vel[row])

@@ -235,6 +235,20 @@ def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) ->
     assert report.failures == 0, report.line()
 
 
+@pytest.mark.parametrize("age", [5, 20])
+@pytest.mark.parametrize("scene", ["crowd", "platforms"])
+def test_on_a_late_link_the_quadrotors_brake_meets_every_row_on_sampled_states(age,
+                                                                               scene) -> None:
+    """The quadrotor's late rows (docs/shield.md, section 7): its partial brake meets every
+    hard row of every agent at any data age, so no hard QP gives way. (A pair row past the
+    boundary of its lower bound once asked to recover faster than the brake can: 406 misses in
+    3 023 agent-states, platforms, age 5.)"""
+    from benchmarks.sampled import run
+
+    report = run("dynamic", 1500, 16, seed=9, scene=scene, age=age)
+    assert report.backup_failures == 0 and report.fallback == 0, report.line()
+
+
 def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_states() -> None:
     """16 pairs, data 20 steps old: most agents' data drops rows for capacity. Each dropped row
     still holds: the agent's speed cap keeps its own side, and the platforms yield to the rows
