@@ -24,7 +24,7 @@ from train.world_options import (
     shield_config_from_args,
 )
 
-RL_MODULES = ("stable_baselines3", "supersuit", "torch")  # what `train` needs (the rl extra)
+RL_MODULES = ("stable_baselines3", "torch")  # what `train` needs (the rl extra)
 
 
 class _Parser(argparse.ArgumentParser):

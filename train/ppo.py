@@ -201,7 +201,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     from stable_baselines3.common.vec_env import VecMonitor
 
     from agents.learned import ObservationScaling, PPOPolicy
-    from train import vec
+    from train import callbacks
     from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 
     started = time.perf_counter()
@@ -244,15 +244,16 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     stats = TrainingStats() if state is None else TrainingStats.from_state(before["stats"])
     earlier = [str(p) for p in before.get("checkpoints", [])]
     resumed_at = [*before.get("resumed_at", []), *([done] if state is not None else [])]
-    callbacks: list[Any] = [vec.InfoLogger(stats), vec.CurveLogger(stats, out / "curve.csv")]
+    hooks: list[Any] = [callbacks.InfoLogger(stats),
+                        callbacks.CurveLogger(stats, out / "curve.csv")]
     checkpointer = None
     if config.checkpoint_every:
-        checkpointer = vec.PeriodicCheckpoint(
+        checkpointer = callbacks.PeriodicCheckpoint(
             config.checkpoint_every,
             lambda t: snapshot().save(out / "checkpoints" / f"ppo_{t}_steps.zip"))
-        callbacks.append(checkpointer)
+        hooks.append(checkpointer)
     if config.progress_bar:
-        callbacks.append(vec.ProgressBar(config.timesteps, stats.postfix))
+        hooks.append(callbacks.ProgressBar(config.timesteps, stats.postfix))
 
     def checkpoints() -> list[str]:
         return earlier + [str(p) for p in (checkpointer.saved if checkpointer else [])]
@@ -273,9 +274,9 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
         return _save_resume_point(out, config, model, venv, t, complete, progress)
 
     with StopRequest() as stop:
-        points = vec.ResumePoints(config.checkpoint_every, save_point, lambda: bool(stop))
+        points = callbacks.ResumePoints(config.checkpoint_every, save_point, lambda: bool(stop))
         t0 = time.perf_counter()
-        model.learn(total_timesteps=config.timesteps - done, callback=[*callbacks, points],
+        model.learn(total_timesteps=config.timesteps - done, callback=[*hooks, points],
                     tb_log_name="ppo", reset_num_timesteps=state is None)
     venv.close()
     if points.stopped_at is not None:

@@ -1,5 +1,6 @@
 """Training statistics of the SB3 path: totals and recent means of the :class:`TeamTelemetry`
-records (fed by :class:`train.vec.InfoLogger`), as TensorBoard scalars and progress-bar figures.
+records (fed by :class:`train.callbacks.InfoLogger`), as TensorBoard scalars and progress-bar
+figures.
 """
 
 from __future__ import annotations

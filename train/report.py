@@ -148,7 +148,7 @@ def _time_plot(t: Array, series: list[tuple[Array, str, str]], ylabel: str, titl
 def curve_plot(csv_path: str | Path, path: str | Path, title: str = "",
                others: Mapping[str, str | Path] | None = None, label: str = "") -> Path:
     """The landing-rate curve of a training run: ``landing_rate`` (running, last 100 episodes)
-    against agent-steps from its ``curve.csv`` (:class:`train.vec.CurveLogger`), with the
+    against agent-steps from its ``curve.csv`` (:class:`train.callbacks.CurveLogger`), with the
     run's wall-clock minutes on a second axis; ``others`` (label -> curve.csv) are drawn beside
     it (dashed) for comparison, the run itself under ``label`` (then without the wall-clock
     axis). -> the PNG written."""

@@ -320,6 +320,18 @@ def test_config_validation_names_the_field() -> None:
         TrainConfig(vec_backend="gpu")
 
 
+def test_training_does_not_need_supersuit(tmp_path) -> None:
+    """``aeroground train`` samples from the batched world: the SuperSuit pipeline
+    (``train.vec``) is the reference it is tested against, not a dependency of training."""
+    code = ("import sys; sys.modules['supersuit'] = None; "
+            "from train.ppo import TrainConfig, train; "
+            "train(TrainConfig(pairs=2, timesteps=64, n_envs=2, n_steps=32, batch_size=64, "
+            "n_epochs=1, max_cycles=30, landing_time=0.5, checkpoint_every=0, eval_episodes=0, "
+            f"tensorboard=False, progress_bar=False, out={str(tmp_path)!r})); "
+            "assert 'train.vec' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_importing_agents_and_the_config_does_not_import_torch() -> None:
     code = ("import sys, agents, train.ppo; "
             "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules")
