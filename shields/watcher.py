@@ -400,39 +400,56 @@ class Watcher:
                age_margin: bool, forecast: StepForecast | None, is_uav: bool) -> RowBlock:
         """Box rows from the agents' own points (M, d), then (UAVs) the funnel's rows, then rows
         from their data slots (only the occupied slots are computed; most are padding)."""
-        cfg, dt = self.env_config, self.env_config.dt
-        m, d = own.shape
+        d = own.shape[1]
         second_order = self.dynamic and is_uav
         robust = self.age_robust(age_margin)  # the own platform is fresh (own_platform_now)
         # first-order rows for data of any age: 2^d rows per pair (barriers.uncertain_rows)
         spread = 2**d if (robust and not second_order) else 1
+        slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
+        out = self._box_rows(own, own_vel, is_uav, second_order, slots * spread)
+        if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
+            return out.done(agents, data.overflow[agents])
+        pairs = self._pairs(agents, own, data, age, age_margin, forecast)
+        if second_order:
+            hv, grad, bv = self._quadrotor_pair_rows(pairs, own_vel, robust, out)
+        else:
+            hv, grad, bv = self._first_order_pair_rows(pairs, forecast, robust, out)
+        self._write_pair_rows(pairs, hv, grad, bv, spread, out)
+        return out.done(agents, data.overflow[agents])
+
+    def _box_rows(self, own: Array, own_vel: Array, is_uav: bool, second_order: bool,
+                  pair_columns: int) -> _Rows:
+        """A block's rows with its box rows written (the first columns), room for the funnel's
+        extra rows (UAVs) and ``pair_columns`` rows from the data. own, own_vel (M, d)."""
+        m, d = own.shape
         walls = self.uav_box if is_uav else self.ugv_box
         box = walls.of(own)
         n_box = box.h.shape[1]
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
-        slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
-        cap = n_box + n_fun + slots * spread
-        A = np.zeros((m, cap, d))
-        b, h, h_true = np.zeros((m, cap)), np.zeros((m, cap)), np.zeros((m, cap))
-        kind = np.zeros((m, cap), dtype=np.int8)
-        other = np.full((m, cap), -1, dtype=np.int64)
-        A[:, :n_box] = box.grad
-        h[:, :n_box] = box.h
+        out = _Rows.empty(m, n_box + n_fun + pair_columns, d, n_box, n_fun)
+        out.A[:, :n_box] = box.grad
+        out.h[:, :n_box] = box.h
         if second_order:  # hocbf_offset with no curvature, written out to keep its float order
             grad = np.broadcast_to(box.grad, (m, n_box, d))
             h_dot = np.einsum("mrd,md->mr", grad, own_vel)
-            b[:, :n_box] = (-h_dot + (2.0 * self.rate * h_dot + self.rate**2 * box.h)
-                            / cfg.quad.k_vel)
+            out.b[:, :n_box] = (-h_dot + (2.0 * self.rate * h_dot + self.rate**2 * box.h)
+                                / self.env_config.quad.k_vel)
         else:  # the paper's rows, xi(h) + 0
-            b[:, :n_box] = box.rows(self.xi)[1]
-        h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
-        kind[:, :n_box] = BOX
-        relax = np.ones((m, cap))
-        relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
-        if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
-            return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
+            out.b[:, :n_box] = box.rows(self.xi)[1]
+        out.h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
+        out.kind[:, :n_box] = BOX
+        out.relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
+        return out
+
+    def _pairs(self, agents: Array, own: Array, data: ConstraintData, age: Array,
+               age_margin: bool, forecast: StepForecast | None) -> _Pairs:
+        """The occupied data slots of the agents (own (M, d) their points), with the other
+        point's velocity over this step where the forecast knows it (platforms, docked UAVs;
+        on a late link the own platform only), and the radius and reach of the data's age."""
+        dt, d = self.env_config.dt, own.shape[1]
+        robust = self.age_robust(age_margin)
         count = data.count[agents]  # slots fill from the left
-        row = np.repeat(np.arange(m), count)
+        row = np.repeat(np.arange(len(agents)), count)
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         src = agents[row]
         slot = src * data.kind.shape[1] + col  # the occupied slots, flat
@@ -454,108 +471,138 @@ class Watcher:
             vel = np.where((platform | docked)[:, None], moved, vel)
         rel = own[row] - point
         radius = self.radius[k]
+        reach = np.zeros(len(k))
         if robust:  # how far the other may be from its point in the data (lemma 5)
             reach = np.where(funnel, 0.0, self.reach_speed[k] * elapsed)
         elif age_margin:
             radius = radius + self.other_speed[k] * elapsed
-        bar = barriers.sphere(rel, vel, radius)
-        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
-        split_row = shared & (self.config.pairwise == "shared")
-        escape = data.escape.reshape(-1, 3)[slot]
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
+        return _Pairs(row, col, src, k, who, vel, rel, dist, radius, reach, funnel,
+                      shared & (self.config.pairwise == "shared"), shared,
+                      data.escape.reshape(-1, 3)[slot])
+
+    def _quadrotor_pair_rows(self, pairs: _Pairs, own_vel: Array, robust: bool,
+                             out: _Rows) -> tuple[Array, Array, Array]:
+        """The quadrotor's second-order rows of the pairs (lemma 2; on a late link section 7):
+        h (P,), grad (P, d), b (P,); the funnel's horizontal speed row goes into ``out``."""
+        cfg, p = self.env_config, pairs
+        k, funnel, rel, dist, vel = p.kind, p.funnel, p.rel, p.dist, p.vel
+        bar = barriers.sphere(rel, vel, p.radius)
+        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
         if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
-            hv = np.where(funnel, hv, barriers.reach_lower_bound(dist, reach, radius))
-        if second_order:
-            if robust:  # a platform's velocity is unknown: the worst its cap allows (lemma 3)
-                yielding = (k == AGO) | ((k == AA) & ~shared)
-                worst = self.rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
-                vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel,
-                               vel)
-            w = own_vel[row] - vel
-            curvature = 2.0 * np.einsum("pd,pd->p", w, w)
-            if funnel.any():
-                fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
-                                              self.gamma)
-                hv[funnel], grad[funnel] = fun.h, fun.grad
-                curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
-                                                               cfg.alpha, cfg.beta)
-            # against a UGV platform (which may reverse every step) the relative velocity need
-            # not last: no credit for a curvature that would help, only its cost
-            against_platform = (k == AGO) | funnel | ((k == AA) & ~shared)
-            curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
-            h_dot = np.einsum("pd,pd->p", grad, w)
-            k_vel = cfg.quad.k_vel
-            # a pair row the tube has taken a hair past its boundary (h < 0 at the shield's
+            hv = np.where(funnel, hv, barriers.reach_lower_bound(dist, p.reach, p.radius))
+            # a platform's velocity is unknown: the worst its cap allows (lemma 3)
+            yielding = (k == AGO) | ((k == AA) & ~p.shared)
+            worst = self.rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
+            vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel,
+                           vel)
+        mine = own_vel[p.row]
+        w = mine - vel
+        curvature = 2.0 * np.einsum("pd,pd->p", w, w)
+        if funnel.any():
+            fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
+                                          self.gamma)
+            hv[funnel], grad[funnel] = fun.h, fun.grad
+            curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
+                                                           cfg.alpha, cfg.beta)
+        # against a UGV platform (which may reverse every step) the relative velocity need
+        # not last: no credit for a curvature that would help, only its cost
+        against_platform = (k == AGO) | funnel | ((k == AA) & ~p.shared)
+        curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
+        h_dot = np.einsum("pd,pd->p", grad, w)
+        k_vel = cfg.quad.k_vel
+        if robust:  # no credit from the data's velocities, the lower bound clipped at 0
+            curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
+            level = np.where(funnel, hv, np.maximum(hv, 0.0))
+        else:  # a pair row the tube has taken a hair past its boundary (h < 0 at the shield's
             # radius) asks to recover only as fast as the partial brake can (lemma 2's rest
             # ``curvature + rate^2 h`` kept >= 0), so no pair row is loosened
             floor = np.minimum(0.0, -curvature / self.rate**2)
             level = np.where(funnel, hv, np.maximum(hv, floor))
-            if robust:  # no credit from the data's velocities, the lower bound clipped at 0
-                curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
-                level = np.where(funnel, hv, np.maximum(hv, 0.0))
-            drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
-            if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
-                part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, own_vel[row])
-                        + 0.5 * (curvature + self.rate**2 * level))
-            else:  # a shared row splits the drive by what each can do, kept where the partial
-                # brake u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
-                part = split.hocbf_part(drive, escape, rel, own_vel[row], vel, dist, h_dot,
-                                        k_vel, self.rate)
-            transfer = np.where(split_row, part - 0.5 * drive, 0.0)
-            bv = barriers.hocbf_offset(grad, own_vel[row], level, h_dot, curvature, self.rate,
-                                       k_vel, np.where(split_row, 0.5, 1.0), transfer)
-            if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
-                grad_s, b_s, real_s = funnel_speed_rows(
-                    rel[funnel], w[funnel], own_vel[row[funnel]], hv[funnel], h_dot[funnel],
-                    convexity=self.convexity, rate=self.rate, quad=cfg.quad,
-                    top_speed=self.funnel_top_speed)
-                at = (row[funnel], np.full(int(funnel.sum()), n_box))
-                A[at], b[at] = np.where(real_s[:, None], grad_s, 0.0), np.where(real_s, b_s, 0.0)
-                kind[at] = np.where(real_s, AGC, PAD)
-                h[at] = h_true[at] = np.where(real_s, np.inf, 0.0)
-                other[at] = np.where(real_s, who[funnel], -1)
-        else:
-            bv = barriers.pairwise_rows(bar, self.xi, split_row,
-                                        split.first_order_part(escape, dist))[1]
-            if robust:  # data of any age: half of the lower bound's budget each (lemma 5)
-                bv = np.where(funnel, bv, 0.5 * self.xi(np.maximum(hv, 0.0)))
-            if funnel.any():
-                nominal = None if forecast is None else forecast.nominal[src[funnel], :2]
-                if robust:  # break the chords at the UAV's stop, which then meets them exactly
-                    nominal = np.zeros((int(funnel.sum()), 2))  # (lemma 6)
-                fun = funnel_rows(rel[funnel], vel[funnel], nominal, convexity=self.convexity,
-                                  xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
-                                  v_max=cfg.v_max, dt=dt)
-                hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
-                # the extra rows, where real (a UAV has all or none: the funnel is convex
-                # there); elsewhere they stay padding
-                real = fun.real[:, 1]
-                at = (row[funnel][real], slice(n_box, n_box + n_fun))
-                A[at], b[at] = fun.grad[real, 1:], fun.b[real, 1:]
-                kind[at] = AGC
-                # the extra rows share the main row's h: telemetry reads it there only
-                h[at] = h_true[at] = np.inf
-                other[at] = who[funnel][real, None]
-        col = col * spread + n_box + n_fun
-        weight = np.where(funnel, RELAX_FUNNEL, np.where(split_row, 1.0, RELAX_UNSHARED))
+        drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
+        if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
+            part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, mine)
+                    + 0.5 * (curvature + self.rate**2 * level))
+        else:  # a shared row splits the drive by what each can do, kept where the partial
+            # brake u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
+            part = split.hocbf_part(drive, p.escape, rel, mine, vel, dist, h_dot, k_vel,
+                                    self.rate)
+        transfer = np.where(p.split, part - 0.5 * drive, 0.0)
+        bv = barriers.hocbf_offset(grad, mine, level, h_dot, curvature, self.rate, k_vel,
+                                   np.where(p.split, 0.5, 1.0), transfer)
+        if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
+            grad_s, b_s, real_s = funnel_speed_rows(
+                rel[funnel], w[funnel], mine[funnel], hv[funnel], h_dot[funnel],
+                convexity=self.convexity, rate=self.rate, quad=cfg.quad,
+                top_speed=self.funnel_top_speed)
+            at = (p.row[funnel], np.full(int(funnel.sum()), out.n_box))
+            out.A[at] = np.where(real_s[:, None], grad_s, 0.0)
+            out.b[at] = np.where(real_s, b_s, 0.0)
+            out.kind[at] = np.where(real_s, AGC, PAD)
+            out.h[at] = out.h_true[at] = np.where(real_s, np.inf, 0.0)
+            out.other[at] = np.where(real_s, p.other[funnel], -1)
+        return hv, grad, bv
+
+    def _first_order_pair_rows(self, pairs: _Pairs, forecast: StepForecast | None,
+                               robust: bool, out: _Rows) -> tuple[Array, Array, Array]:
+        """First-order rows of the pairs (section 1, lemmas 1, 5, 6): h (P,), grad (P, d),
+        b (P,); the funnel's extra chord rows go into ``out``."""
+        cfg, p = self.env_config, pairs
+        funnel = p.funnel
+        bar = barriers.sphere(p.rel, p.vel, p.radius)
+        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
+        if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
+            hv = np.where(funnel, hv, barriers.reach_lower_bound(p.dist, p.reach, p.radius))
+        bv = barriers.pairwise_rows(bar, self.xi, p.split,
+                                    split.first_order_part(p.escape, p.dist))[1]
+        if robust:  # data of any age: half of the lower bound's budget each (lemma 5)
+            bv = np.where(funnel, bv, 0.5 * self.xi(np.maximum(hv, 0.0)))
+        if funnel.any():
+            nominal = None if forecast is None else forecast.nominal[p.src[funnel], :2]
+            if robust:  # break the chords at the UAV's stop, which then meets them exactly
+                nominal = np.zeros((int(funnel.sum()), 2))  # (lemma 6)
+            fun = funnel_rows(p.rel[funnel], p.vel[funnel], nominal, convexity=self.convexity,
+                              xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
+                              v_max=cfg.v_max, dt=cfg.dt)
+            hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
+            # the extra rows, where real (a UAV has all or none: the funnel is convex there);
+            # elsewhere they stay padding
+            real = fun.real[:, 1]
+            at = (p.row[funnel][real], slice(out.n_box, out.n_box + out.n_fun))
+            out.A[at], out.b[at] = fun.grad[real, 1:], fun.b[real, 1:]
+            out.kind[at] = AGC
+            # the extra rows share the main row's h: telemetry reads it there only
+            out.h[at] = out.h_true[at] = np.inf
+            out.other[at] = p.other[funnel][real, None]
+        return hv, grad, bv
+
+    def _write_pair_rows(self, pairs: _Pairs, hv: Array, grad: Array, bv: Array, spread: int,
+                         out: _Rows) -> None:
+        """Write each pair's row (h, grad, b (P,), (P, d), (P,)) into its column, and on a late
+        link the other 2^d - 1 rows of its neighbour's reach (``barriers.uncertain_rows``)."""
+        p = pairs
+        funnel, row = p.funnel, p.row
+        col = p.col * spread + out.n_box + out.n_fun
+        weight = np.where(funnel, RELAX_FUNNEL, np.where(p.split, 1.0, RELAX_UNSHARED))
         if spread > 1:  # the other rows of each uncertain pair (they share its h)
-            wide = ~funnel & (reach > 0.0)
-            rows = barriers.uncertain_rows(rel[wide], reach[wide])
+            wide = ~funnel & (p.reach > 0.0)
+            rows = barriers.uncertain_rows(p.rel[wide], p.reach[wide])
             grad = grad.copy()
             grad[wide] = rows[:, 0]
             for extra in range(1, spread):
                 at = (row[wide], col[wide] + extra)
-                A[at], b[at], h[at], h_true[at] = rows[:, extra], bv[wide], hv[wide], np.inf
-                kind[at], other[at], relax[at] = k[wide], who[wide], weight[wide]
-        A[row, col] = grad
-        b[row, col] = bv
-        h[row, col] = hv
-        h_true[row, col] = hv + np.where(funnel, self.config.landing_margin,
-                                         radius**2 - self.true_radius[k] ** 2)
-        kind[row, col] = k
-        other[row, col] = who
-        relax[row, col] = weight
-        return RowBlock(agents, A, b, h, h_true, kind, other, data.overflow[agents], relax)
+                out.A[at], out.b[at], out.h[at], out.h_true[at] = (rows[:, extra], bv[wide],
+                                                                   hv[wide], np.inf)
+                out.kind[at], out.other[at], out.relax[at] = (p.kind[wide], p.other[wide],
+                                                              weight[wide])
+        out.A[row, col] = grad
+        out.b[row, col] = bv
+        out.h[row, col] = hv
+        out.h_true[row, col] = hv + np.where(funnel, self.config.landing_margin,
+                                             p.radius**2 - self.true_radius[p.kind] ** 2)
+        out.kind[row, col] = p.kind
+        out.other[row, col] = p.other
+        out.relax[row, col] = weight
 
     def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
@@ -586,6 +633,60 @@ def uav_floor(config: EnvConfig) -> float:
     sphere clears every platform top by ``gamma - uav_radius`` (checked against the
     quadrotor's measured vertical tube, :data:`shields.config.QUAD_FLOOR_CLEARANCE`)."""
     return config.platform_height + config.gamma
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """The occupied data slots of a block's M agents, flat over P slots (``Watcher._pairs``):
+    row (P,) the agent's row in the block, col (P,) its slot, src (P,) its agent index; kind,
+    other (P,) the slot's; vel (P, d) the other point's velocity (this step's motion where the
+    forecast knows it); rel (P, d) the agent's point minus the other's, dist (P,) its norm;
+    radius (P,) the shield's (age-inflated where asked); reach (P,) how far the other may be
+    from its point (lemma 5; 0 on the ideal link and for the funnel); funnel (P,) the own
+    funnel's slots; split (P,) shared rows the pair splits; shared (P,) the other runs a filter;
+    escape (P, 3) the pair's escape speeds."""
+
+    row: Array
+    col: Array
+    src: Array
+    kind: Array
+    other: Array
+    vel: Array
+    rel: Array
+    dist: Array
+    radius: Array
+    reach: Array
+    funnel: Array
+    split: Array
+    shared: Array
+    escape: Array
+
+
+@dataclass
+class _Rows:
+    """The arrays of a :class:`RowBlock` being built: M agents, C columns, box rows in the first
+    ``n_box`` and the funnel's extra rows in the next ``n_fun``."""
+
+    A: Array
+    b: Array
+    h: Array
+    h_true: Array
+    kind: Array
+    other: Array
+    relax: Array
+    n_box: int
+    n_fun: int
+
+    @classmethod
+    def empty(cls, m: int, columns: int, d: int, n_box: int, n_fun: int) -> _Rows:
+        return cls(np.zeros((m, columns, d)), np.zeros((m, columns)), np.zeros((m, columns)),
+                   np.zeros((m, columns)), np.zeros((m, columns), dtype=np.int8),
+                   np.full((m, columns), -1, dtype=np.int64), np.ones((m, columns)), n_box,
+                   n_fun)
+
+    def done(self, agents: Array, overflow: Array) -> RowBlock:
+        return RowBlock(agents, self.A, self.b, self.h, self.h_true, self.kind, self.other,
+                        overflow, self.relax)
 
 
 @dataclass(frozen=True)
