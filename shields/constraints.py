@@ -203,3 +203,66 @@ class StepForecast:
     docked: Array
     nominal: Array
     plan: UgvPlan | None = None
+
+
+def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
+          escape: Array, h: Array, limit: Array,
+          step: int | Array) -> tuple[ConstraintData, Array]:
+    """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
+    holds for any command) first, at most ``limit[agent]`` each; also the indices of the
+    candidates that capacity dropped."""
+    n_agents = len(limit)
+    per_agent = np.bincount(agent, minlength=n_agents)
+    slots = int(np.minimum(per_agent, limit).max(initial=0))  # the most any agent keeps
+    order = np.lexsort((h, agent))
+    start = np.cumsum(per_agent) - per_agent
+    owner = agent[order]
+    rank = np.arange(len(order)) - start[owner]
+    kept = rank < limit[owner]
+    sel, owner, col = order[kept], owner[kept], rank[kept]
+    # a shared row takes half of the pair's barrier; where capacity dropped the neighbour's half,
+    # the neighbour's speed cap keeps that half (Watcher._speed_cap)
+    shared_kept = shared[sel]
+    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
+    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
+    out_point = np.zeros((n_agents, slots, 3))
+    out_vel = np.zeros((n_agents, slots, 3))
+    out_shared = np.zeros((n_agents, slots), dtype=bool)
+    out_kind[owner, col] = kind[sel]
+    out_other[owner, col] = other[sel]
+    out_point[owner, col] = point[sel]
+    out_vel[owner, col] = vel[sel]
+    out_shared[owner, col] = shared_kept
+    out_escape = np.zeros((n_agents, slots, 3))
+    out_escape[owner, col] = escape[sel]
+    count = np.bincount(owner, minlength=n_agents)
+    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
+                          per_agent - count, limit, np.full(n_agents, step),
+                          np.full(n_agents, np.inf), out_escape)
+    return data, order[~kept]
+
+
+def with_yield_rows(data: ConstraintData, agent: Array, other: Array, kind: Array,
+                     shared: Array, point: Array, vel: Array) -> ConstraintData:
+    """``data`` with the UAV rows against platforms and UAVs (AGO, AA) that capacity dropped
+    written after each agent's ``count`` rows (P candidates: agent, other, kind, shared (P,),
+    point, vel (P, 3)): no QP row is built from them, but on a late link the platforms still
+    yield to them (``ShieldFilter.platform_caps``; ``docs/shield.md``, section 7). The agent's
+    speed cap keeps the row itself, but against a platform that does not yield stop is not
+    enough once the data's lower bound has reached 0."""
+    keep = (kind == AGO) | (kind == AA)
+    if not keep.any():
+        return data
+    order = np.argsort(agent[keep], kind="stable")
+    agent, other, kind = agent[keep][order], other[keep][order], kind[keep][order]
+    shared, point, vel = shared[keep][order], point[keep][order], vel[keep][order]
+    per_agent = np.bincount(agent, minlength=len(data.count))
+    rank = np.arange(len(agent)) - (np.cumsum(per_agent) - per_agent)[agent]
+    col = data.count[agent] + rank
+    data = data.widened(int(col.max()) + 1)
+    out = {name: getattr(data, name).copy() for name in ("kind", "other", "point", "vel",
+                                                         "shared")}
+    for name, value in (("kind", kind), ("other", other), ("point", point), ("vel", vel),
+                        ("shared", shared)):
+        out[name][agent, col] = value
+    return dataclasses.replace(data, **out)

@@ -35,11 +35,12 @@ for first-order UAVs the own UGV yields to that funnel and its rows are hard (le
 in the "paper" pairwise mode the data is used as if fresh, and the own UGV is dead-reckoned with
 the velocity it last reported.
 
-Layout: the data types are in :mod:`shields.constraints`, the split of shared barriers and the
-escape speeds in :mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`,
-the rows' forms in :mod:`shields.barriers` (``Barrier.rows``, ``pairwise_rows``,
-``hocbf_offset``). This module selects the data and assembles the rows; it re-exports the names
-that used to live here.
+Layout: the data types and their packing are in :mod:`shields.constraints`, the pair rows from
+the data's slots in :mod:`shields.rows`, the split of shared barriers and the escape speeds in
+:mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`, the rows' forms
+in :mod:`shields.barriers` (``Barrier.rows``, ``pairwise_rows``, ``hocbf_offset``). This
+module selects the data and assembles the rows; it re-exports the names that used to live
+here.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ import numpy as np
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.state import WorldState
-from shields import barriers, split
+from shields import barriers, constraints, split
 from shields.config import ShieldConfig
 from shields.constraints import (
     AA,
@@ -72,7 +73,14 @@ from shields.constraints import (
     RowBlock,
     StepForecast,
 )
-from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, funnel_rows, funnel_speed_rows
+from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP
+from shields.rows import (
+    PairSlots,
+    RowArrays,
+    first_order_pair_rows,
+    quadrotor_pair_rows,
+    write_pair_rows,
+)
 from shields.split import CLOSING_SLOW, CORNER_RATE
 
 __all__ = [
@@ -267,8 +275,8 @@ class Watcher:
         else:
             limit = np.bincount(agent, minlength=2 * n)
         stamp = state.step if state.copy_index is None else np.tile(state.step, 2)
-        data, dropped = _pack(agent, other, kind, shared, point, vel, escape, urgency, limit,
-                              stamp)
+        data, dropped = constraints.pack(agent, other, kind, shared, point, vel, escape, urgency,
+                                         limit, stamp)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
             cap = self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
@@ -276,8 +284,9 @@ class Watcher:
             np.minimum.at(speed_cap, agent[dropped], cap)
             data = dataclasses.replace(data, speed_cap=speed_cap)
             if self.age_robust(self.config.link.age_margin):  # platforms yield to them still
-                data = _with_yield_rows(data, agent[dropped], other[dropped], kind[dropped],
-                                        shared[dropped], point[dropped], vel[dropped])
+                data = constraints.with_yield_rows(data, agent[dropped], other[dropped],
+                                                   kind[dropped], shared[dropped],
+                                                   point[dropped], vel[dropped])
         return self.rows(state, data, np.zeros(2 * n))
 
     def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
@@ -410,15 +419,23 @@ class Watcher:
         if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
             return out.done(agents, data.overflow[agents])
         pairs = self._pairs(agents, own, data, age, age_margin, forecast)
+        cfg = self.env_config
         if second_order:
-            hv, grad, bv = self._quadrotor_pair_rows(pairs, own_vel, robust, out)
+            hv, grad, bv = quadrotor_pair_rows(
+                pairs, own_vel, out, cfg=cfg, rate=self.rate, gamma=self.gamma,
+                convexity=self.convexity, top_speed=self.funnel_top_speed, robust=robust)
         else:
-            hv, grad, bv = self._first_order_pair_rows(pairs, forecast, robust, out)
-        self._write_pair_rows(pairs, hv, grad, bv, spread, out)
+            nominal = None if forecast is None else forecast.nominal[pairs.src[pairs.funnel], :2]
+            hv, grad, bv = first_order_pair_rows(
+                pairs, nominal, out, cfg=cfg, xi=self.xi, gamma=self.gamma,
+                convexity=self.convexity, robust=robust)
+        true_margin = pairs.radius**2 - self.true_radius[pairs.kind] ** 2
+        write_pair_rows(pairs, hv, grad, bv, out, spread=spread, true_margin=true_margin,
+                             landing_margin=self.config.landing_margin)
         return out.done(agents, data.overflow[agents])
 
     def _box_rows(self, own: Array, own_vel: Array, is_uav: bool, second_order: bool,
-                  pair_columns: int) -> _Rows:
+                  pair_columns: int) -> RowArrays:
         """A block's rows with its box rows written (the first columns), room for the funnel's
         extra rows (UAVs) and ``pair_columns`` rows from the data. own, own_vel (M, d)."""
         m, d = own.shape
@@ -426,7 +443,7 @@ class Watcher:
         box = walls.of(own)
         n_box = box.h.shape[1]
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
-        out = _Rows.empty(m, n_box + n_fun + pair_columns, d, n_box, n_fun)
+        out = RowArrays.empty(m, n_box + n_fun + pair_columns, d, n_box, n_fun)
         out.A[:, :n_box] = box.grad
         out.h[:, :n_box] = box.h
         if second_order:  # hocbf_offset with no curvature, written out to keep its float order
@@ -442,7 +459,7 @@ class Watcher:
         return out
 
     def _pairs(self, agents: Array, own: Array, data: ConstraintData, age: Array,
-               age_margin: bool, forecast: StepForecast | None) -> _Pairs:
+               age_margin: bool, forecast: StepForecast | None) -> PairSlots:
         """The occupied data slots of the agents (own (M, d) their points), with the other
         point's velocity over this step where the forecast knows it (platforms, docked UAVs;
         on a late link the own platform only), and the radius and reach of the data's age."""
@@ -477,132 +494,9 @@ class Watcher:
         elif age_margin:
             radius = radius + self.other_speed[k] * elapsed
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
-        return _Pairs(row, col, src, k, who, vel, rel, dist, radius, reach, funnel,
+        return PairSlots(row, col, src, k, who, vel, rel, dist, radius, reach, funnel,
                       shared & (self.config.pairwise == "shared"), shared,
                       data.escape.reshape(-1, 3)[slot])
-
-    def _quadrotor_pair_rows(self, pairs: _Pairs, own_vel: Array, robust: bool,
-                             out: _Rows) -> tuple[Array, Array, Array]:
-        """The quadrotor's second-order rows of the pairs (lemma 2; on a late link section 7):
-        h (P,), grad (P, d), b (P,); the funnel's horizontal speed row goes into ``out``."""
-        cfg, p = self.env_config, pairs
-        k, funnel, rel, dist, vel = p.kind, p.funnel, p.rel, p.dist, p.vel
-        bar = barriers.sphere(rel, vel, p.radius)
-        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
-        if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
-            hv = np.where(funnel, hv, barriers.reach_lower_bound(dist, p.reach, p.radius))
-            # a platform's velocity is unknown: the worst its cap allows (lemma 3)
-            yielding = (k == AGO) | ((k == AA) & ~p.shared)
-            worst = self.rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
-            vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel,
-                           vel)
-        mine = own_vel[p.row]
-        w = mine - vel
-        curvature = 2.0 * np.einsum("pd,pd->p", w, w)
-        if funnel.any():
-            fun = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha, cfg.beta,
-                                          self.gamma)
-            hv[funnel], grad[funnel] = fun.h, fun.grad
-            curvature[funnel] = -barriers.funnel_curvature(rel[funnel, :2], w[funnel, :2],
-                                                           cfg.alpha, cfg.beta)
-        # against a UGV platform (which may reverse every step) the relative velocity need
-        # not last: no credit for a curvature that would help, only its cost
-        against_platform = (k == AGO) | funnel | ((k == AA) & ~p.shared)
-        curvature = np.where(against_platform, np.minimum(curvature, 0.0), curvature)
-        h_dot = np.einsum("pd,pd->p", grad, w)
-        k_vel = cfg.quad.k_vel
-        if robust:  # no credit from the data's velocities, the lower bound clipped at 0
-            curvature = np.where(funnel, curvature, np.minimum(curvature, 0.0))
-            level = np.where(funnel, hv, np.maximum(hv, 0.0))
-        else:  # a pair row the tube has taken a hair past its boundary (h < 0 at the shield's
-            # radius) asks to recover only as fast as the partial brake can (lemma 2's rest
-            # ``curvature + rate^2 h`` kept >= 0), so no pair row is loosened
-            floor = np.minimum(0.0, -curvature / self.rate**2)
-            level = np.where(funnel, hv, np.maximum(hv, floor))
-        drive = curvature + 2.0 * self.rate * h_dot + self.rate**2 * level
-        if robust:  # each its own velocity's term and half of the rest (lemma 2's range)
-            part = (2.0 * self.rate * np.einsum("pd,pd->p", grad, mine)
-                    + 0.5 * (curvature + self.rate**2 * level))
-        else:  # a shared row splits the drive by what each can do, kept where the partial
-            # brake u = (1 - 2 rate / k_vel) v meets every such row (split.hocbf_part)
-            part = split.hocbf_part(drive, p.escape, rel, mine, vel, dist, h_dot, k_vel,
-                                    self.rate)
-        transfer = np.where(p.split, part - 0.5 * drive, 0.0)
-        bv = barriers.hocbf_offset(grad, mine, level, h_dot, curvature, self.rate, k_vel,
-                                   np.where(p.split, 0.5, 1.0), transfer)
-        if funnel.any():  # the horizontal speed the funnel's curvature allows, one row
-            grad_s, b_s, real_s = funnel_speed_rows(
-                rel[funnel], w[funnel], mine[funnel], hv[funnel], h_dot[funnel],
-                convexity=self.convexity, rate=self.rate, quad=cfg.quad,
-                top_speed=self.funnel_top_speed)
-            at = (p.row[funnel], np.full(int(funnel.sum()), out.n_box))
-            out.A[at] = np.where(real_s[:, None], grad_s, 0.0)
-            out.b[at] = np.where(real_s, b_s, 0.0)
-            out.kind[at] = np.where(real_s, AGC, PAD)
-            out.h[at] = out.h_true[at] = np.where(real_s, np.inf, 0.0)
-            out.other[at] = np.where(real_s, p.other[funnel], -1)
-        return hv, grad, bv
-
-    def _first_order_pair_rows(self, pairs: _Pairs, forecast: StepForecast | None,
-                               robust: bool, out: _Rows) -> tuple[Array, Array, Array]:
-        """First-order rows of the pairs (section 1, lemmas 1, 5, 6): h (P,), grad (P, d),
-        b (P,); the funnel's extra chord rows go into ``out``."""
-        cfg, p = self.env_config, pairs
-        funnel = p.funnel
-        bar = barriers.sphere(p.rel, p.vel, p.radius)
-        hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
-        if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
-            hv = np.where(funnel, hv, barriers.reach_lower_bound(p.dist, p.reach, p.radius))
-        bv = barriers.pairwise_rows(bar, self.xi, p.split,
-                                    split.first_order_part(p.escape, p.dist))[1]
-        if robust:  # data of any age: half of the lower bound's budget each (lemma 5)
-            bv = np.where(funnel, bv, 0.5 * self.xi(np.maximum(hv, 0.0)))
-        if funnel.any():
-            nominal = None if forecast is None else forecast.nominal[p.src[funnel], :2]
-            if robust:  # break the chords at the UAV's stop, which then meets them exactly
-                nominal = np.zeros((int(funnel.sum()), 2))  # (lemma 6)
-            fun = funnel_rows(p.rel[funnel], p.vel[funnel], nominal, convexity=self.convexity,
-                              xi=self.xi, alpha=cfg.alpha, beta=cfg.beta, gamma=self.gamma,
-                              v_max=cfg.v_max, dt=cfg.dt)
-            hv[funnel], grad[funnel], bv[funnel] = fun.h, fun.grad[:, 0], fun.b[:, 0]
-            # the extra rows, where real (a UAV has all or none: the funnel is convex there);
-            # elsewhere they stay padding
-            real = fun.real[:, 1]
-            at = (p.row[funnel][real], slice(out.n_box, out.n_box + out.n_fun))
-            out.A[at], out.b[at] = fun.grad[real, 1:], fun.b[real, 1:]
-            out.kind[at] = AGC
-            # the extra rows share the main row's h: telemetry reads it there only
-            out.h[at] = out.h_true[at] = np.inf
-            out.other[at] = p.other[funnel][real, None]
-        return hv, grad, bv
-
-    def _write_pair_rows(self, pairs: _Pairs, hv: Array, grad: Array, bv: Array, spread: int,
-                         out: _Rows) -> None:
-        """Write each pair's row (h, grad, b (P,), (P, d), (P,)) into its column, and on a late
-        link the other 2^d - 1 rows of its neighbour's reach (``barriers.uncertain_rows``)."""
-        p = pairs
-        funnel, row = p.funnel, p.row
-        col = p.col * spread + out.n_box + out.n_fun
-        weight = np.where(funnel, RELAX_FUNNEL, np.where(p.split, 1.0, RELAX_UNSHARED))
-        if spread > 1:  # the other rows of each uncertain pair (they share its h)
-            wide = ~funnel & (p.reach > 0.0)
-            rows = barriers.uncertain_rows(p.rel[wide], p.reach[wide])
-            grad = grad.copy()
-            grad[wide] = rows[:, 0]
-            for extra in range(1, spread):
-                at = (row[wide], col[wide] + extra)
-                out.A[at], out.b[at], out.h[at], out.h_true[at] = (rows[:, extra], bv[wide],
-                                                                   hv[wide], np.inf)
-                out.kind[at], out.other[at], out.relax[at] = (p.kind[wide], p.other[wide],
-                                                              weight[wide])
-        out.A[row, col] = grad
-        out.b[row, col] = bv
-        out.h[row, col] = hv
-        out.h_true[row, col] = hv + np.where(funnel, self.config.landing_margin,
-                                             p.radius**2 - self.true_radius[p.kind] ** 2)
-        out.kind[row, col] = p.kind
-        out.other[row, col] = p.other
-        out.relax[row, col] = weight
 
     def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
@@ -636,60 +530,6 @@ def uav_floor(config: EnvConfig) -> float:
 
 
 @dataclass(frozen=True)
-class _Pairs:
-    """The occupied data slots of a block's M agents, flat over P slots (``Watcher._pairs``):
-    row (P,) the agent's row in the block, col (P,) its slot, src (P,) its agent index; kind,
-    other (P,) the slot's; vel (P, d) the other point's velocity (this step's motion where the
-    forecast knows it); rel (P, d) the agent's point minus the other's, dist (P,) its norm;
-    radius (P,) the shield's (age-inflated where asked); reach (P,) how far the other may be
-    from its point (lemma 5; 0 on the ideal link and for the funnel); funnel (P,) the own
-    funnel's slots; split (P,) shared rows the pair splits; shared (P,) the other runs a filter;
-    escape (P, 3) the pair's escape speeds."""
-
-    row: Array
-    col: Array
-    src: Array
-    kind: Array
-    other: Array
-    vel: Array
-    rel: Array
-    dist: Array
-    radius: Array
-    reach: Array
-    funnel: Array
-    split: Array
-    shared: Array
-    escape: Array
-
-
-@dataclass
-class _Rows:
-    """The arrays of a :class:`RowBlock` being built: M agents, C columns, box rows in the first
-    ``n_box`` and the funnel's extra rows in the next ``n_fun``."""
-
-    A: Array
-    b: Array
-    h: Array
-    h_true: Array
-    kind: Array
-    other: Array
-    relax: Array
-    n_box: int
-    n_fun: int
-
-    @classmethod
-    def empty(cls, m: int, columns: int, d: int, n_box: int, n_fun: int) -> _Rows:
-        return cls(np.zeros((m, columns, d)), np.zeros((m, columns)), np.zeros((m, columns)),
-                   np.zeros((m, columns)), np.zeros((m, columns), dtype=np.int8),
-                   np.full((m, columns), -1, dtype=np.int64), np.ones((m, columns)), n_box,
-                   n_fun)
-
-    def done(self, agents: Array, overflow: Array) -> RowBlock:
-        return RowBlock(agents, self.A, self.b, self.h, self.h_true, self.kind, self.other,
-                        overflow, self.relax)
-
-
-@dataclass(frozen=True)
 class _Points:
     """The points barriers are taken between, in ``possible_agents`` numbering: UAV centres,
     UGV platform-top centres (seen by UAVs) and UGV offset points (seen by UGVs), stacked in
@@ -720,67 +560,3 @@ def _points(state: WorldState, platform_height: float) -> _Points:
     vel[n:2 * n, :2] = state.ugv_vel
     point[2 * n:, :2], vel[2 * n:, :2] = state.ugv_offset_pos, state.ugv_offset_vel
     return _Points(point, vel)
-
-
-def _pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
-          escape: Array, h: Array, limit: Array,
-          step: int | Array) -> tuple[ConstraintData, Array]:
-    """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
-    holds for any command) first, at most ``limit[agent]`` each; also the indices of the
-    candidates that capacity dropped."""
-    n_agents = len(limit)
-    per_agent = np.bincount(agent, minlength=n_agents)
-    slots = int(np.minimum(per_agent, limit).max(initial=0))  # the most any agent keeps
-    order = np.lexsort((h, agent))
-    start = np.cumsum(per_agent) - per_agent
-    owner = agent[order]
-    rank = np.arange(len(order)) - start[owner]
-    kept = rank < limit[owner]
-    sel, owner, col = order[kept], owner[kept], rank[kept]
-    # a shared row takes half of the pair's barrier; where capacity dropped the neighbour's half,
-    # the neighbour's speed cap keeps that half (Watcher._speed_cap)
-    shared_kept = shared[sel]
-    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
-    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
-    out_point = np.zeros((n_agents, slots, 3))
-    out_vel = np.zeros((n_agents, slots, 3))
-    out_shared = np.zeros((n_agents, slots), dtype=bool)
-    out_kind[owner, col] = kind[sel]
-    out_other[owner, col] = other[sel]
-    out_point[owner, col] = point[sel]
-    out_vel[owner, col] = vel[sel]
-    out_shared[owner, col] = shared_kept
-    out_escape = np.zeros((n_agents, slots, 3))
-    out_escape[owner, col] = escape[sel]
-    count = np.bincount(owner, minlength=n_agents)
-    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
-                          per_agent - count, limit, np.full(n_agents, step),
-                          np.full(n_agents, np.inf), out_escape)
-    return data, order[~kept]
-
-
-def _with_yield_rows(data: ConstraintData, agent: Array, other: Array, kind: Array,
-                     shared: Array, point: Array, vel: Array) -> ConstraintData:
-    """``data`` with the UAV rows against platforms and UAVs (AGO, AA) that capacity dropped
-    written after each agent's ``count`` rows (P candidates: agent, other, kind, shared (P,),
-    point, vel (P, 3)): no QP row is built from them, but on a late link the platforms still
-    yield to them (``ShieldFilter.platform_caps``; ``docs/shield.md``, section 7). The agent's
-    speed cap keeps the row itself, but against a platform that does not yield stop is not
-    enough once the data's lower bound has reached 0."""
-    keep = (kind == AGO) | (kind == AA)
-    if not keep.any():
-        return data
-    order = np.argsort(agent[keep], kind="stable")
-    agent, other, kind = agent[keep][order], other[keep][order], kind[keep][order]
-    shared, point, vel = shared[keep][order], point[keep][order], vel[keep][order]
-    per_agent = np.bincount(agent, minlength=len(data.count))
-    rank = np.arange(len(agent)) - (np.cumsum(per_agent) - per_agent)[agent]
-    col = data.count[agent] + rank
-    data = data.widened(int(col.max()) + 1)
-    out = {name: getattr(data, name).copy() for name in ("kind", "other", "point", "vel",
-                                                         "shared")}
-    for name, value in (("kind", kind), ("other", other), ("point", point), ("vel", vel),
-                        ("shared", shared)):
-        out[name][agent, col] = value
-    return dataclasses.replace(data, **out)
-

@@ -252,7 +252,7 @@ def test_on_a_late_link_the_quadrotors_brake_meets_every_row_on_sampled_states(a
 def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_states() -> None:
     """16 pairs, data 20 steps old: most agents' data drops rows for capacity. Each dropped row
     still holds: the agent's speed cap keeps its own side, and the platforms yield to the rows
-    against them (``Watcher._with_yield_rows``)."""
+    against them (``constraints.with_yield_rows``)."""
     from benchmarks.sampled import run
 
     report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
@@ -263,10 +263,10 @@ def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_state
 def test_without_the_yield_rows_overflowing_late_data_lets_platforms_ram(monkeypatch) -> None:
     """The check can fail: a UAV that dropped its row against a platform stops (its speed cap),
     and the platform, which never saw the row, drives into it."""
-    import shields.watcher
+    import shields.constraints
     from benchmarks.sampled import run
 
-    monkeypatch.setattr(shields.watcher, "_with_yield_rows", lambda data, *_: data)
+    monkeypatch.setattr(shields.constraints, "with_yield_rows", lambda data, *_: data)
     report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
     assert report.overflow_successor_failures > 0, report.line()
 
