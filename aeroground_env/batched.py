@@ -53,10 +53,11 @@ from aeroground_env.state import WorldState
 from aeroground_env.world import Sensed, World, reset_options
 from shields import telemetry
 from shields.config import ShieldConfig
+from shields.constraints import ConstraintSet
 from shields.filter import ShieldFilter
 from shields.qp import Status
 from shields.telemetry import INTERVENED_TOL, FilterResult
-from shields.watcher import ConstraintSet, Watcher
+from shields.watcher import Watcher
 
 __all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView"]
 

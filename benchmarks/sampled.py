@@ -50,10 +50,11 @@ import numpy as np
 from aeroground_env import EnvConfig, WorldState
 from aeroground_env.dynamics import offset_point
 from shields import ShieldConfig
+from shields.constraints import AA, AGO, GG
 from shields.filter import ShieldFilter
 from shields.link import LinkConfig
 from shields.qp import Status
-from shields.watcher import AA, AGO, GG, Watcher
+from shields.watcher import Watcher
 
 Array = np.ndarray
 TOL = 1e-9

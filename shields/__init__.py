@@ -7,9 +7,10 @@ its telemetry (``shields.telemetry``).
 """
 
 from shields.config import BACKENDS, ShieldConfig
+from shields.constraints import ConstraintSet, RowBlock
 from shields.flat import FlatInfos
 from shields.telemetry import FilterResult, ShieldSummary
-from shields.watcher import ConstraintSet, RowBlock, Watcher
+from shields.watcher import Watcher
 from shields.wrapper import CBFShield
 
 __all__ = [

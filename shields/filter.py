@@ -27,21 +27,12 @@ from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
 from shields.barriers import reach_lower_bound
 from shields.config import ShieldConfig
+from shields.constraints import AA, AGC, AGO, BOX, PAD, ConstraintSet, RowBlock, StepForecast
 from shields.fallback import fallback_velocity
 from shields.funnel import platform_speed_caps
 from shields.qp import QPProblem, QPSolution, Status, solve
 from shields.telemetry import FilterResult
-from shields.watcher import (
-    AA,
-    AGC,
-    AGO,
-    BOX,
-    PAD,
-    ConstraintSet,
-    RowBlock,
-    StepForecast,
-    Watcher,
-)
+from shields.watcher import Watcher
 
 __all__ = ["LOOSEN_TOL", "ShieldFilter", "box_bounds"]
 

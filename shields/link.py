@@ -1,7 +1,7 @@
 """The network between the Watcher (edge node) and the agents' onboard filters.
 
 Every ``period`` control steps the Watcher sends each agent its constraint data
-(:class:`~shields.watcher.ConstraintData`), stamped with a sequence number and the snapshot's
+(:class:`~shields.constraints.ConstraintData`), stamped with a sequence number and the snapshot's
 step. Each message is delayed by ``latency`` plus a uniform random ``0..jitter`` steps (so
 messages can overtake each other), lost with probability ``loss`` and delivered a second time
 with probability ``duplicate``. An agent keeps the freshest message it has received: one whose

@@ -44,8 +44,18 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.dynamics import UgvPlan
+from shields.constraints import (
+    AA,
+    AGC,
+    AGO,
+    BOX,
+    GG,
+    KIND_NAMES,
+    PAD,
+    ConstraintSet,
+    RowBlock,
+)
 from shields.qp import Status
-from shields.watcher import AA, AGC, AGO, BOX, GG, KIND_NAMES, PAD, ConstraintSet, RowBlock
 
 Array = np.ndarray
 

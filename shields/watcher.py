@@ -65,7 +65,6 @@ from shields.constraints import (
     KIND_NAMES,
     PAD,
     RELAX_FUNNEL,
-    RELAX_UNSHARED,
     UAV_BOX_ROWS,
     UGV_BOX_ROWS,
     ConstraintData,
@@ -73,7 +72,6 @@ from shields.constraints import (
     RowBlock,
     StepForecast,
 )
-from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP
 from shields.rows import (
     PairSlots,
     RowArrays,
@@ -81,32 +79,8 @@ from shields.rows import (
     quadrotor_pair_rows,
     write_pair_rows,
 )
-from shields.split import CLOSING_SLOW, CORNER_RATE
 
-__all__ = [
-    "AA",
-    "AGC",
-    "AGC_ROWS",
-    "AGO",
-    "BOX",
-    "CLOSING_SLOW",
-    "CORNER_RATE",
-    "FUNNEL_SPEED_MIN",
-    "FUNNEL_SPEED_RAMP",
-    "GG",
-    "KIND_NAMES",
-    "PAD",
-    "RELAX_FUNNEL",
-    "RELAX_UNSHARED",
-    "UAV_BOX_ROWS",
-    "UGV_BOX_ROWS",
-    "ConstraintData",
-    "ConstraintSet",
-    "RowBlock",
-    "StepForecast",
-    "Watcher",
-    "uav_floor",
-]
+__all__ = ["Watcher", "uav_floor"]
 
 Array = np.ndarray
 _KIND_TABLE = np.array([0, 0, 1, 0, 1, 2])  # which point set a row's other agent is seen as

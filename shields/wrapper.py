@@ -35,11 +35,12 @@ from aeroground_env.rewards import intervention_penalty
 from aeroground_env.state import WorldState
 from shields import telemetry
 from shields.config import ShieldConfig
+from shields.constraints import ConstraintSet
 from shields.filter import ShieldFilter, box_bounds
 from shields.link import Link
 from shields.qp import QPProblem
 from shields.telemetry import INTERVENED_TOL, FilterResult, ShieldSummary
-from shields.watcher import ConstraintSet, Watcher
+from shields.watcher import Watcher
 
 __all__ = ["CBFShield", "box_bounds"]
 

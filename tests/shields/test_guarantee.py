@@ -345,7 +345,8 @@ def test_the_funnel_cap_keeps_a_still_uav_inside_its_funnel() -> None:
 def test_on_a_late_link_a_uav_lands_on_what_its_pair_measures() -> None:
     """The own platform is the pair's own measurement: a UAV's funnel rows on a late link are
     taken at its UGV's current platform, not at the Watcher's snapshot."""
-    from shields.watcher import AGC, Watcher
+    from shields.constraints import AGC
+    from shields.watcher import Watcher
 
     cfg = EnvConfig(n_pairs=3, uav_model="kinematic")
     late = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=4)))

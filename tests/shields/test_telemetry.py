@@ -12,7 +12,7 @@ from aeroground_env import EnvConfig
 from aeroground_env.actions import agent_names
 from aeroground_env.rewards import intervention_penalty
 from shields import CBFShield, ShieldConfig, Watcher, telemetry
-from shields.watcher import PAD
+from shields.constraints import PAD
 
 
 def test_cost_and_clipped_extend_what_the_env_reports() -> None:

@@ -9,9 +9,9 @@ import pytest
 
 from aeroground_env import EnvConfig
 from shields import ShieldConfig, Watcher
+from shields.constraints import AA, AGC, AGC_ROWS, AGO, BOX, GG, PAD, UAV_BOX_ROWS
 from shields.link import LinkConfig
 from shields.qp import QPProblem, Status, solve
-from shields.watcher import AA, AGC, AGC_ROWS, AGO, BOX, GG, PAD, UAV_BOX_ROWS
 
 
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
