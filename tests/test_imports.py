@@ -87,3 +87,33 @@ def test_a_cycle_is_found() -> None:
 def test_no_import_cycle_between_project_modules() -> None:
     cycle = find_cycle(import_graph(project_modules()))
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+LAYERS = ("aeroground_env", "shields", "agents", "train", "benchmarks", "train.cli")
+"""The layers, bottom first: a module imports only from its own layer and the ones below. The
+command line sits on top of everything it dispatches to (the speed benchmarks included)."""
+OPEN_ARROWS = {("aeroground_env.batched", "shields"), ("aeroground_env.vector", "shields")}
+"""Arrows that still point up (the batched and per-copy vector envs shield their copies
+themselves; the shielded step is to move above ``shields``)."""
+
+
+def _layer(module: str) -> int:
+    return max(i for i, name in enumerate(LAYERS)
+               if module == name or module.startswith(name + "."))
+
+
+def test_layers_point_one_way() -> None:
+    upward = {(module, LAYERS[_layer(target)])
+              for module, targets in import_graph(project_modules()).items()
+              for target in targets if _layer(target) > _layer(module)}
+    assert upward == OPEN_ARROWS
+
+
+def test_only_the_products_packages_are_installed() -> None:
+    """``pip install`` puts the four packages into site-packages, not the speed benchmarks
+    (developer scripts of the checkout) under a generic top-level name."""
+    import tomllib
+
+    found = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert sorted(found["packages"]["find"]["include"]) == [
+        "aeroground_env*", "agents*", "shields*", "train*"]

@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "the vector envs (--vector)",
                            description="Measure env, Watcher and QP (fast, clarabel, cvxpy) "
                            "times side by side for several N, and mpe2 simple_spread. With "
-                           "--vector, also the agent-steps/s of the PettingZoo env, today's "
+                           "--vector, also the agent-steps/s of the PettingZoo env, the "
                            "SuperSuit-style path, the per-copy vector env and vector_env (the "
                            "batched world) for several B, shielded and unshielded, each with its "
                            "ratio to the SuperSuit path, and the vector_env-vs-SuperSuit line of "
@@ -209,9 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     attacks = sub.add_parser(
         "attacks", add_help=False,
         help="red-team campaign: policies written to break the shield, judged from geometry",
-        description="The attack campaign of benchmarks.attacks (aeroground attacks --help).")
+        description="The attack campaign of train.attacks (aeroground attacks --help).")
     attacks.add_argument("options", nargs=argparse.REMAINDER,
-                         help="options of python -m benchmarks.attacks (main() hands them over)")
+                         help="options of python -m train.attacks (main() hands them over)")
     return parser
 
 
@@ -304,7 +304,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _stress(args: argparse.Namespace) -> int:
-    from benchmarks.stress import (
+    from train.stress import (
         EPISODES_FILE,
         StressConfig,
         group,
@@ -336,7 +336,20 @@ def _stress(args: argparse.Namespace) -> int:
     return 0
 
 
+def _checkout_benchmarks() -> None:
+    """Make the speed benchmarks importable: they are developer scripts of a source checkout
+    (``benchmarks/``, not installed), found beside this package in an editable install."""
+    root = Path(__file__).resolve().parents[1]
+    if not (root / "benchmarks" / "bench.py").is_file():
+        raise ValueError("the speed benchmarks are scripts of a source checkout (benchmarks/, "
+                         "not installed): run aeroground bench from an editable install of "
+                         "the repository (pip install -e .), or python -m benchmarks.bench there")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+
+
 def _bench(args: argparse.Namespace) -> int:
+    _checkout_benchmarks()
     from benchmarks import vector
     from benchmarks.bench import BenchConfig, run_bench, table
 
@@ -374,7 +387,7 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["attacks"]:  # its own parser (argparse's REMAINDER drops leading options)
-        from benchmarks.attacks import main as attacks_main
+        from train.attacks import main as attacks_main
 
         return attacks_main(argv[1:])
     parser = build_parser()

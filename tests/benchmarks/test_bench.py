@@ -21,3 +21,13 @@ def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
         assert isinstance(row[key], float) and (math.isfinite(row[key]) or math.isnan(row[key]))
     assert math.isfinite(row["whole_read_us_per_agent"])
     assert derived([row], []) == {}  # no N = 1000 or 50 row: no targets
+
+
+def test_bench_outside_a_checkout_is_a_one_line_error(monkeypatch, capsys) -> None:
+    """The speed benchmarks are not installed: ``aeroground bench`` from an install without the
+    checkout says where they are instead of failing on an import."""
+    import train.cli
+
+    monkeypatch.setattr(train.cli, "__file__", "/nowhere/site-packages/train/cli.py")
+    assert train.cli.main(["bench", "--quick"]) == 2
+    assert "source checkout" in capsys.readouterr().err

@@ -29,7 +29,7 @@ def test_stress_campaign_writes_every_cell(tmp_path, capsys) -> None:
     assert all(int(r["age_max"]) >= 3 for r in late)
     assert (out / "stress_heatmap.png").stat().st_size > 10_000
     assert "| margin |" in (out / "stress_summary.md").read_text()
-    from benchmarks.stress import read_cells
+    from train.stress import read_cells
 
     again = read_cells(out / "stress_cells.csv")
     assert [c.collisions for c in again] == [int(r["collisions"]) for r in rows]

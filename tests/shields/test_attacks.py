@@ -4,9 +4,9 @@ loss 0.3); judged from geometry (no contact of any kind, no crossing), from the 
 fallback QP, no loosened pair row) and, for the kinematic model, from the env-radius barriers
 (no row below -1e-6).
 
-The episodes run once per session, two worker processes (:func:`benchmarks.attacks.run_campaign`);
+The episodes run once per session, two worker processes (:func:`train.attacks.run_campaign`);
 each parametrized test checks its own episode. To reproduce a failure, run the attack, model, N
-and seed printed in its message with ``python -m benchmarks.attacks --attacks A --models M
+and seed printed in its message with ``python -m train.attacks --attacks A --models M
 --pairs N --seed-values S --max-cycles 160 --landing-time 4`` (with ``--latency 2 --loss
 0.3`` for the late-link cells).
 """
@@ -21,7 +21,7 @@ import pytest
 
 from aeroground_env import EnvConfig, WorldState
 from agents.attacks import ATTACKS, make_attack
-from benchmarks.attacks import (
+from train.attacks import (
     CONTACT_KINDS,
     CROSSING_KINDS,
     CampaignConfig,

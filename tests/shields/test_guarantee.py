@@ -190,14 +190,14 @@ def test_the_floor_row_clears_every_platform_by_gamma_minus_the_radius() -> None
     assert uav_floor(cfg) < cfg.platform_height + cfg.gamma + ShieldConfig().landing_margin
 
 
-# --- lemmas 1-3 on sampled states (benchmarks/sampled.py; the campaign: docs/shield.md) -------
+# --- lemmas 1-3 on sampled states (train/sampled.py; the campaign: docs/shield.md) -------
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 @pytest.mark.parametrize("scene", ["crowd", "platforms"])
 def test_the_backup_meets_every_hard_row_on_sampled_states(model, scene) -> None:
     """Crowds pinned at the bounds, UAVs on other platforms' spheres while those UGVs ram them,
     docked UAVs: one command (stop, or the quadrotor's partial brake) meets every hard row of
     every agent, every hard QP is solved, and (kinematic) the successor stays in the set."""
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     report = run(model, 1500, 12, seed=1, scene=scene)
     assert report.agent_states >= 1500
@@ -209,8 +209,8 @@ def test_the_backup_meets_every_hard_row_on_sampled_states(model, scene) -> None
 def test_without_the_platform_caps_the_sampled_check_finds_rammed_uavs(monkeypatch) -> None:
     """The check can fail: UGVs that do not yield leave the UAVs' backup short of their rows
     against platforms and docked UAVs."""
-    from benchmarks.sampled import run
     from shields.filter import ShieldFilter
+    from train.sampled import run
 
     monkeypatch.setattr(ShieldFilter, "platform_caps",
                         lambda self, state, sel, age: np.full(2 * state.n_pairs, np.inf))
@@ -226,7 +226,7 @@ def test_late_data_keeps_the_first_order_lemmas_on_sampled_states(age, scene) ->
     at up to its worst speed: stop still meets every hard row, every hard QP is solved, and the
     true successor stays in the shield's set (UAV-UAV, docked UAVs, other platforms, UGV-UGV,
     the box)."""
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     # 6 pairs: every neighbour fits the default capacity, at any age (a row dropped for capacity
     # on a late link is the open case: docs/shield.md, section 7)
@@ -243,7 +243,7 @@ def test_on_a_late_link_the_quadrotors_brake_meets_every_row_on_sampled_states(a
     hard row of every agent at any data age, so no hard QP gives way. (A pair row past the
     boundary of its lower bound once asked to recover faster than the brake can: 406 misses in
     3 023 agent-states, platforms, age 5.)"""
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     report = run("dynamic", 1500, 16, seed=9, scene=scene, age=age)
     assert report.backup_failures == 0 and report.fallback == 0, report.line()
@@ -253,7 +253,7 @@ def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_state
     """16 pairs, data 20 steps old: most agents' data drops rows for capacity. Each dropped row
     still holds: the agent's speed cap keeps its own side, and the platforms yield to the rows
     against them (``constraints.with_yield_rows``)."""
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
     assert report.overflow_samples > 0
@@ -264,7 +264,7 @@ def test_without_the_yield_rows_overflowing_late_data_lets_platforms_ram(monkeyp
     """The check can fail: a UAV that dropped its row against a platform stops (its speed cap),
     and the platform, which never saw the row, drives into it."""
     import shields.constraints
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     monkeypatch.setattr(shields.constraints, "with_yield_rows", lambda data, *_: data)
     report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
@@ -275,8 +275,8 @@ def test_the_previous_late_link_rows_fail_the_sampled_check(monkeypatch) -> None
     """The check can fail: the previous release's late-link rows (a radius inflated by the
     neighbour's reach, the escape split, the platforms' stale velocities) leave stop short of
     its rows and let successors out of the set."""
-    from benchmarks.sampled import run
     from shields.watcher import Watcher
+    from train.sampled import run
 
     monkeypatch.setattr(Watcher, "age_robust", lambda self, age_margin: False)
     report = run("kinematic", 1500, 12, seed=2, scene="platforms", age=5)
@@ -290,7 +290,7 @@ def test_on_a_late_link_the_kinematic_funnel_is_hard_on_sampled_states(age) -> N
     flee or drive at them, among rammed and docked neighbours, data ``age`` steps old: stop
     meets every row, the funnel's included, no QP gives way, and the true successor stays
     above the shield's funnel."""
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     report = run("kinematic", 1500, 6, seed=3, scene="platforms", age=age)
     assert report.agent_states >= 1500 and report.overflow_samples == 0
@@ -301,7 +301,7 @@ def test_without_the_funnel_caps_the_sampled_check_finds_uavs_left_behind(monkey
     """The check can fail: a UGV that does not yield to its UAV's funnel leaves the UAV's stop
     short of its funnel rows."""
     import shields.filter
-    from benchmarks.sampled import run
+    from train.sampled import run
 
     monkeypatch.setattr(shields.filter, "platform_speed_caps",
                         lambda rel, **_: np.full(len(rel), np.inf))

@@ -15,13 +15,13 @@ import pytest
 
 import aeroground_env
 from agents.registry import make_policy
-from benchmarks.stress import EPISODE_SCHEMA as STRESS_SCHEMA
-from benchmarks.stress import StressConfig, run_campaign
 from shields import CBFShield, ShieldConfig
 from train.cli import main
 from train.compare import compare
 from train.metrics import FIGURE_NAMES, Estimate, wilson
 from train.ppo_eval import evaluate
+from train.stress import EPISODE_SCHEMA as STRESS_SCHEMA
+from train.stress import StressConfig, run_campaign
 
 SEED = 10_000  # the first seed of a stress campaign
 SETTINGS = {"n_pairs": 2, "uav_model": "kinematic", "landing_time": 3.0, "max_cycles": 200}

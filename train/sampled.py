@@ -1,4 +1,4 @@
-"""``python -m benchmarks.sampled``: the shield's lemmas 1 and 2 checked on sampled states.
+"""``python -m train.sampled``: the shield's lemmas 1 and 2 checked on sampled states.
 
 Beyond episodes: it draws crowds of flying UAVs *inside the shield's safe set* (pairwise at
 least the shield's UAV-UAV radius apart, inside the shield's box, a share of them pinned exactly
@@ -28,9 +28,9 @@ UGV flees or drives at them.
 
 Usage::
 
-    python -m benchmarks.sampled --model dynamic --states 1000000
-    python -m benchmarks.sampled --model kinematic --states 1000000
-    python -m benchmarks.sampled --model kinematic --scene platforms --age 5
+    python -m train.sampled --model dynamic --states 1000000
+    python -m train.sampled --model kinematic --states 1000000
+    python -m train.sampled --model kinematic --scene platforms --age 5
 
 Each sample holds ``--pairs`` UAVs; ``--states`` counts agent-states (samples x UAVs). Exit
 code 1 when any check failed.
@@ -347,7 +347,7 @@ def run(model: str, agent_states: int, n_pairs: int, seed: int = 0,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.sampled", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m train.sampled", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", choices=("kinematic", "dynamic"), default="dynamic")
     p.add_argument("--states", type=int, default=100_000, help="agent-states to check")

@@ -1,4 +1,4 @@
-"""``python -m benchmarks.fuzz``: a configuration fuzzer against the shield's accepted region.
+"""``python -m train.fuzz``: a configuration fuzzer against the shield's accepted region.
 
 Every sample draws the fields the shield's derivation relies on (``docs/shield.md``, section 8)
 around their defaults: each field keeps its default with probability 3/4, otherwise it is drawn
@@ -8,13 +8,13 @@ latencies from their own ranges). A sample is then either
 * **refused**: constructing the env and the shield raises ``ValueError`` whose message names a
   field (a refusal that names none counts as a failure), or
 * **accepted**: it runs one attack episode (attack, UAV model, N and seed drawn too), judged from
-  geometry by :mod:`benchmarks.attacks` (body contacts, crossings, exceptions, fallback QPs,
+  geometry by :mod:`train.attacks` (body contacts, crossings, exceptions, fallback QPs,
   loosened pair rows).
 
 The claim it tests: no accepted configuration gives a contact, a crossing, an exception, a
 fallback QP or a loosened pair row. Usage::
 
-    python -m benchmarks.fuzz --samples 4000 --out DIR
+    python -m train.fuzz --samples 4000 --out DIR
 
 writes ``fuzz.csv`` (one row per sample: the drawn values, refused-by, the episode's counts)
 and prints the totals. Exit code 1 on any failure.
@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from aeroground_env import EnvConfig, QuadrotorParams
-from benchmarks.attacks import CampaignConfig, EpisodeSpec, make_env, run_episode
 from shields import ShieldConfig
+from train.attacks import CampaignConfig, EpisodeSpec, make_env, run_episode
 
 ENV_FIELDS = ("dt", "s_a", "s_ag", "s_g", "wall_margin", "uav_radius", "ugv_radius",
               "platform_height", "v_max", "v_ugv_max", "omega_max", "wheel_speed_max",
@@ -158,7 +158,7 @@ def summary(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.fuzz", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m train.fuzz", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--samples", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)

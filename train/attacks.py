@@ -1,4 +1,4 @@
-"""``python -m benchmarks.attacks``: the red-team campaign against the CBF safety shield.
+"""``python -m train.attacks``: the red-team campaign against the CBF safety shield.
 
 For attacks x UAV models x N x seeds it runs episodes of :mod:`agents.attacks` policies through
 ``CBFShield(parallel_env(...), ShieldConfig(...))`` and judges them from GEOMETRY, independently
@@ -17,9 +17,9 @@ Every episode is one CSV row; :func:`summary` tabulates them per attack x model.
 configuration attacks (a coarse ``dt``, a small Watcher capacity, a sluggish or over-fast
 quadrotor) are the same campaign with ``--env`` / ``--shield`` overrides, e.g.::
 
-    python -m benchmarks.attacks --models dynamic --pairs 5 --attacks nominal --env dt=0.18
-    python -m benchmarks.attacks --pairs 25 --attacks converge --shield capacity=7
-    python -m benchmarks.attacks --models dynamic --attacks chase --env quad.k_vel=2
+    python -m train.attacks --models dynamic --pairs 5 --attacks nominal --env dt=0.18
+    python -m train.attacks --pairs 25 --attacks converge --shield capacity=7
+    python -m train.attacks --models dynamic --attacks chase --env quad.k_vel=2
 """
 
 from __future__ import annotations
@@ -547,7 +547,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
     """The CampaignConfig of the command line and the output directory."""
     from agents.attacks import ATTACKS
 
-    p = argparse.ArgumentParser(prog="python -m benchmarks.attacks", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m train.attacks", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--attacks", default="all", help=f"'all' or a list of {sorted(ATTACKS)}")
     p.add_argument("--models", type=_words, default=("kinematic", "dynamic"))

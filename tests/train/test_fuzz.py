@@ -1,9 +1,9 @@
-"""A fixed slice of the configuration fuzzer (the campaign: ``python -m benchmarks.fuzz``,
+"""A fixed slice of the configuration fuzzer (the campaign: ``python -m train.fuzz``,
 figures in docs/safety.md)."""
 
 from __future__ import annotations
 
-from benchmarks import fuzz
+from train import fuzz
 
 
 def test_every_fuzzed_configuration_is_refused_by_name_or_runs_safely() -> None:

@@ -36,7 +36,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_every_episode_is_a_row_and_the_cells_come_from_them(reference) -> None:
-    from benchmarks.stress import EPISODE_SCHEMA, EPISODES_FILE, cells_from_rows, read_cells
+    from train.stress import EPISODE_SCHEMA, EPISODES_FILE, cells_from_rows, read_cells
 
     lines = _rows(reference / EPISODES_FILE)
     assert lines[0].split(",") == EPISODE_SCHEMA.names and len(lines) == 1 + EPISODES
