@@ -102,7 +102,17 @@ def add_campaign_arguments(parser: argparse.ArgumentParser, episodes_file: str,
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="aeroground", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_run(sub)
+    _add_train(sub)
+    _add_compare(sub)
+    _add_stress(sub)
+    _add_bench(sub)
+    _add_attacks(sub)
+    return parser
 
+
+def _add_run(sub: Any) -> None:
+    """The ``run`` command."""
     run = sub.add_parser("run", help="run episodes of a policy and print what happened",
                          description="Run a policy in the default scenario (N UAV-UGV pairs, "
                          "tasks then landing on the moving UGVs) and print a summary table.")
@@ -124,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_campaign_arguments(run, "--log FILE", engine=False)
     run.set_defaults(func=_run)
 
+
+def _add_train(sub: Any) -> None:
+    """The ``train`` command."""
     train = sub.add_parser("train", help="train a PPO policy with shielded exploration",
                            description="Train PPO through the shield (on or off): one "
                            "parameter-shared SB3 policy for every agent (--engine sb3), or one "
@@ -131,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
     _add_train_arguments(train)
 
+
+def _add_compare(sub: Any) -> None:
+    """The ``compare`` command."""
     comp = sub.add_parser("compare", help="policies with and without the shield, 95%% CIs",
                           description="Evaluate each policy with and without the shield under "
                           "the identical ShieldConfig and the same seeds; print a table and "
@@ -148,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--out", default="compare", help="directory for CSV, Markdown and plot")
     comp.set_defaults(func=_compare)
 
+
+def _add_stress(sub: Any) -> None:
+    """The ``stress`` command."""
     stress = sub.add_parser("stress", help="fault campaign of the Watcher's lossy, late link",
                             description="Run a grid of link faults x policies x N, with and "
                             "without the age-aware margin, and report safety per cell.")
@@ -173,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--json", action="store_true", help="print one JSON object")
     stress.set_defaults(func=_stress)
 
+
+def _add_bench(sub: Any) -> None:
+    """The ``bench`` command."""
     bench = sub.add_parser("bench", help="speed of the env and the shield vs N, vs mpe2, and of "
                            "the vector envs (--vector)",
                            description="Measure env, Watcher and QP (fast, clarabel, cvxpy) "
@@ -206,13 +228,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=_bench)
 
+
+def _add_attacks(sub: Any) -> None:
+    """The ``attacks`` command."""
     attacks = sub.add_parser(
         "attacks", add_help=False,
         help="red-team campaign: policies written to break the shield, judged from geometry",
         description="The attack campaign of train.attacks (aeroground attacks --help).")
     attacks.add_argument("options", nargs=argparse.REMAINDER,
                          help="options of python -m train.attacks (main() hands them over)")
-    return parser
 
 
 def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
