@@ -54,7 +54,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -196,9 +196,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     """:func:`train` from scratch (``state`` None) or from a :class:`train.resume.ResumeState`."""
     # heavy imports here, so that the CLI and the config work without the rl extras
     import torch
-    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import VecMonitor
 
     from agents.learned import ObservationScaling, PPOPolicy
     from train import callbacks
@@ -213,27 +211,9 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     done = 0 if state is None else state.done
     before = {} if state is None else state.progress
 
-    # vector env: n_envs copies x 2N agent slots (a resumed run seeds them past the first part)
-    raw = VecMonitor(training_vec_env(config, seed=config.seed + done))
     tensorboard = str(out / "tb") if config.tensorboard else None
-    venv, model = (_new_model(config, raw, tensorboard) if state is None
-                   else _restore_model(state, out, raw, tensorboard))
-    warm = before.get("pretrain")
-    if state is None and config.pretrain_steps:
-        from train.pretrain import clone
-
-        warm = clone(model, venv, env_config, config.pretrain_steps, config.pretrain_epochs,
-                     seed=config.seed).as_dict()
-    if not config.tensorboard:
-        # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
-        model.set_logger(Logger(folder=None, output_formats=[]))
-    metadata = {
-        "command": command_line(config),
-        "train_config": config.as_dict(),
-        "env": {"n_pairs": env_config.n_pairs, "uav_model": env_config.uav_model,
-                "landing_time": env_config.landing_time, "max_cycles": env_config.max_cycles,
-                "n_neighbors": env_config.n_neighbors},
-    }
+    venv, model, warm = _model(config, state, out, tensorboard)
+    metadata = _metadata(config, env_config)
 
     def snapshot() -> PPOPolicy:
         """The policy as it is now, with the current observation statistics."""
@@ -244,16 +224,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     stats = TrainingStats() if state is None else TrainingStats.from_state(before["stats"])
     earlier = [str(p) for p in before.get("checkpoints", [])]
     resumed_at = [*before.get("resumed_at", []), *([done] if state is not None else [])]
-    hooks: list[Any] = [callbacks.InfoLogger(stats),
-                        callbacks.CurveLogger(stats, out / "curve.csv")]
-    checkpointer = None
-    if config.checkpoint_every:
-        checkpointer = callbacks.PeriodicCheckpoint(
-            config.checkpoint_every,
-            lambda t: snapshot().save(out / "checkpoints" / f"ppo_{t}_steps.zip"))
-        hooks.append(checkpointer)
-    if config.progress_bar:
-        hooks.append(callbacks.ProgressBar(config.timesteps, stats.postfix))
+    hooks, checkpointer = _hooks(config, stats, out, snapshot)
 
     def checkpoints() -> list[str]:
         return earlier + [str(p) for p in (checkpointer.saved if checkpointer else [])]
@@ -290,12 +261,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     save_point(int(model.num_timesteps), complete=True)
 
     model_path = snapshot().save(out / "ppo_final.zip")
-    from train.report import curve_plot  # every run has a rollout, so a row, by now
-
-    warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
-    curve_plot(out / "curve.csv", out / "curve.png",
-               f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
-               f"shield {'on' if config.shield else 'off'}{warm_note}")
+    _plot_curve(config, out, warm)
     evaluation = None
     if config.eval_episodes:
         evaluation = evaluate(PPOPolicy.load(model_path), env_config, range(config.eval_episodes))
@@ -310,6 +276,70 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
     )
     (out / "train_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result
+
+
+def _hooks(config: TrainConfig, stats: Any, out: Path,
+           snapshot: Callable[[], Any]) -> tuple[list[Any], Any]:
+    """The run's SB3 callbacks (the resume points come apart) and its periodic checkpointer
+    (None without ``checkpoint_every``); ``snapshot()`` gives the policy to save."""
+    from train import callbacks
+
+    hooks: list[Any] = [callbacks.InfoLogger(stats),
+                        callbacks.CurveLogger(stats, out / "curve.csv")]
+    checkpointer = None
+    if config.checkpoint_every:
+        checkpointer = callbacks.PeriodicCheckpoint(
+            config.checkpoint_every,
+            lambda t: snapshot().save(out / "checkpoints" / f"ppo_{t}_steps.zip"))
+        hooks.append(checkpointer)
+    if config.progress_bar:
+        hooks.append(callbacks.ProgressBar(config.timesteps, stats.postfix))
+    return hooks, checkpointer
+
+
+def _model(config: TrainConfig, state: Any, out: Path,
+           tensorboard: str | None) -> tuple[Any, Any, Any]:
+    """The run's vector env (n_envs copies x 2N agent slots; a resumed run seeds them past the
+    first part), its PPO model (new, warm-started if asked, or restored) and the warm start's
+    record: (VecNormalize, PPO, dict or None)."""
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    done = 0 if state is None else state.done
+    raw = VecMonitor(training_vec_env(config, seed=config.seed + done))
+    venv, model = (_new_model(config, raw, tensorboard) if state is None
+                   else _restore_model(state, out, raw, tensorboard))
+    warm = None if state is None else state.progress.get("pretrain")
+    if state is None and config.pretrain_steps:
+        from train.pretrain import clone
+
+        warm = clone(model, venv, config.env_config(), config.pretrain_steps,
+                     config.pretrain_epochs, seed=config.seed).as_dict()
+    if not config.tensorboard:
+        # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    return venv, model, warm
+
+
+def _metadata(config: TrainConfig, env_config: Any) -> dict[str, Any]:
+    """What a saved policy records about its run: the command, the config, the env."""
+    return {
+        "command": command_line(config),
+        "train_config": config.as_dict(),
+        "env": {"n_pairs": env_config.n_pairs, "uav_model": env_config.uav_model,
+                "landing_time": env_config.landing_time, "max_cycles": env_config.max_cycles,
+                "n_neighbors": env_config.n_neighbors},
+    }
+
+
+def _plot_curve(config: TrainConfig, out: Path, warm: Any) -> None:
+    """``OUT/curve.png`` from the run's ``curve.csv`` (every run has a rollout by now)."""
+    from train.report import curve_plot
+
+    warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
+    curve_plot(out / "curve.csv", out / "curve.png",
+               f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
+               f"shield {'on' if config.shield else 'off'}{warm_note}")
 
 
 def _new_model(config: TrainConfig, raw: Any, tensorboard: str | None) -> tuple[Any, Any]:

@@ -158,10 +158,10 @@ def test_train_without_the_rl_extra_is_a_one_line_error(monkeypatch, capsys) -> 
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name == "supersuit" else real(name, *a))
+                        lambda name, *a: None if name == "stable_baselines3" else real(name, *a))
     assert cli.main(["train", "--timesteps", "64", "--out", "unused"]) == 2
     err = capsys.readouterr().err
-    assert "needs the 'rl' extra" in err and "supersuit" in err
+    assert "needs the 'rl' extra" in err and "stable_baselines3" in err
 
 
 def test_ppo_policy_save_load_round_trip_gives_identical_actions(trained, tmp_path) -> None:
