@@ -85,57 +85,106 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     (``fast``) and the compiled-QP shield's steps side by side, nothing else between them (each
     agent's actions computed outside the timed region); (2) the Watcher, the QP per backend on
     the shield's problems, and the shield's summary; (3) steps with every agent's info read."""
-    import aeroground_env
-    from agents import NominalPolicy
-    from shields import CBFShield, ShieldConfig
-    from shields.qp import solve
-
     n, model, cfg = args
-    kwargs = dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
-                  max_cycles=10 * (cfg.steps + cfg.warmup))
-    compiled = importlib.util.find_spec("numba") is not None
-    raw = aeroground_env.parallel_env(**kwargs)
-    shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
-    fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
-                        ShieldConfig(backend="compiled" if compiled else "fast"))
-    envs = (raw, shielded, fastest)
-    policy = NominalPolicy(raw)
-    current = [env.reset(seed=0)[0] for env in envs]  # each env's latest observations
-    if compiled:  # compile outside the timed steps
-        solve(shielded.qp_problem(policy.act(current[1]))[1], "compiled")
+    envs = _Steps(n, model, cfg)
+    for _ in range(cfg.warmup):
+        for k in range(3):
+            envs.step(k)
+    times: dict[str, list[float]] = {"env": [], "shield": [], "fastest": []}
+    for _ in range(cfg.steps):  # (1)
+        for k, name in enumerate(times):
+            times[name].append(envs.step(k))
+    qp = _time_qps(envs, cfg)  # (2)
+    # (3): the infos read stay alive until the next step's, so they get steps of their own
+    env_read_t, fastest_read_t = [], []
+    for _ in range(cfg.steps):
+        env_read_t.append(envs.step(0, read=True))
+        fastest_read_t.append(envs.step(2, read=True))
+    agents_n = 2 * n
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
+    env_t, shield_t, fastest_t = times["env"], times["shield"], times["fastest"]
+    watcher_t, fast_t, slow = qp["watcher"], qp["fast"], qp["slow"]
+    return asdict(BenchRow(
+        pairs=n, model=model, agents=agents_n,
+        env_ms=1e3 * med(env_t), shielded_ms=1e3 * med(shield_t), watcher_ms=1e3 * med(watcher_t),
+        fast_ms=1e3 * med(fast_t), fast_us_per_agent=1e6 * med(qp["fast_per"]),
+        fast_us_per_agent_p99=1e6 * p99(qp["fast_per"]),
+        shield_us_per_agent=1e6 * (med(watcher_t) + med(fast_t)) / agents_n,
+        whole_shield_us_per_agent=1e6 * (med(shield_t) - med(env_t)) / agents_n,
+        whole_compiled_us_per_agent=(1e6 * (med(fastest_t) - med(env_t)) / agents_n
+                                     if envs.compiled else float("nan")),
+        whole_read_us_per_agent=1e6 * (med(fastest_read_t) - med(env_read_t)) / agents_n,
+        compiled_us_per_agent=(1e6 * med(qp["compiled_per"]) if qp["compiled_per"]
+                               else float("nan")),
+        clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
+        clarabel_us_per_agent_p99=1e6 * p99(slow["clarabel"]),
+        cvxpy_us_per_agent=1e6 * med(slow["cvxpy"]),
+        cvxpy_us_per_agent_p99=1e6 * p99(slow["cvxpy"]),
+        agent_steps_per_s=agents_n / med(env_t),
+        agent_steps_per_s_shielded=agents_n / med(shield_t),
+        peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        rows_mean=float(np.mean(qp["rows"])), intervened_share=float(np.mean(qp["intervened"])),
+    ))
 
-    def step(k: int, read: bool = False) -> float:
+
+class _Steps:
+    """The three envs of a configuration, stepped on the nominal policy's actions: 0 the bare
+    env, 1 the shielded one (``fast``), 2 the shield with the compiled QP (``fast`` without
+    numba)."""
+
+    def __init__(self, n: int, model: str, cfg: BenchConfig) -> None:
+        import aeroground_env
+        from agents import NominalPolicy
+        from shields import CBFShield, ShieldConfig
+        from shields.qp import solve
+
+        kwargs = dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
+                      max_cycles=10 * (cfg.steps + cfg.warmup))
+        self.compiled = importlib.util.find_spec("numba") is not None
+        raw = aeroground_env.parallel_env(**kwargs)
+        self.shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
+        fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
+                            ShieldConfig(backend="compiled" if self.compiled else "fast"))
+        self.envs = (raw, self.shielded, fastest)
+        self.policy = NominalPolicy(raw)
+        self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
+        if self.compiled:  # compile outside the timed steps
+            solve(self.shielded.qp_problem(self.policy.act(self.current[1]))[1], "compiled")
+
+    def step(self, k: int, read: bool = False) -> float:
         """Seconds of env k's step on its policy's actions (and of reading its infos); an
         episode that ended starts again, untimed."""
-        if not envs[k].agents:
-            current[k] = envs[k].reset(seed=k + 1)[0]
-        actions = policy.act(current[k])
+        env = self.envs[k]
+        if not env.agents:
+            self.current[k] = env.reset(seed=k + 1)[0]
+        actions = self.policy.act(self.current[k])
         t0 = time.perf_counter()
-        current[k], *_, infos = envs[k].step(actions)
+        self.current[k], *_, infos = env.step(actions)
         elapsed = time.perf_counter() - t0
         return elapsed + (_read_all(infos) if read else 0.0)
 
-    for _ in range(cfg.warmup):
-        for k in range(3):
-            step(k)
-    env_t, shield_t, fastest_t = [], [], []
-    for _ in range(cfg.steps):  # (1)
-        env_t.append(step(0))
-        shield_t.append(step(1))
-        fastest_t.append(step(2))
-    watcher_t, fast_t, fast_per, slow = [], [], [], {}
-    compiled_per: list[float] = []
-    rows, intervened, rng = [], [], np.random.default_rng(0)
-    for k in range(cfg.steps):  # (2)
-        agents, problem, fallback = shielded.qp_problem(policy.act(current[1]))
+
+def _time_qps(envs: _Steps, cfg: BenchConfig) -> dict[str, Any]:
+    """Loop (2) of :func:`_measure`: each step's QPs solved by every backend (the slow ones on
+    ``cfg.sample`` agents of the first ``cfg.slow_steps`` steps), then the step itself and
+    its summary (the Watcher's time, rows, interventions)."""
+    from shields.qp import solve
+
+    shielded = envs.shielded
+    out: dict[str, Any] = {"watcher": [], "fast": [], "fast_per": [], "compiled_per": [],
+                           "slow": {}, "rows": [], "intervened": []}
+    rng = np.random.default_rng(0)
+    for k in range(cfg.steps):
+        agents, problem, fallback = shielded.qp_problem(envs.policy.act(envs.current[1]))
         t0 = time.perf_counter()
         solve(problem, "fast", fallback=fallback)
-        fast_t.append(time.perf_counter() - t0)
-        fast_per.append(fast_t[-1] / max(len(agents), 1))
-        if compiled:
+        out["fast"].append(time.perf_counter() - t0)
+        out["fast_per"].append(out["fast"][-1] / max(len(agents), 1))
+        if envs.compiled:
             t0 = time.perf_counter()
             solve(problem, "compiled", fallback=fallback)
-            compiled_per.append((time.perf_counter() - t0) / max(len(agents), 1))
+            out["compiled_per"].append((time.perf_counter() - t0) / max(len(agents), 1))
         if k < cfg.slow_steps:
             pick = rng.choice(len(agents), size=min(cfg.sample, len(agents)), replace=False)
             for backend in ("clarabel", "cvxpy"):
@@ -144,40 +193,13 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
                     one = problem.subset(np.array([i]))
                     t0 = time.perf_counter()
                     solve(one, backend, fallback=fallback[[i]])
-                    slow.setdefault(backend, []).append(time.perf_counter() - t0)
-        step(1)
+                    out["slow"].setdefault(backend, []).append(time.perf_counter() - t0)
+        envs.step(1)
         summary = shielded.last_summary
-        watcher_t.append(summary.watcher_seconds)
-        rows.append(summary.rows_mean_uav)
-        intervened.append(summary.n_intervened / max(summary.n_filtered, 1))
-    # (3): the infos read stay alive until the next step's, so they get steps of their own
-    env_read_t, fastest_read_t = [], []
-    for _ in range(cfg.steps):
-        env_read_t.append(step(0, read=True))
-        fastest_read_t.append(step(2, read=True))
-    agents_n = 2 * n
-    med = lambda xs: float(np.median(xs))  # noqa: E731
-    p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
-    return asdict(BenchRow(
-        pairs=n, model=model, agents=agents_n,
-        env_ms=1e3 * med(env_t), shielded_ms=1e3 * med(shield_t), watcher_ms=1e3 * med(watcher_t),
-        fast_ms=1e3 * med(fast_t), fast_us_per_agent=1e6 * med(fast_per),
-        fast_us_per_agent_p99=1e6 * p99(fast_per),
-        shield_us_per_agent=1e6 * (med(watcher_t) + med(fast_t)) / agents_n,
-        whole_shield_us_per_agent=1e6 * (med(shield_t) - med(env_t)) / agents_n,
-        whole_compiled_us_per_agent=(1e6 * (med(fastest_t) - med(env_t)) / agents_n
-                                     if compiled else float("nan")),
-        whole_read_us_per_agent=1e6 * (med(fastest_read_t) - med(env_read_t)) / agents_n,
-        compiled_us_per_agent=1e6 * med(compiled_per) if compiled_per else float("nan"),
-        clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
-        clarabel_us_per_agent_p99=1e6 * p99(slow["clarabel"]),
-        cvxpy_us_per_agent=1e6 * med(slow["cvxpy"]),
-        cvxpy_us_per_agent_p99=1e6 * p99(slow["cvxpy"]),
-        agent_steps_per_s=agents_n / med(env_t),
-        agent_steps_per_s_shielded=agents_n / med(shield_t),
-        peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        rows_mean=float(np.mean(rows)), intervened_share=float(np.mean(intervened)),
-    ))
+        out["watcher"].append(summary.watcher_seconds)
+        out["rows"].append(summary.rows_mean_uav)
+        out["intervened"].append(summary.n_intervened / max(summary.n_filtered, 1))
+    return out
 
 
 def _read_all(infos: dict[str, dict[str, Any]]) -> float:
