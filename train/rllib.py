@@ -285,11 +285,6 @@ def resume(out: str | Path) -> RLlibResult:
 def _train(config: RLlibConfig, state: Any) -> RLlibResult:
     """:func:`train` from scratch (``state`` None) or from a :class:`train.resume.ResumeState`."""
     import ray
-    from ray.rllib.utils.metrics import (
-        ENV_RUNNER_RESULTS,
-        NUM_AGENT_STEPS_SAMPLED,
-        NUM_ENV_STEPS_SAMPLED,
-    )
     from ray.tune.registry import register_env
 
     from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
@@ -326,23 +321,14 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
         with StopRequest() as stop:  # after ray.init, which installs its own SIGTERM handler
             for i in range(first, config.iterations + 1):
                 t_iter = time.perf_counter()
-                results = algo.train()
-                runners = results.get(ENV_RUNNER_RESULTS, {})
-                scalars = totals.scalars(runners)
-                agent_steps = runners.get(NUM_AGENT_STEPS_SAMPLED, {})
-                stats = IterationStats(
-                    iteration=i, env_steps=metric_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
-                    agent_steps=metric_count(sum(agent_steps.values())
-                                       if isinstance(agent_steps, Mapping) else agent_steps),
-                    episodes=metric_count(runners.get(f"{PREFIX}/episodes")),
-                    seconds=time.perf_counter() - t_iter, scalars=scalars)
+                stats = _iteration_stats(i, algo.train(), totals, t_iter)
                 history.append(stats)
                 if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
                     raise RuntimeError(f"iteration {i} sampled no env steps: the env runners "
                                        "failed (their errors are in the Ray logs)")
                 if writer is not None:
                     step = sum(h.env_steps for h in history)  # goes on across a resume
-                    for key, value in scalars.items():
+                    for key, value in stats.scalars.items():
                         writer.add_scalar(key, value, step)
                     writer.flush()
                 periodic = config.checkpoint_every and i % config.checkpoint_every == 0
@@ -377,6 +363,27 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
         landing_rate=totals.landing_rate, history=tuple(history))
     (out / "rllib_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result
+
+
+def _iteration_stats(i: int, results: Mapping[str, Any], totals: Totals,
+                     started: float) -> IterationStats:
+    """Iteration i's figures from ``algo.train()``'s results (``totals`` takes in its
+    episodes; ``started`` its perf_counter start)."""
+    from ray.rllib.utils.metrics import (
+        ENV_RUNNER_RESULTS,
+        NUM_AGENT_STEPS_SAMPLED,
+        NUM_ENV_STEPS_SAMPLED,
+    )
+
+    runners = results.get(ENV_RUNNER_RESULTS, {})
+    scalars = totals.scalars(runners)
+    agent_steps = runners.get(NUM_AGENT_STEPS_SAMPLED, {})
+    return IterationStats(
+        iteration=i, env_steps=metric_count(runners.get(NUM_ENV_STEPS_SAMPLED)),
+        agent_steps=metric_count(sum(agent_steps.values())
+                                 if isinstance(agent_steps, Mapping) else agent_steps),
+        episodes=metric_count(runners.get(f"{PREFIX}/episodes")),
+        seconds=time.perf_counter() - started, scalars=scalars)
 
 
 def _restore(algo: Any, path: Path) -> None:
