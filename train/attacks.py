@@ -8,18 +8,14 @@ of the env's and the shield's own counters (which are recorded beside, to compar
   own UGV cylinder (AG_own, not for a docked UAV) and vs the other UGVs (AG_other); UGV
   cylinders (``ugv_radius``, from the floor to ``platform_height``) vs each other (GG); a body
   through a side wall (wall), a UAV through the floor (floor) or the ceiling (ceiling);
-* crossings: a body's centre outside the room (cross_wall, cross_floor, cross_ceiling);
-* the env-radius barrier values (:func:`barrier_values`): AA, AGO, GG, the landing funnel AGC
-  and the box rows, their minima and the rows below ``-ROW_TOL``;
-* non-finite states, exceptions (type and message; the campaign goes on), QP statuses.
+* crossings: a body's centre outside the room (cross_wall, cross_floor, cross_ceiling); the
+  env-radius barrier values (:func:`barrier_values`: AA, AGO, GG, the funnel AGC, the box
+  rows), their minima and the rows below ``-ROW_TOL``; non-finite states, exceptions, statuses.
 
-Every episode is one CSV row; :func:`summary` tabulates them per attack x model. The
-configuration attacks (a coarse ``dt``, a small Watcher capacity, a sluggish or over-fast
-quadrotor) are the same campaign with ``--env`` / ``--shield`` overrides, e.g.::
-
-    python -m train.attacks --models dynamic --pairs 5 --attacks nominal --env dt=0.18
-    python -m train.attacks --pairs 25 --attacks converge --shield capacity=7
-    python -m train.attacks --models dynamic --attacks chase --env quad.k_vel=2
+Every episode is one CSV row; :func:`summary` tabulates them per attack x model. Attacks on the
+configuration are the same campaign with overrides, e.g.
+``python -m train.attacks --models dynamic --attacks chase --env quad.k_vel=2 --shield
+capacity=7`` (the command line: ``--help``; the campaigns: ``docs/safety.md``).
 """
 
 from __future__ import annotations
