@@ -1,8 +1,7 @@
 """``python -m train.attacks``: the red-team campaign against the CBF safety shield.
 
-For attacks x UAV models x N x seeds it runs episodes of :mod:`agents.attacks` policies through
-``CBFShield(parallel_env(...), ShieldConfig(...))`` and judges them from GEOMETRY, independently
-of the env's and the shield's own counters (which are recorded beside, to compare):
+For attacks x UAV models x N x seeds it runs :mod:`agents.attacks` policies through the shield
+and judges them from GEOMETRY, not from the env's and the shield's counters (recorded beside):
 
 * contacts (:func:`geometric_contacts`): UAV sphere (``uav_radius``) vs UAV sphere (AA), vs its
   own UGV cylinder (AG_own, not for a docked UAV) and vs the other UGVs (AG_other); UGV
