@@ -3,8 +3,8 @@ second-order rows, the first-order rows (kinematic UAVs, UGVs), and the late lin
 over a neighbour's reach (``docs/shield.md``, lemmas 1-6 and section 7).
 
 :class:`shields.watcher.Watcher` gathers the slots (:class:`PairSlots`) and the block's box rows
-(:class:`RowArrays`); the functions here compute every pair's ``h``, ``grad`` and ``b`` and write
-them, the funnel's extra rows included, into the block. Vectorized over P slots.
+(a :class:`RowBlock` filled in place); the functions here compute every pair's ``h``, ``grad``
+and ``b`` and write them, the funnel's extra rows included, into the block. Vectorized over P slots.
 """
 
 from __future__ import annotations
@@ -57,38 +57,13 @@ class PairSlots:
     escape: Array
 
 
-@dataclass
-class RowArrays:
-    """The arrays of a :class:`RowBlock` being built: M agents, C columns, box rows in the first
-    ``n_box`` and the funnel's extra rows in the next ``n_fun``."""
-
-    A: Array
-    b: Array
-    h: Array
-    h_true: Array
-    kind: Array
-    other: Array
-    relax: Array
-    n_box: int
-    n_fun: int
-
-    @classmethod
-    def empty(cls, m: int, columns: int, d: int, n_box: int, n_fun: int) -> RowArrays:
-        return cls(np.zeros((m, columns, d)), np.zeros((m, columns)), np.zeros((m, columns)),
-                   np.zeros((m, columns)), np.zeros((m, columns), dtype=np.int8),
-                   np.full((m, columns), -1, dtype=np.int64), np.ones((m, columns)), n_box,
-                   n_fun)
-
-    def done(self, agents: Array, overflow: Array) -> RowBlock:
-        return RowBlock(agents, self.A, self.b, self.h, self.h_true, self.kind, self.other,
-                        overflow, self.relax)
-
-
-def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowArrays, *, cfg: EnvConfig,
-                        rate: float, gamma: float, convexity: ConvexityTable, top_speed: float,
+def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowBlock, funnel_columns: slice,
+                        *, cfg: EnvConfig, rate: float, gamma: float,
+                        convexity: ConvexityTable, top_speed: float,
                         robust: bool) -> tuple[Array, Array, Array]:
     """The quadrotor's second-order rows of the pairs (lemma 2; on a late link, section 7):
-    h (P,), grad (P, d), b (P,); the funnel's horizontal speed row goes into ``out``. own_vel
+    h (P,), grad (P, d), b (P,); the funnel's horizontal speed row goes into ``out`` (the first of
+    ``funnel_columns``, the block's funnel columns). own_vel
     (M, d) the block's agents' velocities; rate the rows' rate (``dynamic_rate``), gamma the
     shield's funnel offset, top_speed the largest horizontal speed over a platform."""
     p = pairs
@@ -137,7 +112,7 @@ def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowArrays, *, cfg
         grad_s, b_s, real_s = funnel_speed_rows(
             rel[funnel], w[funnel], mine[funnel], hv[funnel], h_dot[funnel],
             convexity=convexity, rate=rate, quad=cfg.quad, top_speed=top_speed)
-        at = (p.row[funnel], np.full(int(funnel.sum()), out.n_box))
+        at = (p.row[funnel], np.full(int(funnel.sum()), funnel_columns.start))
         out.A[at] = np.where(real_s[:, None], grad_s, 0.0)
         out.b[at] = np.where(real_s, b_s, 0.0)
         out.kind[at] = np.where(real_s, AGC, PAD)
@@ -146,13 +121,13 @@ def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowArrays, *, cfg
     return hv, grad, bv
 
 
-def first_order_pair_rows(pairs: PairSlots, nominal: Array | None, out: RowArrays, *,
-                          cfg: EnvConfig, xi: ClassK, gamma: float, convexity: ConvexityTable,
-                          robust: bool) -> tuple[Array, Array, Array]:
+def first_order_pair_rows(pairs: PairSlots, nominal: Array | None, out: RowBlock,
+                          funnel_columns: slice, *, cfg: EnvConfig, xi: ClassK, gamma: float,
+                          convexity: ConvexityTable, robust: bool) -> tuple[Array, Array, Array]:
     """First-order rows of the pairs (section 1, lemmas 1, 5, 6): h (P,), grad (P, d), b (P,);
-    the funnel's extra chord rows go into ``out``. nominal (F, 2) the funnel UAVs' nominal
-    horizontal velocities (None: not known), where the chords break (on a late link, at
-    stop: lemma 6)."""
+    the funnel's extra chord rows go into ``out``'s ``funnel_columns``. nominal (F, 2) the
+    funnel UAVs' nominal horizontal velocities (None: not known), where the chords break (on a
+    late link, at stop: lemma 6)."""
     p = pairs
     funnel = p.funnel
     bar = barriers.sphere(p.rel, p.vel, p.radius)
@@ -172,7 +147,7 @@ def first_order_pair_rows(pairs: PairSlots, nominal: Array | None, out: RowArray
         # the extra rows, where real (a UAV has all or none: the funnel is convex there);
         # elsewhere they stay padding
         real = fun.real[:, 1]
-        at = (p.row[funnel][real], slice(out.n_box, out.n_box + out.n_fun))
+        at = (p.row[funnel][real], funnel_columns)
         out.A[at], out.b[at] = fun.grad[real, 1:], fun.b[real, 1:]
         out.kind[at] = AGC
         # the extra rows share the main row's h: telemetry reads it there only
@@ -181,15 +156,16 @@ def first_order_pair_rows(pairs: PairSlots, nominal: Array | None, out: RowArray
     return hv, grad, bv
 
 
-def write_pair_rows(pairs: PairSlots, hv: Array, grad: Array, bv: Array, out: RowArrays, *,
-                    spread: int, true_margin: Array, landing_margin: float) -> None:
+def write_pair_rows(pairs: PairSlots, hv: Array, grad: Array, bv: Array, out: RowBlock,
+                    funnel_columns: slice, *, spread: int, true_margin: Array,
+                    landing_margin: float) -> None:
     """Write each pair's row (hv, grad, bv: (P,), (P, d), (P,)) into its column of ``out``,
     and with ``spread`` 2^d (a late link) the other 2^d - 1 rows of its neighbour's reach
     (``barriers.uncertain_rows``). true_margin (P,) ``radius^2 - s_env^2`` of each slot (its
     h_true is h plus that; the funnel's, plus ``landing_margin``)."""
     p = pairs
     funnel, row = p.funnel, p.row
-    col = p.col * spread + out.n_box + out.n_fun
+    col = p.col * spread + funnel_columns.stop  # the pair rows follow the funnel's
     weight = np.where(funnel, RELAX_FUNNEL, np.where(p.split, 1.0, RELAX_UNSHARED))
     if spread > 1:  # the other rows of each uncertain pair (they share its h)
         wide = ~funnel & (p.reach > 0.0)

@@ -74,7 +74,6 @@ from shields.constraints import (
 )
 from shields.rows import (
     PairSlots,
-    RowArrays,
     first_order_pair_rows,
     quadrotor_pair_rows,
     write_pair_rows,
@@ -389,35 +388,40 @@ class Watcher:
         # first-order rows for data of any age: 2^d rows per pair (barriers.uncertain_rows)
         spread = 2**d if (robust and not second_order) else 1
         slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
-        out = self._box_rows(own, own_vel, is_uav, second_order, slots * spread)
+        out, funnel_columns = self._box_rows(agents, data.overflow[agents], own, own_vel, is_uav,
+                                             second_order, slots * spread)
         if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
-            return out.done(agents, data.overflow[agents])
+            return out
         pairs = self._pairs(agents, own, data, age, age_margin, forecast)
         cfg = self.env_config
         if second_order:
             hv, grad, bv = quadrotor_pair_rows(
-                pairs, own_vel, out, cfg=cfg, rate=self.rate, gamma=self.gamma,
+                pairs, own_vel, out, funnel_columns, cfg=cfg, rate=self.rate, gamma=self.gamma,
                 convexity=self.convexity, top_speed=self.funnel_top_speed, robust=robust)
         else:
             nominal = None if forecast is None else forecast.nominal[pairs.src[pairs.funnel], :2]
             hv, grad, bv = first_order_pair_rows(
-                pairs, nominal, out, cfg=cfg, xi=self.xi, gamma=self.gamma,
+                pairs, nominal, out, funnel_columns, cfg=cfg, xi=self.xi, gamma=self.gamma,
                 convexity=self.convexity, robust=robust)
         true_margin = pairs.radius**2 - self.true_radius[pairs.kind] ** 2
-        write_pair_rows(pairs, hv, grad, bv, out, spread=spread, true_margin=true_margin,
-                             landing_margin=self.config.landing_margin)
-        return out.done(agents, data.overflow[agents])
+        write_pair_rows(pairs, hv, grad, bv, out, funnel_columns, spread=spread,
+                        true_margin=true_margin, landing_margin=self.config.landing_margin)
+        return out
 
-    def _box_rows(self, own: Array, own_vel: Array, is_uav: bool, second_order: bool,
-                  pair_columns: int) -> RowArrays:
-        """A block's rows with its box rows written (the first columns), room for the funnel's
-        extra rows (UAVs) and ``pair_columns`` rows from the data. own, own_vel (M, d)."""
+    def _box_rows(self, agents: Array, overflow: Array, own: Array, own_vel: Array,
+                  is_uav: bool, second_order: bool, pair_columns: int) -> tuple[RowBlock, slice]:
+        """The block of ``agents`` (M,) with its box rows written (the first columns), room for
+        the funnel's extra rows (UAVs: the columns of the returned slice, then padding) and
+        ``pair_columns`` rows from the data, filled in place. own, own_vel (M, d)."""
         m, d = own.shape
         walls = self.uav_box if is_uav else self.ugv_box
         box = walls.of(own)
         n_box = box.h.shape[1]
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
-        out = RowArrays.empty(m, n_box + n_fun + pair_columns, d, n_box, n_fun)
+        c = n_box + n_fun + pair_columns
+        out = RowBlock(agents, np.zeros((m, c, d)), np.zeros((m, c)), np.zeros((m, c)),
+                       np.zeros((m, c)), np.zeros((m, c), dtype=np.int8),
+                       np.full((m, c), -1, dtype=np.int64), overflow, np.ones((m, c)))
         out.A[:, :n_box] = box.grad
         out.h[:, :n_box] = box.h
         if second_order:  # hocbf_offset with no curvature, written out to keep its float order
@@ -430,7 +434,7 @@ class Watcher:
         out.h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
         out.kind[:, :n_box] = BOX
         out.relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
-        return out
+        return out, slice(n_box, n_box + n_fun)
 
     def _pairs(self, agents: Array, own: Array, data: ConstraintData, age: Array,
                age_margin: bool, forecast: StepForecast | None) -> PairSlots:
