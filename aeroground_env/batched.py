@@ -1,29 +1,31 @@
-"""The batched vector env: B env copies as one :class:`~aeroground_env.world.World`, shielded
-in one Watcher call and one QP call per agent kind across all copies.
+"""The batched vector env: B env copies as one :class:`~aeroground_env.world.World`, stepped as
+arrays (and, through :class:`shields.vec.ShieldedVecEnv`, shielded in one Watcher call and one
+QP call per agent kind across all copies).
 
 :func:`aeroground_env.vector_env` builds it (the per-copy :class:`~aeroground_env.vector.
 AeroGroundVecEnv` stays for what it does not cover: a lossy link, a render mode, a custom env per
 copy). Slots, actions, dones, auto-reset, ``terminal_observation``, ``final_info`` and
 ``TimeLimit.truncated`` follow :mod:`aeroground_env.vector` exactly: slot ``c * M + k`` is agent
-``possible_agents[k]`` of copy c (M = 2N), a docked UAV keeps its slot (zeros, reward 0, info
-``{}``) until its copy's episode ends, and then every slot of the copy is done and the copy is
+``possible_agents[k]`` of copy c (M = 2N), a docked UAV keeps its slot (zeros, reward 0, its info
+below) until its copy's episode ends, and then every slot of the copy is done and the copy is
 reset at once.
 
 The same model as the PettingZoo env, not a second one: the physics, sensing and rewards are the
-World's (the env is a World of one copy) and the filter is the shield's own
-(:class:`shields.filter.ShieldFilter` on the Watcher's rows); rows never join two copies (see
-:mod:`aeroground_env.world`). With the same seeds and actions every copy reproduces
-``CBFShield(parallel_env(...))`` step for step (tests/aeroground_env/test_batched.py).
+World's (the env is a World of one copy). With the same seeds and actions every copy reproduces
+``parallel_env(...)`` step for step, and the shielded subclass ``CBFShield(parallel_env(...))``
+(tests/shields/test_vec.py).
 
 Infos
 -----
-An acting slot's info is a :class:`~aeroground_env.infos.LazyInfo`: the env's and the shield's
-keys of that agent (those of ``CBFShield``'s infos), built for the whole step on the first read
-of one of them. The keys SB3 reads (``terminal_observation``, ``TimeLimit.truncated``,
-``episode``) and the training records below cost nothing until read. The info of the first
-acting slot of every copy holds ``"team"``, the copy's step counts (:data:`TEAM_KEY`), and on
-the copy's last step ``"team_episode"`` (:data:`TEAM_EPISODE_KEY`);
-:class:`train.ppo_stats.TrainingStats` reads both.
+Every slot gets the same keys every step, finished agents' slots included: the env's info of
+its agent (:mod:`aeroground_env.infos`, a docked UAV's from its row of the step's arrays), plain
+dicts built when the step returns; a subclass adds its keys through :meth:`BatchedVecEnv.
+_extend_infos` (the shield's, :class:`shields.vec.ShieldedVecEnv`). On a copy's last step every
+slot also gets ``final_info``, ``terminal_observation`` and, when the time limit cut it,
+``TimeLimit.truncated``.
+
+This env is the world's face; it builds no shield (the env package imports nothing above it):
+``aeroground_env.vector_env(..., shield=ShieldConfig())`` asks the shield for its vector env.
 """
 
 from __future__ import annotations
@@ -37,31 +39,19 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from aeroground_env.actions import agent_names, array_actions
+from aeroground_env.actions import ActionBatch, agent_names, array_actions
 from aeroground_env.config import EnvConfig
-from aeroground_env.env import (
-    ENV_INFO_KEYS,
-    TEAM_EPISODE_KEY,
-    TEAM_KEY,
-    AeroGroundEnv,
-    env_infos,
-)
-from aeroground_env.infos import StepInfos, lazy_info, lazy_infos
-from aeroground_env.rewards import intervention_penalty
+from aeroground_env.dynamics import UgvPlan
+from aeroground_env.env import AeroGroundEnv
+from aeroground_env.infos import EnvInfoArrays, env_infos
 from aeroground_env.slots import CopySlotsVecEnv
 from aeroground_env.state import WorldState
 from aeroground_env.world import Sensed, World, reset_options
-from shields import telemetry
-from shields.config import ShieldConfig
-from shields.constraints import ConstraintSet
-from shields.filter import ShieldFilter
-from shields.qp import Status
-from shields.telemetry import INTERVENED_TOL, FilterResult
-from shields.watcher import Watcher
 
-__all__ = ["TEAM_EPISODE_KEY", "TEAM_KEY", "BatchedVecEnv", "CopyView"]
+__all__ = ["BatchedVecEnv", "CopyView", "LastStep", "StepOutcome"]
 
 Array = np.ndarray
+
 
 class CopyView:
     """Copy ``copy`` of a :class:`BatchedVecEnv` as the parallel env's read-only attributes
@@ -92,7 +82,7 @@ class CopyView:
 
 
 @dataclass(frozen=True)
-class _LastStep:
+class LastStep:
     """The last step of the copies whose episode ended (sensed before their reset): copies
     (K,), their pairs (KN,) and agents (2KN,) in world numbering, the sensing, rewards (2KN,),
     the state, landed_at (KN,) and the episode lengths (K,)."""
@@ -107,6 +97,22 @@ class _LastStep:
     length: Array
 
 
+@dataclass(frozen=True)
+class StepOutcome:
+    """One step of every copy, for the infos: the env's info arrays (world numbering, the ended
+    copies' rows from their last step), ``new_contacts`` (B, 4) events by kind, ``ended`` (B,)
+    bool, ``last`` (None: no copy ended), ``policy_clipped`` (2P,) the policy's actions clipped,
+    ``returns`` and ``collisions`` (B,) the episode sums so far (this step included)."""
+
+    arrays: EnvInfoArrays
+    new_contacts: Array
+    ended: Array
+    last: LastStep | None
+    policy_clipped: Array
+    returns: Array
+    collisions: Array
+
+
 class BatchedVecEnv(CopySlotsVecEnv):
     """SB3 ``VecEnv`` of B AeroGround copies stepped as one world (module docstring).
 
@@ -114,27 +120,19 @@ class BatchedVecEnv(CopySlotsVecEnv):
     ----------
     config : the scenario of every copy.
     num_envs : B >= 1 copies; SB3's ``num_envs`` is B * 2N slots.
-    shield : the filter of every agent (None: the plain env); its link must be ideal.
     seed : copy i is reset with ``seed + i`` at the first ``reset()`` (None: a random base).
     landing_window : (low, high) s: each episode's signal time drawn uniformly from it by the
         copy's own generator (reseeded with the copy's seed), as
         :class:`train.training_env.RandomLandingTime`; None: ``config.landing_time``.
-    team : add the training records :data:`TEAM_KEY` and :data:`TEAM_EPISODE_KEY` to the
-        infos (``aeroground train`` does); without them every info is the parallel env's.
     """
 
-    def __init__(self, config: EnvConfig, num_envs: int, shield: ShieldConfig | None = None,
-                 seed: int | None = None, landing_window: tuple[float, float] | None = None,
-                 team: bool = False) -> None:
+    def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None,
+                 landing_window: tuple[float, float] | None = None) -> None:
         num_envs = self.check_copies(num_envs)
-        if shield is not None and not shield.link.ideal:
-            raise ValueError("the batched vector env needs an ideal link (ShieldConfig.link); "
-                             "use AeroGroundVecEnv for a lossy one")
         if landing_window is not None and not 0.0 <= landing_window[0] <= landing_window[1]:
             raise ValueError(f"landing_window needs 0 <= low <= high, got {landing_window}")
         self.world = World(config, num_envs)
-        self.config, self.shield_config = config, shield
-        self.landing_window, self.team = landing_window, team
+        self.config, self.landing_window = config, landing_window
         self.n_copies = b = self.world.n_copies
         n = config.n_pairs
         self.slots_per_copy = m = 2 * n
@@ -148,21 +146,16 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self._slot_agent_list: list[int] = self._slot_agent.tolist()
         self._used = np.arange(3)[None, :] < np.where(self.world.is_uav, 3, 2)[:, None]
         self._names = [self.world.agent_name(a) for a in range(2 * p)]
-        self.watcher = None if shield is None else Watcher(config, shield)
-        self.filter = None if shield is None else ShieldFilter(config, shield, self.watcher)
+        self._all_agents = np.arange(2 * p)
         self._acting = np.zeros(2 * p, dtype=bool)
-        self._selection: ConstraintSet | None = None
-        self._rows_cache = telemetry.AgentRowsCache(2 * p)
         self._return = np.zeros(b)
         self._collisions = np.zeros(b, dtype=np.int64)
         self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(b)]
         self._landing_rngs = [np.random.default_rng() for _ in range(b)]
         self._actions: Array | None = None
         self._started = False
-        self.last_filter: FilterResult | None = None
         self.render_mode = None
         self.envs = [CopyView(self, c) for c in range(b)]
-        self._info_keys = frozenset({*ENV_INFO_KEYS, *(() if shield is None else ("shield",))})
         super().__init__(b * m, obs_space, act_space)
         self.seed(seed)
 
@@ -185,8 +178,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         sensed = self.world.sense()
         self._acting[:] = True
         self._return[:], self._collisions[:] = 0.0, 0
-        self._reselect()
-        self.last_filter = None
+        self._after_reset()
         self._reset_seeds()
         self._reset_options()
         self._actions = None
@@ -225,9 +217,9 @@ class BatchedVecEnv(CopySlotsVecEnv):
         world, p, m = self.world, self.world.n_total, self.slots_per_copy
         acting = self._acting
         policy = array_actions(acts[:p], acts[p:, :2], acting, self._names)
-        applied, filt, used = self._filter(policy.uav, policy.ugv)
-        moved = world.advance(array_actions(applied[:p], applied[p:, :2], acting, self._names),
-                              None if filt is None else filt.plan)
+        commands, plan, env_clipped = self._commands(policy)
+        moved = world.advance(array_actions(commands[:p], commands[p:, :2], acting, self._names),
+                              plan)
         term, trunc = world.done_flags(self.config.stop_when_landed, self.config.max_cycles)
         still = acting & ~(term | trunc)
         ended = ~still.reshape(2, self.n_copies, -1).any(axis=(0, 2))
@@ -246,10 +238,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
             counts = counts.copy()
             counts[last.agents] = last.sensed.contacts.counts
             new_contacts[ending] = last.sensed.new_contacts
-        if filt is not None and self.shield_config.intervention_penalty > 0:
-            rewards -= intervention_penalty(self.shield_config.intervention_penalty,
-                                            filt.intervention)
-        rewards = np.where(acting, rewards, 0.0)
+        rewards = np.where(acting, self._shape_rewards(rewards), 0.0)
         slot_rewards = rewards[self._slot_agent].reshape(self.n_copies, -1)
         step_return = np.zeros(self.n_copies)
         for k in range(slot_rewards.shape[1]):  # in slot order, as TeamTelemetry sums a step
@@ -259,19 +248,16 @@ class BatchedVecEnv(CopySlotsVecEnv):
         landed, landed_at = world.landed.copy(), world.landed_at.copy()
         if last is not None:
             landed[last.pairs], landed_at[last.pairs] = last.state.landed, last.landed_at
-        self._reselect()
-        after = self._selection
-        step = StepInfos(lambda: self._agent_infos(counts, error, policy.clipped, landed,
-                                                    landed_at, filt, used, after, last),
-                          self._info_keys)
-        infos = self._slot_infos(step, acting, term, trunc, ended, last, new_contacts, filt,
-                                 used, landed)
+        self._after_step(last)
+        outcome = StepOutcome(EnvInfoArrays(counts, error, env_clipped, landed, landed_at),
+                              new_contacts, ended, last, policy.clipped, self._return.copy(),
+                              self._collisions.copy())
+        infos = self._slot_infos(outcome, acting, term, trunc)
         self._acting = still
         if len(ending):
             self._acting[last.agents] = True
             self._return[ending], self._collisions[ending] = 0.0, 0
             self._set_reset_infos(ending, *fresh)
-        self.last_filter = filt
         out_obs = sensed.obs[self._slot_agent]
         out_obs[~acting[self._slot_agent] & ~ended.repeat(m)] = 0.0
         return (out_obs, rewards[self._slot_agent].astype(np.float32), ended.repeat(m), infos)
@@ -286,6 +272,35 @@ class BatchedVecEnv(CopySlotsVecEnv):
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         """False for every slot: the copies are arrays of one world, not wrapped env objects."""
         return [False for _ in self._copies(indices)]
+
+    # ---------------------------------------------------------------------------------------------
+    # what a subclass (the shield's face) changes
+    # ---------------------------------------------------------------------------------------------
+    def _commands(self, policy: ActionBatch) -> tuple[Array, UgvPlan | None, Array]:
+        """The normalized commands (2P, 3) to apply for the policy's checked actions, the UGVs'
+        step already computed for them (None: the world computes it) and the env's ``clipped``
+        flags (2P,). Here: the policy's own."""
+        cmd = np.zeros((len(self._acting), 3))
+        p = self.world.n_total
+        cmd[:p], cmd[p:, :2] = policy.uav, policy.ugv
+        return cmd, None, policy.clipped
+
+    def _shape_rewards(self, rewards: Array) -> Array:
+        """The rewards (2P,) of the step, changed by a subclass (a penalty); here unchanged."""
+        return rewards
+
+    def _after_reset(self) -> None:
+        """Called after every copy was reset."""
+
+    def _after_step(self, last: LastStep | None) -> None:
+        """Called after the world stepped and the ended copies were reset (``last``)."""
+
+    def _extend_infos(self, infos: list[dict[str, Any]], outcome: StepOutcome | None) -> None:
+        """Add keys to the env's info dicts of every agent (2P,) in place (None: a reset's)."""
+
+    def _copy_keys(self, outcome: StepOutcome) -> list[dict[str, Any]] | None:
+        """Keys every slot of each copy (B,) gets this step (None: none)."""
+        return None
 
     # ---------------------------------------------------------------------------------------------
     def _episode_options(self, copy: int, options: dict[str, Any] | None) -> tuple[float, bool]:
@@ -303,136 +318,57 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self.world.reset(copies, [self._rngs[c] for c in copies.tolist()], np.array(times),
                          np.array(signals))
 
-    def _reselect(self) -> None:
-        if self.watcher is not None:
-            self._selection = self.watcher.select(self.world.world_state())
-
-    def _filter(self, uav: Array, ugv: Array) -> tuple[Array, FilterResult | None,
-                                                       ConstraintSet | None]:
-        """The normalized commands to apply (2P, 3) (float32 with the shield, as
-        ``CBFShield`` hands them to the env), the filter's result and the rows it used (None
-        without a shield). uav (P, 3), ugv (P, 2) the policy's clipped actions."""
-        if self.filter is None:
-            cmd = np.zeros((len(self._acting), 3))
-            p = self.world.n_total
-            cmd[:p], cmd[p:, :2] = uav, ugv
-            return cmd, None, None
-        assert self._selection is not None and self.shield_config is not None
-        state = self.world.world_state()
-        u_nominal = self.filter.nominal(uav, ugv)
-        age = np.zeros(len(self._acting), dtype=int)
-        result, used = self.filter.filter(state, u_nominal, self._selection, age)
-        applied = result.u_safe if self.shield_config.enabled else result.u_nominal
-        return self.filter.normalized(applied), result, used
-
-    def _last_step(self, ending: Array, just_docked: Array) -> _LastStep:
+    def _last_step(self, ending: Array, just_docked: Array) -> LastStep:
         """The last step of the copies ``ending`` (K,), sensed before they are reset."""
         world = self.world
         pairs = world.pair_rows(ending)
         sensed = world.sense(ending)
-        return _LastStep(ending, pairs, np.concatenate([pairs, pairs + world.n_total]), sensed,
-                         world.rewards(sensed, just_docked[pairs], ending),
-                         world.world_state(pairs), world.landed_at[pairs].copy(),
-                         world.steps[ending].copy())
+        return LastStep(ending, pairs, np.concatenate([pairs, pairs + world.n_total]), sensed,
+                        world.rewards(sensed, just_docked[pairs], ending),
+                        world.world_state(pairs), world.landed_at[pairs].copy(),
+                        world.steps[ending].copy())
 
-    def _set_reset_infos(self, copies: Array, counts: Array, error: Array) -> None:
-        """``reset_infos`` of the slots of ``copies`` (just reset): the env's and the shield's
-        reset infos (no filter yet: idle), built on first read. counts (2P, 4), error (2P,)
-        the world's sensing after the reset."""
-        p = self.world.n_total
-        no = np.zeros(2 * p, dtype=bool)
-        landed, landed_at = self.world.landed.copy(), self.world.landed_at.copy()
-        after = self._selection
-        idle = None if after is None else FilterResult.idle(2 * p)
-        step = StepInfos(lambda: self._agent_infos(counts, error, no, landed, landed_at, idle,
-                                                    after, after, None), self._info_keys)
-        m, agents = self.slots_per_copy, self._slot_agent_list
-        for c in copies.tolist():
-            self.reset_infos[c * m:(c + 1) * m] = lazy_infos(step, agents[c * m:(c + 1) * m])
-
-    def _agent_infos(self, counts: Array, error: Array, policy_clipped: Array, landed: Array,
-                     landed_at: Array, filt: FilterResult | None, used: ConstraintSet | None,
-                     after: ConstraintSet | None, last: _LastStep | None) -> list[dict]:
-        """The env's (and the shield's) info dict of every agent (2P,) of a step, as
-        ``CBFShield``/the env build them; the ended copies' barrier values come from the
-        Watcher's rows at their last state."""
-        n = self.world.n_total
-        names = range(2 * n)
-        infos = env_infos(names, range(2 * n), n, counts, error,
-                          policy_clipped if filt is None else np.zeros(2 * n, dtype=bool),
-                          landed, landed_at)
-        if filt is None or used is None or after is None or self.watcher is None:
-            return infos
-        rows_after = self._rows_cache(after)
-        if last is not None:
-            local = telemetry.agent_rows(self.watcher.select(last.state), len(last.agents))
-            rows_after = telemetry.replace_agents(rows_after, last.agents, local)
-        layer = telemetry.ShieldInfos(n, filt, used, after, policy_clipped,
-                                      rows=lambda: (self._rows_cache(used), rows_after))
-        for agent, info in infos.items():
-            layer.extend(agent, info)
+    def _agent_infos(self, arrays: EnvInfoArrays, outcome: StepOutcome | None) -> list[dict]:
+        """Every agent's (2P,) info dict: the env's, extended by :meth:`_extend_infos`."""
+        infos = env_infos(arrays, self._all_agents)
+        self._extend_infos(infos, outcome)
         return infos
 
-    def _team_records(self, new_contacts: Array, filt: FilterResult | None,
-                      used: ConstraintSet | None) -> list[dict[str, Any]]:
-        """Every copy's :data:`TEAM_KEY` record of this step."""
-        b, copy_of = self.n_copies, self.world.copy_of_agent
-        zeros = np.zeros(b)
-        agents = inter_n = inter = rows = relaxed = fallback = zeros
-        if filt is not None and used is not None:
-            f = filt.filtered
-            agents = np.bincount(copy_of[f], minlength=b)
-            big = f & (filt.intervention > INTERVENED_TOL)
-            inter_n = np.bincount(copy_of[big], minlength=b)
-            inter = np.bincount(copy_of[f], weights=filt.intervention[f], minlength=b)
-            rows = (np.bincount(copy_of[used.uav.agents], weights=used.uav.n_active,
-                                minlength=b)
-                    + np.bincount(copy_of[used.ugv.agents], weights=used.ugv.n_active,
-                                  minlength=b))
-            relaxed = np.bincount(copy_of[f & (filt.status == Status.RELAXED)], minlength=b)
-            fallback = np.bincount(copy_of[f & (filt.status == Status.FALLBACK)], minlength=b)
-        return [{"collisions": new_contacts[c], "agents": int(agents[c]),
-                 "intervened": int(inter_n[c]), "intervention": float(inter[c]),
-                 "rows": float(rows[c]), "relaxed": int(relaxed[c]),
-                 "fallback": int(fallback[c])} for c in range(b)]
+    def _set_reset_infos(self, copies: Array, counts: Array, error: Array) -> None:
+        """``reset_infos`` of the slots of ``copies`` (just reset). counts (2P, 4), error (2P,)
+        the world's sensing after the reset."""
+        no = np.zeros(len(self._acting), dtype=bool)
+        arrays = EnvInfoArrays(counts, error, no, self.world.landed.copy(),
+                               self.world.landed_at.copy())
+        infos = self._agent_infos(arrays, None)
+        m, agents = self.slots_per_copy, self._slot_agent_list
+        for c in copies.tolist():
+            self.reset_infos[c * m:(c + 1) * m] = [infos[a] for a in agents[c * m:(c + 1) * m]]
 
-    def _slot_infos(self, step: StepInfos, acting: Array, term: Array, trunc: Array,
-                    ended: Array, last: _LastStep | None, new_contacts: Array,
-                    filt: FilterResult | None, used: ConstraintSet | None,
-                    landed: Array) -> list[Any]:
+    def _slot_infos(self, outcome: StepOutcome, acting: Array, term: Array,
+                    trunc: Array) -> list[dict[str, Any]]:
         """The infos (B * M,) of a step (module docstring)."""
-        m, n = self.slots_per_copy, self.world.n
-        slot_acting = acting[self._slot_agent].reshape(self.n_copies, m)
-        first = slot_acting.argmax(axis=1)  # every copy has an acting agent before its step
-        if slot_acting.all():
-            infos = lazy_infos(step, self._slot_agent_list)
-        else:
-            infos = [{} for _ in range(self.num_envs)]  # one dict per slot (callers may write)
-            for slot in np.flatnonzero(slot_acting.ravel()).tolist():
-                infos[slot] = lazy_info(step, self._slot_agent_list[slot])
-        team: list[dict[str, Any]] = []
-        if self.team:
-            team = self._team_records(new_contacts, filt, used)
-            for c, k in enumerate(first.tolist()):
-                dict.__setitem__(infos[c * m + k], TEAM_KEY, team[c])
+        m = self.slots_per_copy
+        agent_infos = self._agent_infos(outcome.arrays, outcome)
+        infos = [agent_infos[a] for a in self._slot_agent_list]
+        copy_keys = self._copy_keys(outcome)
+        if copy_keys is not None:
+            for c, keys in enumerate(copy_keys):
+                for info in infos[c * m:(c + 1) * m]:
+                    info.update(keys)
+        last = outcome.last
         if last is None:
             return infos
         obs = last.sensed.obs
+        n = self.world.n
         for i, c in enumerate(last.copies.tolist()):
-            episode = {"return": float(self._return[c]), "length": int(last.length[i]),
-                       "landed": int(landed[c * n:(c + 1) * n].sum()), "n_pairs": n,
-                       "collisions": int(self._collisions[c])}
             for k in range(m):
                 slot, agent = c * m + k, int(self._slot_agent[c * m + k])
                 row = i * n + k if k < n else (len(last.copies) + i) * n + k - n
-                extra: dict[str, Any] = {}
-                if self.team and k == first[c]:
-                    extra = {TEAM_KEY: team[c], TEAM_EPISODE_KEY: episode}
+                info = infos[slot]
                 if acting[agent] and trunc[agent] and not term[agent]:
-                    extra["TimeLimit.truncated"] = True
-                info: Any = lazy_info(step, agent, dict(extra)) if acting[agent] else extra
-                extra["final_info"] = info if acting[agent] else dict(extra)
-                extra["terminal_observation"] = (obs[row].copy() if acting[agent]
-                                                 else np.zeros_like(obs[row]))
-                infos[slot] = lazy_info(step, agent, extra) if acting[agent] else extra
+                    info["TimeLimit.truncated"] = True
+                info["final_info"] = dict(info)
+                info["terminal_observation"] = (obs[row].copy() if acting[agent]
+                                                else np.zeros_like(obs[row]))
         return infos

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -17,12 +17,11 @@ from aeroground_env.actions import ActionBatch, agent_names, array_actions, stac
 from aeroground_env.collisions import KINDS, Contacts
 from aeroground_env.config import EnvConfig
 from aeroground_env.dynamics import UgvPlan
-from aeroground_env.infos import AgentInfos, lazy_infos
+from aeroground_env.infos import EnvInfoArrays, env_infos
 from aeroground_env.state import WorldState
 from aeroground_env.world import NonFiniteStateError, World, reset_options
 
-__all__ = ["ENV_INFO_KEYS", "TEAM_EPISODE_KEY", "TEAM_KEY", "AeroGroundEnv", "NonFiniteStateError",
-           "StepTelemetry", "env_infos"]
+__all__ = ["AeroGroundEnv", "NonFiniteStateError", "StepTelemetry"]
 
 Array = np.ndarray
 
@@ -82,9 +81,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
 
     Infos, per agent: ``collisions`` (dict kind -> bodies overlapped this step, kinds AA, AG, GG,
     wall), ``cost`` (number of those overlaps, > 0 in collision), ``clipped`` (bool),
-    ``tracking_error`` (m), ``landed`` (bool) and ``landing_time`` (s, or None). Each is a
-    ``dict`` built on its first read (:class:`aeroground_env.infos.LazyInfo`): unread infos
-    cost nothing.
+    ``tracking_error`` (m), ``landed`` (bool) and ``landing_time`` (s, or None): plain dicts
+    (:mod:`aeroground_env.infos`). :meth:`agent_infos` gives them for finished agents too.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -132,7 +130,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self.partner = self._world.partner
         self.last_step: StepTelemetry | None = None
         self._acting = np.zeros(2 * n, dtype=bool)
-        self.step_infos: AgentInfos | None = None
+        self._info_arrays: EnvInfoArrays | None = None
+        self._all_rows = np.arange(2 * config.n_pairs)
         """What builds the last reset's or step's infos (wrappers extend it)."""
         self.np_random, self.np_random_seed = seeding.np_random()
         self._renderer: Any = None
@@ -301,76 +300,26 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         if self._world.tasks is None:
             raise RuntimeError(f"call reset() before {what}")
 
+    @property
+    def info_arrays(self) -> EnvInfoArrays | None:
+        """The arrays the last step's (or reset's) infos were built from, for readers of many
+        agents (None before the first reset)."""
+        return self._info_arrays
+
+    def agent_infos(self, names: Sequence[str]) -> dict[str, dict[str, Any]]:
+        """The last step's (or the reset's) info dicts of ``names``, any possible agents: those
+        of the acting agents are the ones the step returned (new dicts, equal); a finished
+        agent's describes it at this step (a docked UAV: landed, no contact). For vector envs
+        that give every slot the same keys."""
+        self._require_reset("agent_infos()")
+        assert self._info_arrays is not None
+        rows = self._all_rows if names == self.possible_agents else [self.agent_index[a]
+                                                                     for a in names]
+        return dict(zip(names, env_infos(self._info_arrays, rows), strict=True))
+
     def _infos(self, names: list[str], telemetry: StepTelemetry) -> dict[str, dict[str, Any]]:
-        """The step's infos, each built on its first read (:mod:`aeroground_env.infos`); the
-        step's source is :attr:`step_infos` (wrappers extend it before handing them on)."""
-        counts = telemetry.contacts.counts
-        build = EnvInfoBuilder(self.config.n_pairs, counts, telemetry.tracking_error,
-                               telemetry.clipped, self._world.landed.copy(),
-                               self._world.landed_at.copy())
-        self.step_infos = AgentInfos(build, ENV_INFO_KEYS_SET)
-        index = self.agent_index
-        return dict(zip(names, lazy_infos(self.step_infos, [index[a] for a in names]),
-                        strict=True))
-
-
-TEAM_KEY = "team"
-"""Info key of the training env's per-step team record (one per env copy and step, in the info
-of the copy's first acting agent): ``collisions`` (4,) new contact events by kind, ``agents``
-filtered, ``intervened``, ``intervention`` (m/s summed), ``rows`` (active rows summed),
-``relaxed`` and ``fallback`` QP statuses. Written by :class:`train.training_env.TeamTelemetry`
-and by :class:`aeroground_env.batched.BatchedVecEnv` (``team=True``)."""
-TEAM_EPISODE_KEY = "team_episode"
-"""Info key of the per-episode team record (on the episode's last step): ``return`` (every
-agent's rewards summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions``
-(events)."""
-
-ENV_INFO_KEYS: tuple[str, ...] = ("collisions", "cost", "clipped", "tracking_error", "landed",
-                                  "landing_time")
-"""The keys of every agent's info dict (:func:`env_infos`)."""
-
-
-ENV_INFO_KEYS_SET = frozenset(ENV_INFO_KEYS)
-
-
-class EnvInfoBuilder:
-    """One agent's env info dict (row i of the step's (2N, ...) arrays): counts (2N, 4) bodies
-    overlapped per kind, tracking_error (2N,), clipped (2N,) bool, landed (N,) bool, landed_at
-    (N,) s (NaN: airborne). The arrays become Python lists on the first agent built (plain
-    values; this runs for every agent read). Keeps the arrays it is given: pass ones that
-    later steps do not write into."""
-
-    __slots__ = ("_arrays", "_lists", "n_pairs")
-
-    def __init__(self, n_pairs: int, counts: Array, tracking_error: Array, clipped: Array,
-                 landed: Array, landed_at: Array) -> None:
-        self.n_pairs = n_pairs
-        self._arrays = (counts, tracking_error, clipped, landed, landed_at)
-        self._lists: tuple[list, ...] | None = None
-
-    def __call__(self, i: int) -> dict[str, Any]:
-        if self._lists is None:
-            counts, error, clipped, landed, landed_at = self._arrays
-            self._lists = (counts.sum(axis=1).astype(float).tolist(), counts.tolist(),
-                           clipped.tolist(), error.tolist(), landed.tolist(),
-                           [None if np.isnan(t) else t for t in landed_at.tolist()])
-        cost, counts_l, clipped_l, error_l, landed_l, landed_at_l = self._lists
-        aa, ag, gg, wall = counts_l[i]  # KINDS order; a literal is 5x faster than dict(zip())
-        pair = i % self.n_pairs
-        return {
-            "collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall},
-            "cost": cost[i],
-            "clipped": clipped_l[i],
-            "tracking_error": error_l[i],
-            "landed": landed_l[pair],
-            "landing_time": landed_at_l[pair],
-        }
-
-
-def env_infos(names: Iterable[Any], index: Mapping[Any, int], n_pairs: int, counts: Array,
-              tracking_error: Array, clipped: Array, landed: Array,
-              landed_at: Array) -> dict[Any, dict[str, Any]]:
-    """The env's info dict of each of ``names`` (row ``index[name]``), built now (plain dicts;
-    the arrays as :class:`EnvInfoBuilder`)."""
-    build = EnvInfoBuilder(n_pairs, counts, tracking_error, clipped, landed, landed_at)
-    return {name: build(index[name]) for name in names}
+        """The step's infos of ``names`` (:mod:`aeroground_env.infos`), built now."""
+        self._info_arrays = EnvInfoArrays(telemetry.contacts.counts, telemetry.tracking_error,
+                                          telemetry.clipped, self._world.landed.copy(),
+                                          self._world.landed_at.copy())
+        return self.agent_infos(names)

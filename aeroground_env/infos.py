@@ -1,225 +1,68 @@
-"""Info dicts built on first read.
+"""The env's info dicts: plain ``dict`` s of Python values, built from one step's arrays.
 
-Every agent of an env step gets an info dict, and at N = 1000 building 2000 of them (the env's
-keys and the shield's table) costs more than the shield's whole filter. Most callers never read
-them (a training loop), some read a few keys of a few agents, some read all. So an info is a
-:class:`LazyInfo`: a real ``dict`` (``isinstance``, ``dict(info)``, ``==``, pickling and
-``copy`` work as for a plain one) whose known keys are filled in on the first read of one of them
-or of the whole dict; any other lookup (SB3's ``info.get("episode")``) costs nothing.
+Every agent of a step gets (``possible_agents`` order of the world's rows: UAVs 0..P-1, UGVs
+P..2P-1, agent i belongs to pair ``i % P``):
 
-What fills it is the step's *source*, an object with ``keys`` (the keys it fills) and
-``info(agent) -> dict``:
+| key            | value                                                                  |
+|----------------|------------------------------------------------------------------------|
+| collisions     | dict kind -> bodies overlapped this step (kinds AA, AG, GG, wall)       |
+| cost           | float, the number of those overlaps (> 0 in collision)                  |
+| clipped        | bool, the action was clipped to [-1, 1]                                 |
+| tracking_error | float, m, distance of the controlled point from its setpoint           |
+| landed         | bool, the agent's pair has docked                                       |
+| landing_time   | float s when it docked, or None                                         |
 
-- :class:`AgentInfos`: each agent's dict built on its own first read (the parallel env's
-  step: the env's keys, :func:`aeroground_env.env.env_infos`, extended by layers such as
-  the shield's table, :class:`shields.telemetry.ShieldInfos`);
-- :class:`StepInfos`: every agent's dict of the step built at once on the first read of any
-  (the batched vector env's copies).
-
-A source reads only what it captured at its step (arrays of its own, snapshots), so an info
-read several steps later still describes its own step.
-
-What a ``dict`` subclass cannot do: code that reads a dict's storage without calling its
-methods sees an unread info as empty. In the standard library that is ``json``'s C encoder
-(``json.dumps(info)`` gives ``{}``; with ``indent`` it is right); outside it, C extensions such
-as dm-tree's ``flatten`` and orjson. Read the infos first: :func:`plain` (or ``dict(info)``).
-Everything that goes through the dict's methods (``in``, ``get``, ``[]``, iteration, ``len``,
-``==`` and ``!=``, ``|``, ``dict(info)``, ``{**info}``, ``copy``, ``pickle``) sees the full
-info.
+They are ordinary dicts built when the step returns, so ``json.dumps``, orjson, dm-tree, torch's
+pytree, SB3's ``VecMonitor(info_keywords=...)`` and TorchRL read them alike. A shield adds its
+keys (:mod:`shields.telemetry`) at the detail level its config asks for; readers of many agents
+take the step's arrays instead (``env.last_step``, the shield's ``last_report``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, Protocol
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["AgentInfos", "InfoLayer", "LazyInfo", "StepInfos", "lazy_info", "lazy_infos", "plain"]
+import numpy as np
 
+__all__ = ["ENV_INFO_KEYS", "EnvInfoArrays", "env_infos"]
 
-class InfoSource(Protocol):
-    keys: frozenset[str]
+Array = np.ndarray
 
-    def info(self, agent: int) -> dict[str, Any]: ...
-
-
-class InfoLayer(Protocol):
-    """Adds keys to an agent's info (:meth:`AgentInfos.extend`)."""
-
-    keys: frozenset[str]
-
-    def extend(self, agent: int, info: dict[str, Any]) -> None: ...
+ENV_INFO_KEYS: tuple[str, ...] = ("collisions", "cost", "clipped", "tracking_error", "landed",
+                                  "landing_time")
+"""The keys of every agent's info dict (:func:`env_infos`)."""
 
 
-class LazyInfo(dict):
-    """One agent's info, a ``dict``: its own keys at once; the keys of its source are filled in
-    on the first read of one of them or of the whole dict (iteration, ``len``, ``==``,
-    ``dict(info)``, ...). Keys the caller set win over the source's. Made by :func:`lazy_info`
-    and :func:`lazy_infos`."""
+@dataclass(frozen=True)
+class EnvInfoArrays:
+    """The arrays behind one step's env infos, world numbering (2P agents, P pairs).
 
-    __slots__ = ("_agent", "_step")
-    _step: InfoSource | None
-    _agent: int
+    counts (2P, 4) bodies overlapped per kind (:data:`aeroground_env.collisions.KINDS`),
+    tracking_error (2P,) m, clipped (2P,) bool, landed (P,) bool, landed_at (P,) s (NaN:
+    airborne). Hold arrays that later steps do not write into.
+    """
 
-    def _fill(self) -> None:
-        step = getattr(self, "_step", None)  # unset when built by the constructor alone
-        if step is not None:
-            self._step = None
-            for key, value in step.info(self._agent).items():
-                if not dict.__contains__(self, key):  # its own and set keys win
-                    dict.__setitem__(self, key, value)
-
-    def _lazy(self, key: object) -> bool:
-        """Whether ``key`` is still to be filled in."""
-        step = getattr(self, "_step", None)
-        return step is not None and key in step.keys and not dict.__contains__(self, key)
-
-    def __getitem__(self, key: str) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.__getitem__(self, key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.get(self, key, default)
-
-    def setdefault(self, key: str, default: Any = None) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.setdefault(self, key, default)
-
-    def pop(self, key: str, *default: Any) -> Any:
-        if self._lazy(key):
-            self._fill()
-        return dict.pop(self, key, *default)
-
-    def __delitem__(self, key: str) -> None:
-        if self._lazy(key):
-            self._fill()
-        dict.__delitem__(self, key)
-
-    def __contains__(self, key: object) -> bool:
-        return self._lazy(key) or dict.__contains__(self, key)
-
-    def __iter__(self) -> Iterator[str]:
-        self._fill()
-        return dict.__iter__(self)
-
-    def __len__(self) -> int:
-        self._fill()
-        return dict.__len__(self)
-
-    def __eq__(self, other: object) -> bool:
-        self._fill()
-        if isinstance(other, LazyInfo):
-            other._fill()
-        return dict.__eq__(self, other)
-
-    def __ne__(self, other: object) -> bool:
-        return not self.__eq__(other)
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def __or__(self, other: Any) -> Any:
-        return self.copy() | other
-
-    def __ror__(self, other: Any) -> Any:
-        return other | self.copy()
-
-    def __reversed__(self) -> Iterator[str]:
-        self._fill()
-        return dict.__reversed__(self)
-
-    def keys(self) -> Any:
-        self._fill()
-        return dict.keys(self)
-
-    def values(self) -> Any:
-        self._fill()
-        return dict.values(self)
-
-    def items(self) -> Any:
-        self._fill()
-        return dict.items(self)
-
-    def popitem(self) -> tuple[str, Any]:
-        self._fill()
-        return dict.popitem(self)
-
-    def clear(self) -> None:
-        self._step = None
-        dict.clear(self)
-
-    def copy(self) -> dict[str, Any]:
-        self._fill()
-        return dict(dict.items(self))
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        """Pickled, copied and deep-copied as the plain dict it stands for."""
-        return (dict, (self.copy(),))
-
-    def __repr__(self) -> str:
-        self._fill()
-        return f"LazyInfo({dict.__repr__(self)})"
+    counts: Array
+    tracking_error: Array
+    clipped: Array
+    landed: Array
+    landed_at: Array
 
 
-def plain(infos: Mapping[Any, dict[str, Any]]) -> dict[Any, dict[str, Any]]:
-    """``infos`` (agent -> info) with every info a plain ``dict``, read now: for code that
-    reads a dict's storage without its methods (the ``json`` module's C encoder, dm-tree,
-    orjson), which would see an unread :class:`LazyInfo` as empty."""
-    return {agent: info.copy() if isinstance(info, LazyInfo) else info
-            for agent, info in infos.items()}
-
-
-def lazy_info(step: InfoSource, agent: int, own: dict[str, Any] | None = None) -> LazyInfo:
-    """The :class:`LazyInfo` of agent ``agent`` of ``step``, with its own keys ``own``."""
-    info = LazyInfo() if own is None else LazyInfo(own)
-    info._step, info._agent = step, agent
-    return info
-
-
-def lazy_infos(step: InfoSource, agents: Sequence[int]) -> list[LazyInfo]:
-    """The :class:`LazyInfo` of each of ``agents`` of ``step`` (no own keys), made in bulk."""
-    infos = [LazyInfo() for _ in agents]
-    for info, agent in zip(infos, agents, strict=True):
-        info._step, info._agent = step, agent
-    return infos
-
-
-class StepInfos:
-    """Source that builds every agent's info of a step at once, on the first read of any:
-    ``build()`` returns them indexed by agent; ``keys`` the keys every one of them has."""
-
-    __slots__ = ("_build", "_infos", "keys")
-
-    def __init__(self, build: Callable[[], Sequence[dict[str, Any]]],
-                 keys: frozenset[str]) -> None:
-        self._build, self._infos, self.keys = build, None, keys
-
-    def info(self, agent: int) -> dict[str, Any]:
-        if self._infos is None:
-            self._infos = self._build()
-        return self._infos[agent]
-
-
-class AgentInfos:
-    """Source that builds each agent's info on its own first read: ``build(agent)`` gives the
-    base dict, then every layer (:meth:`extend`) adds its keys, in the order they were added."""
-
-    __slots__ = ("_build", "_layers", "keys")
-
-    def __init__(self, build: Callable[[int], dict[str, Any]], keys: frozenset[str]) -> None:
-        self._build, self.keys = build, keys
-        self._layers: list[InfoLayer] = []
-
-    def extend(self, layer: InfoLayer) -> None:
-        """Add ``layer``'s keys to every agent's info of the step (before any is read: infos
-        already read keep what they had)."""
-        self._layers.append(layer)
-        self.keys = self.keys | layer.keys
-
-    def info(self, agent: int) -> dict[str, Any]:
-        out = self._build(agent)
-        for layer in self._layers:
-            layer.extend(agent, out)
-        return out
+def env_infos(arrays: EnvInfoArrays, agents: Sequence[int] | Array) -> list[dict[str, Any]]:
+    """The env's info dict of each of ``agents`` (K,) (world rows), built now: a new dict per
+    agent (callers may write into them), values Python ``int``, ``float``, ``bool`` or None."""
+    rows = np.asarray(agents, dtype=np.intp)
+    counts = arrays.counts[rows]
+    pairs = rows % len(arrays.landed)
+    times = [None if t != t else t for t in arrays.landed_at[pairs].tolist()]  # NaN: None
+    # KINDS order; literals are 5x faster than dict(zip())
+    return [{"collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall}, "cost": cost,
+             "clipped": clipped, "tracking_error": error, "landed": landed,
+             "landing_time": time}
+            for (aa, ag, gg, wall), cost, clipped, error, landed, time in zip(
+                counts.tolist(), counts.sum(axis=1).astype(float).tolist(),
+                arrays.clipped[rows].tolist(), arrays.tracking_error[rows].tolist(),
+                arrays.landed[pairs].tolist(), times, strict=True)]

@@ -20,7 +20,9 @@ Semantics (those of :func:`train.vec.make_vec_env`, the SuperSuit pipeline it re
   acting get an entry in the copy's action dict; the rows of finished agents are ignored, and
   only the columns an acting agent uses must be finite.
 * A finished agent (a docked UAV) keeps its slot until its copy's episode ends: observation
-  zeros, reward 0, done False, info ``{}``.
+  zeros, reward 0, done False, and the info the copy gives for it at this step
+  (``env.agent_infos([agent])``: the same keys as an acting agent's; ``{}`` from a copy without
+  that method), so every slot has the same keys every step.
 * On a copy's real last step (the env has no agent left) every slot of that copy is done.
   Agents the env truncated (time limit) without terminating them get
   ``info["TimeLimit.truncated"] = True`` (PPO bootstraps their value), all others are
@@ -45,6 +47,7 @@ agent) raise ``ValueError`` naming the slot, the copy and the agent.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
@@ -57,15 +60,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from aeroground_env.env import AeroGroundEnv
 from aeroground_env.slots import CopySlotsVecEnv
-from shields.config import ShieldConfig
-from shields.wrapper import CBFShield
 
-__all__ = ["DEFAULT_SHIELD", "AeroGroundVecEnv", "vector_env"]
+__all__ = ["AeroGroundVecEnv", "vector_env"]
 
 Array = np.ndarray
-
-DEFAULT_SHIELD = ShieldConfig()
-"""The shield :func:`vector_env` wraps every copy in unless told otherwise."""
 
 
 class AeroGroundVecEnv(CopySlotsVecEnv):
@@ -161,8 +159,7 @@ class AeroGroundVecEnv(CopySlotsVecEnv):
             if len(ks) < m:  # agents finished before this step: blacked out
                 dead = ~self._acting[c]
                 buffer[dead] = 0.0
-                for k in np.flatnonzero(dead).tolist():
-                    infos[first + k] = {}
+                self._dead_infos(c, np.flatnonzero(dead).tolist(), infos)
             buffer[ks] = [obs.get(a, self._zero_row) for a in acting]
             rewards[c, ks] = [rew.get(a, 0.0) for a in acting]
             for a, k in zip(acting, ks, strict=True):
@@ -202,6 +199,17 @@ class AeroGroundVecEnv(CopySlotsVecEnv):
         self._acting[c] = False
         self._acting[c, [self._index[a] for a in agents]] = True
 
+    def _dead_infos(self, c: int, ks: list[int], infos: list[dict[str, Any]]) -> None:
+        """Infos of copy c's finished agents ``ks`` (slot offsets): the copy's
+        ``agent_infos`` of them (found on the wrapper chain through ``.env``, no forwarded
+        attribute), else ``{}``."""
+        source = _agent_infos_of(self.envs[c])
+        names = [self.possible_agents[k] for k in ks]
+        given = {} if source is None else source(names)
+        first = c * self.slots_per_copy
+        for k, name in zip(ks, names, strict=True):
+            infos[first + k] = given.get(name, {})
+
     def _load(self, c: int, obs: dict[str, Array], infos: dict[str, dict[str, Any]]) -> None:
         """Copy c was reset: its observations (zeros for an agent without one), reset infos and
         acting agents."""
@@ -239,6 +247,29 @@ def _shared_spaces(env: ParallelEnv) -> tuple[gymnasium.spaces.Box, gymnasium.sp
     return obs_space, padded, dims
 
 
+def _shielded_builder(shield: Any) -> Callable[..., VecEnv]:
+    """The vector-env builder ``shield`` names in its class's ``vector_env_entry_point``
+    ("module:function", loaded by name as gymnasium loads env entry points: the env package
+    imports nothing above it)."""
+    entry = getattr(type(shield), "vector_env_entry_point", None)
+    if not isinstance(entry, str) or ":" not in entry:
+        raise TypeError(f"shield must be a ShieldConfig or None, got {type(shield).__name__}")
+    module, _, name = entry.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _agent_infos_of(env: Any) -> Callable[[list[str]], dict[str, dict[str, Any]]] | None:
+    """The ``agent_infos`` method of the outermost env on ``env``'s wrapper chain that defines
+    one in its class (None: none does)."""
+    seen: set[int] = set()
+    while env is not None and id(env) not in seen:
+        if callable(getattr(type(env), "agent_infos", None)):
+            return env.agent_infos
+        seen.add(id(env))
+        env = getattr(env, "__dict__", {}).get("env")
+    return None
+
+
 def _wraps(env: Any, wrapper_class: type) -> bool:
     seen: set[int] = set()
     while env is not None and id(env) not in seen:
@@ -249,36 +280,35 @@ def _wraps(env: Any, wrapper_class: type) -> bool:
     return False
 
 
-def _make_copy(shield: ShieldConfig | None, env_kwargs: dict[str, Any]) -> ParallelEnv:
-    env = AeroGroundEnv(**env_kwargs)
-    return env if shield is None else CBFShield(env, shield)
+def _make_copy(env_kwargs: dict[str, Any]) -> ParallelEnv:
+    return AeroGroundEnv(**env_kwargs)
 
 
-def vector_env(num_envs: int, *, shield: ShieldConfig | None = DEFAULT_SHIELD,
-               seed: int | None = None, **env_kwargs: Any) -> VecEnv:
+def vector_env(num_envs: int, *, shield: Any = None, seed: int | None = None,
+               **env_kwargs: Any) -> VecEnv:
     """SB3 vector env of ``num_envs`` AeroGround copies, one slot per (copy, agent).
 
     Parameters
     ----------
     num_envs : B, the number of env copies (>= 1); the result has B * 2N slots.
-    shield : each copy is ``CBFShield(parallel_env(**env_kwargs), shield)``; None: the plain env.
+    shield : None, the plain env; a ``shields.ShieldConfig``: every copy shielded, by the
+        builder the shield names (``vector_env_entry_point``: :func:`shields.vec.vector_env`).
     seed : copy i is reset with ``seed + i`` at the first ``reset()`` (None: a random base).
     env_kwargs : EnvConfig fields and/or ``config=EnvConfig(...)`` (and ``render_mode``), as for
         :func:`aeroground_env.parallel_env`; bad ones raise the env's own error.
 
     Returns the batched world (:class:`aeroground_env.batched.BatchedVecEnv`: all copies as
-    arrays, one Watcher and QP call per step) unless the shield's link is lossy or a
-    ``render_mode`` is asked for; then :class:`AeroGroundVecEnv`, one env object per copy. Both
-    give the same observations, rewards, dones and infos (tests/aeroground_env/test_batched.py).
-    For another env per copy (e.g. train's telemetry env) use
+    arrays) unless a ``render_mode`` is asked for; then :class:`AeroGroundVecEnv`, one env
+    object per copy. Both give the same observations, rewards, dones and infos
+    (tests/aeroground_env/test_batched.py). For another env per copy use
     ``AeroGroundVecEnv(env_fn, num_envs, seed)``.
     """
-    if shield is not None and not isinstance(shield, ShieldConfig):
-        raise TypeError(f"shield must be a ShieldConfig or None, got {type(shield).__name__}")
-    if env_kwargs.get("render_mode") is None and (shield is None or shield.link.ideal):
+    if shield is not None:
+        return _shielded_builder(shield)(num_envs, shield=shield, seed=seed, **env_kwargs)
+    if env_kwargs.get("render_mode") is None:
         from aeroground_env.batched import BatchedVecEnv
 
         config = AeroGroundEnv(**{k: v for k, v in env_kwargs.items()
                                   if k != "render_mode"}).config
-        return BatchedVecEnv(config, num_envs, shield, seed=seed)
-    return AeroGroundVecEnv(partial(_make_copy, shield, dict(env_kwargs)), num_envs, seed=seed)
+        return BatchedVecEnv(config, num_envs, seed=seed)
+    return AeroGroundVecEnv(partial(_make_copy, dict(env_kwargs)), num_envs, seed=seed)

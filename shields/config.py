@@ -6,6 +6,7 @@ import importlib.util
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -15,6 +16,8 @@ from shields.link import LinkConfig
 from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT, NEEDS_NUMBA
 
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
+INFO_LEVELS: tuple[str, ...] = ("full", "summary", "off")
+"""``ShieldConfig.infos`` (:mod:`shields.infos`)."""
 MIN_CAPACITY = 11
 """A UAV's own rows (6 box, 4 funnel) and one neighbour."""
 ATTITUDE_BANDWIDTH = 3.5
@@ -90,12 +93,24 @@ class ShieldConfig:
     shielded and unshielded runs)."""
     link: LinkConfig = field(default_factory=lambda: LinkConfig())
     """The network between the Watcher and the agents (default: ideal, every step, no delay)."""
+    infos: str = "full"
+    """Detail of ``info["shield"]`` (:mod:`shields.infos`): "full" (the whole table), "summary"
+    (intervention, status, n_active, h_min: at most 1 us per agent at N = 1000) or "off" (no
+    table). Every level adds the violations to ``cost`` and the policy-side clip to
+    ``clipped``; the arrays are ``CBFShield.last_report`` at any level."""
+
+    vector_env_entry_point: ClassVar[str] = "shields.vec:vector_env"
+    """The builder of the shielded vector env, by name ("module:function", as gymnasium's env
+    entry points): ``aeroground_env.vector_env(..., shield=config)`` loads and calls it, so
+    the env package imports nothing above itself."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.backend == "compiled" and importlib.util.find_spec("numba") is None:
             raise ValueError(NEEDS_NUMBA)
+        if self.infos not in INFO_LEVELS:
+            raise ValueError(f"infos must be one of {INFO_LEVELS}, got {self.infos!r}")
         if self.pairwise not in PAIRWISE_MODES:
             raise ValueError(f"pairwise must be one of {PAIRWISE_MODES}, got {self.pairwise!r}")
         for name in ("kappa", "slack_weight", "dynamic_rate"):

@@ -165,8 +165,12 @@ class FlatInfos(BaseParallelWrapper):
         if any(isinstance(e, FlatInfos) for e in chain):
             raise TypeError("the env already has flat infos (FlatInfos is applied twice)")
         self._base: AeroGroundEnv = base
-        self.shielded = any(isinstance(e, CBFShield) for e in chain)
+        shields = [e for e in chain if isinstance(e, CBFShield)]
+        self.shielded = bool(shields)
         """Whether the ``shield_*`` keys are present (a CBFShield is in the chain)."""
+        if shields and shields[0].config.infos != "full":
+            raise ValueError(f"FlatInfos flattens the shield's full table: the CBFShield has "
+                             f"ShieldConfig.infos={shields[0].config.infos!r}, needs 'full'")
         n = base.config.n_pairs
         self._keys: dict[str, tuple[str, ...]] = {
             name: flat_keys(i < n, self.shielded) for i, name in enumerate(base.possible_agents)

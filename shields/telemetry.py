@@ -1,43 +1,10 @@
-"""What the shield reports: ``infos[agent]["shield"]``, the env's ``cost`` and ``clipped``
-extended, and ``CBFShield.last_summary``. Pure functions of the filter's result and the Watcher's
-rows (arrays in ``possible_agents`` order, 2N rows); :mod:`shields.wrapper` calls them.
-
-``infos[agent]["shield"]`` keys (:func:`agent_infos`):
-
-| key          | meaning                                                                  |
-|--------------|--------------------------------------------------------------------------|
-| n_active     | constraint rows the agent's QP had (box and AGC rows included)           |
-| active       | those rows per kind: AA, AGO, AGC, GG, box                               |
-| n_full       | rows of the unpruned problem: 2N + 4 (UAV), N + 3 (UGV)                  |
-| overflow     | proximal rows dropped because the capacity C was full                     |
-| binding      | rows binding at the solution                                             |
-| intervention | abs(u_safe - u_nominal), m/s                                                |
-| h_min        | smallest barrier value after the step, env radii (< 0: violation; None: no rows) |
-| violations   | rows with h < 0 after the step (env radii)                               |
-| status       | "optimal", "relaxed" (only the funnel gave way) or "fallback" (a failure) |
-| slack        | the largest loosening of a row when relaxed or fallback (0 otherwise)    |
-| u_nominal    | the policy's velocity command, m/s                                       |
-| u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s            |
-| age          | age of the constraint data used, steps (0 on the ideal link)             |
-| watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
-| speed_cap    | m/s: the speed box shrank to this (capacity dropped rows; UGVs: a UAV near) |
-
-The env's own keys are extended, not replaced (:meth:`ShieldInfos.extend`):
-
-- ``cost`` (Safety-Gymnasium convention) = the env's ``cost`` (its collision count) plus
-  ``violations``: > 0 when the agent is in collision or outside the paper's safe set;
-- ``clipped`` = the env's flag or the policy's action was clipped to [-1, 1] by the shield. The
-  shield clips the policy's actions (``stack_actions``) before filtering and hands the env
-  commands already inside [-1, 1], so the env's own flag is always False behind a shield: the
-  clip that happened is the policy-side one.
-
-``h_min`` takes the minimum over the agent's rows of every family (m^2 for the spheres, m for the
-box and the funnel: its sign is what it tells); ``last_summary.h_min`` has it per family.
+"""What the shield reports, as arrays: the filters' :class:`FilterResult`, the step's
+:class:`ShieldReport` (the info dicts are built from it, :mod:`shields.infos`) and the
+aggregate ``CBFShield.last_summary`` (:class:`ShieldSummary`). Pure functions of the filter's
+result and the Watcher's rows (arrays in agent order, 2P rows).
 """
-
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -203,112 +170,27 @@ class AgentRowsCache:
         return rows
 
 
-class ShieldInfos:
-    """The shield's part of one step's infos, per agent on its first read: ``"shield"`` (the
-    table above), ``cost`` plus the violations, ``clipped`` or-ed with the policy-side clip
-    (an :class:`aeroground_env.infos.AgentInfos` layer, or :meth:`extend` by hand).
+@dataclass(frozen=True)
+class ShieldReport:
+    """What the shield reports about one step, as arrays in agent order (2P,): the filters'
+    ``result``, the set they used (``before``) and the Watcher's set after the step
+    (``after``: its barrier values measure the step), the row statistics of the two, and
+    ``policy_clipped`` (2P,) bool the policy's actions clipped by ``stack_actions`` (None: no
+    policy actions, e.g. at reset). :mod:`shields.infos` builds the info dicts from it."""
 
-    result : the filters' result; before : the set the filters used; after : the Watcher's set
-    after the step (its barrier values); policy_clipped : (2N,) bool the policy's actions
-    clipped by ``stack_actions`` (None: keep the env's flag, e.g. at reset). rows : the two
-    sets' row statistics (``rows_before``, ``rows_after``), computed on the first agent built
-    (default: :func:`agent_rows` of ``before`` and ``after``); h_min falls back to the rows used
-    when an agent has none after (e.g. just docked). Plain Python values.
-    """
-
-    keys = frozenset({"shield", "cost", "clipped"})
-
-    def __init__(self, n_pairs: int, result: FilterResult, before: ConstraintSet,
-                 after: ConstraintSet, policy_clipped: Array | None = None,
-                 rows: Callable[[], tuple[AgentRows, AgentRows]] | None = None) -> None:
-        self.n_pairs, self.result, self.before, self.after = n_pairs, result, before, after
-        self.policy_clipped = policy_clipped
-        self._rows = rows
-        self._columns: tuple[list, ...] | None = None
-        self._row_stats: tuple[AgentRows, AgentRows] | None = None
+    result: FilterResult
+    before: ConstraintSet
+    after: ConstraintSet
+    rows_before: AgentRows
+    rows_after: AgentRows
+    policy_clipped: Array | None = None
 
     @property
-    def rows_after(self) -> AgentRows:
-        """Row statistics of the set after the step (2N,), computed once."""
-        return self._stats()[1]
-
-    def _stats(self) -> tuple[AgentRows, AgentRows]:
-        if self._row_stats is None:
-            n_agents = 2 * self.n_pairs
-            self._row_stats = (self._rows() if self._rows is not None else
-                               (agent_rows(self.before, n_agents), agent_rows(self.after,
-                                                                              n_agents)))
-        return self._row_stats
-
-    def _lists(self) -> tuple[list, ...]:
-        if self._columns is None:
-            n, result, before = self.n_pairs, self.result, self.before
-            rows_before, rows_after = self._stats()
-            h_min = np.where(np.isfinite(rows_after.h_min), rows_after.h_min, rows_before.h_min)
-            clipped = None if self.policy_clipped is None else self.policy_clipped.tolist()
-            self._columns = (
-                rows_before.n_active.tolist(),
-                rows_before.per_kind[:, [k for k, _ in REPORTED_KINDS]].tolist(),
-                [before.full_rows_uav] * n + [before.full_rows_ugv] * n,
-                rows_before.overflow.tolist(),
-                result.binding.tolist(),
-                result.intervention.tolist(),
-                [h if -np.inf < h < np.inf else None for h in h_min.tolist()],  # None: no rows
-                rows_after.violations.tolist(),
-                [STATUS_LABELS[k] for k in result.status.tolist()],
-                result.slack.tolist(),
-                [*result.u_nominal[:n], *result.u_nominal[n:, :2]],  # row views, UGVs 2-D
-                [*result.u_safe[:n], *result.u_safe[n:, :2]],
-                result.age.tolist(),
-                result.watchdog.tolist(),
-                [None if c == np.inf else c for c in before.data.speed_cap.tolist()],
-                clipped,
-            )
-        return self._columns
-
-    def report(self, i: int) -> dict[str, Any]:
-        """``infos[agent]["shield"]`` of agent row ``i``."""
-        (n_active, per_kind, full, overflow, binding, inter, h_min, violations, status, slack,
-         u_nom, u_safe, age, watchdog, cap, _) = self._lists()
-        aa, ago, agc, gg, box = per_kind[i]
-        return {
-            "n_active": n_active[i],
-            "active": {"AA": aa, "AGO": ago, "AGC": agc, "GG": gg, "box": box},
-            "n_full": full[i],
-            "overflow": overflow[i],
-            "binding": binding[i],
-            "intervention": inter[i],
-            "h_min": h_min[i],
-            "violations": violations[i],
-            "status": status[i],
-            "slack": slack[i],
-            "u_nominal": u_nom[i],
-            "u_safe": u_safe[i],
-            "age": age[i],
-            "watchdog": watchdog[i],
-            "speed_cap": cap[i],
-        }
-
-    def extend(self, i: int, info: dict[str, Any]) -> None:
-        """Extend agent row ``i``'s env info in place (module docstring): ``"shield"`` added,
-        the violations added to ``cost``, ``clipped`` or-ed with the policy-side clip."""
-        report = self.report(i)
-        info["shield"] = report
-        info["cost"] = info["cost"] + report["violations"]
-        clipped = self._lists()[-1]
-        if clipped is not None:
-            info["clipped"] = info["clipped"] or clipped[i]
-
-
-def agent_infos(
-    names: Iterable[str], index: Mapping[str, int], n_pairs: int, result: FilterResult,
-    before: ConstraintSet, rows_before: AgentRows, rows_after: AgentRows,
-) -> dict[str, dict[str, Any]]:
-    """``infos[name]["shield"]`` (the table above) for each of ``names``, built now:
-    :meth:`ShieldInfos.report` with the row statistics given (``rows_before`` of ``before``,
-    ``rows_after`` of the set after the step)."""
-    layer = ShieldInfos(n_pairs, result, before, before, rows=lambda: (rows_before, rows_after))
-    return {name: layer.report(index[name]) for name in names}
+    def h_min(self) -> Array:
+        """(2P,) each agent's smallest barrier value after the step, env radii; the rows it used
+        when it has none after (e.g. just docked); inf: no rows at all."""
+        after = self.rows_after.h_min
+        return np.where(np.isfinite(after), after, self.rows_before.h_min)
 
 
 def step_summary(

@@ -1,11 +1,11 @@
 """``CBFShield``: a PettingZoo parallel wrapper that filters any policy's velocity actions.
 
-This module is the filter's control flow; the per-step math, a pure function of the world
-state, is :class:`shields.filter.ShieldFilter` (``CBFShield.filter``); what it reports is
-:mod:`shields.telemetry` (the ``infos[agent]["shield"]`` table, ``cost``, ``clipped``,
-``last_summary``) and the reward term it adds is
-:func:`aeroground_env.rewards.intervention_penalty`. One step through the shield (README
-"The shield"; what each row guarantees: docs/shield.md):
+The one-copy PettingZoo face of :class:`shields.step.ShieldStep` (the shielded step, which the
+batched SB3 face :class:`shields.vec.ShieldedVecEnv` shares); the per-step math is
+:class:`shields.filter.ShieldFilter` (``CBFShield.filter``), what it reports
+:mod:`shields.infos` (``infos[agent]["shield"]``, ``cost``, ``clipped``) and
+:mod:`shields.telemetry` (``last_report``, ``last_summary``). One step through the shield
+(README "The shield"; what each row guarantees: docs/shield.md):
 
 1. stack the policy's actions in ``possible_agents`` order (same checks and errors as the env);
 2. the rows of every agent come from the Watcher's selection at the current state, computed at
@@ -15,15 +15,15 @@ state, is :class:`shields.filter.ShieldFilter` (``CBFShield.filter``); what it r
 3. one batched QP per agent kind returns the closest safe velocity ``u*`` (``eq:qp``);
 4. ``env.step`` with the safe actions (or, with ``enabled=False``, the policy's own actions);
 5. the Watcher reads the new state: its rows serve the next step and its barrier values measure
-   this step's outcome (violations, ``h_min``); the env's infos are extended
-   (``infos[agent]["shield"]``, ``cost``, ``clipped``), the intervention penalty is subtracted
-   from the rewards, and ``last_summary`` holds the step's aggregate for loggers.
+   this step's outcome (violations, ``h_min``); the env's infos are extended at the level
+   ``ShieldConfig.infos`` asks for, the intervention penalty is subtracted from the rewards,
+   and ``last_report`` / ``last_summary`` hold the step's arrays and aggregate.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,16 +31,13 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from aeroground_env.actions import stack_actions
 from aeroground_env.env import AeroGroundEnv
-from aeroground_env.rewards import intervention_penalty
-from aeroground_env.state import WorldState
 from shields import telemetry
 from shields.config import ShieldConfig
 from shields.constraints import ConstraintSet
 from shields.filter import ShieldFilter, box_bounds
-from shields.link import Link
 from shields.qp import QPProblem
-from shields.telemetry import INTERVENED_TOL, FilterResult, ShieldSummary
-from shields.watcher import Watcher
+from shields.step import ShieldStep
+from shields.telemetry import INTERVENED_TOL, FilterResult, ShieldReport, ShieldSummary
 
 __all__ = ["CBFShield", "box_bounds"]
 
@@ -63,17 +60,16 @@ class CBFShield(BaseParallelWrapper):
             raise TypeError(f"CBFShield needs an AeroGround env, got {type(base).__name__}")
         self._base: AeroGroundEnv = base
         self.config = config or ShieldConfig()
-        self.watcher = Watcher(base.config, self.config)
-        self.filter = ShieldFilter(base.config, self.config, self.watcher)
-        """The per-step filter math (:mod:`shields.filter`), on any world state."""
+        self.shield = ShieldStep(base.config, self.config)
+        """The shielded step (:mod:`shields.step`) this wrapper drives."""
+        self.watcher = self.shield.watcher
+        self.link = self.shield.link
         self._summary_inputs: tuple | None = None
         self._summary_cache: ShieldSummary | None = None
-        self._layer: telemetry.ShieldInfos | None = None
-        self.last_filter: FilterResult | None = None
-        self._selection: ConstraintSet | None = None
-        self._state: WorldState | None = None
-        n = base.config.n_pairs
-        self.link = None if self.config.link.ideal else Link(self.config.link, 2 * n)
+        self._all_rows = np.arange(2 * base.config.n_pairs)
+        self.last_report: ShieldReport | None = None
+        """The last step's (or reset's) report as arrays (:class:`telemetry.ShieldReport`):
+        what the infos are built from, for readers of many agents."""
 
     # explicit forwards (no reliance on the wrapper's __getattr__)
     @property
@@ -85,25 +81,33 @@ class CBFShield(BaseParallelWrapper):
         return self._base.agents
 
     @property
+    def filter(self) -> ShieldFilter:
+        """The per-step filter math (:mod:`shields.filter`), on any world state."""
+        return self.shield.filter
+
+    @property
     def selection(self) -> ConstraintSet | None:
         """The Watcher's rows at the current state (used by the next step)."""
-        return self._selection
+        return self.shield.selection
+
+    @property
+    def last_filter(self) -> FilterResult | None:
+        """The filters' result of the last step (idle after a reset; None before)."""
+        return None if self.last_report is None else self.last_report.result
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
         obs, infos = self.env.reset(seed=seed, options=options)
-        self._selection = self._select()
+        self.shield.select(self._base.world_state(), send=False)
         self._summary_inputs, self._summary_cache = None, None
-        if self.link is not None:
-            self.link.reset(self._selection.data, seed)
-        idle = FilterResult.idle(2 * self._base.config.n_pairs)
-        self.last_filter = idle
-        self._report(infos, idle, self._selection, policy_clipped=None)
+        self.shield.restart_link(seed)
+        self.last_report = self.shield.idle_report()
+        self._extend(infos, self.last_report)
         return obs, infos
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        if self._selection is None:
+        if self.shield.selection is None:
             raise RuntimeError("call reset() before step()")
         base = self._base
         if not base.agents:
@@ -112,36 +116,42 @@ class CBFShield(BaseParallelWrapper):
         batch = stack_actions(actions, base.agents, base.agent_index, n)
         t0 = time.perf_counter()
         self._refresh()
-        before, age = self._rows_in_use()
-        u_nominal = self.filter.nominal(batch.uav, batch.ugv)
-        result, before = self.filter.filter(self._state, u_nominal, before, age)
+        filtered = self.shield.filter_actions(batch.uav, batch.ugv)
         qp_seconds = time.perf_counter() - t0
-        applied = result.u_safe if self.config.enabled else result.u_nominal
-        normalized = self.filter.normalized(applied)
+        commands, result = filtered.commands, filtered.result
         if self.env is base:  # no wrapper in between: hand the arrays (and the UGVs' step)
             obs, rewards, terminated, truncated, infos = base.step_arrays(
-                normalized[:n], normalized[n:, :2], result.plan)
+                commands[:n], commands[n:, :2], result.plan)
         else:
             env_actions = {}
             for name in base.agents:
                 i = base.agent_index[name]
-                env_actions[name] = normalized[i, : 3 if i < n else 2]
+                env_actions[name] = commands[i, : 3 if i < n else 2]
             obs, rewards, terminated, truncated, infos = self.env.step(env_actions)
         t1 = time.perf_counter()
-        self._selection = self._select()
-        if self.link is not None and self.link.due(self._selection.step):
-            self.link.send(self._selection.data, self._selection.step)
+        after = self.shield.select(base.world_state())
         watcher_seconds = time.perf_counter() - t1
-        self.last_filter = result
-        self._report(infos, result, before, policy_clipped=batch.clipped)
-        if self.config.intervention_penalty > 0:
-            penalty = intervention_penalty(self.config.intervention_penalty,
-                                           result.intervention).tolist()
+        report = self.shield.report(result, filtered.used, batch.clipped)
+        self.last_report = report
+        self._extend(infos, report)
+        penalty = self.shield.penalty(result)
+        if penalty is not None:
+            values = penalty.tolist()
             for name in rewards:
-                rewards[name] -= penalty[base.agent_index[name]]
-        self._summary_inputs = (result, before, self._selection, watcher_seconds, qp_seconds)
+                rewards[name] -= values[base.agent_index[name]]
+        self._summary_inputs = (result, filtered.used, after, watcher_seconds, qp_seconds)
         self._summary_cache = None
         return obs, rewards, terminated, truncated, infos
+
+    def agent_infos(self, names: Sequence[str]) -> dict[str, dict[str, Any]]:
+        """The last step's info dicts of ``names``, any possible agents (finished ones too):
+        the env's (:meth:`AeroGroundEnv.agent_infos`) extended from :attr:`last_report`. For
+        vector envs that give every slot the same keys."""
+        if self.last_report is None:
+            raise RuntimeError("call reset() before agent_infos()")
+        infos = self._base.agent_infos(names)
+        self._extend(infos, self.last_report)
+        return infos
 
     @property
     def last_rows(self) -> ConstraintSet | None:
@@ -155,6 +165,12 @@ class CBFShield(BaseParallelWrapper):
             self._summary_cache = telemetry.step_summary(*self._summary_inputs)
         return self._summary_cache
 
+    @property
+    def last_h_min(self) -> Array | None:
+        """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
+        rows, e.g. docked); None before the first reset."""
+        return None if self.last_report is None else self.last_report.rows_after.h_min
+
     def render(self) -> Array | None:
         """The env's frame with the agents the shield is correcting marked (None without a
         render_mode, or in "human" mode where it is shown)."""
@@ -167,69 +183,34 @@ class CBFShield(BaseParallelWrapper):
         return frame if self._base.render_mode == "rgb_array" else None
 
     # ---------------------------------------------------------------------------------------------
-    def _select(self) -> ConstraintSet:
-        self._state = self._base.world_state()
-        return self.watcher.select(self._state)
-
     def _refresh(self) -> None:
         """Reselect if the world changed behind the shield's back (e.g. ``env.unwrapped.reset``
         or ``trigger_landing``): the env's snapshot is one object per state, so this is free.
         A reset (back at step 0) also restarts the link: the old episode's data and messages
         would otherwise be used, with negative ages."""
-        if self._state is not self._base.world_state():
-            self._selection = self._select()
-            if self.link is not None and self._state.step == 0:
-                self.link.reset(self._selection.data, None)
+        state = self._base.world_state()
+        if self.shield.state is not state:
+            self.shield.select(state, send=False)
+            if state.step == 0:
+                self.shield.restart_link(None)
 
-    def _report(self, infos: dict[str, dict[str, Any]], result: FilterResult,
-                before: ConstraintSet, policy_clipped: Array | None) -> None:
-        """Extend the env's ``infos`` with the shield's telemetry (:class:`telemetry.ShieldInfos`):
-        ``before`` is the set the filters used, the current selection the one after the step.
-        ``policy_clipped`` (2N,) the policy's actions clipped to [-1, 1] by ``stack_actions``
-        (None at reset): the env's own flag is always False here, since it gets the filtered,
-        already normalized commands. Straight from the env, its infos are not built yet: the
-        shield's keys join them, built on first read; through another wrapper, now."""
-        assert self._selection is not None
-        base = self._base
-        layer = telemetry.ShieldInfos(base.config.n_pairs, result, before, self._selection,
-                                      policy_clipped)
-        self._layer = layer
-        if self.env is base and base.step_infos is not None:
-            base.step_infos.extend(layer)
-            return
-        for name, info in infos.items():
-            layer.extend(base.agent_index[name], info)
-
-    @property
-    def last_h_min(self) -> Array | None:
-        """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
-        rows, e.g. docked); None before the first reset."""
-        return None if self._layer is None else self._layer.rows_after.h_min
-
-    def _rows_in_use(self, deliver: bool = True) -> tuple[ConstraintSet, Array]:
-        """The rows each agent's filter has now, and the age (2N,) of the data behind them;
-        ``deliver`` first hands over the messages due (False: look without changing the
-        link)."""
-        assert self._selection is not None
-        n2 = 2 * self._base.config.n_pairs
-        if self.link is None:
-            return self._selection, np.zeros(n2, dtype=int)
-        state = self._state
-        held = self.link.deliver(state.step)[0] if deliver else self.link.held
-        age = state.step - held.stamp  # type: ignore[attr-defined]
-        rows = self.watcher.rows(state, held, age, self.config.link.age_margin)  # type: ignore[arg-type]
-        return rows, age
+    def _extend(self, infos: dict[str, dict[str, Any]], report: ShieldReport) -> None:
+        """Add the shield's keys to the env's ``infos`` (agent -> dict), in place."""
+        names = list(infos)
+        rows = self._all_rows if names == self.possible_agents else [
+            self._base.agent_index[a] for a in names]
+        self.shield.extend_infos(list(infos.values()), rows, report)
 
     def qp_problem(self, actions: Mapping[str, Any]) -> tuple[Array, QPProblem, Array]:
         """The batched QP the filters would solve for ``actions`` at the current state:
         (agents (M,) rows in ``possible_agents``, the problem, fallback controls (M, 3)), the
         UAVs' rows built on the UGVs' filtered commands as in ``step`` (which solves the two
         kinds in turn). For benchmarks and analysis."""
-        if self._selection is None:
+        if self.shield.selection is None:
             raise RuntimeError("call reset() first")
         base = self._base
         batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs)
         self._refresh()
-        sel, age = self._rows_in_use(deliver=False)
+        sel, age = self.shield.rows_in_use(deliver=False)
         u_nominal = self.filter.nominal(batch.uav, batch.ugv)
-        return self.filter.qp_problem(self._state, u_nominal, sel, age)
+        return self.filter.qp_problem(self.shield.state, u_nominal, sel, age)

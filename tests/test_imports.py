@@ -92,9 +92,9 @@ def test_no_import_cycle_between_project_modules() -> None:
 LAYERS = ("aeroground_env", "shields", "agents", "train", "benchmarks", "train.cli")
 """The layers, bottom first: a module imports only from its own layer and the ones below. The
 command line sits on top of everything it dispatches to (the speed benchmarks included)."""
-OPEN_ARROWS = {("aeroground_env.batched", "shields"), ("aeroground_env.vector", "shields")}
-"""Arrows that still point up (the batched and per-copy vector envs shield their copies
-themselves; the shielded step is to move above ``shields``)."""
+FACES = ("shields.step", "shields.wrapper", "shields.vec", "shields.flat")
+"""The shielded step and its faces: the top of ``shields``, above the shield's core (filter,
+Watcher, rows, QP, telemetry), which imports none of them."""
 
 
 def _layer(module: str) -> int:
@@ -106,7 +106,14 @@ def test_layers_point_one_way() -> None:
     upward = {(module, LAYERS[_layer(target)])
               for module, targets in import_graph(project_modules()).items()
               for target in targets if _layer(target) > _layer(module)}
-    assert upward == OPEN_ARROWS
+    assert upward == set()
+
+
+def test_the_shields_core_does_not_import_its_faces() -> None:
+    graph = import_graph(project_modules())
+    core = [m for m in graph if m.startswith("shields.") and m not in FACES]
+    assert "shields.filter" in core and "shields.watcher" in core
+    assert {(m, t) for m in core for t in graph[m] if t in FACES} == set()
 
 
 def test_only_the_products_packages_are_installed() -> None:

@@ -23,7 +23,7 @@ safe. ``--shield off`` uses the same wrapper with ``enabled=False``: identical t
 policy's actions applied unfiltered (the baseline for the training-collision count).
 
 *Vector env.* :func:`train.training_env.training_vec_env`: by default an
-:class:`aeroground_env.batched.BatchedVecEnv`, the ``n_envs`` copies as one array world shielded
+:class:`shields.vec.ShieldedVecEnv`, the ``n_envs`` copies as one array world shielded
 in one call, with the telemetry records and signal times of ``make_env``; ``--vec-backend
 per_copy`` (and, with a warning, a shield link that is not ideal) an
 :class:`aeroground_env.vector.AeroGroundVecEnv` over ``make_env`` copies. Both have one slot per

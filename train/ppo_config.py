@@ -44,7 +44,7 @@ class TrainConfig:
     """Env copies stepped together (each gives 2N SB3 slots)."""
     vec_backend: str = "batched"
     """How the copies are stepped: 'batched' (all of them as one array world,
-    ``aeroground_env.batched.BatchedVecEnv``) or 'per_copy' (one ``make_env`` env object per copy,
+    ``shields.vec.ShieldedVecEnv``) or 'per_copy' (one ``make_env`` env object per copy,
     ``aeroground_env.vector.AeroGroundVecEnv``). Both give the same observations, rewards, dones
     and infos, so the same training run; 'batched' falls back to 'per_copy' (with a warning) for
     a shield link that is not ideal (see ``train.training_env.training_vec_env``)."""
@@ -121,7 +121,10 @@ class TrainConfig:
                          reward=reward, stop_when_landed=self.stop_when_landed)
 
     def shield_config(self) -> ShieldConfig:
-        return ShieldConfig(enabled=self.shield, intervention_penalty=self.intervention_penalty)
+        """The training env's shield: summary infos (the learners read the team records and
+        the env's keys; the full table would cost 1.3 us more per agent-step)."""
+        return ShieldConfig(enabled=self.shield, intervention_penalty=self.intervention_penalty,
+                            infos="summary")
 
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

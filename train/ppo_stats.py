@@ -38,13 +38,16 @@ class TrainingStats:
         self._rollout = dict.fromkeys(_ROLLOUT_COUNTERS, 0.0)
 
     def update(self, infos: Sequence[Mapping[str, Any]], dones: Array) -> None:
-        """Read one vector-env step (infos and dones of every slot)."""
+        """Read one vector-env step (infos and dones of every slot): each copy's record once
+        (it is one dict shared by the copy's slots)."""
+        seen: set[int] = set()
         for info, done in zip(infos, dones, strict=True):
             # at a done step the infos hold the next episode's reset infos; ours are kept whole
             source = info.get("final_info", info) if done else info
             step = source.get(STEP_KEY)
-            if step is None:
+            if step is None or id(step) in seen:
                 continue
+            seen.add(id(step))
             self.env_steps += 1
             self.collisions += step["collisions"]
             for key in _ROLLOUT_COUNTERS:

@@ -5,7 +5,7 @@ training vector env of its copies, ``training_vec_env(TrainConfig, seed)``.
 which the SB3 statistics (:class:`train.ppo_stats.TrainingStats`) and the RLlib callback
 (:mod:`train.rllib_metrics`) read; :class:`RandomLandingTime` draws each episode's signal time.
 :func:`training_vec_env` steps the copies as one array world
-(:class:`aeroground_env.batched.BatchedVecEnv`, which writes the same records itself) or, with
+(:class:`shields.vec.ShieldedVecEnv`, which writes the same records itself) or, with
 ``vec_backend="per_copy"``, as ``make_env`` objects in an
 :class:`aeroground_env.vector.AeroGroundVecEnv`.
 """
@@ -21,11 +21,9 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 import aeroground_env
 from aeroground_env.collisions import KINDS
-from aeroground_env.env import TEAM_EPISODE_KEY, TEAM_KEY
 from shields import CBFShield
-from shields.qp import Status
+from shields.infos import TEAM_EPISODE_KEY, TEAM_KEY, team_records
 from train.ppo_config import TrainConfig
-from train.rollout import step_counts
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -33,21 +31,22 @@ if TYPE_CHECKING:
 Array = np.ndarray
 
 STEP_KEY = TEAM_KEY
-"""Info key of the per-step team record (:data:`aeroground_env.env.TEAM_KEY`)."""
+"""Info key of the per-step team record (:data:`shields.infos.TEAM_KEY`)."""
 EPISODE_KEY = TEAM_EPISODE_KEY
-"""Info key of the per-episode team record (:data:`aeroground_env.env.TEAM_EPISODE_KEY`)."""
+"""Info key of the per-episode team record (:data:`shields.infos.TEAM_EPISODE_KEY`)."""
 
 
 class TeamTelemetry(BaseParallelWrapper):
-    """Add env-level records to the infos, exactly once per env step, for the training stats.
+    """Add env-level records to the infos, once per env step, for the training stats.
 
-    On every step the info of the first agent that acted gets ``info["team"]``, the step's
-    :func:`train.rollout.step_counts` (the counts ``run_episode`` adds up): ``collisions``
-    (4,) new contact events by kind (AA, AG, GG, wall); ``agents`` filtered; ``intervened``
-    those the shield corrected; ``intervention`` the summed correction norms (m/s); ``rows``
-    the summed active constraint rows; ``relaxed`` and ``fallback`` QP statuses. On the
-    episode's last step it also gets ``info["team_episode"]``: ``return`` (all agents' rewards
-    summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and ``collisions`` (events).
+    On every step the info of every agent of the step gets ``info["team"]``, one dict shared by
+    them: :func:`shields.infos.team_records` of the step (the records the batched env writes):
+    ``collisions`` (4,) new contact events by kind (AA, AG, GG, wall); ``agents`` filtered;
+    ``intervened`` those the shield corrected; ``intervention`` the summed correction norms
+    (m/s); ``rows`` the summed active constraint rows; ``relaxed`` and ``fallback`` QP
+    statuses. On the episode's last step they also get ``info["team_episode"]``: ``return``
+    (all agents' rewards summed), ``length`` (steps), ``landed`` UAVs, ``n_pairs`` and
+    ``collisions`` (events). :meth:`agent_infos` adds the same to a finished agent's info.
 
     Parameters
     ----------
@@ -60,42 +59,46 @@ class TeamTelemetry(BaseParallelWrapper):
         self._collisions = np.zeros(len(KINDS), dtype=np.int64)
         self._return = 0.0
         self._length = 0
+        self._keys: dict[str, Any] = {}
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
         self._collisions = np.zeros(len(KINDS), dtype=np.int64)
         self._return, self._length = 0.0, 0
+        self._keys = {}
         return self.shield.reset(seed=seed, options=options)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        acting = list(self.shield.agents)
         obs, rewards, terminated, truncated, infos = self.shield.step(actions)
-        base = self.shield.unwrapped
-        assert base.last_step is not None
-        counts = step_counts(self.shield)
-        self._collisions += counts.new_contacts
+        base, report = self.shield.unwrapped, self.shield.last_report
+        assert base.last_step is not None and report is not None
+        contacts = base.last_step.new_contacts.astype(np.int64)
+        record = team_records(report, np.zeros(2 * base.config.n_pairs, dtype=np.intp), 1,
+                              contacts[None])[0]
+        self._collisions += contacts
         self._return += float(sum(rewards.values()))
         self._length += 1
-        first = infos[acting[0]]
-        first[STEP_KEY] = {
-            "collisions": counts.new_contacts,
-            "agents": counts.agents,
-            "intervened": counts.intervened,
-            "intervention": counts.intervention,
-            "rows": counts.rows,
-            "relaxed": int(counts.statuses[Status.RELAXED]),
-            "fallback": int(counts.statuses[Status.FALLBACK]),
-        }
+        self._keys = {STEP_KEY: record}
         if not self.shield.agents:
-            first[EPISODE_KEY] = {
+            self._keys[EPISODE_KEY] = {
                 "return": self._return,
                 "length": self._length,
                 "landed": int(base.world_state().landed.sum()),
                 "n_pairs": base.config.n_pairs,
                 "collisions": int(self._collisions.sum()),
             }
+        for info in infos.values():
+            info.update(self._keys)
         return obs, rewards, terminated, truncated, infos
+
+    def agent_infos(self, names: list[str]) -> dict[str, dict[str, Any]]:
+        """The shield's :meth:`~shields.wrapper.CBFShield.agent_infos` with the last step's
+        records."""
+        infos = self.shield.agent_infos(names)
+        for info in infos.values():
+            info.update(self._keys)
+        return infos
 
 
 class RandomLandingTime(BaseParallelWrapper):
@@ -142,7 +145,7 @@ def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
     """The SB3 vector env ``aeroground train`` samples from: ``config.n_envs`` copies of
     :func:`make_env`'s env, copy i reset with ``seed + i`` first.
 
-    ``vec_backend="batched"``: a :class:`aeroground_env.batched.BatchedVecEnv` (every copy one
+    ``vec_backend="batched"``: a :class:`shields.vec.ShieldedVecEnv` (every copy one
     slice of one array world, shielded in one call) with the training records and the signal
     time of :func:`landing_window`; ``"per_copy"``: an
     :class:`aeroground_env.vector.AeroGroundVecEnv` of :func:`make_env` objects. Both give the
@@ -160,8 +163,8 @@ def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
                       "one env object per copy (vec_backend 'per_copy')", UserWarning,
                       stacklevel=2)
     elif config.vec_backend == "batched":
-        from aeroground_env.batched import BatchedVecEnv
+        from shields.vec import ShieldedVecEnv
 
-        return BatchedVecEnv(config.env_config(), config.n_envs, shield, seed=seed,
-                             landing_window=landing_window(config), team=True)
+        return ShieldedVecEnv(config.env_config(), config.n_envs, shield, seed=seed,
+                              landing_window=landing_window(config), team=True)
     return AeroGroundVecEnv(partial(make_env, config), config.n_envs, seed=seed)

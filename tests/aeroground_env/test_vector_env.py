@@ -66,14 +66,19 @@ def test_matches_hand_stepped_copies_across_docking_time_limit_and_auto_reset(
                 slot = c * M + k
                 assert dones[slot] == over
                 info = infos[slot]
-                if a not in acting:  # finished before this step: blacked out
+                if a not in acting:  # finished before this step: blacked out, the same keys
                     seen["dead"] += 1
                     assert rewards[slot] == 0.0
-                    if over:  # a termination, with an empty final info and zero observation
-                        assert info["final_info"] == {} and "TimeLimit.truncated" not in info
+                    dead_info = env.agent_infos([a])[a]
+                    assert dead_info.keys() == infos[c * M + M - 1].keys() - {
+                        "final_info", "terminal_observation", "TimeLimit.truncated"}
+                    if over:  # a termination, with its final info and a zero observation
+                        assert "TimeLimit.truncated" not in info
+                        np.testing.assert_equal(info["final_info"], dead_info)
                         assert not info["terminal_observation"].any()
                     else:
-                        assert info == {} and not obs[slot].any()
+                        np.testing.assert_equal(info, dead_info)
+                        assert not obs[slot].any()
                     continue
                 assert rewards[slot] == np.float32(r[a])
                 expected = inf[a]

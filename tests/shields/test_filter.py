@@ -119,7 +119,7 @@ class _Spy:
 def test_the_shield_steps_through_its_filter_attribute() -> None:
     shield = CBFShield(aeroground_env.parallel_env(n_pairs=3))
     spy = _Spy(shield.filter)
-    shield.filter = spy
+    shield.shield.filter = spy  # the shielded step's filter (shields.step.ShieldStep)
     rng = np.random.default_rng(4)
     shield.reset(seed=5)
     for k in range(3):

@@ -67,8 +67,8 @@ def _expected(nested: dict[str, Any]) -> dict[str, Any]:
                 walk(f"{prefix}{key}_", item)
             return
         key = prefix.rstrip("_")
-        if isinstance(value, np.ndarray):
-            for axis, component in zip(AXES, value.tolist(), strict=False):
+        if isinstance(value, list):  # a velocity: x, y (, z)
+            for axis, component in zip(AXES, value, strict=False):
                 out[f"{key}_{axis}"] = component
         elif isinstance(value, str):
             out[key] = STATUS_CODES[value]
@@ -153,6 +153,9 @@ def test_bad_chains_are_refused() -> None:
         FlatInfos(env)
     with pytest.raises(TypeError, match="AeroGround"):
         FlatInfos(_Other())
+    summary = CBFShield(aeroground_env.parallel_env(n_pairs=2), ShieldConfig(infos="summary"))
+    with pytest.raises(ValueError, match=r"ShieldConfig\.infos='summary'"):
+        FlatInfos(summary)
 
 
 @pytest.mark.parametrize("shielded", [True, False], ids=["shielded", "plain"])

@@ -36,7 +36,7 @@ def test_info_telemetry_keys_and_counts() -> None:
     assert ugv["active"]["box"] == 4 and uav["speed_cap"] is None
     assert uav["n_active"] == sum(uav["active"].values())
     assert uav["status"] in {"optimal", "relaxed", "fallback"} and uav["age"] == 0
-    assert uav["u_safe"].shape == (3,) and ugv["u_nominal"].shape == (2,)
+    assert len(uav["u_safe"]) == 3 and len(ugv["u_nominal"]) == 2  # lists: json reads them
     assert infos["uav_2"]["cost"] == 0.0
     s = env.last_summary
     assert s.full_rows_uav == 12 and s.n_filtered == 8 and s.watcher_seconds > 0

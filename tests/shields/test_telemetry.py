@@ -1,4 +1,5 @@
-"""shields.telemetry: pure info and summary builders; the env's cost and clipped extended."""
+"""shields.telemetry and shields.infos: pure report, info and summary builders; the env's cost
+and clipped extended."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from aeroground_env.actions import agent_names
 from aeroground_env.rewards import intervention_penalty
 from shields import CBFShield, ShieldConfig, Watcher, telemetry
 from shields.constraints import PAD
+from shields.infos import shield_tables
 
 
 def test_cost_and_clipped_extend_what_the_env_reports() -> None:
@@ -86,12 +88,10 @@ def test_infos_and_summary_of_an_idle_step(make_state) -> None:
     n2 = 2 * config.n_pairs
     idle = telemetry.FilterResult.idle(n2)
     rows = telemetry.agent_rows(sel, n2)
-    names = agent_names(config.n_pairs)
-    index = {a: i for i, a in enumerate(names)}
-    infos = telemetry.agent_infos(names, index, config.n_pairs, idle, sel, rows, rows)
-    assert list(infos) == names
-    for name, info in infos.items():
-        i = index[name]
+    report = telemetry.ShieldReport(idle, sel, sel, rows, rows)
+    tables = shield_tables(report, np.arange(n2), "full")
+    assert len(tables) == len(agent_names(config.n_pairs))
+    for i, info in enumerate(tables):
         assert info["status"] == "optimal" and info["intervention"] == 0.0
         assert info["n_active"] == rows.n_active[i] == sum(info["active"].values())
         assert info["violations"] == rows.violations[i]

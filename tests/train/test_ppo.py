@@ -102,15 +102,15 @@ def test_batched_and_per_copy_vector_envs_train_the_same_policy(shield, tmp_path
     """The default batched world and one make_env object per copy give the same run: the same
     weights and observation statistics to the bit, the same training totals and episodes
     (returns included: the batched env sums a step's rewards in slot order, as TeamTelemetry)."""
-    from aeroground_env.batched import BatchedVecEnv
     from aeroground_env.vector import AeroGroundVecEnv
+    from shields.vec import ShieldedVecEnv
     from train.resume import read_state
 
     config = dataclasses.replace(SMOKE, **shield, timesteps=512, seed=3, checkpoint_every=0,
                                  eval_episodes=0, tensorboard=False)
     assert config.vec_backend == "batched"
     runs = {}
-    for backend, kind in (("batched", BatchedVecEnv), ("per_copy", AeroGroundVecEnv)):
+    for backend, kind in (("batched", ShieldedVecEnv), ("per_copy", AeroGroundVecEnv)):
         run = dataclasses.replace(config, vec_backend=backend, out=str(tmp_path / backend))
         assert isinstance(training_vec_env(run, seed=0), kind)
         result = train(run)
@@ -131,15 +131,15 @@ def test_batched_and_per_copy_vector_envs_train_the_same_policy(shield, tmp_path
 
 
 def test_a_lossy_shield_link_trains_on_one_env_object_per_copy(monkeypatch) -> None:
-    from aeroground_env.batched import BatchedVecEnv
     from aeroground_env.vector import AeroGroundVecEnv
     from shields.link import LinkConfig
+    from shields.vec import ShieldedVecEnv
 
     lossy = ShieldConfig(link=LinkConfig(loss=0.1))
     monkeypatch.setattr(TrainConfig, "shield_config", lambda self: lossy)
     with pytest.warns(UserWarning, match="ideal shield link"):
         venv = training_vec_env(SMOKE, seed=0)
-    assert isinstance(venv, AeroGroundVecEnv) and not isinstance(venv, BatchedVecEnv)
+    assert isinstance(venv, AeroGroundVecEnv) and not isinstance(venv, ShieldedVecEnv)
     assert all(telemetry.shield.link is not None for telemetry in venv.get_attr("env"))
     assert venv.reset().shape[0] == venv.num_envs
 
@@ -240,7 +240,8 @@ def test_time_limit_is_a_truncation_on_the_last_real_step_with_final_infos() -> 
     assert all(info["TimeLimit.truncated"] and "terminal_observation" in info for info in infos)
     finals = [info["final_info"] for info in infos]
     assert all("shield" in f and "cost" in f for f in finals)
-    assert sum(STEP_KEY in f for f in finals) == 2 and sum(EPISODE_KEY in f for f in finals) == 2
+    assert all(STEP_KEY in f and EPISODE_KEY in f for f in finals)
+    assert len({id(f[STEP_KEY]) for f in finals}) == 2  # one record per copy, in all its slots
     first = make_vec_env(lambda: make_env(config), n_copies=2, seed=5).reset()
     np.testing.assert_array_equal(make_vec_env(lambda: make_env(config), 2, 5).reset(), first)
 
@@ -255,7 +256,7 @@ def test_team_telemetry_counts_each_collision_event_once() -> None:
     stats = TrainingStats()
     while env.agents:
         obs, _, _, _, infos = env.step(policy.act(obs))
-        assert sum(STEP_KEY in info for info in infos.values()) == 1
+        assert len({id(info[STEP_KEY]) for info in infos.values()}) == 1  # one, in every info
         done = not env.agents
         stats.update(list(infos.values()), np.full(len(infos), done))
     reference = run_episode(CBFShield(aeroground_env.parallel_env(config=config.env_config()),

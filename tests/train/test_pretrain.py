@@ -12,14 +12,14 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
-from aeroground_env.batched import BatchedVecEnv
+from shields.vec import ShieldedVecEnv
 from train.ppo import train
 from train.ppo_config import TrainConfig
 from train.pretrain import clone, demonstrations
 
 
 def _model(config: TrainConfig):
-    raw = BatchedVecEnv(config.env_config(), config.n_envs, config.shield_config(), seed=0)
+    raw = ShieldedVecEnv(config.env_config(), config.n_envs, config.shield_config(), seed=0)
     venv = VecNormalize(raw, norm_obs=True, norm_reward=False)
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, seed=0, device="cpu",
                 policy_kwargs={"net_arch": [32, 32]})
