@@ -59,13 +59,20 @@ class BenchRow:
     fast_us_per_agent_p99: float
     shield_us_per_agent: float
     whole_shield_us_per_agent: float
-    """(shielded step - env step) / agents, the default ``fast`` QP: Watcher, QP, bookkeeping
-    and the info dicts (built on first read: not read here), us."""
+    """(shielded step - env step) / agents, the default ``fast`` QP and the summary infos
+    (``ShieldConfig(infos="summary")``): Watcher, QP, bookkeeping and the shield's info keys,
+    us (the env's own infos are in both steps)."""
     whole_compiled_us_per_agent: float
     """The same with ``ShieldConfig(backend="compiled")`` (nan without numba), us."""
-    whole_read_us_per_agent: float
-    """The same (``compiled`` where numba is, else ``fast``) with every agent's info read after
-    every step, minus the env's step with its infos read (the next ``steps`` steps), us."""
+    whole_full_us_per_agent: float
+    """The same (``compiled`` where numba is, else ``fast``) with the full info table
+    (``infos="full"``, the default), on the next ``steps`` steps, us."""
+    summary_infos_us_per_agent: float
+    """The shield's part of the infos at ``infos="summary"``: the step's report (row statistics)
+    and the keys added to the env's dicts, on a step's result, us per agent (target <= 1 at
+    N = 1000)."""
+    full_infos_us_per_agent: float
+    """The same at ``infos="full"``, us per agent."""
     compiled_us_per_agent: float
     """The ``compiled`` QP backend on the same problems, us per agent (nan without numba)."""
     clarabel_us_per_agent: float
@@ -88,18 +95,18 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     n, model, cfg = args
     envs = _Steps(n, model, cfg)
     for _ in range(cfg.warmup):
-        for k in range(3):
+        for k in range(4):
             envs.step(k)
     times: dict[str, list[float]] = {"env": [], "shield": [], "fastest": []}
     for _ in range(cfg.steps):  # (1)
         for k, name in enumerate(times):
             times[name].append(envs.step(k))
     qp = _time_qps(envs, cfg)  # (2)
-    # (3): the infos read stay alive until the next step's, so they get steps of their own
-    env_read_t, fastest_read_t = [], []
+    infos_us = _time_infos(envs.shielded, 2 * n)
+    env_full_t, full_t = [], []  # (3)
     for _ in range(cfg.steps):
-        env_read_t.append(envs.step(0, read=True))
-        fastest_read_t.append(envs.step(2, read=True))
+        env_full_t.append(envs.step(0))
+        full_t.append(envs.step(3))
     agents_n = 2 * n
     med = lambda xs: float(np.median(xs))  # noqa: E731
     p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
@@ -114,7 +121,8 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         whole_shield_us_per_agent=1e6 * (med(shield_t) - med(env_t)) / agents_n,
         whole_compiled_us_per_agent=(1e6 * (med(fastest_t) - med(env_t)) / agents_n
                                      if envs.compiled else float("nan")),
-        whole_read_us_per_agent=1e6 * (med(fastest_read_t) - med(env_read_t)) / agents_n,
+        whole_full_us_per_agent=1e6 * (med(full_t) - med(env_full_t)) / agents_n,
+        summary_infos_us_per_agent=infos_us["summary"], full_infos_us_per_agent=infos_us["full"],
         compiled_us_per_agent=(1e6 * med(qp["compiled_per"]) if qp["compiled_per"]
                                else float("nan")),
         clarabel_us_per_agent=1e6 * med(slow["clarabel"]),
@@ -129,9 +137,9 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
 
 
 class _Steps:
-    """The three envs of a configuration, stepped on the nominal policy's actions: 0 the bare
+    """The four envs of a configuration, stepped on the nominal policy's actions: 0 the bare
     env, 1 the shielded one (``fast``), 2 the shield with the compiled QP (``fast`` without
-    numba)."""
+    numba), both with summary infos, and 3 that one with the full info table."""
 
     def __init__(self, n: int, model: str, cfg: BenchConfig) -> None:
         import aeroground_env
@@ -143,26 +151,28 @@ class _Steps:
                       max_cycles=10 * (cfg.steps + cfg.warmup))
         self.compiled = importlib.util.find_spec("numba") is not None
         raw = aeroground_env.parallel_env(**kwargs)
-        self.shielded = CBFShield(aeroground_env.parallel_env(**kwargs))
+        self.shielded = CBFShield(aeroground_env.parallel_env(**kwargs),
+                                  ShieldConfig(infos="summary"))
+        backend = "compiled" if self.compiled else "fast"
         fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
-                            ShieldConfig(backend="compiled" if self.compiled else "fast"))
-        self.envs = (raw, self.shielded, fastest)
+                            ShieldConfig(backend=backend, infos="summary"))
+        full = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(backend=backend))
+        self.envs = (raw, self.shielded, fastest, full)
         self.policy = NominalPolicy(raw)
         self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
         if self.compiled:  # compile outside the timed steps
             solve(self.shielded.qp_problem(self.policy.act(self.current[1]))[1], "compiled")
 
-    def step(self, k: int, read: bool = False) -> float:
-        """Seconds of env k's step on its policy's actions (and of reading its infos); an
-        episode that ended starts again, untimed."""
+    def step(self, k: int) -> float:
+        """Seconds of env k's step on its policy's actions; an episode that ended starts
+        again, untimed."""
         env = self.envs[k]
         if not env.agents:
             self.current[k] = env.reset(seed=k + 1)[0]
         actions = self.policy.act(self.current[k])
         t0 = time.perf_counter()
-        self.current[k], *_, infos = env.step(actions)
-        elapsed = time.perf_counter() - t0
-        return elapsed + (_read_all(infos) if read else 0.0)
+        self.current[k], *_ = env.step(actions)
+        return time.perf_counter() - t0
 
 
 def _time_qps(envs: _Steps, cfg: BenchConfig) -> dict[str, Any]:
@@ -202,12 +212,31 @@ def _time_qps(envs: _Steps, cfg: BenchConfig) -> dict[str, Any]:
     return out
 
 
-def _read_all(infos: dict[str, dict[str, Any]]) -> float:
-    """Seconds to read every key of every agent's info (each is built on its first read)."""
-    t0 = time.perf_counter()
-    for info in infos.values():
-        len(info)
-    return time.perf_counter() - t0
+def _time_infos(shielded: Any, agents: int, repeats: int = 7) -> dict[str, float]:
+    """The shield's part of the last step's infos per level (its report from the step's
+    result and rows, and the keys added to fresh env dicts, minus building those), us per
+    agent: the median of ``repeats``."""
+    from aeroground_env.infos import env_infos
+    from shields.infos import extend_infos
+    from shields.telemetry import agent_rows
+
+    last, base = shielded.last_report, shielded.unwrapped
+    rows = np.arange(agents)
+    arrays = base.info_arrays  # the env's arrays of the same step
+    out = {}
+    for level in ("summary", "full"):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            env_infos(arrays, rows)
+            t1 = time.perf_counter()
+            report = type(last)(last.result, last.before, last.after,
+                                agent_rows(last.before, agents), agent_rows(last.after, agents),
+                                last.policy_clipped)
+            extend_infos(env_infos(arrays, rows), rows, report, level)
+            times.append(time.perf_counter() - t1 - (t1 - t0))
+        out[level] = 1e6 * float(np.median(times)) / agents
+    return out
 
 
 MPE_SPREAD = "simple_spread_v4"
@@ -302,7 +331,8 @@ def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> di
         if np.isfinite(kin[1000]["compiled_us_per_agent"]):
             out["compiled_us_per_agent_N1000"] = kin[1000]["compiled_us_per_agent"]
             out["whole_compiled_us_per_agent_N1000"] = kin[1000]["whole_compiled_us_per_agent"]
-        out["whole_read_us_per_agent_N1000"] = kin[1000]["whole_read_us_per_agent"]
+        out["whole_full_us_per_agent_N1000"] = kin[1000]["whole_full_us_per_agent"]
+        out["summary_infos_us_per_agent_N1000"] = kin[1000]["summary_infos_us_per_agent"]
         out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
         if 10 in kin:
             out["per_agent_N1000_vs_N10"] = (kin[1000]["shield_us_per_agent"]
@@ -334,6 +364,8 @@ TARGETS = (
     ("whole_compiled_us_per_agent_N1000", "<=", 3.0,
      "whole shield (with - without), compiled QP, us per agent, N = 1000"),
     ("compiled_us_per_agent_N1000", "<=", 0.3, "compiled QP, us per agent, N = 1000"),
+    ("summary_infos_us_per_agent_N1000", "<=", 1.0,
+     "the shield's summary infos, us per agent, N = 1000"),
     ("shielded_vs_env_N100", "<=", 2.0, "shielded / unshielded step, N = 100 (kinematic)"),
     ("per_agent_N1000_vs_N10", "<=", 1.5, "shield time per agent, N = 1000 vs N = 10"),
     ("peak_mb_N1000", "<=", 500.0, "peak memory at N = 1000, MB"),
@@ -344,7 +376,7 @@ def table(result: dict[str, Any]) -> str:
     """Plain-text report: per-configuration figures, mpe2, derived targets."""
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
             "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "whole compiled",
-            "whole read", "clarabel us/ag",
+            "whole full", "summary infos", "clarabel us/ag",
             "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB")
     lines = ["  ".join(f"{h:>10}" for h in head)]
     for r in result["rows"]:
@@ -352,7 +384,8 @@ def table(result: dict[str, Any]) -> str:
                 r["fast_ms"], r["fast_us_per_agent"], r["fast_us_per_agent_p99"],
                 r["compiled_us_per_agent"], r["shield_us_per_agent"],
                 r["whole_shield_us_per_agent"], r["whole_compiled_us_per_agent"],
-                r["whole_read_us_per_agent"], r["clarabel_us_per_agent"],
+                r["whole_full_us_per_agent"], r["summary_infos_us_per_agent"],
+                r["clarabel_us_per_agent"],
                 r["cvxpy_us_per_agent"],
                 r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])
         lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"

@@ -9,7 +9,7 @@ With random actions, shielded and unshielded, for each N (pairs) and UAV model:
 * ``per-copy``: :class:`aeroground_env.AeroGroundVecEnv` (one env object per copy) with B in
   ``per_copy`` (8);
 * ``vector_env``: what ``aeroground_env.vector_env(B, shield=..., n_pairs=N, ...)`` returns, the
-  batched world (:class:`aeroground_env.batched.BatchedVecEnv`: one Watcher and one QP call per
+  batched world (:class:`shields.vec.ShieldedVecEnv`: one Watcher and one QP call per
   step across all copies), with B in ``batches`` (1, 8, 64, 256).
 
 An agent-step is one slot of one vector step (B * 2N per step; the PettingZoo env counts the
@@ -43,6 +43,9 @@ import numpy as np
 import aeroground_env
 from benchmarks.bench import machine
 from shields import CBFShield, ShieldConfig
+
+SHIELD = ShieldConfig(infos="summary")
+"""The shield of every shielded row: summary infos, as ``aeroground train`` samples with."""
 
 ACCEPT_PAIRS, ACCEPT_RATIO = 3, 50.0
 """The target: ``vector_env`` at its largest B >= 50x the SuperSuit path at N = 3, shield on."""
@@ -101,7 +104,7 @@ class TimedShield(CBFShield):
 def _copy(n: int, model: str, max_cycles: int, shield: bool) -> Any:
     """One PettingZoo env: ``TimedShield(parallel_env)`` or the bare ``parallel_env``."""
     env = aeroground_env.parallel_env(n_pairs=n, uav_model=model, max_cycles=max_cycles)
-    return TimedShield(env, ShieldConfig()) if shield else env
+    return TimedShield(env, SHIELD) if shield else env
 
 
 class _Timer:
@@ -198,7 +201,7 @@ def _specs(n: int, model: str, cfg: VectorBenchConfig) -> list[_Spec]:
             c(), 1, on, seed=0)))
         specs.extend(_Spec("per-copy", b, on, lambda c=copy, b=b, on=on: _VecTimer(
             AeroGroundVecEnv(c, b, seed=0), b, on, seed=0)) for b in cfg.per_copy)
-        shield = ShieldConfig() if on else None
+        shield = SHIELD if on else None
         specs.extend(_Spec("vector_env", b, on, lambda b=b, shield=shield: _VecTimer(
             aeroground_env.vector_env(b, shield=shield, seed=0, n_pairs=n, uav_model=model,
                                       max_cycles=cfg.max_cycles), b, False, seed=0))

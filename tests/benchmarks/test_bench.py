@@ -17,9 +17,11 @@ def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
                 "cvxpy_us_per_agent", "agent_steps_per_s", "peak_mb"):
         assert row[key] > 0, key
     for key in ("whole_shield_us_per_agent", "whole_compiled_us_per_agent",
-                "whole_read_us_per_agent"):  # differences of medians: any sign, but a number
+                "whole_full_us_per_agent"):  # differences of medians: any sign, but a number
         assert isinstance(row[key], float) and (math.isfinite(row[key]) or math.isnan(row[key]))
-    assert math.isfinite(row["whole_read_us_per_agent"])
+    assert math.isfinite(row["whole_full_us_per_agent"])
+    for key in ("summary_infos_us_per_agent", "full_infos_us_per_agent"):
+        assert math.isfinite(row[key]), key
     assert derived([row], []) == {}  # no N = 1000 or 50 row: no targets
 
 

@@ -25,7 +25,7 @@ def test_vector_bench_rows_ratios_and_acceptance() -> None:
         if r["path"] == "supersuit":
             assert r["vs_supersuit"] == 1.0
         if r["path"] == "vector_env":
-            assert r["impl"] == "BatchedVecEnv"
+            assert r["impl"] == ("ShieldedVecEnv" if r["shield"] else "BatchedVecEnv")
     acc = result["acceptance"]
     assert acc["pairs"] == 1 and acc["batch"] == 2 and acc["met"] is None  # not at N = 3
     assert set(acc["ratios"]) == {"kinematic"}
