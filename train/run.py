@@ -59,12 +59,23 @@ def run_command(args: argparse.Namespace) -> int:
              "uav_model": config.uav_model, "landing_time": config.landing_time,
              "max_cycles": config.max_cycles, "backend": args.backend,
              "pairwise": args.pairwise}
+    episodes, first = _run_seeds(args, env, policy, config.max_cycles, recorder, fixed)
+    env.close()
+    _report(args, config, episodes, first, recorder)
+    return 0
+
+
+def _run_seeds(args: argparse.Namespace, env: CBFShield, policy: Any, max_cycles: int,
+               recorder: FrameRecorder | None,
+               fixed: dict[str, Any]) -> tuple[list[EpisodeMetrics], EpisodeMetrics | None]:
+    """The episodes of ``run_command`` (logged and resumed with ``--log``): every seed's
+    metrics and the first episode's (traced when plotted or recorded; None when skipped)."""
     seeds = [args.seed + k for k in range(args.episodes)]
     first: EpisodeMetrics | None = None
     # Ctrl-C stops after the current episode when there is a file to keep it in
     stopper = StopRequest() if args.log else contextlib.nullcontext(StopRequest())
     with EpisodeLog(args.log, RUN_SCHEMA, fixed, args.resume) as log, stopper as stop:
-        bar = tqdm(total=args.episodes * config.max_cycles, unit="step", disable=None,
+        bar = tqdm(total=args.episodes * max_cycles, unit="step", disable=None,
                    file=sys.stderr, desc=f"{args.policy}, shield {'on' if args.shield else 'off'}")
         for k, seed in enumerate(seeds):
             if stop:
@@ -89,10 +100,15 @@ def run_command(args: argparse.Namespace) -> int:
             first = metrics if k == 0 else first
             if (seed,) not in log:
                 log.append(metrics_row(metrics))
-            bar.update(config.max_cycles * (k + 1) - bar.n)
+            bar.update(max_cycles * (k + 1) - bar.n)
         bar.close()
         episodes = [metrics_from_row(row) for row in log.rows((s,) for s in seeds)]
-    env.close()
+    return episodes, first
+
+
+def _report(args: argparse.Namespace, config: Any, episodes: list[EpisodeMetrics],
+            first: EpisodeMetrics | None, recorder: FrameRecorder | None) -> None:
+    """Write the recording and plots, then print the summary (a table, or ``--json``)."""
     summary = summarize(episodes)
     written: list[str] = []
     if recorder is not None:
@@ -117,4 +133,3 @@ def run_command(args: argparse.Namespace) -> int:
         print(summary_table(summary, title))
         for path in written:
             print(f"wrote {path}")
-    return 0
