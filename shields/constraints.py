@@ -149,13 +149,29 @@ class ConstraintSet:
     an info or a summary reads them). Read-only.
     """
 
-    __slots__ = ("_uav", "data", "n_pairs", "step", "ugv")
+    __slots__ = ("_uav", "_uav_values", "data", "n_pairs", "step", "ugv")
 
     def __init__(self, uav: RowBlock | Callable[[], RowBlock], ugv: RowBlock,
                  data: ConstraintData, step: int, n_pairs: int) -> None:
         for name, value in (("_uav", uav), ("ugv", ugv), ("data", data), ("step", step),
-                            ("n_pairs", n_pairs)):
+                            ("n_pairs", n_pairs), ("_uav_values", None)):
             object.__setattr__(self, name, value)
+
+    def with_uav_values(self, values: Callable[[], tuple[Array, Array, Array]]) -> ConstraintSet:
+        """This set, able to give the flying UAVs' barrier values without building their block:
+        ``values()`` -> (agents (M,), h_min (M,), violations (M,)) (:meth:`uav_values`)."""
+        object.__setattr__(self, "_uav_values", values)
+        return self
+
+    def uav_values(self) -> tuple[Array, Array, Array]:
+        """(agents (M,), h_min (M,) inf without rows, violations (M,)) of the UAV block's rows
+        at the env's radii: from the block when it is built, else from the values function."""
+        if isinstance(self._uav, RowBlock) or self._uav_values is None:
+            block = self.uav
+            real = block.kind != PAD
+            return (block.agents, np.where(real, block.h_true, np.inf).min(axis=1, initial=np.inf),
+                    np.count_nonzero(real & (block.h_true < 0), axis=1))
+        return self._uav_values()
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"ConstraintSet is read-only (tried to set {name!r})")

@@ -98,7 +98,7 @@ def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[
         n_active, rows.per_kind[np.ix_(agents, [k for k, _ in REPORTED_KINDS])].tolist(),
         np.where(uav, before.full_rows_uav, before.full_rows_ugv).tolist(),
         rows.overflow[agents].tolist(), result.binding[agents].tolist(), inter, h_min,
-        report.rows_after.violations[agents].tolist(), status, result.slack[agents].tolist(),
+        report.violations[agents].tolist(), status, result.slack[agents].tolist(),
         u_nominal, u_safe, result.age[agents].tolist(), result.watchdog[agents].tolist(),
         _none_if_inf(before.data.speed_cap[agents]), strict=True)
     return [{"n_active": a, "active": {"AA": aa, "AGO": ago, "AGC": agc, "GG": gg, "box": box},
@@ -119,7 +119,7 @@ def extend_infos(infos: Sequence[dict[str, Any]], agents: Sequence[int] | Array,
     if level != "off":
         for info, table in zip(infos, shield_tables(report, rows, level), strict=True):
             info["shield"] = table
-    violations = report.rows_after.violations[rows]
+    violations = report.violations[rows]
     clip = report.policy_clipped
     clipped = np.zeros(len(rows), dtype=bool) if clip is None else clip[rows]
     for k in np.flatnonzero((violations > 0) | clipped).tolist():

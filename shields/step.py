@@ -26,7 +26,13 @@ from shields.constraints import ConstraintSet
 from shields.filter import ShieldFilter
 from shields.infos import extend_infos
 from shields.link import Link
-from shields.telemetry import AgentRows, AgentRowsCache, FilterResult, ShieldReport
+from shields.telemetry import (
+    AgentRowsCache,
+    AgentValues,
+    FilterResult,
+    ShieldReport,
+    agent_values,
+)
 from shields.watcher import Watcher
 
 __all__ = ["Filtered", "ShieldStep"]
@@ -107,18 +113,17 @@ class ShieldStep:
         applied = result.u_safe if self.config.enabled else result.u_nominal
         return Filtered(self.filter.normalized(applied), result, used)
 
-    def row_stats(self, rows: ConstraintSet) -> AgentRows:
-        """The row statistics (2P,) of ``rows`` (cached: a step's selection is the next step's
-        rows in use on the ideal link)."""
-        return self._rows(rows)
+    def values(self, rows: ConstraintSet) -> AgentValues:
+        """The barrier values (2P,) of ``rows`` (:func:`shields.telemetry.agent_values`)."""
+        return agent_values(rows, self.n_agents)
 
     def report(self, result: FilterResult, used: ConstraintSet, policy_clipped: Array | None,
-               rows_after: AgentRows | None = None) -> ShieldReport:
-        """The step's report, after :meth:`select` on the new state: ``rows_after`` the row
-        statistics after the step when they are not the current selection's (a batched
+               values_after: AgentValues | None = None) -> ShieldReport:
+        """The step's report, after :meth:`select` on the new state: ``values_after`` the
+        barrier values after the step when they are not the current selection's (a batched
         world's copies that ended and were reset)."""
         assert self.selection is not None
-        after = self._rows(self.selection) if rows_after is None else rows_after
+        after = self.values(self.selection) if values_after is None else values_after
         return ShieldReport(result, used, self.selection, self._rows(used), after,
                             policy_clipped)
 

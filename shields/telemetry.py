@@ -142,20 +142,40 @@ def _scatter_block(block: RowBlock, n_active: Array, per_kind: Array, overflow: 
     violations[rows] = np.count_nonzero(real & (block.h_true < 0), axis=1)
 
 
-def replace_agents(rows: AgentRows, agents: Array, local: AgentRows) -> AgentRows:
-    """``rows`` with the statistics of ``agents`` (K,) replaced by ``local`` (K rows, in
-    ``agents`` order): e.g. a batched world's copies that ended, from their last state."""
-    fields = {}
-    for name in ("n_active", "per_kind", "overflow", "h_min", "violations"):
-        value = getattr(rows, name).copy()
-        value[agents] = getattr(local, name)
-        fields[name] = value
-    return AgentRows(**fields)
+@dataclass(frozen=True)
+class AgentValues:
+    """A constraint set's barrier values per agent, ``possible_agents`` order (2N,): h_min (inf
+    without rows) and violations (rows with h < 0), at the env's radii."""
+
+    h_min: Array
+    violations: Array
+
+    def replace(self, agents: Array, local: AgentValues) -> AgentValues:
+        """These values with those of ``agents`` (K,) replaced by ``local`` (K rows, in
+        ``agents`` order): e.g. a batched world's copies that ended, from their last state."""
+        h_min, violations = self.h_min.copy(), self.violations.copy()
+        h_min[agents], violations[agents] = local.h_min, local.violations
+        return AgentValues(h_min, violations)
+
+
+def agent_values(sel: ConstraintSet, n_agents: int) -> AgentValues:
+    """The barrier values per agent of ``sel`` (agents without rows: h_min inf, 0 violations);
+    the UAVs' without building their block where the set can (a fresh selection)."""
+    h_min = np.full(n_agents, np.inf)
+    violations = np.zeros(n_agents, dtype=int)
+    agents, uav_h, uav_v = sel.uav_values()
+    h_min[agents], violations[agents] = uav_h, uav_v
+    block = sel.ugv
+    if len(block.agents):
+        real = block.kind != PAD
+        h_min[block.agents] = np.where(real, block.h_true, np.inf).min(axis=1)
+        violations[block.agents] = np.count_nonzero(real & (block.h_true < 0), axis=1)
+    return AgentValues(h_min, violations)
 
 
 class AgentRowsCache:
-    """:func:`agent_rows` of the last two constraint sets seen (the batched env reads the
-    Watcher's set of a step for both that step's infos and its copies' reset infos)."""
+    """:func:`agent_rows` of the last two constraint sets seen (on the ideal link a step's
+    selection is the next step's rows in use)."""
 
     def __init__(self, n_agents: int) -> None:
         self.n_agents = n_agents
@@ -173,24 +193,30 @@ class AgentRowsCache:
 @dataclass(frozen=True)
 class ShieldReport:
     """What the shield reports about one step, as arrays in agent order (2P,): the filters'
-    ``result``, the set they used (``before``) and the Watcher's set after the step
-    (``after``: its barrier values measure the step), the row statistics of the two, and
-    ``policy_clipped`` (2P,) bool the policy's actions clipped by ``stack_actions`` (None: no
-    policy actions, e.g. at reset). :mod:`shields.infos` builds the info dicts from it."""
+    ``result``, the set they used (``before``: its row statistics ``rows_before``) and the
+    Watcher's set after the step (``after``: its barrier values ``values_after`` measure the
+    step), and ``policy_clipped`` (2P,) bool the policy's actions clipped by
+    ``stack_actions`` (None: no policy actions, e.g. at reset). :mod:`shields.infos` builds
+    the info dicts from it."""
 
     result: FilterResult
     before: ConstraintSet
     after: ConstraintSet
     rows_before: AgentRows
-    rows_after: AgentRows
+    values_after: AgentValues
     policy_clipped: Array | None = None
 
     @property
     def h_min(self) -> Array:
         """(2P,) each agent's smallest barrier value after the step, env radii; the rows it used
         when it has none after (e.g. just docked); inf: no rows at all."""
-        after = self.rows_after.h_min
+        after = self.values_after.h_min
         return np.where(np.isfinite(after), after, self.rows_before.h_min)
+
+    @property
+    def violations(self) -> Array:
+        """(2P,) each agent's rows with h < 0 after the step (env radii)."""
+        return self.values_after.violations
 
 
 def step_summary(

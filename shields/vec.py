@@ -63,7 +63,7 @@ class ShieldedVecEnv(BatchedVecEnv):
         """The shielded step of the world (:mod:`shields.step`)."""
         self.watcher, self.filter = self.shield.watcher, self.shield.filter
         self._filtered: Filtered | None = None
-        self._rows_after: telemetry.AgentRows | None = None
+        self._values_after: telemetry.AgentValues | None = None
         self.last_report: ShieldReport | None = None
         """The last step's (or reset's) report as arrays, every agent of the world."""
         super().__init__(config, num_envs, seed=seed, landing_window=landing_window)
@@ -92,13 +92,12 @@ class ShieldedVecEnv(BatchedVecEnv):
 
     def _after_step(self, last: LastStep | None) -> None:
         self.shield.select(self.world.world_state())
-        rows_after = None
+        values = None
         if last is not None:  # the ended copies' barrier values: their last state's rows
             assert self.shield.selection is not None
-            rows_after = self.shield.row_stats(self.shield.selection)
-            local = telemetry.agent_rows(self.watcher.select(last.state), len(last.agents))
-            rows_after = telemetry.replace_agents(rows_after, last.agents, local)
-        self._rows_after = rows_after
+            local = telemetry.agent_values(self.watcher.select(last.state), len(last.agents))
+            values = self.shield.values(self.shield.selection).replace(last.agents, local)
+        self._values_after = values
 
     def _extend_infos(self, infos: list[dict[str, Any]], outcome: StepOutcome | None) -> None:
         if outcome is None:
@@ -106,7 +105,7 @@ class ShieldedVecEnv(BatchedVecEnv):
         else:
             assert self._filtered is not None
             report = self.shield.report(self._filtered.result, self._filtered.used,
-                                        outcome.policy_clipped, self._rows_after)
+                                        outcome.policy_clipped, self._values_after)
             self.last_report = report
         self.shield.extend_infos(infos, self._all_agents, report)
 

@@ -260,7 +260,42 @@ class Watcher:
                 data = constraints.with_yield_rows(data, agent[dropped], other[dropped],
                                                    kind[dropped], shared[dropped],
                                                    point[dropped], vel[dropped])
-        return self.rows(state, data, np.zeros(2 * n))
+        rows = self.rows(state, data, np.zeros(2 * n))
+        return rows.with_uav_values(lambda: self.uav_values(state, data))
+
+    def uav_values(self, state: WorldState, data: ConstraintData) -> tuple[Array, Array, Array]:
+        """The flying UAVs' barrier values of a fresh selection (``data`` taken at ``state``)
+        without their rows: (agents (M,), h_min (M,), violations (M,)) at the env's radii, the
+        same values the UAV block of :meth:`rows` holds (its box rows and one row per data
+        slot; the funnel's extra rows and the reach's carry no value of their own). What the
+        infos report after a step, at a fraction of the rows' cost."""
+        flying = np.flatnonzero(~state.landed)
+        own = state.uav_pos[flying]
+        box = self.uav_box.of(own)
+        h_box = box.h + self._uav_box_true
+        h_min = h_box.min(axis=1, initial=np.inf)
+        violations = np.count_nonzero(h_box < 0, axis=1)
+        count = data.count[flying]
+        if count.sum() == 0:
+            return flying, h_min, violations
+        row = np.repeat(np.arange(len(flying)), count)
+        col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
+        slot = flying[row] * data.kind.shape[1] + col
+        k = data.kind.reshape(-1)[slot]
+        point, vel = data.point.reshape(-1, 3)[slot], data.vel.reshape(-1, 3)[slot]
+        rel = own[row] - point
+        funnel = k == AGC
+        radius = self.radius[k]
+        hv = barriers.sphere(rel, vel, radius).h
+        if funnel.any():
+            cfg = self.env_config
+            hv[funnel] = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha,
+                                                 cfg.beta, self.gamma).h
+        true_margin = radius**2 - self.true_radius[k] ** 2
+        h_true = hv + np.where(funnel, self.config.landing_margin, true_margin)
+        np.minimum.at(h_min, row, h_true)
+        violations += np.bincount(row[h_true < 0], minlength=len(flying))
+        return flying, h_min, violations
 
     def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
                    escape: Array, lifetime: bool = True) -> Array:

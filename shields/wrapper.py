@@ -169,7 +169,7 @@ class CBFShield(BaseParallelWrapper):
     def last_h_min(self) -> Array | None:
         """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
         rows, e.g. docked); None before the first reset."""
-        return None if self.last_report is None else self.last_report.rows_after.h_min
+        return None if self.last_report is None else self.last_report.values_after.h_min
 
     def render(self) -> Array | None:
         """The env's frame with the agents the shield is correcting marked (None without a

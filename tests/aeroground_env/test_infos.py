@@ -108,7 +108,7 @@ def test_the_shield_reports_arrays_for_many_agents() -> None:
     for agent, info in infos.items():
         i = index[agent]
         assert info["cost"] == env.unwrapped.last_step.contacts.counts[i].sum() \
-            + report.rows_after.violations[i]
+            + report.violations[i]
     assert report.h_min.shape == (6,) and np.isfinite(report.h_min).all()
 
 

@@ -88,7 +88,7 @@ def test_infos_and_summary_of_an_idle_step(make_state) -> None:
     n2 = 2 * config.n_pairs
     idle = telemetry.FilterResult.idle(n2)
     rows = telemetry.agent_rows(sel, n2)
-    report = telemetry.ShieldReport(idle, sel, sel, rows, rows)
+    report = telemetry.ShieldReport(idle, sel, sel, rows, telemetry.agent_values(sel, n2))
     tables = shield_tables(report, np.arange(n2), "full")
     assert len(tables) == len(agent_names(config.n_pairs))
     for i, info in enumerate(tables):
@@ -99,3 +99,26 @@ def test_infos_and_summary_of_an_idle_step(make_state) -> None:
     assert summary.n_filtered == 0 and summary.intervention_max == 0.0
     assert set(summary.h_min) == set(telemetry.FAMILIES) == set(summary.violations)
     assert sum(summary.violations.values()) == rows.violations.sum()
+
+
+def test_barrier_values_without_the_uav_block_equal_the_blocks(make_state) -> None:
+    """A fresh selection reports the UAVs' barrier values (h_min, violations) without building
+    their rows: exactly the values the block holds, on dense states of both models, with
+    docked UAVs, violations and capacity overflow."""
+    rng = np.random.default_rng(11)
+    seen_violations = 0
+    for model in ("kinematic", "dynamic"):
+        for n, spread in ((6, 0.15), (12, 0.3), (30, 0.5)):
+            config = EnvConfig(n_pairs=n, uav_model=model)
+            watcher = Watcher(config, ShieldConfig(capacity=12))
+            for _ in range(4):
+                state = make_state(config, rng, spread=spread, landed_share=0.25)
+                sel = watcher.select(state)
+                fast = sel.uav_values()
+                built = sel.uav  # now from the block
+                slow = sel.uav_values()
+                assert len(built.agents) == len(fast[0])
+                for a, b in zip(fast, slow, strict=True):
+                    np.testing.assert_array_equal(a, b)
+                seen_violations += int(fast[2].sum())
+    assert seen_violations > 0
