@@ -218,7 +218,7 @@ def _time_infos(shielded: Any, agents: int, repeats: int = 7) -> dict[str, float
     agent: the median of ``repeats``."""
     from aeroground_env.infos import env_infos
     from shields.infos import extend_infos
-    from shields.telemetry import agent_rows, agent_values
+    from shields.telemetry import agent_values
 
     last, base = shielded.last_report, shielded.unwrapped
     rows = np.arange(agents)
@@ -231,8 +231,7 @@ def _time_infos(shielded: Any, agents: int, repeats: int = 7) -> dict[str, float
             env_infos(arrays, rows)
             t1 = time.perf_counter()
             report = type(last)(last.result, last.before, last.after,
-                                agent_rows(last.before, agents), agent_values(last.after, agents),
-                                last.policy_clipped)
+                                agent_values(last.after, agents), last.policy_clipped)
             extend_infos(env_infos(arrays, rows), rows, report, level)
             times.append(time.perf_counter() - t1 - (t1 - t0))
         out[level] = 1e6 * float(np.median(times)) / agents

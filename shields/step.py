@@ -27,7 +27,6 @@ from shields.filter import ShieldFilter
 from shields.infos import extend_infos
 from shields.link import Link
 from shields.telemetry import (
-    AgentRowsCache,
     AgentValues,
     FilterResult,
     ShieldReport,
@@ -73,7 +72,6 @@ class ShieldStep:
         self.state: WorldState | None = None
         self.selection: ConstraintSet | None = None
         """The Watcher's rows at :attr:`state` (the next step's)."""
-        self._rows = AgentRowsCache(self.n_agents)
 
     def select(self, state: WorldState, send: bool = True) -> ConstraintSet:
         """The Watcher's rows at ``state``, kept for the next step; ``send`` puts them on the
@@ -124,8 +122,7 @@ class ShieldStep:
         world's copies that ended and were reset)."""
         assert self.selection is not None
         after = self.values(self.selection) if values_after is None else values_after
-        return ShieldReport(result, used, self.selection, self._rows(used), after,
-                            policy_clipped)
+        return ShieldReport(result, used, self.selection, after, policy_clipped)
 
     def idle_report(self) -> ShieldReport:
         """The report of a reset: nothing filtered yet, the rows those of the current

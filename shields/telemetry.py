@@ -5,6 +5,7 @@ result and the Watcher's rows (arrays in agent order, 2P rows).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,23 +174,6 @@ def agent_values(sel: ConstraintSet, n_agents: int) -> AgentValues:
     return AgentValues(h_min, violations)
 
 
-class AgentRowsCache:
-    """:func:`agent_rows` of the last two constraint sets seen (on the ideal link a step's
-    selection is the next step's rows in use)."""
-
-    def __init__(self, n_agents: int) -> None:
-        self.n_agents = n_agents
-        self._cache: list[tuple[ConstraintSet, AgentRows]] = []
-
-    def __call__(self, sel: ConstraintSet) -> AgentRows:
-        for cached, rows in self._cache:
-            if cached is sel:
-                return rows
-        rows = agent_rows(sel, self.n_agents)
-        self._cache = [*self._cache[-1:], (sel, rows)]
-        return rows
-
-
 @dataclass(frozen=True)
 class ShieldReport:
     """What the shield reports about one step, as arrays in agent order (2P,): the filters'
@@ -202,9 +186,14 @@ class ShieldReport:
     result: FilterResult
     before: ConstraintSet
     after: ConstraintSet
-    rows_before: AgentRows
     values_after: AgentValues
     policy_clipped: Array | None = None
+
+    @functools.cached_property
+    def rows_before(self) -> AgentRows:
+        """Row statistics (2P,) of the set the filters used (computed on first use: the "off"
+        level needs none)."""
+        return agent_rows(self.before, len(self.result.intervention))
 
     @property
     def h_min(self) -> Array:

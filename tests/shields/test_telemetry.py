@@ -79,8 +79,9 @@ def test_agent_rows_scatter_every_block(make_state) -> None:
                                       block.kind.shape[1])
         np.testing.assert_array_equal(rows.h_min[block.agents],
                                       np.where(real, block.h_true, np.inf).min(axis=1))
-    cache = telemetry.AgentRowsCache(2 * config.n_pairs)
-    assert cache(sel) is cache(sel)
+    values = telemetry.agent_values(sel, 2 * config.n_pairs)
+    np.testing.assert_array_equal(values.h_min, rows.h_min)
+    np.testing.assert_array_equal(values.violations, rows.violations)
 
 
 def test_infos_and_summary_of_an_idle_step(make_state) -> None:
@@ -88,7 +89,7 @@ def test_infos_and_summary_of_an_idle_step(make_state) -> None:
     n2 = 2 * config.n_pairs
     idle = telemetry.FilterResult.idle(n2)
     rows = telemetry.agent_rows(sel, n2)
-    report = telemetry.ShieldReport(idle, sel, sel, rows, telemetry.agent_values(sel, n2))
+    report = telemetry.ShieldReport(idle, sel, sel, telemetry.agent_values(sel, n2))
     tables = shield_tables(report, np.arange(n2), "full")
     assert len(tables) == len(agent_names(config.n_pairs))
     for i, info in enumerate(tables):
