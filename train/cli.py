@@ -296,16 +296,45 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _check_resume_alone(args: argparse.Namespace) -> None:
-    """``--resume`` takes the saved run's settings: refuse other training options."""
+    """``--resume`` takes the saved run's settings: an option given with it must equal what
+    the run saved; any other is refused by name (whatever the parser's default)."""
+    from train.resume import read_state
+
+    allowed = {"resume", "engine", "progress_bar", "json", "func", "command", "argv"}
+    given = sorted(_given_options(args) - allowed)
+    if not given:
+        return
+    saved = read_state(args.resume, args.engine).config
+    differ = [name for name in given if name not in saved
+              or not _same_value(getattr(args, name), saved[name])]
+    if differ:
+        shown = ", ".join(f"--{k.replace('_', '-')} (saved: {saved.get(k, 'none')!r})"
+                          for k in differ)
+        raise ValueError(f"--resume continues the saved run with its own settings; drop "
+                         f"{shown}")
+
+
+def _given_options(args: argparse.Namespace) -> set[str]:
+    """The train options written on the command line (``args.argv``, set by :func:`main`;
+    without it, those that differ from the parser's defaults)."""
     parser = _Parser(prog="aeroground train")
     _add_train_arguments(parser)
-    defaults = vars(parser.parse_args([]))
-    allowed = {"resume", "engine", "progress_bar", "json", "func", "command"}
-    given = sorted("--" + k.replace("_", "-") for k, v in vars(args).items()
-                   if k not in allowed and k in defaults and v != defaults[k])
-    if given:
-        raise ValueError(f"--resume continues the saved run with its own settings; drop "
-                         f"{', '.join(given)}")
+    argv = getattr(args, "argv", None)
+    if argv is None:
+        defaults = vars(parser.parse_args([]))
+        return {k for k, v in vars(args).items() if k in defaults and v != defaults[k]}
+    for action in parser._actions:  # parse again with no defaults: only what was written
+        action.default = argparse.SUPPRESS
+    words = list(argv)
+    words = words[words.index("train") + 1:] if "train" in words else words
+    return set(vars(parser.parse_args(words)))
+
+
+def _same_value(given: object, saved: object) -> bool:
+    """Whether a command-line value equals a saved (JSON) one: sequences by their items."""
+    if isinstance(given, (list, tuple)) and isinstance(saved, (list, tuple)):
+        return list(given) == list(saved)
+    return given == saved
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -416,6 +445,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return attacks_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv  # what was written (train --resume compares it with the saved run)
     try:
         return int(args.func(args))
     except TrainingInterrupted as stopped:  # a long command stopped by a signal, work saved

@@ -23,7 +23,7 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("supersuit")
 
 from agents import PPOPolicy
-from train.cli import main
+from train.cli import _check_resume_alone, build_parser, main
 from train.ppo import resume
 from train.resume import STATE_FILE
 
@@ -141,6 +141,18 @@ def test_resume_refuses_other_settings(stopped, tmp_path, capsys) -> None:
     out = _copy(stopped, tmp_path)
     assert main(["train", "--resume", str(out), "--timesteps", "99"]) == 2
     assert "drop --timesteps" in capsys.readouterr().err
+    saved = json.loads((out / "resume" / STATE_FILE).read_text())["config"]
+    default_pairs = vars(build_parser().parse_args(["train"]))["pairs"]
+    other = default_pairs if saved["pairs"] != default_pairs else default_pairs + 1
+    # a value equal to the parser's default but not to the saved run's is refused too
+    assert main(["train", "--resume", str(out), "--pairs", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert f"drop --pairs (saved: {saved['pairs']})" in err
+    args = build_parser().parse_args(argv := ["train", "--resume", str(out), "--pairs",
+                                              str(saved["pairs"]), "--uav-model",
+                                              saved["uav_model"]])
+    args.argv = argv
+    _check_resume_alone(args)  # the saved values themselves are no change
     assert main(["train", "--engine", "rllib", "--resume", str(out)]) == 2
     assert "'sb3' engine" in capsys.readouterr().err
 
