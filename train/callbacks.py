@@ -78,7 +78,8 @@ class CurveLogger(BaseCallback):
 
 class ProgressBar(BaseCallback):
     """A tqdm bar over the training timesteps (from the model's count, so a resumed run starts
-    where it stopped); ``postfix()`` (optional) is shown beside it."""
+    where it stopped); ``postfix()`` (optional) is shown beside it. Its end is the step count
+    SB3 will reach: whole rollouts (``n_steps * n_envs`` each) until ``total`` is passed."""
 
     def __init__(self, total: int, postfix: Callable[[], dict[str, Any]] | None = None) -> None:
         super().__init__()
@@ -87,8 +88,10 @@ class ProgressBar(BaseCallback):
         self._bar: tqdm | None = None
 
     def _on_training_start(self) -> None:  # a resumed run starts at its saved step count
-        self._bar = tqdm(total=self.total, initial=self.model.num_timesteps, unit="step",
-                         dynamic_ncols=True)
+        start = self.model.num_timesteps
+        rollout = getattr(self.model, "n_steps", 1) * self.model.n_envs
+        end = start + -(-max(self.total - start, 0) // rollout) * rollout
+        self._bar = tqdm(total=end, initial=start, unit="step", dynamic_ncols=True)
 
     def _on_step(self) -> bool:
         assert self._bar is not None

@@ -370,7 +370,8 @@ class Estimate:
 
 
 def wilson(successes: float, trials: float, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (successes of trials)."""
+    """The Wilson score interval of a binomial proportion (successes of trials); exactly 0 below
+    when there is no success and 1 above when all are (not a rounding error away)."""
     if trials <= 0:
         return float("nan"), float("nan")
     z = float(stats.norm.ppf(0.5 + confidence / 2))
@@ -378,7 +379,9 @@ def wilson(successes: float, trials: float, confidence: float = CONFIDENCE) -> t
     centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (
         1 + z * z / trials)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    low = 0.0 if successes <= 0 else max(0.0, centre - half)
+    high = 1.0 if successes >= trials else min(1.0, centre + half)
+    return low, high
 
 
 def json_ready(value: Any) -> Any:

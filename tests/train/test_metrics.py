@@ -103,5 +103,8 @@ def test_intervals_stay_inside_the_range_of_a_rate() -> None:
     low, high = wilson(0, 10)
     assert low == 0.0 and 0.2 < high < 0.35  # the textbook value is 0.278
     assert wilson(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    for trials in (3, 5, 6, 15, 50, 1000):  # the ends are exact (compare printed 5.55e-15)
+        assert wilson(0, trials)[0] == 0.0 and wilson(trials, trials)[1] == 1.0
+    assert Estimate.of([0.0] * 5, trials=[3] * 5).text(percent=True).startswith("0% [0, ")
     # one episode: a mean without an interval; no episode: nothing
     assert np.isnan(Estimate.of([0.3]).low) and Estimate.of([float("nan")]).n == 0
