@@ -278,7 +278,12 @@ def start_ray(num_cpus: int, address: str | None = None) -> bool:
     if address is None and not os.environ.get("RAY_ADDRESS"):
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline: no usage report
         settings["num_cpus"] = num_cpus
-    ray.init(address=address, **settings)
+    try:
+        ray.init(address=address, **settings)
+    except ConnectionError as err:  # e.g. --address auto with no cluster running
+        where = address or os.environ.get("RAY_ADDRESS")
+        raise ValueError(f"no Ray cluster at {where!r} ({err}); start one (ray start --head) "
+                         f"or drop --address / RAY_ADDRESS to run on a local Ray") from None
     return True
 
 

@@ -280,7 +280,7 @@ def _train(args: argparse.Namespace) -> int:
                   "pip install 'aeroground[rllib]'", file=sys.stderr)
             return 2
         rllib_result = (rllib.train(rllib_config) if args.resume is None
-                        else rllib.resume(args.resume))
+                        else rllib.resume(args.resume, progress_bar=args.progress_bar))
         _emit(args, rllib_result.as_dict(), rllib_result.summary())
         return 0
     from train.ppo import config_from_args, resume, train

@@ -46,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -267,7 +268,7 @@ def train(config: RLlibConfig) -> RLlibResult:
     return _train(config, None)
 
 
-def resume(out: str | Path) -> RLlibResult:
+def resume(out: str | Path, progress_bar: bool | None = None) -> RLlibResult:
     """Continue the run saved under ``out`` (stopped, or killed after a checkpoint) to its
     iteration count: ``algo.restore`` of the latest resume point (modules, optimizers,
     connector states), the same TensorBoard folder (steps go on) and ``rllib_result.json``.
@@ -279,7 +280,10 @@ def resume(out: str | Path) -> RLlibResult:
 
     state, config = read_run(out, "rllib", RLlibConfig.from_dict,
                              lambda c: f"{c.iterations} iterations")
-    return _train(dataclasses.replace(config, out=str(out)), state)
+    changes: dict[str, Any] = {"out": str(out)}
+    if progress_bar is not None:
+        changes["progress_bar"] = progress_bar
+    return _train(dataclasses.replace(config, **changes), state)
 
 
 def _train(config: RLlibConfig, state: Any) -> RLlibResult:
@@ -295,9 +299,22 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
     out.mkdir(parents=True, exist_ok=True)
     before: dict[str, Any] = {} if state is None else state.progress
     owns_ray = start_ray(config)
-    register_env(ENV_ID, make_rllib_env)
+    try:  # Ray and the algorithm take about 20 s to start: Ctrl-C there is a clean stop too
+        register_env(ENV_ID, make_rllib_env)
+        algo = algorithm_config(config).build_algo()
+    except KeyboardInterrupt:
+        if owns_ray:
+            ray.shutdown()
+        done = 0 if state is None else state.done
+        again = (f"aeroground train --engine rllib --resume {out}" if state is not None
+                 else "the same command")
+        raise TrainingInterrupted(Interrupted(
+            command="aeroground train --engine rllib", signal_name="SIGINT",
+            progress=f"start-up, {done}/{config.iterations} iterations",
+            saved="nothing new" if state is None else str(out / "resume"), resume=again,
+            exit_status=128 + int(signal.SIGINT))) from None
     writer = _tensorboard(out / "tb") if config.tensorboard else None
-    algo = algorithm_config(config).build_algo()
+    bar = _progress(config, first=1 if state is None else state.done + 1)
     totals = Totals(**before["totals"]) if state else Totals()
     history = [IterationStats(**h) for h in before.get("history", [])]
     saved: list[str] = list(before.get("checkpoints", []))
@@ -323,6 +340,7 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
                 t_iter = time.perf_counter()
                 stats = _iteration_stats(i, algo.train(), totals, t_iter)
                 history.append(stats)
+                _advance(bar, history, totals)
                 if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
                     raise RuntimeError(f"iteration {i} sampled no env steps: the env runners "
                                        "failed (their errors are in the Ray logs)")
@@ -347,6 +365,7 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
         save_point(config.iterations, final, complete=True)
     finally:
         algo.stop()  # also when an iteration failed or a signal stopped the run
+        bar.close()
         if writer is not None:
             writer.close()
         if owns_ray:
@@ -363,6 +382,24 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
         landing_rate=totals.landing_rate, history=tuple(history))
     (out / "rllib_result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
     return result
+
+
+def _progress(config: RLlibConfig, first: int) -> Any:
+    """The tqdm bar over the run's iterations (a resumed run starts where it stopped), as the
+    SB3 path's over its steps; disabled with ``progress_bar=False``."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=config.iterations, initial=first - 1, unit="iter", desc="rllib PPO",
+                disable=not config.progress_bar, dynamic_ncols=True)
+
+
+def _advance(bar: Any, history: list[IterationStats], totals: Totals) -> None:
+    """One iteration done: env steps so far, the landing rate and the collisions beside it."""
+    rate = totals.landing_rate
+    bar.set_postfix({"env_steps": sum(h.env_steps for h in history),
+                     "landing": "-" if math.isnan(rate) else f"{rate:.2f}",
+                     "collisions": int(sum(totals.collisions.values()))}, refresh=False)
+    bar.update(1)
 
 
 def _iteration_stats(i: int, results: Mapping[str, Any], totals: Totals,

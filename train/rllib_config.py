@@ -80,6 +80,8 @@ class RLlibConfig:
     """Save a checkpoint every this many iterations (0: only the final one)."""
     tensorboard: bool = True
     """Write TensorBoard logs under OUT/tb."""
+    progress_bar: bool = True
+    """Show a tqdm bar over the iterations (env steps, landing rate, collisions beside it)."""
     address: str | None = None
     """Ray cluster to use: None starts a local Ray (unless the RAY_ADDRESS environment variable
     names a cluster); 'auto' or 'ray://host:port' connects to an existing one."""

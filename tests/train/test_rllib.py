@@ -141,3 +141,50 @@ def test_cli_rllib_engine_without_ray_is_a_one_line_error(monkeypatch, capsys) -
     assert cli.main(["train", "--engine", "rllib", "--iterations", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "ray" in err
+
+
+def test_no_cluster_at_the_address_is_a_one_line_error(monkeypatch, capsys) -> None:
+    import ray
+
+    from train import cli
+
+    def refuse(*args, **kwargs):
+        raise ConnectionError("Could not find any running Ray instance")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", refuse)
+    assert cli.main(["train", "--engine", "rllib", "--iterations", "1", "--address",
+                     "auto"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "no Ray cluster at 'auto'" in err
+
+
+def test_ctrl_c_during_start_up_is_a_clean_stop(monkeypatch, capsys, tmp_path) -> None:
+    """Building the algorithm takes about 20 s: a SIGINT there stops with the CLI's one line
+    and the signal's exit status, not a traceback."""
+    from train import cli, rllib
+
+    class Slow:
+        def build_algo(self):
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(rllib, "start_ray", lambda config: False)
+    monkeypatch.setattr(rllib, "algorithm_config", lambda config: Slow())
+    assert cli.main(["train", "--engine", "rllib", "--iterations", "2", "--out",
+                     str(tmp_path / "run")]) == 130
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "stopped by SIGINT at start-up, 0/2 iterations" in err
+
+
+def test_the_progress_bar_counts_iterations_with_steps_landing_and_collisions() -> None:
+    from train.rllib import IterationStats, _advance, _progress
+    from train.rllib_metrics import Totals
+
+    bar = _progress(RLlibConfig(iterations=5), first=3)  # a run resumed after 2 iterations
+    totals = Totals(landing_rate=0.5)
+    totals.collisions["AA"] = 2.0
+    _advance(bar, [IterationStats(3, 400, 1600, 2, 1.0, {})], totals)
+    assert (bar.n, bar.total) == (3, 5)
+    assert bar.postfix == "env_steps=400, landing=0.50, collisions=2"
+    bar.close()
+    assert _progress(RLlibConfig(progress_bar=False), first=1).disable
