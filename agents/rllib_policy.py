@@ -17,6 +17,7 @@ controller's action (``residual_command``).
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,7 @@ class RLlibPolicy:
         """
         from ray.rllib.core.rl_module.rl_module import RLModule
 
+        silence_known_ray_noise()
         root = Path(path)
         dirs = {m: root / MODULES_DIR / m for m in MODULE_IDS}
         absent = [str(d) for d in dirs.values() if not d.is_dir()]
@@ -127,3 +129,29 @@ class RLlibPolicy:
             dist = module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
             mean = dist.to_deterministic().sample().numpy()
         return np.clip(mean, -1.0, 1.0).astype(np.float32)
+
+
+_KNOWN_NOISE: tuple[tuple[str, str], ...] = (
+    ("ray.rllib.algorithms.algorithm_config", "on the new API stack!"),
+    ("ray._common.deprecation", "RLModuleConfig"),
+)
+"""(logger, text) of RLlib's log lines that say nothing about this run: the notice that the
+new API stack is its default, and the deprecation of ``RLModuleConfig``, which RLlib builds
+itself when it makes or loads a module."""
+
+
+class _DropLine(logging.Filter):
+    def __init__(self, text: str) -> None:
+        super().__init__()
+        self.text = text
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return self.text not in record.getMessage()
+
+
+def silence_known_ray_noise() -> None:
+    """Drop :data:`_KNOWN_NOISE` from Ray's loggers (once; every other line stays)."""
+    for name, text in _KNOWN_NOISE:
+        log = logging.getLogger(name)
+        if not any(isinstance(f, _DropLine) and f.text == text for f in log.filters):
+            log.addFilter(_DropLine(text))

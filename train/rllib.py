@@ -64,6 +64,7 @@ from agents.rllib_policy import (
     MODULE_IDS,
     module_of,
     residual_command,
+    silence_known_ray_noise,
 )
 from train.rllib_config import RLlibConfig, add_arguments, config_from_args
 from train.rllib_metrics import PREFIX, WINDOW, Totals, callback_class, metric_count
@@ -237,7 +238,7 @@ def algorithm_config(config: RLlibConfig) -> Any:
                   clip_param=config.clip_param, entropy_coeff=config.entropy_coeff,
                   vf_clip_param=100.0)
         .callbacks(callback_class())
-        .debugging(seed=config.seed, log_level="ERROR")
+        .debugging(seed=config.seed, log_level="ERROR", log_sys_usage=False)
         .reporting(metrics_num_episodes_for_smoothing=WINDOW)
     )
 
@@ -298,6 +299,7 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
     out = Path(config.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     before: dict[str, Any] = {} if state is None else state.progress
+    silence_known_ray_noise()
     owns_ray = start_ray(config)
     try:  # Ray and the algorithm take about 20 s to start: Ctrl-C there is a clean stop too
         register_env(ENV_ID, make_rllib_env)
