@@ -77,13 +77,18 @@ def test_every_copy_reproduces_the_shielded_parallel_env(model: str) -> None:
     assert ended >= 3 and docked > 0  # the test went through resets and dockings
 
 
-@pytest.mark.parametrize("level", ["full", "summary", "off"])
-def test_every_slot_has_the_same_plain_keys_every_step(level: str) -> None:
-    """Docked UAVs' slots and episode ends included: the keys of a slot never change (besides
-    SB3's episode-end keys), json reads every info whole, and VecMonitor's info_keywords work
-    for the keys the issue named."""
-    venv = aeroground_env.vector_env(2, shield=ShieldConfig(infos=level), seed=1, n_pairs=2,
+@pytest.mark.parametrize(("level", "link"), [("full", None), ("summary", None), ("off", None),
+                                             ("full", LinkConfig(latency=1, loss=0.1))],
+                         ids=["full", "summary", "off", "full-per-copy"])
+def test_every_slot_has_the_same_plain_keys_every_step(level: str, link) -> None:
+    """Docked UAVs' slots and episode ends included, on the batched world and (a lossy link)
+    the per-copy one: the keys of a slot never change (besides SB3's episode-end keys), json
+    reads every info whole, and VecMonitor's info_keywords work for the keys the issue
+    named."""
+    shield = ShieldConfig(infos=level) if link is None else ShieldConfig(infos=level, link=link)
+    venv = aeroground_env.vector_env(2, shield=shield, seed=1, n_pairs=2,
                                      uav_model="kinematic", landing_time=0.2, max_cycles=120)
+    assert isinstance(venv, ShieldedVecEnv if link is None else AeroGroundVecEnv)
     keywords = ("cost", "landed", *(() if level == "off" else ("shield",)))
     monitored = VecMonitor(venv, info_keywords=keywords)
     policy = NominalPolicy(AeroGroundEnv(EnvConfig(n_pairs=2, uav_model="kinematic")))
