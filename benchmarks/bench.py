@@ -64,6 +64,9 @@ class BenchRow:
     us (the env's own infos are in both steps)."""
     whole_compiled_us_per_agent: float
     """The same with ``ShieldConfig(backend="compiled")`` (nan without numba), us."""
+    whole_off_us_per_agent: float
+    """The same, ``fast``, with no info table (``infos="off"``: the shield's machinery and
+    the ``cost`` / ``clipped`` keys), us."""
     whole_full_us_per_agent: float
     """The same (``compiled`` where numba is, else ``fast``) with the full info table
     (``infos="full"``, the default), on the next ``steps`` steps, us."""
@@ -95,11 +98,11 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     n, model, cfg = args
     envs = _Steps(n, model, cfg)
     for _ in range(cfg.warmup):
-        for k in range(4):
+        for k in range(5):
             envs.step(k)
-    times: dict[str, list[float]] = {"env": [], "shield": [], "fastest": []}
+    times: dict[str, list[float]] = {"env": [], "shield": [], "fastest": [], "off": []}
     for _ in range(cfg.steps):  # (1)
-        for k, name in enumerate(times):
+        for k, name in zip((0, 1, 2, 4), times, strict=True):
             times[name].append(envs.step(k))
     qp = _time_qps(envs, cfg)  # (2)
     infos_us = _time_infos(envs.shielded, 2 * n)
@@ -122,6 +125,7 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         whole_compiled_us_per_agent=(1e6 * (med(fastest_t) - med(env_t)) / agents_n
                                      if envs.compiled else float("nan")),
         whole_full_us_per_agent=1e6 * (med(full_t) - med(env_full_t)) / agents_n,
+        whole_off_us_per_agent=1e6 * (med(times["off"]) - med(env_t)) / agents_n,
         summary_infos_us_per_agent=infos_us["summary"], full_infos_us_per_agent=infos_us["full"],
         compiled_us_per_agent=(1e6 * med(qp["compiled_per"]) if qp["compiled_per"]
                                else float("nan")),
@@ -137,9 +141,10 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
 
 
 class _Steps:
-    """The four envs of a configuration, stepped on the nominal policy's actions: 0 the bare
+    """The five envs of a configuration, stepped on the nominal policy's actions: 0 the bare
     env, 1 the shielded one (``fast``), 2 the shield with the compiled QP (``fast`` without
-    numba), both with summary infos, and 3 that one with the full info table."""
+    numba), both with summary infos, 3 that one with the full info table, 4 the ``fast`` one
+    with no info table."""
 
     def __init__(self, n: int, model: str, cfg: BenchConfig) -> None:
         import aeroground_env
@@ -157,7 +162,8 @@ class _Steps:
         fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
                             ShieldConfig(backend=backend, infos="summary"))
         full = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(backend=backend))
-        self.envs = (raw, self.shielded, fastest, full)
+        off = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(infos="off"))
+        self.envs = (raw, self.shielded, fastest, full, off)
         self.policy = NominalPolicy(raw)
         self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
         if self.compiled:  # compile outside the timed steps
@@ -331,6 +337,7 @@ def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> di
             out["compiled_us_per_agent_N1000"] = kin[1000]["compiled_us_per_agent"]
             out["whole_compiled_us_per_agent_N1000"] = kin[1000]["whole_compiled_us_per_agent"]
         out["whole_full_us_per_agent_N1000"] = kin[1000]["whole_full_us_per_agent"]
+        out["whole_off_us_per_agent_N1000"] = kin[1000]["whole_off_us_per_agent"]
         out["summary_infos_us_per_agent_N1000"] = kin[1000]["summary_infos_us_per_agent"]
         out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
         if 10 in kin:
@@ -362,6 +369,8 @@ TARGETS = (
      "whole shield (with - without), fast QP, us per agent, N = 1000"),
     ("whole_compiled_us_per_agent_N1000", "<=", 3.0,
      "whole shield (with - without), compiled QP, us per agent, N = 1000"),
+    ("whole_off_us_per_agent_N1000", "<=", 3.0,
+     "whole shield, fast QP, no info table, us per agent, N = 1000"),
     ("compiled_us_per_agent_N1000", "<=", 0.3, "compiled QP, us per agent, N = 1000"),
     ("summary_infos_us_per_agent_N1000", "<=", 1.0,
      "the shield's summary infos, us per agent, N = 1000"),
@@ -375,7 +384,7 @@ def table(result: dict[str, Any]) -> str:
     """Plain-text report: per-configuration figures, mpe2, derived targets."""
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
             "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "whole compiled",
-            "whole full", "summary infos", "clarabel us/ag",
+            "whole full", "whole off", "summary infos", "clarabel us/ag",
             "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB")
     lines = ["  ".join(f"{h:>10}" for h in head)]
     for r in result["rows"]:
@@ -383,7 +392,8 @@ def table(result: dict[str, Any]) -> str:
                 r["fast_ms"], r["fast_us_per_agent"], r["fast_us_per_agent_p99"],
                 r["compiled_us_per_agent"], r["shield_us_per_agent"],
                 r["whole_shield_us_per_agent"], r["whole_compiled_us_per_agent"],
-                r["whole_full_us_per_agent"], r["summary_infos_us_per_agent"],
+                r["whole_full_us_per_agent"], r["whole_off_us_per_agent"],
+                r["summary_infos_us_per_agent"],
                 r["clarabel_us_per_agent"],
                 r["cvxpy_us_per_agent"],
                 r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])

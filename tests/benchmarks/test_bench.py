@@ -20,7 +20,7 @@ def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
                 "whole_full_us_per_agent"):  # differences of medians: any sign, but a number
         assert isinstance(row[key], float) and (math.isfinite(row[key]) or math.isnan(row[key]))
     assert math.isfinite(row["whole_full_us_per_agent"])
-    for key in ("summary_infos_us_per_agent", "full_infos_us_per_agent"):
+    for key in ("summary_infos_us_per_agent", "full_infos_us_per_agent", "whole_off_us_per_agent"):
         assert math.isfinite(row[key]), key
     assert derived([row], []) == {}  # no N = 1000 or 50 row: no targets
 
