@@ -249,8 +249,9 @@ def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", metavar="DIR", default=None,
                         help="continue the run saved in DIR (stopped by Ctrl-C / SIGTERM, or "
                         "killed: from its latest resume point) with its own settings, to its "
-                        "total step count; only --engine, --progress-bar and --json may be given "
-                        "with it")
+                        "total step count; --engine, --progress-bar and --json may be given "
+                        "with it, and any option at the value the run saved (another value is "
+                        "refused by name)")
     add_arguments(parser)
     rllib.add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
