@@ -67,13 +67,12 @@ from typing import Any
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from aeroground_env.collisions import KINDS
 from aeroground_env.env import AeroGroundEnv
 from shields.qp import Status
 from shields.telemetry import FAMILIES, STATUS_NAMES
-from shields.wrapper import CBFShield
+from shields.wrapper import AeroGroundWrapper, CBFShield
 
 Array = np.ndarray
 Info = dict[str, Any]
@@ -145,7 +144,7 @@ def _chain(env: Any) -> list[Any]:
     return chain
 
 
-class FlatInfos(BaseParallelWrapper):
+class FlatInfos(AeroGroundWrapper):
     """An AeroGround parallel env (plain or shielded) with flat, fixed-key, numeric infos.
 
     Observations, actions, rewards and done flags pass through unchanged; only the info dicts are
@@ -180,14 +179,6 @@ class FlatInfos(BaseParallelWrapper):
         )
 
     # explicit forwards (no reliance on the wrapper's __getattr__)
-    @property
-    def possible_agents(self) -> list[str]:  # type: ignore[override]
-        return self._base.possible_agents
-
-    @property
-    def agents(self) -> list[str]:  # type: ignore[override]
-        return self._base.agents
-
     @property
     def metadata(self) -> dict[str, Any]:  # type: ignore[override]
         return self._base.metadata

@@ -39,12 +39,28 @@ from shields.qp import QPProblem
 from shields.step import ShieldStep
 from shields.telemetry import INTERVENED_TOL, FilterResult, ShieldReport, ShieldSummary
 
-__all__ = ["CBFShield", "box_bounds"]
+__all__ = ["AeroGroundWrapper", "CBFShield", "box_bounds"]
 
 Array = np.ndarray
 
 
-class CBFShield(BaseParallelWrapper):
+class AeroGroundWrapper(BaseParallelWrapper):
+    """A parallel wrapper over an AeroGround env (``_base``, set by the subclass: the chain's
+    ``unwrapped``) that forwards the agent lists explicitly (no reliance on the wrapper's
+    ``__getattr__``)."""
+
+    _base: AeroGroundEnv
+
+    @property
+    def possible_agents(self) -> list[str]:  # type: ignore[override]
+        return self._base.possible_agents
+
+    @property
+    def agents(self) -> list[str]:  # type: ignore[override]
+        return self._base.agents
+
+
+class CBFShield(AeroGroundWrapper):
     """Wrap an AeroGround parallel env so that every action goes through the CBF-QP filter.
 
     Parameters
@@ -70,15 +86,6 @@ class CBFShield(BaseParallelWrapper):
         self.last_report: ShieldReport | None = None
         """The last step's (or reset's) report as arrays (:class:`telemetry.ShieldReport`):
         what the infos are built from, for readers of many agents."""
-
-    # explicit forwards (no reliance on the wrapper's __getattr__)
-    @property
-    def possible_agents(self) -> list[str]:  # type: ignore[override]
-        return self._base.possible_agents
-
-    @property
-    def agents(self) -> list[str]:  # type: ignore[override]
-        return self._base.agents
 
     @property
     def filter(self) -> ShieldFilter:

@@ -50,7 +50,6 @@ copies with tracking weight 3 and initial action std e^-2, under the shield.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import time
@@ -185,11 +184,8 @@ def resume(out: str | Path, progress_bar: bool | None = None) -> TrainResult:
     from train.resume import read_run
 
     state, config = read_run(out, "sb3", TrainConfig.from_dict,
-                             lambda c: f"{c.timesteps} agent-steps")
-    changes: dict[str, Any] = {"out": str(out)}
-    if progress_bar is not None:
-        changes["progress_bar"] = progress_bar
-    return _train(dataclasses.replace(config, **changes), state)
+                             lambda c: f"{c.timesteps} agent-steps", progress_bar)
+    return _train(config, state)
 
 
 def _train(config: TrainConfig, state: Any) -> TrainResult:

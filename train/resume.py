@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -138,10 +138,11 @@ def read_state(out: str | Path, engine: str) -> ResumeState:
 
 
 def read_run(out: str | Path, engine: str, from_dict: Callable[[Mapping[str, Any]], C],
-             total: Callable[[C], str]) -> tuple[ResumeState, C]:
+             total: Callable[[C], str], progress_bar: bool | None = None) -> tuple[ResumeState, C]:
     """The resume point of an unfinished run under ``OUT`` (:func:`read_state`) and its config
-    (``from_dict`` of the saved one); ``total(config)`` words the run's end for the error of a
-    complete run (e.g. ``3000 agent-steps``)."""
+    (``from_dict`` of the saved one, a dataclass with ``out`` and ``progress_bar``: ``out`` set
+    to OUT, ``progress_bar`` to the one given unless None); ``total(config)`` words the run's
+    end for the error of a complete run (e.g. ``3000 agent-steps``)."""
     state = read_state(out, engine)
     path = Path(out) / RESUME_DIR / STATE_FILE
     try:
@@ -151,4 +152,7 @@ def read_run(out: str | Path, engine: str, from_dict: Callable[[Mapping[str, Any
     if state.complete:
         raise ResumeFileError(f"{path}: the run is complete ({state.done} of {total(config)}); "
                               "nothing to resume")
-    return state, config
+    changes: dict[str, Any] = {"out": str(out)}
+    if progress_bar is not None:
+        changes["progress_bar"] = progress_bar
+    return state, replace(config, **changes)  # type: ignore[type-var]

@@ -280,11 +280,8 @@ def resume(out: str | Path, progress_bar: bool | None = None) -> RLlibResult:
     from train.resume import read_run
 
     state, config = read_run(out, "rllib", RLlibConfig.from_dict,
-                             lambda c: f"{c.iterations} iterations")
-    changes: dict[str, Any] = {"out": str(out)}
-    if progress_bar is not None:
-        changes["progress_bar"] = progress_bar
-    return _train(dataclasses.replace(config, **changes), state)
+                             lambda c: f"{c.iterations} iterations", progress_bar)
+    return _train(config, state)
 
 
 def _train(config: RLlibConfig, state: Any) -> RLlibResult:
