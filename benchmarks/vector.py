@@ -43,6 +43,7 @@ import numpy as np
 import aeroground_env
 from benchmarks.bench import machine
 from shields import CBFShield, ShieldConfig
+from train.heap import frozen_heap
 
 SHIELD = ShieldConfig(infos="summary")
 """The shield of every shielded row: summary infos, as ``aeroground train`` samples with."""
@@ -219,9 +220,10 @@ def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
             timer.step()
         timers.append(timer)
     best = [0.0] * len(specs)
-    for _ in range(cfg.rounds):
-        for i, timer in enumerate(timers):
-            best[i] = max(best[i], timer.run(cfg.seconds / cfg.rounds))
+    with frozen_heap():  # as aeroground train samples (train/heap.py)
+        for _ in range(cfg.rounds):
+            for i, timer in enumerate(timers):
+                best[i] = max(best[i], timer.run(cfg.seconds / cfg.rounds))
     base = {s.shield: rate for s, rate in zip(specs, best, strict=True) if s.path == "supersuit"}
     rows = []
     for spec, rate, timer in zip(specs, best, timers, strict=True):

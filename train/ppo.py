@@ -196,6 +196,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
 
     from agents.learned import ObservationScaling, PPOPolicy
     from train import callbacks
+    from train.heap import frozen_heap
     from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 
     started = time.perf_counter()
@@ -240,7 +241,7 @@ def _train(config: TrainConfig, state: Any) -> TrainResult:
                     + time.perf_counter() - started}
         return _save_resume_point(out, config, model, venv, t, complete, progress)
 
-    with StopRequest() as stop:
+    with StopRequest() as stop, frozen_heap():  # each step's infos: train/heap.py
         points = callbacks.ResumePoints(config.checkpoint_every, save_point, lambda: bool(stop))
         t0 = time.perf_counter()
         model.learn(total_timesteps=config.timesteps - done, callback=[*hooks, points],
