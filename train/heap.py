@@ -20,7 +20,11 @@ __all__ = ["frozen_heap"]
 
 @contextlib.contextmanager
 def frozen_heap() -> Iterator[None]:
-    """Collect once, freeze what is alive (``gc.freeze``), run the block, unfreeze."""
+    """Collect once, freeze what is alive (``gc.freeze``), run the block, unfreeze; inside
+    another frozen block (or with a heap frozen by the caller) it leaves the freeze alone."""
+    if gc.get_freeze_count():
+        yield
+        return
     gc.collect()
     gc.freeze()
     try:

@@ -15,6 +15,7 @@ import aeroground_env
 from agents.registry import make_policy
 from shields import CBFShield
 from train.campaign import EpisodeLog, Schema
+from train.heap import frozen_heap
 from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
 from train.report import (
     EPISODE_FIELDS,
@@ -59,7 +60,8 @@ def run_command(args: argparse.Namespace) -> int:
              "uav_model": config.uav_model, "landing_time": config.landing_time,
              "max_cycles": config.max_cycles, "backend": args.backend,
              "pairwise": args.pairwise}
-    episodes, first = _run_seeds(args, env, policy, config.max_cycles, recorder, fixed)
+    with frozen_heap():  # each step's info dicts: train/heap.py
+        episodes, first = _run_seeds(args, env, policy, config.max_cycles, recorder, fixed)
     env.close()
     _report(args, config, episodes, first, recorder)
     return 0

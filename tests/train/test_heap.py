@@ -15,4 +15,8 @@ def test_frozen_heap_freezes_for_the_block_only() -> None:
         garbage.append(garbage)  # a cycle made inside is still collected
         del garbage
         assert gc.collect() >= 1
+        frozen = gc.get_freeze_count()
+        with frozen_heap():  # nested: the outer freeze stays as it is
+            assert gc.get_freeze_count() == frozen
+        assert gc.get_freeze_count() == frozen
     assert gc.get_freeze_count() == 0
