@@ -78,6 +78,9 @@ class VectorBenchConfig:
     max_cycles: int = 100
     """Episode length: auto-resets happen inside the timed steps (a row of B copies resets
     about B / max_cycles copies per step, as in training)."""
+    peers: bool = True
+    """Also VMAS ``simple_spread`` (the speed peer, ``pip install vmas``) with 2N agents at each
+    B of ``batches`` (B >= 8), beside the same N and model; "not installed" without it."""
 
 
 class TimedShield(CBFShield):
@@ -178,6 +181,45 @@ class _ParallelTimer(_Timer):
         return dt + time.perf_counter() - t0, len(actions)
 
 
+class _VmasTimer(_Timer):
+    """VMAS ``simple_spread`` with ``agents`` agents in ``copies`` worlds on the CPU (torch):
+    random actions, every world reset together at ``max_cycles``."""
+
+    def __init__(self, copies: int, agents: int, max_cycles: int, seed: int) -> None:
+        import vmas
+
+        env = vmas.make_env("simple_spread", num_envs=copies, device="cpu",
+                            continuous_actions=True, seed=seed, n_agents=agents)
+        super().__init__(env, copies, False, seed)
+        self.slots, self.max_cycles, self.t = copies * agents, max_cycles, 0
+        env.reset()
+
+    def step(self) -> tuple[float, int]:
+        dt = 0.0
+        if self.t == self.max_cycles:
+            t0 = time.perf_counter()
+            self.env.reset()
+            dt, self.t = time.perf_counter() - t0, 0
+        actions = [self.env.get_random_action(a) for a in self.env.agents]
+        t0 = time.perf_counter()
+        self.env.step(actions)
+        self.t += 1
+        return dt + time.perf_counter() - t0, self.slots
+
+    def close(self) -> None:
+        pass
+
+
+VMAS_PATH = "vmas simple_spread"
+"""The path name of the peer's rows."""
+
+
+def vmas_installed() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("vmas") is not None
+
+
 @dataclass(frozen=True)
 class _Spec:
     """One row to build: its path, copies (B), shield setting and maker."""
@@ -207,6 +249,9 @@ def _specs(n: int, model: str, cfg: VectorBenchConfig) -> list[_Spec]:
             aeroground_env.vector_env(b, shield=shield, seed=0, n_pairs=n, uav_model=model,
                                       max_cycles=cfg.max_cycles), b, False, seed=0))
                      for b in cfg.batches)
+    if cfg.peers and vmas_installed():
+        specs.extend(_Spec(VMAS_PATH, b, False, lambda b=b: _VmasTimer(
+            b, 2 * n, cfg.max_cycles, seed=0)) for b in cfg.batches if b >= 8)
     return specs
 
 
@@ -265,10 +310,39 @@ def acceptance_line(result: dict[str, Any]) -> str:
     return line
 
 
+VMAS_RATIO = 1.5
+"""The target: batched shielded sampling at least this many times VMAS ``simple_spread`` at
+the same agent count and B."""
+
+
+def vs_vmas(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (N, model, B): the shielded ``vector_env`` rate over the VMAS row beside it."""
+    peers = {(r["pairs"], r["model"], r["copies"]): r["agent_steps_per_s"] for r in rows
+             if r["path"] == VMAS_PATH}
+    return [{"pairs": r["pairs"], "model": r["model"], "batch": r["copies"],
+             "ratio": r["agent_steps_per_s"] / peers[key]}
+            for r in rows if r["path"] == "vector_env" and r["shield"]
+            and (key := (r["pairs"], r["model"], r["copies"])) in peers]
+
+
+def vmas_line(result: dict[str, Any]) -> str:
+    """One line: shielded vector_env over VMAS simple_spread (target >= 1.5x)."""
+    ratios = result.get("vs_vmas")
+    if not ratios:
+        return ("vector_env vs VMAS simple_spread: "
+                + ("not installed (pip install vmas)" if not vmas_installed()
+                   else "not measured"))
+    figures = ", ".join(f"N={r['pairs']} {r['model'][:3]} B={r['batch']}: {r['ratio']:.2f}x"
+                        for r in ratios)
+    met = all(r["ratio"] >= VMAS_RATIO for r in ratios)
+    return (f"vector_env (shield on) vs VMAS simple_spread, same agents and B: {figures}  "
+            f"(target >= {VMAS_RATIO:g}x: {'met' if met else 'NOT met'})")
+
+
 def run(cfg: VectorBenchConfig) -> dict[str, Any]:
     rows = [row for n in cfg.pairs for model in cfg.models for row in measure(n, model, cfg)]
     return {"machine": machine(), "config": asdict(cfg), "rows": rows,
-            "acceptance": acceptance(rows)}
+            "acceptance": acceptance(rows), "vs_vmas": vs_vmas(rows)}
 
 
 def table(result: dict[str, Any]) -> str:
@@ -291,6 +365,7 @@ def table(result: dict[str, Any]) -> str:
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
                  f"NumPy {m['numpy']}")
     lines.append(acceptance_line(result))
+    lines.append(vmas_line(result))
     return "\n".join(lines)
 
 
@@ -303,10 +378,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--quick", action="store_true", help="a small run (N = 3, B in 1, 8, 64)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--seconds", type=float, help="timed seconds per row")
+    p.add_argument("--pairs", help="N values, comma-separated (default 3,10)")
+    p.add_argument("--batches", help="B values of vector_env (and VMAS), comma-separated")
+    p.add_argument("--models", help="UAV models, comma-separated")
     args = p.parse_args(argv)
     cfg = QUICK if args.quick else VectorBenchConfig()
     if args.seconds is not None:
         cfg = replace(cfg, seconds=args.seconds)
+    for name, cast in (("pairs", int), ("batches", int), ("models", str)):
+        if getattr(args, name):
+            cfg = replace(cfg, **{name: tuple(cast(v) for v in getattr(args, name).split(","))})
     result = run(cfg)
     print(json.dumps(result, indent=2) if args.json else table(result))
 

@@ -8,7 +8,37 @@ from benchmarks import vector
 from train.cli import main
 
 
-def test_vector_bench_rows_ratios_and_acceptance() -> None:
+def test_the_vmas_peer_rows_and_ratio(monkeypatch) -> None:
+    """With VMAS (faked here: it is an optional peer) each B >= 8 gets a row beside the same N
+    and model, and the ratio line names the shielded vector_env's rate over it."""
+
+    class FakeVmas(vector._Timer):
+        def __init__(self, copies, agents, max_cycles, seed):
+            super().__init__(None, copies, False, seed)
+            self.slots = copies * agents
+
+        def step(self):
+            return 1e-3, self.slots
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(vector, "vmas_installed", lambda: True)
+    monkeypatch.setattr(vector, "_VmasTimer", FakeVmas)
+    cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(8,),
+                                   per_copy=(), copies=2, seconds=0.02, rounds=1, warmup=1,
+                                   max_cycles=4)
+    result = vector.run(cfg)
+    peer = [r for r in result["rows"] if r["path"] == vector.VMAS_PATH]
+    assert [(r["copies"], r["slots"]) for r in peer] == [(8, 16)]
+    (ratio,) = result["vs_vmas"]
+    shielded = next(r for r in result["rows"] if r["path"] == "vector_env" and r["shield"])
+    assert ratio["ratio"] == shielded["agent_steps_per_s"] / peer[0]["agent_steps_per_s"]
+    assert "N=1 kin B=8:" in vector.table(result).splitlines()[-1]
+
+
+def test_vector_bench_rows_ratios_and_acceptance(monkeypatch) -> None:
+    monkeypatch.setattr(vector, "vmas_installed", lambda: False)
     cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(1, 2),
                                    per_copy=(2,), copies=2, seconds=0.02, rounds=1, warmup=1,
                                    max_cycles=4)  # resets inside the timed steps
@@ -30,7 +60,8 @@ def test_vector_bench_rows_ratios_and_acceptance() -> None:
     assert acc["pairs"] == 1 and acc["batch"] == 2 and acc["met"] is None  # not at N = 3
     assert set(acc["ratios"]) == {"kinematic"}
     text = vector.table(result)
-    assert text.splitlines()[-1].startswith("vector_env B=2 vs SuperSuit path, N=1, shield on:")
+    assert text.splitlines()[-2].startswith("vector_env B=2 vs SuperSuit path, N=1, shield on:")
+    assert text.splitlines()[-1].startswith("vector_env vs VMAS simple_spread: not ")
     assert "n/a" in text
 
 
