@@ -302,6 +302,11 @@ class BatchedVecEnv(CopySlotsVecEnv):
         """Keys every slot of each copy (B,) gets this step (None: none)."""
         return None
 
+    def _builds_infos(self) -> bool:
+        """Whether each agent's info dict is built (False: empty dicts; readers take the
+        arrays)."""
+        return True
+
     # ---------------------------------------------------------------------------------------------
     def _episode_options(self, copy: int, options: dict[str, Any] | None) -> tuple[float, bool]:
         """(signal time, signal at once) of copy ``copy``'s next episode."""
@@ -329,7 +334,10 @@ class BatchedVecEnv(CopySlotsVecEnv):
                         world.steps[ending].copy())
 
     def _agent_infos(self, arrays: EnvInfoArrays, outcome: StepOutcome | None) -> list[dict]:
-        """Every agent's (2P,) info dict: the env's, extended by :meth:`_extend_infos`."""
+        """Every agent's (2P,) info dict: the env's, extended by :meth:`_extend_infos` (empty
+        dicts when :meth:`_builds_infos` says so)."""
+        if not self._builds_infos():
+            return [{} for _ in range(len(self._acting))]
         infos = env_infos(arrays, self._all_agents)
         self._extend_infos(infos, outcome)
         return infos

@@ -16,7 +16,7 @@ from shields.link import LinkConfig
 from shields.qp import BACKENDS, DEFAULT_SLACK_WEIGHT, NEEDS_NUMBA
 
 PAIRWISE_MODES: tuple[str, ...] = ("shared", "paper")
-INFO_LEVELS: tuple[str, ...] = ("full", "summary", "off")
+INFO_LEVELS: tuple[str, ...] = ("full", "summary", "off", "none")
 """``ShieldConfig.infos`` (:mod:`shields.infos`)."""
 MIN_CAPACITY = 11
 """A UAV's own rows (6 box, 4 funnel) and one neighbour."""
@@ -96,8 +96,9 @@ class ShieldConfig:
     infos: str = "full"
     """Detail of ``info["shield"]`` (:mod:`shields.infos`): "full" (the whole table), "summary"
     (intervention, status, n_active, h_min: at most 1 us per agent at N = 1000) or "off" (no
-    table). Every level adds the violations to ``cost`` and the policy-side clip to
-    ``clipped``; the arrays are ``CBFShield.last_report`` at any level."""
+    table); these add the violations to ``cost`` and the policy-side clip to ``clipped``.
+    "none": every agent's info is an empty dict, the env's keys too (the batched vector env
+    then builds none; training samples so). The arrays are ``last_report`` at any level."""
 
     vector_env_entry_point: ClassVar[str] = "shields.vec:vector_env"
     """The builder of the shielded vector env, by name ("module:function", as gymnasium's env

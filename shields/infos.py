@@ -19,6 +19,7 @@ Every level extends the env's own keys (:mod:`aeroground_env.infos`) the same wa
 | "full"    | the table below                                           | docs/speed.md         |
 | "summary" | ``intervention``, ``status``, ``n_active``, ``h_min``     | at most 1 us / agent  |
 | "off"     | absent (``cost`` and ``clipped`` still extended)          | the two keys          |
+| "none"    | absent, and the env's keys too: each info is ``{}``       | none (batched world)  |
 
 The full table (:func:`shield_tables`):
 
@@ -114,7 +115,11 @@ def extend_infos(infos: Sequence[dict[str, Any]], agents: Sequence[int] | Array,
     """Extend the env's info dicts ``infos`` of ``agents`` (K,) (world rows) in place, at
     ``level`` (module docstring): ``"shield"`` added (not at "off"), ``cost`` plus the
     violations, ``clipped`` or-ed with the policy-side clip (only the dicts these change are
-    touched)."""
+    touched); at "none" they are emptied."""
+    if level == "none":
+        for info in infos:
+            info.clear()
+        return
     rows = np.asarray(agents, dtype=np.intp)
     if level != "off":
         for info, table in zip(infos, shield_tables(report, rows, level), strict=True):

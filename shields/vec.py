@@ -63,7 +63,7 @@ class ShieldedVecEnv(BatchedVecEnv):
         """The shielded step of the world (:mod:`shields.step`)."""
         self.watcher, self.filter = self.shield.watcher, self.shield.filter
         self._filtered: Filtered | None = None
-        self._values_after: telemetry.AgentValues | None = None
+        self._policy_clipped: Array | None = None
         self.last_report: ShieldReport | None = None
         """The last step's (or reset's) report as arrays, every agent of the world."""
         super().__init__(config, num_envs, seed=seed, landing_window=landing_window)
@@ -78,6 +78,7 @@ class ShieldedVecEnv(BatchedVecEnv):
         """The filtered commands (float32, as ``CBFShield`` hands them to the env); the env's
         own clip flag is False behind a shield (the policy-side clip is reported)."""
         self._filtered = filtered = self.shield.filter_actions(policy.uav, policy.ugv)
+        self._policy_clipped = policy.clipped
         return (filtered.commands, filtered.result.plan,
                 np.zeros(len(policy.clipped), dtype=bool))
 
@@ -97,17 +98,17 @@ class ShieldedVecEnv(BatchedVecEnv):
             assert self.shield.selection is not None
             local = telemetry.agent_values(self.watcher.select(last.state), len(last.agents))
             values = self.shield.values(self.shield.selection).replace(last.agents, local)
-        self._values_after = values
+        assert self._filtered is not None
+        self.last_report = self.shield.report(self._filtered.result, self._filtered.used,
+                                              self._policy_clipped, values)
 
     def _extend_infos(self, infos: list[dict[str, Any]], outcome: StepOutcome | None) -> None:
-        if outcome is None:
-            report = self.shield.idle_report()
-        else:
-            assert self._filtered is not None
-            report = self.shield.report(self._filtered.result, self._filtered.used,
-                                        outcome.policy_clipped, self._values_after)
-            self.last_report = report
+        report = self.shield.idle_report() if outcome is None else self.last_report
+        assert report is not None
         self.shield.extend_infos(infos, self._all_agents, report)
+
+    def _builds_infos(self) -> bool:
+        return self.shield_config.infos != "none"
 
     def _copy_keys(self, outcome: StepOutcome) -> list[dict[str, Any]] | None:
         if not self.team:

@@ -121,10 +121,11 @@ class TrainConfig:
                          reward=reward, stop_when_landed=self.stop_when_landed)
 
     def shield_config(self) -> ShieldConfig:
-        """The training env's shield: summary infos (the learners read the team records and
-        the env's keys; the full table would cost 1.3 us more per agent-step)."""
+        """The training env's shield: no per-agent info keys (``infos="none"``: the learners
+        read the team records and the arrays; building the dicts cost a third of a batched
+        step at N = 3)."""
         return ShieldConfig(enabled=self.shield, intervention_penalty=self.intervention_penalty,
-                            infos="summary")
+                            infos="none")
 
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -58,6 +58,7 @@ def test_infos_are_plain_and_json_reads_them_whole(level: str | None) -> None:
     steps = _episode(level)
     landed = 0
     for t, (_, infos) in enumerate(steps):
+        assert set(infos) == set(steps[0][1]) or t > 0
         for agent, info in infos.items():
             leaves = _only_plain(info, f"step {t} {agent}")
             assert json.loads(json.dumps(info)) == info
@@ -96,6 +97,15 @@ def test_the_levels_change_only_the_shield_table(model: str) -> None:
                     {k: v for k, v in ref.items() if k != "shield"}, level
                 if level == "summary":
                     assert info["shield"] == {k: ref["shield"][k] for k in SUMMARY_KEYS}
+
+
+def test_the_none_level_leaves_every_info_empty() -> None:
+    """``infos="none"``: an empty dict per agent (the env's keys too), the arrays unchanged."""
+    none, full = _episode("none", steps=40), _episode("full", steps=40)
+    assert len(none) == len(full)
+    for (rewards, infos), (ref_rewards, ref_infos) in zip(none, full, strict=True):
+        assert rewards == ref_rewards and set(infos) == set(ref_infos)
+        assert all(info == {} for info in infos.values())
 
 
 def test_the_shield_reports_arrays_for_many_agents() -> None:

@@ -78,8 +78,11 @@ def test_every_copy_reproduces_the_shielded_parallel_env(model: str) -> None:
 
 
 @pytest.mark.parametrize(("level", "link"), [("full", None), ("summary", None), ("off", None),
-                                             ("full", LinkConfig(latency=1, loss=0.1))],
-                         ids=["full", "summary", "off", "full-per-copy"])
+                                             ("none", None),
+                                             ("full", LinkConfig(latency=1, loss=0.1)),
+                                             ("none", LinkConfig(latency=1, loss=0.1))],
+                         ids=["full", "summary", "off", "none", "full-per-copy",
+                              "none-per-copy"])
 def test_every_slot_has_the_same_plain_keys_every_step(level: str, link) -> None:
     """Docked UAVs' slots and episode ends included, on the batched world and (a lossy link)
     the per-copy one: the keys of a slot never change (besides SB3's episode-end keys), json
@@ -89,7 +92,8 @@ def test_every_slot_has_the_same_plain_keys_every_step(level: str, link) -> None
     venv = aeroground_env.vector_env(2, shield=shield, seed=1, n_pairs=2,
                                      uav_model="kinematic", landing_time=0.2, max_cycles=120)
     assert isinstance(venv, ShieldedVecEnv if link is None else AeroGroundVecEnv)
-    keywords = ("cost", "landed", *(() if level == "off" else ("shield",)))
+    keywords = {"full": ("cost", "landed", "shield"), "summary": ("cost", "landed", "shield"),
+                "off": ("cost", "landed"), "none": ()}[level]
     monitored = VecMonitor(venv, info_keywords=keywords)
     policy = NominalPolicy(AeroGroundEnv(EnvConfig(n_pairs=2, uav_model="kinematic")))
     obs = monitored.reset()
@@ -103,10 +107,11 @@ def test_every_slot_has_the_same_plain_keys_every_step(level: str, link) -> None
                                                  "TimeLimit.truncated", "episode")}
             keys = base if keys is None else keys
             assert base == keys
-            assert ("shield" in info) == (level != "off")
-            docked += info["landed"]
+            assert ("shield" in info) == (level in ("full", "summary"))
+            assert (base == set()) == (level == "none")
+            docked += info.get("landed", 0)
         episodes += int(sum("episode" in i for i in infos))
-    assert docked > 0 and episodes > 0
+    assert (docked > 0 or level == "none") and episodes > 0
 
 
 def test_team_records_are_one_dict_per_copy_in_every_slot() -> None:

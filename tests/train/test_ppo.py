@@ -239,7 +239,7 @@ def test_time_limit_is_a_truncation_on_the_last_real_step_with_final_infos() -> 
         assert dones.any() == dones.all()
     assert all(info["TimeLimit.truncated"] and "terminal_observation" in info for info in infos)
     finals = [info["final_info"] for info in infos]
-    assert all("shield" in f and "cost" in f for f in finals)
+    assert all(set(f) == {STEP_KEY, EPISODE_KEY, "TimeLimit.truncated"} for f in finals)
     assert all(STEP_KEY in f and EPISODE_KEY in f for f in finals)
     assert len({id(f[STEP_KEY]) for f in finals}) == 2  # one record per copy, in all its slots
     first = make_vec_env(lambda: make_env(config), n_copies=2, seed=5).reset()
