@@ -46,7 +46,8 @@ from shields import CBFShield, ShieldConfig
 from train.heap import frozen_heap
 
 SHIELD = ShieldConfig(infos="summary")
-"""The shield of every shielded row: summary infos, as ``aeroground train`` samples with."""
+"""The shield of every shielded row: summary infos, the per-agent dicts a user's own SB3 loop
+would read (``aeroground train`` samples with ``infos="none"``, faster: docs/speed.md)."""
 
 ACCEPT_PAIRS, ACCEPT_RATIO = 3, 50.0
 """The target: ``vector_env`` at its largest B >= 50x the SuperSuit path at N = 3, shield on."""
