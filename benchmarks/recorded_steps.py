@@ -7,8 +7,8 @@ behaviour unchanged (observations, rewards, dones and every info value).
 ``record`` runs the code of the checkout ROOT (e.g. a ``git worktree`` of the previous commit):
 16 shielded parallel-env episodes (both UAV models, ideal and lossy links, the nominal
 controller, an adversary and two attacks), 4 vector-env runs (batched and per-copy, through
-dockings, time limits and auto-resets) and the two training vector envs (their infos without
-the shield's table, whose level is the training env's choice). ``compare`` checks
+dockings, time limits and auto-resets) and the two training vector envs (their infos on the
+training records and SB3's keys: :data:`TRAINING_KEYS`). ``compare`` checks
 that every value of OLD is in NEW and equal (NEW may add keys: it counts them); exit status 1
 on the first differences, which it prints.
 """
@@ -33,12 +33,16 @@ def _plain(x: Any) -> Any:
     return x.item() if isinstance(x, np.generic) else x
 
 
-def _without_table(info: Mapping[str, Any]) -> dict[str, Any]:
-    """A training info without the shield's table (its detail level is the training env's
-    choice; the records, rewards and env keys are what a run depends on)."""
-    out = {k: v for k, v in info.items() if k != "shield"}
+TRAINING_KEYS = ("team", "team_episode", "TimeLimit.truncated", "terminal_observation",
+                 "final_info")
+"""What a training info is compared on: the records and SB3's keys (the per-agent keys are the
+training env's detail level, ``infos="none"`` now)."""
+
+
+def _training_info(info: Mapping[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in info.items() if k in TRAINING_KEYS}
     if "final_info" in out:
-        out["final_info"] = _without_table(out["final_info"])
+        out["final_info"] = _training_info(out["final_info"])
     return out
 
 
@@ -94,7 +98,7 @@ def record(root: str, out: str) -> None:
         for _ in range(100):
             obs, rewards, dones, infos = venv.step(rng.uniform(-1, 1, (venv.num_envs, 3))
                                                    .astype(np.float32))
-            steps.append(_plain((obs, rewards, dones, [_without_table(i) for i in infos])))
+            steps.append(_plain((obs, rewards, dones, [_training_info(i) for i in infos])))
         runs[f"train_{backend}"] = steps
     with open(out, "wb") as fh:
         pickle.dump(runs, fh)
