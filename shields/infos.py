@@ -73,8 +73,12 @@ copy): ``return`` (every agent's rewards summed), ``length`` (steps), ``landed``
 ``n_pairs`` and ``collisions`` (events)."""
 
 
+_STATUS_LABELS = np.array(STATUS_LABELS, dtype=object)
+
+
 def _none_if_inf(values: Array) -> list[float | None]:
-    return [v if -np.inf < v < np.inf else None for v in values.tolist()]
+    """values (K,) -> Python floats, None where not finite."""
+    return np.where(np.isfinite(values), values, None).tolist()
 
 
 def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[str, Any]]:
@@ -85,7 +89,7 @@ def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[
     n_active = rows.n_active[agents].tolist()
     inter = result.intervention[agents].tolist()
     h_min = _none_if_inf(report.h_min[agents])
-    status = [STATUS_LABELS[k] for k in result.status[agents].tolist()]
+    status = _STATUS_LABELS[result.status[agents]].tolist()
     if level == "summary":
         return [{"intervention": i, "status": s, "n_active": a, "h_min": h}
                 for i, s, a, h in zip(inter, status, n_active, h_min, strict=True)]
