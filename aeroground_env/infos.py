@@ -55,14 +55,19 @@ def env_infos(arrays: EnvInfoArrays, agents: Sequence[int] | Array) -> list[dict
     """The env's info dict of each of ``agents`` (K,) (world rows), built now: a new dict per
     agent (callers may write into them), values Python ``int``, ``float``, ``bool`` or None."""
     rows = np.asarray(agents, dtype=np.intp)
-    counts = arrays.counts[rows]
     pairs = rows % len(arrays.landed)
-    times = [None if t != t else t for t in arrays.landed_at[pairs].tolist()]  # NaN: None
-    # KINDS order; literals are 5x faster than dict(zip())
-    return [{"collisions": {"AA": aa, "AG": ag, "GG": gg, "wall": wall}, "cost": cost,
-             "clipped": clipped, "tracking_error": error, "landed": landed,
-             "landing_time": time}
-            for (aa, ag, gg, wall), cost, clipped, error, landed, time in zip(
-                counts.tolist(), counts.sum(axis=1).astype(float).tolist(),
-                arrays.clipped[rows].tolist(), arrays.tracking_error[rows].tolist(),
-                arrays.landed[pairs].tolist(), times, strict=True)]
+    times = np.where(np.isnan(arrays.landed_at[pairs]), None, arrays.landed_at[pairs]).tolist()
+    # literals are 5x faster than dict(zip()); most agents touch nothing: their collision
+    # counts are written as constants, the others' below (KINDS order)
+    infos = [{"collisions": {"AA": 0, "AG": 0, "GG": 0, "wall": 0}, "cost": 0.0,
+              "clipped": clipped, "tracking_error": error, "landed": landed,
+              "landing_time": time}
+             for clipped, error, landed, time in zip(
+                 arrays.clipped[rows].tolist(), arrays.tracking_error[rows].tolist(),
+                 arrays.landed[pairs].tolist(), times, strict=True)]
+    counts = arrays.counts[rows]
+    hit = np.flatnonzero(counts.any(axis=1))
+    for k, (aa, ag, gg, wall) in zip(hit.tolist(), counts[hit].tolist(), strict=True):
+        infos[k]["collisions"] = {"AA": aa, "AG": ag, "GG": gg, "wall": wall}
+        infos[k]["cost"] = float(aa + ag + gg + wall)
+    return infos
