@@ -85,14 +85,15 @@ def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[
     """``info["shield"]`` of each of ``agents`` (K,) (world rows) at ``level`` ("full" or
     "summary"; module docstring), new dicts of Python values."""
     result, before = report.result, report.before
-    rows = report.rows_before
-    n_active = rows.n_active[agents].tolist()
+    rows = report.rows_before if level == "full" else None  # "summary": its n_active only
+    n_active = report.n_active_before[agents].tolist()
     inter = result.intervention[agents].tolist()
     h_min = _none_if_inf(report.h_min[agents])
     status = _STATUS_LABELS[result.status[agents]].tolist()
     if level == "summary":
         return [{"intervention": i, "status": s, "n_active": a, "h_min": h}
                 for i, s, a, h in zip(inter, status, n_active, h_min, strict=True)]
+    assert rows is not None
     n_pairs = len(result.intervention) // 2
     uav = agents < n_pairs
     u_nominal = result.u_nominal[agents].tolist()

@@ -195,12 +195,34 @@ class ShieldReport:
         level needs none)."""
         return agent_rows(self.before, len(self.result.intervention))
 
-    @property
+    @functools.cached_property
+    def n_active_before(self) -> Array:
+        """(2P,) the rows each agent's filter had (``rows_before.n_active``, without the rest
+        of the statistics: the "summary" level's)."""
+        if "rows_before" in self.__dict__:
+            return self.rows_before.n_active
+        out = np.zeros(len(self.result.intervention), dtype=int)
+        for block in (self.before.uav, self.before.ugv):
+            out[block.agents] = block.n_active
+        return out
+
+    @functools.cached_property
     def h_min(self) -> Array:
         """(2P,) each agent's smallest barrier value after the step, env radii; the rows it used
         when it has none after (e.g. just docked); inf: no rows at all."""
         after = self.values_after.h_min
-        return np.where(np.isfinite(after), after, self.rows_before.h_min)
+        missing = ~np.isfinite(after)
+        if not missing.any():
+            return after
+        if "rows_before" in self.__dict__:
+            return np.where(missing, self.rows_before.h_min, after)
+        out = after.copy()  # only the agents without values after read the rows used
+        for block in (self.before.uav, self.before.ugv):
+            pick = np.flatnonzero(missing[block.agents])
+            if len(pick):
+                out[block.agents[pick]] = np.where(block.kind[pick] != PAD,
+                                                   block.h_true[pick], np.inf).min(axis=1)
+        return out
 
     @property
     def violations(self) -> Array:
