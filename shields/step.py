@@ -23,6 +23,7 @@ from aeroground_env.rewards import intervention_penalty
 from aeroground_env.state import WorldState
 from shields.config import ShieldConfig
 from shields.constraints import ConstraintSet
+from shields.edge.transport import EdgeClient
 from shields.filter import ShieldFilter
 from shields.infos import extend_infos
 from shields.link import Link
@@ -60,7 +61,8 @@ class ShieldStep:
     n_copies : B.
     """
 
-    def __init__(self, env_config: EnvConfig, config: ShieldConfig, n_copies: int = 1) -> None:
+    def __init__(self, env_config: EnvConfig, config: ShieldConfig, n_copies: int = 1,
+                 edge: EdgeClient | None = None) -> None:
         self.config = config
         self.watcher = Watcher(env_config, config)
         self.filter = ShieldFilter(env_config, config, self.watcher)
@@ -68,7 +70,13 @@ class ShieldStep:
         self.n_agents = 2 * env_config.n_pairs * n_copies
         if not config.link.ideal and n_copies != 1:
             raise ValueError("a non-ideal link (ShieldConfig.link) needs one world copy")
-        self.link = None if config.link.ideal else Link(config.link, self.n_agents)
+        if edge is not None and n_copies != 1:
+            raise ValueError("the edge transport needs one world copy")
+        self.edge = edge
+        """The Watcher service's transport (:mod:`shields.edge`): the filters' data comes from
+        it instead of the in-process Watcher (which then only measures the outcome)."""
+        self.link = None if config.link.ideal or edge is not None else Link(config.link,
+                                                                            self.n_agents)
         self.state: WorldState | None = None
         self.selection: ConstraintSet | None = None
         """The Watcher's rows at :attr:`state` (the next step's)."""
@@ -77,13 +85,19 @@ class ShieldStep:
         """The Watcher's rows at ``state``, kept for the next step; ``send`` puts them on the
         link when a message is due (False: at a reset, where :meth:`restart_link` follows)."""
         self.state, self.selection = state, self.watcher.select(state)
-        if send and self.link is not None and self.link.due(self.selection.step):
+        if send and self.edge is not None:  # the localization system reports the poses
+            self.edge.publish(state)
+        elif send and self.link is not None and self.link.due(self.selection.step):
             self.link.send(self.selection.data, self.selection.step)
         return self.selection
 
     def restart_link(self, seed: int | None) -> None:
-        """A new episode: the link starts from the current selection's data (seeded)."""
-        if self.link is not None:
+        """A new episode: the link starts from the current selection's data (seeded); the edge
+        transport from the Watcher service's first data of the episode."""
+        if self.edge is not None:
+            assert self.state is not None
+            self.edge.reset(self.state)
+        elif self.link is not None:
             assert self.selection is not None
             self.link.reset(self.selection.data, seed)
 
@@ -92,11 +106,19 @@ class ShieldStep:
         ``deliver`` first hands over the messages due (False: look without changing the
         link)."""
         assert self.selection is not None and self.state is not None
-        if self.link is None:
-            return self.selection, np.zeros(self.n_agents, dtype=int)
         state = self.state
-        held = self.link.deliver(state.step)[0] if deliver else self.link.held
-        age = state.step - held.stamp  # type: ignore[attr-defined]
+        if self.edge is not None:
+            held = self.edge.deliver(state.step) if deliver else self.edge.held
+            assert held is not None
+            age = state.step - held.stamp
+            if self.config.link.ideal:  # rows that trust fresh data only: late data (a
+                # timeout, the Watcher down) means the safe behaviour, at once
+                age = np.where(age > 0, self.config.link.max_age + 1, 0)
+        elif self.link is None:
+            return self.selection, np.zeros(self.n_agents, dtype=int)
+        else:
+            held = self.link.deliver(state.step)[0] if deliver else self.link.held
+            age = state.step - held.stamp  # type: ignore[attr-defined]
         rows = self.watcher.rows(state, held, age,  # type: ignore[arg-type]
                                  self.config.link.age_margin)
         return rows, age

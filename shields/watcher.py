@@ -197,11 +197,24 @@ class Watcher:
 
     # ---------------------------------------------------------------------------------------------
     def select(self, state: WorldState, prune: bool = True) -> ConstraintSet:
-        """Every agent's data and rows at this snapshot.
+        """Every agent's data and rows at this snapshot: :meth:`select_data`, then
+        :meth:`fresh_rows`.
 
         ``prune=False`` keeps every pair (all-pairs candidates, unlimited capacity): the reference
         used by the tests; O(N^2), for small N only.
         """
+        return self.fresh_rows(state, self.select_data(state, prune))
+
+    def fresh_rows(self, state: WorldState, data: ConstraintData) -> ConstraintSet:
+        """The rows of data just taken at ``state`` (age 0), with the UAVs' barrier values
+        computed without their rows: what :meth:`select` returns, and what an agent's filter
+        builds from the Watcher's message (:mod:`shields.edge`)."""
+        rows = self.rows(state, data, np.zeros(2 * state.n_pairs))
+        return rows.with_uav_values(lambda: self.uav_values(state, data))
+
+    def select_data(self, state: WorldState, prune: bool = True) -> ConstraintData:
+        """Every agent's constraint data at this snapshot (the Watcher's message, the edge
+        node's whole job): candidates, urgency order, capacity, speed caps."""
         cfg = self.env_config
         n = state.n_pairs
         points = _points(state, cfg.platform_height)
@@ -260,8 +273,7 @@ class Watcher:
                 data = constraints.with_yield_rows(data, agent[dropped], other[dropped],
                                                    kind[dropped], shared[dropped],
                                                    point[dropped], vel[dropped])
-        rows = self.rows(state, data, np.zeros(2 * n))
-        return rows.with_uav_values(lambda: self.uav_values(state, data))
+        return data
 
     def uav_values(self, state: WorldState, data: ConstraintData) -> tuple[Array, Array, Array]:
         """The flying UAVs' barrier values of a fresh selection (``data`` taken at ``state``)

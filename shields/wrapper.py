@@ -34,6 +34,7 @@ from aeroground_env.env import AeroGroundEnv
 from shields import telemetry
 from shields.config import ShieldConfig
 from shields.constraints import ConstraintSet
+from shields.edge.transport import EdgeClient, EdgeConfig
 from shields.filter import ShieldFilter, box_bounds
 from shields.qp import QPProblem
 from shields.step import ShieldStep
@@ -67,16 +68,26 @@ class CBFShield(AeroGroundWrapper):
     ----------
     env : an AeroGround parallel env (or a wrapper of one whose ``unwrapped`` is).
     config : the shield's parameters.
+    edge : take the filters' data from a Watcher service over Zenoh (:mod:`shields.edge`)
+        instead of the in-process Watcher; this wrapper then publishes the poses (the
+        localization system) and hosts every agent's client. ``close()`` closes it.
     """
 
-    def __init__(self, env: Any, config: ShieldConfig | None = None) -> None:
+    def __init__(self, env: Any, config: ShieldConfig | None = None,
+                 edge: EdgeConfig | None = None) -> None:
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, AeroGroundEnv):
             raise TypeError(f"CBFShield needs an AeroGround env, got {type(base).__name__}")
         self._base: AeroGroundEnv = base
         self.config = config or ShieldConfig()
-        self.shield = ShieldStep(base.config, self.config)
+        client = None
+        if edge is not None:
+            edge.check_shield(self.config)
+            client = EdgeClient(base.config, edge)
+        self.edge = client
+        """The edge transport's client (None: the in-process Watcher)."""
+        self.shield = ShieldStep(base.config, self.config, edge=client)
         """The shielded step (:mod:`shields.step`) this wrapper drives."""
         self.watcher = self.shield.watcher
         self.link = self.shield.link
@@ -177,6 +188,11 @@ class CBFShield(AeroGroundWrapper):
         """(2N,) each agent's smallest barrier value after the last step, env radii (inf: no
         rows, e.g. docked); None before the first reset."""
         return None if self.last_report is None else self.last_report.values_after.h_min
+
+    def close(self) -> None:
+        if self.edge is not None:
+            self.edge.close()
+        super().close()
 
     def render(self) -> Array | None:
         """The env's frame with the agents the shield is correcting marked (None without a
