@@ -15,7 +15,9 @@ The ideal link (the default) delivers every step's data at once and is bypassed 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +48,10 @@ class LinkConfig:
     with the freshest data."""
     seed: int = 0
     """Seed of the link's randomness, combined with the episode's seed."""
+    trace: tuple[int, ...] = ()
+    """A measured trace to replay instead of the random draws (:meth:`from_trace`): each
+    message's delay in steps in turn (cycling), -1 for a lost one. Replaces ``latency``,
+    ``jitter`` and ``loss`` (which must then be 0)."""
     unsafe_without_age_margin: bool = False
     """The explicit opt-in that ``age_margin=False`` needs: pair rows then trust stale data as
     if it were fresh, and nothing keeps agents apart on a late or lossy link (for studies of
@@ -68,12 +74,40 @@ class LinkConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value)
                     and 0.0 <= value < 1.0):
                 raise ValueError(f"link.{name} must be a probability in [0, 1), got {value!r}")
+        if self.trace:
+            if not isinstance(self.trace, tuple) or any(
+                    isinstance(d, bool) or not isinstance(d, int) or d < -1 for d in self.trace):
+                raise ValueError("link.trace must be a tuple of delays in steps (int >= 0, or "
+                                 "-1 for a lost message)")
+            if all(d < 0 for d in self.trace):
+                raise ValueError("link.trace loses every message: nothing would arrive")
+            if self.latency or self.jitter or self.loss:
+                raise ValueError("link.trace replaces latency, jitter and loss: leave them 0")
+
+    @classmethod
+    def from_trace(cls, delays_s: Sequence[float | None], dt: float, **fields: Any
+                   ) -> LinkConfig:
+        """A link that replays measured message delays ``delays_s`` (s, in order; None or NaN:
+        lost), e.g. a real transport's (``shields.edge.EdgeStats.trace``) on a control step of
+        ``dt`` s: a message taken at one step arrives ``ceil(delay / dt)`` steps later (the next
+        step's filter at the earliest, as on a real clock). ``fields``: the other fields."""
+        if not (isinstance(dt, (int, float)) and dt > 0):
+            raise ValueError(f"from_trace needs dt > 0, got {dt!r}")
+        steps = []
+        for d in delays_s:
+            if d is None or not math.isfinite(d):
+                steps.append(-1)
+            elif d < 0:
+                raise ValueError(f"a measured delay cannot be negative, got {d!r}")
+            else:
+                steps.append(max(1, math.ceil(d / dt - 1e-9)))
+        return cls(trace=tuple(steps), **fields)
 
     @property
     def ideal(self) -> bool:
         """Every step's data arrives at once: the shield skips the link."""
         return (self.period == 1 and self.latency == 0 and self.jitter == 0
-                and self.loss == 0.0 and self.duplicate == 0.0)
+                and self.loss == 0.0 and self.duplicate == 0.0 and not self.trace)
 
     @property
     def design_age(self) -> int:
@@ -81,6 +115,8 @@ class LinkConfig:
         when no message is lost (0 on the ideal link). A lost message makes data older than
         that; neighbours that come from beyond the bound in the extra time are unseen until
         fresh data arrives (the campaign measures the effect)."""
+        if self.trace:
+            return self.period - 1 + max(self.trace)
         return self.period - 1 + self.latency + self.jitter
 
 
@@ -110,6 +146,7 @@ class Link:
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng([self.config.seed])
+        self._trace_at = 0
 
     def reset(self, payload: object, seed: int | None) -> None:
         """Start an episode with every agent holding ``payload`` (sequence 0). A seed restarts
@@ -118,6 +155,7 @@ class Link:
             self.rng = np.random.default_rng([self.config.seed, int(seed)])
         self.stats = LinkStats()
         self.held = payload
+        self._trace_at = 0
         self.held_seq = np.zeros(self.n_agents, dtype=np.int64)
         self._seq = 0
         self._payloads: dict[int, object] = {}
@@ -147,6 +185,13 @@ class Link:
         cfg = self.config
         agents = np.arange(self.n_agents)
         agent = np.concatenate([agents, agents[self.rng.random(self.n_agents) < cfg.duplicate]])
+        if cfg.trace:  # the measured delays in turn
+            trace = np.asarray(cfg.trace)
+            delay = trace[(self._trace_at + np.arange(len(agent))) % len(trace)]
+            self._trace_at += len(agent)
+            kept = delay >= 0
+            lost = int(np.count_nonzero(~kept[: self.n_agents]))
+            return agent[kept], delay[kept], lost
         kept = self.rng.random(len(agent)) >= cfg.loss
         lost = int(np.count_nonzero(~kept[: self.n_agents]))
         agent = agent[kept]

@@ -108,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stress(sub)
     _add_bench(sub)
     _add_attacks(sub)
+    from train import edge
+
+    edge.add_parser(sub)
     return parser
 
 

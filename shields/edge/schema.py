@@ -35,6 +35,7 @@ Watcher's (``tests/shields/test_edge.py``).
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -79,13 +80,7 @@ def keys(run: str) -> dict[str, str]:
 
 
 def _check(head: np.void | Array, kind: int, what: str) -> None:
-    if bytes(head["magic"]) != MAGIC:
-        raise ValueError(f"not an AeroGround edge message ({what}): bad magic")
-    if int(head["version"]) != SCHEMA_VERSION:
-        raise ValueError(f"edge {what} message of schema version {int(head['version'])}; this "
-                         f"build reads version {SCHEMA_VERSION}")
-    if int(head["kind"]) != kind:
-        raise ValueError(f"expected an edge {what} message, got kind {int(head['kind'])}")
+    _check_head(bytes(head["magic"]), int(head["version"]), int(head["kind"]), kind, what)
 
 
 def encode_poses(state: WorldState, episode: int) -> list[bytes]:
@@ -128,13 +123,27 @@ def decode_poses(messages: Sequence[bytes], platform_height: float) -> WorldStat
         step=int(rec["step"][oldest]), platform_height=platform_height)
 
 
+_POSE_HEAD = struct.Struct("<4sHBBIIIIq")  # POSE's fields up to step, for the callbacks
+_DATA_HEAD = struct.Struct("<4sHBBIHHIIIIq")  # DATA_HEAD's up to stamp
+
+
+def _check_head(magic: bytes, version: int, kind: int, expected: int, what: str) -> None:
+    if magic != MAGIC:
+        raise ValueError(f"not an AeroGround edge message ({what}): bad magic")
+    if version != SCHEMA_VERSION:
+        raise ValueError(f"edge {what} message of schema version {version}; this build reads "
+                         f"version {SCHEMA_VERSION}")
+    if kind != expected:
+        raise ValueError(f"expected an edge {what} message, got kind {kind}")
+
+
 def pose_header(message: bytes) -> tuple[int, int, int, int]:
     """(agent, n_pairs, episode, step) of one pose message (checked)."""
     if len(message) != POSE.itemsize:
         raise ValueError(f"a pose message has {POSE.itemsize} bytes, got {len(message)}")
-    head = np.frombuffer(message, dtype=POSE, count=1)[0]
-    _check(head, KIND_POSE, "pose")
-    return int(head["agent"]), int(head["n_pairs"]), int(head["episode"]), int(head["step"])
+    magic, version, kind, _, agent, n_pairs, episode, _, step = _POSE_HEAD.unpack_from(message)
+    _check_head(magic, version, kind, KIND_POSE, "pose")
+    return agent, n_pairs, episode, step
 
 
 def encode_data(data: ConstraintData, episode: int, watcher_us: int = 0) -> list[bytes]:
@@ -204,6 +213,7 @@ def data_header(message: bytes) -> tuple[int, int, int]:
     if len(message) < DATA_HEAD.itemsize:
         raise ValueError(f"a data message has at least {DATA_HEAD.itemsize} bytes, got "
                          f"{len(message)}")
-    head = np.frombuffer(message, dtype=DATA_HEAD, count=1)[0]
-    _check(head, KIND_DATA, "data")
-    return int(head["agent"]), int(head["episode"]), int(head["stamp"])
+    magic, version, kind, _, agent, _, _, episode, _, _, _, stamp = _DATA_HEAD.unpack_from(
+        message)
+    _check_head(magic, version, kind, KIND_DATA, "data")
+    return agent, episode, stamp

@@ -110,8 +110,9 @@ class EdgeConfig:
     """"lockstep" or "realtime" (module docstring)."""
     timeout_s: float = 5.0
     """Lock-step: the longest the simulator waits for a step's data (then the agents go on
-    with what they hold, older, and the watchdog counts it); also the wait for the first
-    data of an episode."""
+    with what they hold, older, and the watchdog counts it)."""
+    start_timeout_s: float = 10.0
+    """Any clock: the longest a reset waits for the episode's first data (every agent's)."""
     faults: EdgeFaults = field(default_factory=EdgeFaults)
 
     def __post_init__(self) -> None:
@@ -120,9 +121,10 @@ class EdgeConfig:
         if not isinstance(self.endpoint, str) or "/" not in self.endpoint:
             raise ValueError(f"EdgeConfig.endpoint must be a Zenoh locator such as "
                              f"'tcp/127.0.0.1:7447', got {self.endpoint!r}")
-        if not (isinstance(self.timeout_s, (int, float)) and 0.0 < self.timeout_s <= 600.0):
-            raise ValueError(f"EdgeConfig.timeout_s must be in (0, 600] s, got "
-                             f"{self.timeout_s!r}")
+        for name in ("timeout_s", "start_timeout_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 < value <= 600.0):
+                raise ValueError(f"EdgeConfig.{name} must be in (0, 600] s, got {value!r}")
         schema.keys(self.run)
 
     def check_shield(self, shield: ShieldConfig) -> None:
@@ -167,6 +169,20 @@ class EdgeStats:
     retries: int = 0
     round_trips: list[float] = field(default_factory=list)
     watcher_us: list[int] = field(default_factory=list)
+    arrivals: dict[tuple[int, int], float] = field(default_factory=dict)
+    """(step, agent) -> s from the publish of the step's poses to the agent's first data of
+    it (this episode's)."""
+    published: list[int] = field(default_factory=list)
+    """The steps whose poses were published (this episode)."""
+
+    def trace(self, settle: int = 5) -> list[float | None]:
+        """The measured delay of every agent's data of every published step but the last
+        ``settle`` (still in flight), step by step in agent order, None where it never came:
+        what :meth:`shields.link.LinkConfig.from_trace` replays."""
+        agents = sorted({a for _, a in self.arrivals}) if self.arrivals else []
+        n = max(agents) + 1 if agents else 0
+        steps = self.published[:-settle] if settle else self.published
+        return [self.arrivals.get((s, a)) for s in steps for a in range(n)]
 
 
 class EdgeClient:
@@ -210,6 +226,11 @@ class EdgeClient:
         if not config.faults.none and (config.faults.delay_s or config.faults.jitter_s):
             self._timer = threading.Thread(target=self._release_delayed, daemon=True)
             self._timer.start()
+
+    @property
+    def session(self) -> Any:
+        """The simulator's Zenoh session (it listens on the endpoint)."""
+        return self._session
 
     # -- the agents' clients ------------------------------------------------------------------
     def _receiver(self, agent: int) -> Any:
@@ -265,6 +286,9 @@ class EdgeClient:
                 self.stats.discarded += 1
                 return
             self._inbox.append((agent, message))
+            sent = self._sent_at.get(stamp)
+            if sent is not None and (stamp, agent) not in self.stats.arrivals:
+                self.stats.arrivals[stamp, agent] = time.perf_counter() - sent
             if stamp == self._waiting_for and not self._fresh[agent]:
                 self._fresh[agent] = True
                 self._last_at = time.perf_counter()
@@ -279,6 +303,7 @@ class EdgeClient:
             self._waiting_for = state.step
             self._fresh[:] = False
             self._sent_at[state.step] = time.perf_counter()
+            self.stats.published.append(state.step)
             self._poses = messages
         self._put(range(self.n_agents))
 
@@ -296,13 +321,14 @@ class EdgeClient:
             self._episode += 1
             self._inbox.clear()
             self.held, self.held_stamp[:] = None, -1
+            self.stats.arrivals, self.stats.published = {}, []
         self.publish(state)
-        held = self._gather(state.step, wait=True)
+        held = self._gather(state.step, wait=True, timeout=self.config.start_timeout_s)
         self._next_tick = time.monotonic()
         if held is None or (self.held_stamp[self._alive] < state.step).any():
             raise TimeoutError(
                 f"no data from a Watcher for {int((self.held_stamp < state.step).sum())} agents "
-                f"within {self.config.timeout_s} s (endpoint {self.config.endpoint}, run "
+                f"within {self.config.start_timeout_s} s (endpoint {self.config.endpoint}, run "
                 f"{self.config.run!r}): start one with 'aeroground edge watcher' or "
                 f"shields.edge.spawn_watcher")
         return held
@@ -317,13 +343,15 @@ class EdgeClient:
         assert held is not None
         return held
 
-    def _gather(self, step: int, wait: bool) -> ConstraintData | None:
+    def _gather(self, step: int, wait: bool, timeout: float | None = None
+                ) -> ConstraintData | None:
+        timeout = self.config.timeout_s if timeout is None else timeout
         with self._lock:
             if wait:  # lost messages: the missing agents' poses again, up to 4 times (the
                 # Watcher answers a pose it has already computed with its cached data)
                 for attempt in range(RETRIES + 1):
                     done = self._lock.wait_for(lambda: bool(self._fresh[self._alive].all()),
-                                               timeout=self.config.timeout_s / (RETRIES + 1))
+                                               timeout=timeout / (RETRIES + 1))
                     if done or attempt == RETRIES:
                         break
                     missing = np.flatnonzero(self._alive & ~self._fresh).tolist()

@@ -17,7 +17,7 @@ import aeroground_env
 from agents import NominalPolicy
 from shields import CBFShield, ShieldConfig
 from shields.edge import EdgeConfig, EdgeFaults, schema, spawn_watcher
-from shields.link import LinkConfig
+from shields.link import Link, LinkConfig
 from train.attacks import geometric_contacts
 
 LATE = ShieldConfig(link=LinkConfig(latency=1, max_age=5))
@@ -105,7 +105,7 @@ def test_without_zenoh_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch
 
 @pytest.mark.usefixtures("zenoh_available")
 def test_no_watcher_is_a_timeout_naming_the_endpoint() -> None:
-    edge = EdgeConfig(endpoint=_endpoint(), timeout_s=0.3)
+    edge = EdgeConfig(endpoint=_endpoint(), start_timeout_s=0.3)
     env = CBFShield(aeroground_env.parallel_env(n_pairs=2), edge=edge)
     try:
         with pytest.raises(TimeoutError, match=edge.endpoint):
@@ -234,3 +234,63 @@ def test_drops_duplicates_and_delays(clock: str) -> None:
     finally:
         env.close()
         proc.kill()
+
+
+def test_a_trace_is_replayed_message_by_message() -> None:
+    """``LinkConfig.from_trace``: each message takes the next measured delay (s -> steps, at
+    least the next step), None is a loss; the link then delivers exactly so."""
+    config = LinkConfig.from_trace([0.01, None, 0.12, 0.05], dt=0.05)
+    assert config.trace == (1, -1, 3, 1) and not config.ideal and config.design_age == 3
+    link = Link(config, 2)
+    link.reset(_Tagged(np.zeros(2)), seed=0)
+    link.send(_Tagged(np.full(2, 1.0)), step=0)  # agent 0: 1 step; agent 1: lost
+    link.send(_Tagged(np.full(2, 2.0)), step=1)  # agent 0: 3 steps; agent 1: 1 step
+    held = [link.deliver(step)[0].value.tolist() for step in range(5)]
+    assert held == [[0, 0], [1, 0], [1, 2], [1, 2], [2, 2]]
+    with pytest.raises(ValueError, match="replaces latency"):
+        LinkConfig(trace=(1,), latency=2)
+    with pytest.raises(ValueError, match="lost message"):
+        LinkConfig(trace=(-2,))
+
+
+class _Tagged:
+    """A payload whose rows are one number per agent (Link's ``take`` protocol)."""
+
+    def __init__(self, value: np.ndarray) -> None:
+        self.value = value
+
+    def take(self, rows: np.ndarray, source: _Tagged) -> _Tagged:
+        out = self.value.copy()
+        out[rows] = source.value[rows]
+        return _Tagged(out)
+
+
+@pytest.mark.usefixtures("zenoh_available")
+def test_the_real_transports_trace_replays_in_process() -> None:
+    """Measure the real-time clock's delays over Zenoh, replay them in the in-process link
+    model: the episode's data ages follow the trace, and no contact."""
+    edge = EdgeConfig(endpoint=_endpoint(), run="trace", clock="realtime", timeout_s=2.0)
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=0.5), LATE, edge=edge)
+    proc = spawn_watcher(env.unwrapped.config, LATE, edge)
+    try:
+        policy = NominalPolicy(env)
+        obs, _ = env.reset(seed=7)
+        for _ in range(30):
+            obs, *_ = env.step(policy.act(obs))
+        assert env.edge is not None
+        trace = env.edge.stats.trace()
+    finally:
+        env.close()
+        proc.kill()
+    assert len(trace) >= 20 * 6 and sum(d is not None for d in trace) > 0.9 * len(trace)
+    link = LinkConfig.from_trace(trace, dt=env.unwrapped.config.dt, max_age=5)
+    replay = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=0.5),
+                       ShieldConfig(link=link))
+    obs, _ = replay.reset(seed=7)
+    ages, contacts = [], 0
+    for _ in range(60):
+        obs, _, _, _, infos = replay.step(NominalPolicy(replay).act(obs))
+        contacts += _contacts(replay)
+        ages += [i["shield"]["age"] for i in infos.values()]
+    assert contacts == 0
+    assert 1 <= np.median(ages) <= max(link.trace) + 1
