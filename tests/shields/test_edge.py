@@ -294,3 +294,20 @@ def test_the_real_transports_trace_replays_in_process() -> None:
         ages += [i["shield"]["age"] for i in infos.values()]
     assert contacts == 0
     assert 1 <= np.median(ages) <= max(link.trace) + 1
+
+
+@pytest.mark.usefixtures("zenoh_available")
+def test_the_edge_command(capsys: pytest.CaptureFixture[str]) -> None:
+    from train.cli import main
+
+    endpoint = _endpoint()
+    assert main(["edge", "run", "--pairs", "2", "--model", "kinematic", "--endpoint",
+                 endpoint]) == 0
+    out = capsys.readouterr().out
+    assert "landed 2/2, body contacts 0" in out and "timeouts 0" in out
+    assert main(["edge", "bench", "--pairs", "2", "--steps", "5", "--endpoint", endpoint,
+                 "--mesh-messages", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "full mesh" in out and "(scaled from 1 of 4 senders)" in out
+    assert main(["edge", "run", "--clock", "realtime", "--endpoint", endpoint]) == 2
+    assert "ShieldConfig.link" in capsys.readouterr().err
