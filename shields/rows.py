@@ -60,12 +60,15 @@ class PairSlots:
 def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowBlock, funnel_columns: slice,
                         *, cfg: EnvConfig, rate: float, gamma: float,
                         convexity: ConvexityTable, top_speed: float,
-                        robust: bool) -> tuple[Array, Array, Array]:
+                        robust: bool, other_top_speed: Array | None = None
+                        ) -> tuple[Array, Array, Array]:
     """The quadrotor's second-order rows of the pairs (lemma 2; on a late link, section 7):
     h (P,), grad (P, d), b (P,); the funnel's horizontal speed row goes into ``out`` (the first of
     ``funnel_columns``, the block's funnel columns). own_vel
     (M, d) the block's agents' velocities; rate the rows' rate (``dynamic_rate``), gamma the
-    shield's funnel offset, top_speed the largest horizontal speed over a platform."""
+    shield's funnel offset, top_speed the largest horizontal speed over a platform;
+    other_top_speed (P,) the fastest each pair's other body can move at all (a platform, a
+    docked UAV: on a late link its worst velocity is the smaller of that and its cap)."""
     p = pairs
     k, funnel, rel, dist, vel = p.kind, p.funnel, p.rel, p.dist, p.vel
     bar = barriers.sphere(rel, vel, p.radius)
@@ -75,6 +78,8 @@ def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowBlock, funnel_
         # a platform's velocity is unknown: the worst its cap allows (lemma 3)
         yielding = (k == AGO) | ((k == AA) & ~p.shared)
         worst = rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
+        if other_top_speed is not None:  # no faster than it can move at all
+            worst = np.minimum(worst, other_top_speed)
         vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel, vel)
     mine = own_vel[p.row]
     w = mine - vel

@@ -444,7 +444,9 @@ class Watcher:
         if second_order:
             hv, grad, bv = quadrotor_pair_rows(
                 pairs, own_vel, out, funnel_columns, cfg=cfg, rate=self.rate, gamma=self.gamma,
-                convexity=self.convexity, top_speed=self.funnel_top_speed, robust=robust)
+                convexity=self.convexity, top_speed=self.funnel_top_speed, robust=robust,
+                other_top_speed=np.where(pairs.kind == AGO, self.platform_speed,
+                                         self.docked_speed))
         else:
             nominal = None if forecast is None else forecast.nominal[pairs.src[pairs.funnel], :2]
             hv, grad, bv = first_order_pair_rows(
