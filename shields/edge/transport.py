@@ -315,7 +315,7 @@ class EdgeClient:
 
     def reset(self, state: WorldState) -> ConstraintData:
         """A new episode at ``state`` (its step 0): publish its poses and wait (up to
-        ``timeout_s``, whatever the clock) until every live agent has data of it; raises
+        ``start_timeout_s``, whatever the clock) until every live agent has data of it; raises
         ``TimeoutError`` naming the endpoint when no Watcher answers."""
         with self._lock:
             self._episode += 1
