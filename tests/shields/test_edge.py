@@ -149,8 +149,8 @@ def test_watcher_killed_then_restarted() -> None:
     """Kill the Watcher mid-episode: every agent's data ages and its watchdog takes over past
     max_age, no contact; restart it: the data is fresh again and the pairs land."""
     edge = EdgeConfig(endpoint=_endpoint(), run="kill", timeout_s=0.2)
-    # kinematic: the quadrotor does not land under the late link's rows yet (issue: the EDGE's
-    # liveness), with or without the edge
+    # kinematic: every pair lands; the quadrotor's late-link liveness is partial yet (with or
+    # without the edge: docs/safety.md)
     env = CBFShield(aeroground_env.parallel_env(n_pairs=4, uav_model="kinematic",
                                                 landing_time=1.0), LATE, edge=edge)
     proc = spawn_watcher(env.unwrapped.config, LATE, edge)
