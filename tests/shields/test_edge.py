@@ -277,6 +277,8 @@ def test_the_real_transports_trace_replays_in_process() -> None:
         obs, _ = env.reset(seed=7)
         for _ in range(30):
             obs, *_ = env.step(policy.act(obs))
+            if not env.agents:
+                break
         assert env.edge is not None
         trace = env.edge.stats.trace()
     finally:
@@ -288,10 +290,13 @@ def test_the_real_transports_trace_replays_in_process() -> None:
                        ShieldConfig(link=link))
     obs, _ = replay.reset(seed=7)
     ages, contacts = [], 0
+    policy = NominalPolicy(replay)
     for _ in range(60):
-        obs, _, _, _, infos = replay.step(NominalPolicy(replay).act(obs))
+        obs, _, _, _, infos = replay.step(policy.act(obs))
         contacts += _contacts(replay)
         ages += [i["shield"]["age"] for i in infos.values()]
+        if not replay.agents:  # every pair landed
+            break
     assert contacts == 0
     assert 1 <= np.median(ages) <= max(link.trace) + 1
 
