@@ -29,20 +29,11 @@ import numpy as np
 __all__ = ["add_parser", "edge_command", "measure", "mesh_round"]
 
 
-def _pairs(text: str) -> tuple[int, ...]:
-    try:
-        values = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers like 10,100, got {text!r}") from None
-    if any(v < 1 for v in values):
-        raise argparse.ArgumentTypeError(f"pairs must be positive, got {text!r}")
-    return values
-
-
 def add_parser(sub: Any) -> None:
     """The ``edge`` command of the CLI."""
     from aeroground_env.config import UAV_MODELS
     from shields.edge.transport import CLOCKS
+    from train.cli import int_list
     from train.world_options import positive_int
 
     edge = sub.add_parser("edge", help="the Watcher as an edge service over Zenoh",
@@ -52,7 +43,7 @@ def add_parser(sub: Any) -> None:
                       help="watcher: serve (the edge node); run: episodes through a Watcher "
                       "process; bench: latency, bytes and CPU against a fully connected "
                       "exchange")
-    edge.add_argument("--pairs", type=_pairs, default=None,
+    edge.add_argument("--pairs", type=int_list, default=None,
                       help="N (bench: a list; default 4, bench 10,100,1000)")
     edge.add_argument("--model", choices=UAV_MODELS, default="dynamic", help="UAV model")
     edge.add_argument("--endpoint", default="tcp/127.0.0.1:7447",
@@ -104,6 +95,8 @@ def edge_command(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     args.pairs = args.pairs or ((10, 100, 1000) if args.action == "bench" else (4,))
+    if min(args.pairs) < 1:
+        raise ValueError(f"--pairs must be positive, got {args.pairs}")
     if args.action == "watcher":
         from shields.edge import serve
 

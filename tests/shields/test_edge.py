@@ -5,9 +5,11 @@ judged from geometry."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import socket
 import sys
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -33,6 +35,34 @@ def _endpoint() -> str:
 def _contacts(env: Any) -> int:
     found = geometric_contacts(env.unwrapped.world_state(), env.unwrapped.config)
     return sum(int(np.count_nonzero(v)) for v in found.values())
+
+
+class _Watcher:
+    """A Watcher process for a test: ``kill()`` it (the edge node fails), ``start()`` it again."""
+
+    def __init__(self, env: Any, edge: EdgeConfig) -> None:
+        self.env, self.edge = env, edge
+        self.start()
+
+    def start(self) -> None:
+        self.proc = spawn_watcher(self.env.unwrapped.config, self.env.config, self.edge)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+@contextlib.contextmanager
+def _through_watcher(edge: EdgeConfig, shield: ShieldConfig, **env_kw: Any
+                     ) -> Iterator[tuple[CBFShield, _Watcher]]:
+    """A shielded env taking its data from a Watcher process; both closed after."""
+    env = CBFShield(aeroground_env.parallel_env(**env_kw), shield, edge=edge)
+    watcher = _Watcher(env, edge)
+    try:
+        yield env, watcher
+    finally:
+        env.close()
+        watcher.kill()
 
 
 @pytest.fixture
@@ -122,9 +152,7 @@ def test_lockstep_gives_the_in_process_trajectories(model: str) -> None:
     kw = {"n_pairs": 4, "uav_model": model, "landing_time": 1.0}
     edge = EdgeConfig(endpoint=_endpoint(), run="lockstep", timeout_s=20.0)
     local = CBFShield(aeroground_env.parallel_env(**kw))
-    remote = CBFShield(aeroground_env.parallel_env(**kw), edge=edge)
-    proc = spawn_watcher(remote.unwrapped.config, remote.config, edge)
-    try:
+    with _through_watcher(edge, ShieldConfig(), **kw) as (remote, _):
         policy = NominalPolicy(local)
         obs, _ = local.reset(seed=2)
         obs_r, _ = remote.reset(seed=2)
@@ -139,9 +167,6 @@ def test_lockstep_gives_the_in_process_trajectories(model: str) -> None:
             steps += 1
         assert steps > 50 and not remote.agents
         assert remote.edge is not None and remote.edge.stats.timeouts == 0
-    finally:
-        remote.close()
-        proc.kill()
 
 
 @pytest.mark.usefixtures("zenoh_available")
@@ -151,19 +176,16 @@ def test_watcher_killed_then_restarted() -> None:
     edge = EdgeConfig(endpoint=_endpoint(), run="kill", timeout_s=0.2)
     # kinematic: every pair lands; the quadrotor's late-link liveness is partial yet (with or
     # without the edge: docs/safety.md)
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=4, uav_model="kinematic",
-                                                landing_time=1.0), LATE, edge=edge)
-    proc = spawn_watcher(env.unwrapped.config, LATE, edge)
-    try:
+    with _through_watcher(edge, LATE, n_pairs=4, uav_model="kinematic",
+                          landing_time=1.0) as (env, watcher):
         policy = NominalPolicy(env)
         obs, _ = env.reset(seed=4)
         ages, watchdog, contacts = [], [], 0
         for t in range(200):
             if t == 15:
-                proc.kill()
-                proc.wait()
+                watcher.kill()
             if t == 35:
-                proc = spawn_watcher(env.unwrapped.config, LATE, edge)
+                watcher.start()
             obs, _, _, _, infos = env.step(policy.act(obs))
             contacts += _contacts(env)
             ages.append(max(i["shield"]["age"] for i in infos.values()))
@@ -176,17 +198,12 @@ def test_watcher_killed_then_restarted() -> None:
         assert not any(down[:5]) and all(down[6:])  # within max_age + 1 steps of the kill
         assert ages[40] == 0 and not watchdog[40]  # resumed
         assert env.unwrapped.world_state().landed.all()
-    finally:
-        env.close()
-        proc.kill()
 
 
 @pytest.mark.usefixtures("zenoh_available")
 def test_one_client_killed_leaves_the_others_alone() -> None:
     edge = EdgeConfig(endpoint=_endpoint(), run="client", timeout_s=2.0)
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=1.0), LATE, edge=edge)
-    proc = spawn_watcher(env.unwrapped.config, LATE, edge)
-    try:
+    with _through_watcher(edge, LATE, n_pairs=3, landing_time=1.0) as (env, _):
         policy = NominalPolicy(env)
         obs, _ = env.reset(seed=5)
         assert env.edge is not None
@@ -199,9 +216,6 @@ def test_one_client_killed_leaves_the_others_alone() -> None:
         assert infos["ugv_0"]["shield"]["watchdog"] and infos["ugv_0"]["shield"]["age"] == 19
         others = [i for a, i in infos.items() if a != "ugv_0"]
         assert all(i["shield"]["age"] == 0 and not i["shield"]["watchdog"] for i in others)
-    finally:
-        env.close()
-        proc.kill()
 
 
 @pytest.mark.usefixtures("zenoh_available")
@@ -212,9 +226,7 @@ def test_drops_duplicates_and_delays(clock: str) -> None:
     faults = EdgeFaults(drop=0.3, duplicate=0.3, jitter_s=0.06, seed=3)
     edge = EdgeConfig(endpoint=_endpoint(), run=f"faults-{clock}", clock=clock, timeout_s=0.1,
                       faults=faults)
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=0.5), LATE, edge=edge)
-    proc = spawn_watcher(env.unwrapped.config, LATE, edge)
-    try:
+    with _through_watcher(edge, LATE, n_pairs=3, landing_time=0.5) as (env, _):
         policy = NominalPolicy(env)
         obs, _ = env.reset(seed=6)
         assert env.edge is not None
@@ -231,9 +243,6 @@ def test_drops_duplicates_and_delays(clock: str) -> None:
         assert stats.dropped > 0 and stats.duplicated > 0 and stats.discarded >= stats.duplicated
         assert all((b >= a).all() for a, b in itertools.pairwise(stamps))
         assert max(ages) >= 1
-    finally:
-        env.close()
-        proc.kill()
 
 
 def test_a_trace_is_replayed_message_by_message() -> None:
@@ -270,9 +279,7 @@ def test_the_real_transports_trace_replays_in_process() -> None:
     """Measure the real-time clock's delays over Zenoh, replay them in the in-process link
     model: the episode's data ages follow the trace, and no contact."""
     edge = EdgeConfig(endpoint=_endpoint(), run="trace", clock="realtime", timeout_s=2.0)
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=0.5), LATE, edge=edge)
-    proc = spawn_watcher(env.unwrapped.config, LATE, edge)
-    try:
+    with _through_watcher(edge, LATE, n_pairs=3, landing_time=0.5) as (env, _):
         policy = NominalPolicy(env)
         obs, _ = env.reset(seed=7)
         for _ in range(30):
@@ -281,9 +288,6 @@ def test_the_real_transports_trace_replays_in_process() -> None:
                 break
         assert env.edge is not None
         trace = env.edge.stats.trace()
-    finally:
-        env.close()
-        proc.kill()
     assert len(trace) >= 20 * 6 and sum(d is not None for d in trace) > 0.9 * len(trace)
     link = LinkConfig.from_trace(trace, dt=env.unwrapped.config.dt, max_age=5)
     replay = CBFShield(aeroground_env.parallel_env(n_pairs=3, landing_time=0.5),
