@@ -20,6 +20,7 @@ from train.interrupt import TrainingInterrupted
 from train.world_options import (
     add_world_arguments,
     env_config_from_args,
+    int_list,
     positive_int,
     shield_config_from_args,
 )
@@ -38,16 +39,6 @@ def on_off(text: str) -> bool:
     if text not in ("on", "off"):
         raise argparse.ArgumentTypeError(f"must be 'on' or 'off', got {text!r}")
     return text == "on"
-
-
-def int_list(text: str) -> tuple[int, ...]:
-    try:
-        values = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers like 0,2,5, got {text!r}") from None
-    if any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
-    return values
 
 
 def float_list(text: str) -> tuple[float, ...]:

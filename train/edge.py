@@ -33,8 +33,7 @@ def add_parser(sub: Any) -> None:
     """The ``edge`` command of the CLI."""
     from aeroground_env.config import UAV_MODELS
     from shields.edge.transport import CLOCKS
-    from train.cli import int_list
-    from train.world_options import positive_int
+    from train.world_options import int_list, positive_int
 
     edge = sub.add_parser("edge", help="the Watcher as an edge service over Zenoh",
                           description="The Watcher as an edge service over Zenoh: serve it, "

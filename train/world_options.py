@@ -17,6 +17,16 @@ def positive_int(text: str) -> int:
     return value
 
 
+def int_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 0,2,5, got {text!r}") from None
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
 def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None:
     """Options shared by the commands that build an env and a shield."""
     parser.add_argument("--pairs", type=positive_int, default=pairs,
