@@ -109,6 +109,9 @@ def solve(
     """
     if backend not in _BACKEND_MODULES:
         raise ValueError(f"unknown QP backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if problem.n_rows == 0:  # a box projection: the same exact answer for every backend
+        _common.check_slack_weight(slack_weight)
+        return _common.box_solution(problem, fallback)
     module = importlib.import_module(_BACKEND_MODULES[backend])
     try:
         return module.solve(problem, slack_weight=slack_weight, fallback=fallback)

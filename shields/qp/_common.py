@@ -152,6 +152,9 @@ def finalize(
     (the backends never solve them).
     """
     status = np.asarray(status, dtype=np.int8).copy()
+    if not status.any() and np.isfinite(u).all():  # common case: every agent optimal
+        return QPSolution(u=np.clip(u, problem.lo, problem.hi), status=status,
+                          slack=np.zeros(len(status)), active=_active(problem, u))
     relaxed = status == Status.RELAXED
     broken = ~np.isfinite(u).all(axis=1) | (relaxed & ~np.isfinite(slack))
     status[broken & (status != Status.FALLBACK)] = Status.FALLBACK
@@ -159,13 +162,30 @@ def finalize(
     u_out = np.where(use_fallback[:, None], fallback_u, u)
     u_out = np.where(use_fallback[:, None], u_out, np.clip(u_out, problem.lo, problem.hi))
     slack_out = np.where(status == Status.RELAXED, np.maximum(slack, 0.0), 0.0)
+    return QPSolution(u=u_out, status=status, slack=slack_out, active=_active(problem, u_out))
+
+
+def box_solution(problem: QPProblem, fallback: np.ndarray | None) -> QPSolution:
+    """The exact solution of a batch with no CBF rows (``m = 0``), whatever the backend: the
+    nominal clipped into the box; agents with bad data (:func:`invalid_agents`) get the
+    fallback control."""
+    fallback_u = fallback_controls(problem, fallback)
+    bad = invalid_agents(problem)
+    status = np.where(bad, Status.FALLBACK, Status.OPTIMAL).astype(np.int8)
+    u = np.where(bad[:, None], fallback_u, problem.u_nom) if bad.any() else problem.u_nom
+    return finalize(problem, u, status, np.zeros(len(status)), fallback_u)
+
+
+def _active(problem: QPProblem, u: np.ndarray) -> np.ndarray:
+    """(B, m) rows with ``A u + b <= ACTIVE_TOL`` at u (B, n), padding rows excluded."""
+    if problem.n_rows == 0:
+        return np.zeros((problem.batch_size, 0), dtype=bool)
     with np.errstate(invalid="ignore", over="ignore"):
-        values = np.matmul(problem.A, u_out[..., None])[..., 0] + problem.b
+        values = np.matmul(problem.A, u[..., None])[..., 0] + problem.b
     padding = problem.b == 0.0
     for i in range(problem.n_vars):  # column by column: much faster than .all(axis=2)
         padding &= problem.A[..., i] == 0.0
-    active = (values <= ACTIVE_TOL) & ~padding  # NaN compares False
-    return QPSolution(u=u_out, status=status, slack=slack_out, active=active)
+    return (values <= ACTIVE_TOL) & ~padding  # NaN compares False
 
 
 Outcome = str

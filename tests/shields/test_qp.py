@@ -267,13 +267,21 @@ def test_empty_batch(backend: str) -> None:
     assert sol.u.shape == (0, 3) and sol.status.shape == (0,) and sol.active.shape == (0, 4)
 
 
-def test_zero_rows_batch_is_the_box_projection() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_zero_rows_batch_is_the_box_projection(backend: str) -> None:
+    """No CBF rows: every backend answers the exact clip (solve's shortcut), and bad data
+    still gets the fallback control."""
     rng = np.random.default_rng(3)
     u_nom = rng.uniform(-3, 3, size=(50, 3))
-    problem = QPProblem(u_nom, np.zeros((50, 0, 3)), np.zeros((50, 0)), -np.ones(3), np.ones(3))
-    sol = solve(problem)
-    np.testing.assert_array_equal(sol.u, np.clip(u_nom, -1, 1))
-    assert (sol.status == Status.OPTIMAL).all() and sol.active.shape == (50, 0)
+    lo, hi = -np.ones((50, 3)), np.ones((50, 3))
+    u_nom[4, 1], lo[7, 0] = np.nan, 2.0  # bad data: NaN, lo > hi
+    problem = QPProblem(u_nom, np.zeros((50, 0, 3)), np.zeros((50, 0)), lo, hi)
+    sol = solve(problem, backend, fallback=np.full(3, 0.5))
+    bad = np.isin(np.arange(50), [4, 7])
+    np.testing.assert_array_equal(sol.u[~bad], np.clip(u_nom, -1, 1)[~bad])
+    assert (sol.status[~bad] == Status.OPTIMAL).all() and sol.active.shape == (50, 0)
+    assert (sol.status[bad] == Status.FALLBACK).all() and np.isfinite(sol.u).all()
+    np.testing.assert_array_equal(sol.u[4], [0.5, 0.5, 0.5])
 
 
 # --------------------------------------------------------------------------- pass-through
