@@ -8,7 +8,13 @@ LOCK   ?= requirements/lock.txt
 # The CPU build of PyTorch (a plain "torch" may pull a CUDA build of several GB).
 TORCH  ?= torch==2.13.0
 
-.PHONY: demo test test-latest install install-all lint bench stress lock clean
+# BenchMARL's torchrl range excludes the torchrl extra's: its own environment and lock
+BM_VENV ?= .venv-benchmarl
+BM_LOCK ?= requirements/benchmarl-lock.txt
+BM_PIP  := $(BM_VENV)/bin/pip -q --disable-pip-version-check
+
+.PHONY: demo test test-benchmarl test-latest install install-all install-benchmarl lint bench \
+	stress lock lock-benchmarl clean
 
 $(VENV)/.core: pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
@@ -20,16 +26,28 @@ $(VENV)/.all: $(VENV)/.core
 	$(PIP) install -c $(LOCK) -e ".[all]"
 	touch $@
 
+$(BM_VENV)/.done: pyproject.toml $(BM_LOCK)
+	$(PYTHON) -m venv $(BM_VENV)
+	$(BM_PIP) install -c $(BM_LOCK) "$(TORCH)"
+	$(BM_PIP) install -c $(BM_LOCK) -e ".[benchmarl,dev]"
+	touch $@
+
 install: $(VENV)/.core
 install-all: $(VENV)/.all
+install-benchmarl: $(BM_VENV)/.done
 
 ## the main job: the default scenario (4 pairs, dynamic UAVs, nominal policy, shield on)
 demo: install
 	$(VENV)/bin/aeroground run
 
-## the test suite, at the locked versions
+## the test suite, at the locked versions (then the BenchMARL tests in their own environment)
 test: install-all
 	$(PY) -m pytest -q
+	$(MAKE) --no-print-directory test-benchmarl
+
+## the BenchMARL engine's tests, in .venv-benchmarl at requirements/benchmarl-lock.txt
+test-benchmarl: install-benchmarl
+	$(BM_VENV)/bin/python -m pytest -q tests/train/test_benchmarl.py
 
 ## the test suite at the newest versions pyproject.toml allows (a fresh .venv-latest): drift
 ## in the registry shows up here first; torch stays the CPU build
@@ -49,6 +67,15 @@ lock:
 	mv $(LOCK).new $(LOCK)
 	rm -rf .venv-lock
 
+## rewrite requirements/benchmarl-lock.txt from a fresh install of the newest allowed versions
+lock-benchmarl:
+	rm -rf .venv-lock-bm
+	$(MAKE) --no-print-directory BM_VENV=.venv-lock-bm BM_LOCK=requirements/torch-cpu.txt \
+		install-benchmarl
+	{ sed -n '1,5p' $(BM_LOCK); .venv-lock-bm/bin/pip freeze --exclude-editable; } > $(BM_LOCK).new
+	mv $(BM_LOCK).new $(BM_LOCK)
+	rm -rf .venv-lock-bm
+
 lint: install-all
 	$(VENV)/bin/ruff check .
 
@@ -59,4 +86,4 @@ stress: install-all
 	$(VENV)/bin/aeroground stress
 
 clean:
-	rm -rf $(VENV) .venv-latest .venv-lock .pytest_cache .ruff_cache .hypothesis build *.egg-info
+	rm -rf $(VENV) $(BM_VENV) .venv-latest .venv-lock .venv-lock-bm .pytest_cache .ruff_cache .hypothesis build *.egg-info

@@ -11,14 +11,18 @@ from agents.nominal import NominalPolicy
 BUILTIN: tuple[str, ...] = ("nominal", "random", "adversarial", "ppo")
 RLLIB_PREFIX = "rllib:"
 """``rllib:PATH``: an RLlib checkpoint directory (``aeroground train --engine rllib``)."""
+BENCHMARL_PREFIX = "benchmarl:"
+"""``benchmarl:PATH``: a BenchMARL policy directory (``aeroground train --engine benchmarl``)."""
 SHIPPED_CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo_pairs3.zip"
 """The small PPO policy that ships with the package (see its JSON sidecar for the command)."""
 
 
 def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
     """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint), the path of a
-    PPO checkpoint ``.zip`` saved by ``aeroground train``, or ``rllib:PATH``, a checkpoint
-    directory of ``aeroground train --engine rllib`` (:class:`agents.rllib_policy.RLlibPolicy`).
+    PPO checkpoint ``.zip`` saved by ``aeroground train``, ``rllib:PATH``, a checkpoint
+    directory of ``aeroground train --engine rllib`` (:class:`agents.rllib_policy.RLlibPolicy`),
+    or ``benchmarl:PATH``, the output of ``aeroground train --engine benchmarl``
+    (:class:`agents.benchmarl_policy.BenchmarlPolicy`, for the N it was trained on).
 
     Raises ValueError for an unknown name and FileNotFoundError for a missing checkpoint.
     """
@@ -39,5 +43,9 @@ def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
         from agents.rllib_policy import RLlibPolicy
 
         return RLlibPolicy.load(spec[len(RLLIB_PREFIX):], env)
-    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN}, a checkpoint path (.zip) "
-                     f"or {RLLIB_PREFIX}PATH")
+    if spec.startswith(BENCHMARL_PREFIX):
+        from agents.benchmarl_policy import BenchmarlPolicy
+
+        return BenchmarlPolicy.load(spec[len(BENCHMARL_PREFIX):], env)
+    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN}, a checkpoint path (.zip), "
+                     f"{RLLIB_PREFIX}PATH or {BENCHMARL_PREFIX}PATH")

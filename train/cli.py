@@ -60,16 +60,19 @@ def word_list(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 
 def policy_list(text: str) -> tuple[str, ...]:
-    """Built-in policy names, PPO checkpoint paths (``.zip``) or RLlib checkpoint directories
-    (``rllib:PATH``), checked before anything runs."""
-    from agents.registry import BUILTIN, RLLIB_PREFIX
+    """Built-in policy names, PPO checkpoint paths (``.zip``), RLlib checkpoint directories
+    (``rllib:PATH``) or BenchMARL policy directories (``benchmarl:PATH``), checked before
+    anything runs."""
+    from agents.registry import BENCHMARL_PREFIX, BUILTIN, RLLIB_PREFIX
 
     values = tuple(text.split(","))
-    bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip")
-           and not (v.startswith(RLLIB_PREFIX) and len(v) > len(RLLIB_PREFIX))]
+    prefixed = [v for v in values for p in (RLLIB_PREFIX, BENCHMARL_PREFIX)
+                if v.startswith(p) and len(v) > len(p)]
+    bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip") and v not in prefixed]
     if bad:
         raise argparse.ArgumentTypeError(
-            f"{bad}: use {BUILTIN}, checkpoint paths (.zip) or {RLLIB_PREFIX}DIR")
+            f"{bad}: use {BUILTIN}, checkpoint paths (.zip), {RLLIB_PREFIX}DIR or "
+            f"{BENCHMARL_PREFIX}DIR")
     return values
 
 
@@ -234,12 +237,13 @@ def _add_attacks(sub: Any) -> None:
 
 
 def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    from train import rllib  # light: the rl imports happen in train()
+    from train import benchmarl_config, rllib  # light: the rl imports happen in train()
     from train.ppo import add_arguments
 
-    parser.add_argument("--engine", choices=("sb3", "rllib"), default="sb3",
+    parser.add_argument("--engine", choices=("sb3", "rllib", "benchmarl"), default="sb3",
                         help="sb3: SuperSuit + stable-baselines3, one shared policy; rllib: Ray "
-                        "RLlib, one module per agent kind (default sb3)")
+                        "RLlib, one module per agent kind; benchmarl: BenchMARL's --algorithm, "
+                        "one actor per agent kind (default sb3)")
     parser.add_argument("--resume", metavar="DIR", default=None,
                         help="continue the run saved in DIR (stopped by Ctrl-C / SIGTERM, or "
                         "killed: from its latest resume point) with its own settings, to its "
@@ -248,6 +252,7 @@ def _add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         "refused by name)")
     add_arguments(parser)
     rllib.add_arguments(parser)
+    benchmarl_config.add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -266,6 +271,8 @@ def _run(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     if args.resume is not None:
         _check_resume_alone(args)
+    if args.engine == "benchmarl":
+        return _train_benchmarl(args)
     if args.engine == "rllib":
         from train import rllib
 
@@ -286,6 +293,26 @@ def _train(args: argparse.Namespace) -> int:
         return _missing("train", f"no module {', '.join(absent)}")
     result = (train(config) if args.resume is None
               else resume(args.resume, progress_bar=args.progress_bar))
+    _emit(args, result.as_dict(), result.summary())
+    return 0
+
+
+def _train_benchmarl(args: argparse.Namespace) -> int:
+    from train.benchmarl_config import config_from_args
+
+    if args.resume is not None:
+        raise ValueError("--resume is not available with --engine benchmarl (BenchMARL runs "
+                         "restart from their own checkpoint: benchmarl's restore_file)")
+    config = config_from_args(args)
+    absent = [m for m in ("benchmarl", "torchrl", "torch") if importlib.util.find_spec(m) is None]
+    if absent:
+        print(f"aeroground train: error: --engine benchmarl needs BenchMARL (no module "
+              f"{', '.join(absent)}); pip install 'aeroground[benchmarl]' (its own environment: "
+              f"make test-benchmarl)", file=sys.stderr)
+        return 2
+    from train.benchmarl_engine import train as train_benchmarl
+
+    result = train_benchmarl(config)
     _emit(args, result.as_dict(), result.summary())
     return 0
 

@@ -12,6 +12,7 @@ which the SB3 statistics (:class:`train.ppo_stats.TrainingStats`) and the RLlib 
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from functools import partial
 from typing import TYPE_CHECKING, Any
@@ -132,11 +133,15 @@ def landing_window(config: TrainConfig) -> tuple[float, float] | None:
             config.landing_time + config.landing_time_jitter)
 
 
-def make_env(config: TrainConfig) -> BaseParallelWrapper:
+def make_env(config: TrainConfig, infos: str | None = None) -> BaseParallelWrapper:
     """One training env: ``TeamTelemetry(CBFShield(parallel_env(config.env_config())))``, in a
-    :class:`RandomLandingTime` over :func:`landing_window` when ``landing_time_jitter > 0``."""
+    :class:`RandomLandingTime` over :func:`landing_window` when ``landing_time_jitter > 0``.
+    ``infos``: the shield's info level (default ``config.shield_config()``'s, "none")."""
     env = aeroground_env.parallel_env(config=config.env_config())
-    telemetry = TeamTelemetry(CBFShield(env, config.shield_config()))
+    shield = config.shield_config()
+    if infos is not None:
+        shield = dataclasses.replace(shield, infos=infos)
+    telemetry = TeamTelemetry(CBFShield(env, shield))
     window = landing_window(config)
     return telemetry if window is None else RandomLandingTime(telemetry, *window)
 

@@ -1,0 +1,134 @@
+"""The BenchMARL engine: the task's specs and mask-aware metrics, MAPPO / IPPO / MASAC training
+runs and their policies in ``compare``. Needs BenchMARL (``make test-benchmarl`` runs this file
+in .venv-benchmarl; in the main environment it is skipped)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("benchmarl")
+
+from torchrl.envs import TransformedEnv  # noqa: E402
+from torchrl.envs.utils import check_env_specs  # noqa: E402
+
+import aeroground_env  # noqa: E402
+from agents import NominalPolicy  # noqa: E402
+from agents.registry import make_policy  # noqa: E402
+from shields import CBFShield  # noqa: E402
+from train.benchmarl_config import BenchmarlConfig  # noqa: E402
+from train.benchmarl_engine import (  # noqa: E402
+    GROUPS,
+    METRICS_KEY,
+    AeroGroundTask,
+    train,
+)
+from train.cli import main  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested:UserWarning")
+
+
+def _task_env(config: BenchmarlConfig) -> TransformedEnv:
+    """The env BenchMARL collects from: the task's env with the task's transforms."""
+    task = AeroGroundTask.PAIRS.get_task(config={"benchmarl_config": config.as_dict()})
+    env = task.get_env_fun(num_envs=1, continuous_actions=True, seed=0, device="cpu")()
+    return TransformedEnv(env, task.get_env_transforms(env)[0]), task
+
+
+def _nominal(env: TransformedEnv, n: int):
+    """A TorchRL policy from the nominal controller (every agent, docked ones too)."""
+    nominal = NominalPolicy(aeroground_env.parallel_env(n_pairs=n))
+
+    def act(td):
+        for group, dim in (("uav", 3), ("ugv", 2)):
+            obs = td[group, "observation"].numpy()
+            td[group, "action"] = torch.as_tensor(nominal.act_matrix(obs)[:, :dim])
+        return td
+
+    return act
+
+
+def test_task_specs_and_groups() -> None:
+    config = BenchmarlConfig(pairs=3, max_cycles=40)
+    env, task = _task_env(config)
+    check_env_specs(env, seed=0)
+    assert {g: len(a) for g, a in task.group_map(env).items()} == {"uav": 3, "ugv": 3}
+    spec = task.info_spec(env)
+    for group in GROUPS:  # the infos sit under METRICS_KEY, out of BenchMARL's own averaging
+        assert list(spec[group].keys()) == [METRICS_KEY]
+        assert "shield_intervention" in spec[group, METRICS_KEY]
+        assert list(task.observation_spec(env)[group].keys()) == ["observation"]
+    assert task.max_steps(env) == 40 and task.supports_continuous_actions()
+
+
+def test_log_info_counts_the_agents_that_acted() -> None:
+    """The nominal controller docks every UAV: landings count each once, landing_time is the
+    mean over the docking steps (finite), and the means leave out docked agents' zeros;
+    BenchMARL's mask-blind mean of the same entries would be NaN and pulled toward 0."""
+    n = 3
+    config = BenchmarlConfig(pairs=n, landing_time=0.5, landing_time_jitter=0.0, max_cycles=150)
+    env, task = _task_env(config)
+    td = env.rollout(150, policy=_nominal(env, n), break_when_any_done=True)
+    logged = task.log_info(td)
+    assert logged["collection/landings"] == n
+    assert logged["collection/collisions"] == 0
+    info = td["next", "uav", METRICS_KEY]
+    acted = td["uav", "mask"]
+    times = info["landing_time"][acted & ~torch.isnan(info["landing_time"])]
+    assert len(times) == n
+    assert logged["collection/uav/info/landing_time"] == pytest.approx(float(times.mean()))
+    assert math.isnan(float(info["landing_time"].mean()))  # what BenchMARL would log
+    error = info["tracking_error"].double()
+    assert logged["collection/uav/info/tracking_error"] == pytest.approx(
+        float(error[acted].mean()))
+    assert (~acted).sum() != 0  # docked UAVs were in the batch ...
+    assert float(error[acted].mean()) > float(error.mean())  # ... and would pull the mean down
+    assert "collection/uav/info/shield_speed_cap" not in logged  # no cap: not logged as NaN
+
+
+@pytest.mark.parametrize("algorithm", ["mappo", "masac"])
+def test_train_writes_a_policy_that_compare_loads(algorithm: str, tmp_path: Path) -> None:
+    config = BenchmarlConfig(algorithm=algorithm, pairs=2, frames=400, frames_per_batch=200,
+                             minibatch_size=100, minibatch_iters=2, max_cycles=50,
+                             progress_bar=False, out=str(tmp_path))
+    result = train(config)
+    assert (result.iterations, result.frames, result.agent_steps) == (2, 400, 1600)
+    saved = json.loads((tmp_path / "benchmarl_result.json").read_text())
+    assert saved["config"]["algorithm"] == algorithm
+    scalars = next(Path(result.experiment_folder).rglob("collection_landings.csv"))
+    assert len(scalars.read_text().splitlines()) == 2  # one row per iteration
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=2, max_cycles=30))
+    policy = make_policy(f"benchmarl:{result.policy_dir}", env)
+    obs, _ = env.reset(seed=1)
+    for _ in range(30):
+        actions = policy.act(obs)
+        assert set(actions) == set(obs)
+        for name, a in actions.items():
+            assert a.shape == ((3,) if name.startswith("uav") else (2,))
+            assert np.all(np.abs(a) <= 1.0)
+        obs, *_ = env.step(actions)
+        if not env.agents:
+            break
+    with pytest.raises(ValueError, match="trained for n_pairs = 2"):
+        make_policy(f"benchmarl:{tmp_path}", aeroground_env.parallel_env(n_pairs=3))
+
+
+def test_cli_trains_ippo_and_compare_runs_it(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "ippo"
+    assert main(["train", "--engine", "benchmarl", "--algorithm", "ippo", "--pairs", "2",
+                 "--timesteps", "800", "--frames-per-batch", "200", "--batch-size", "400",
+                 "--n-epochs", "1", "--max-cycles", "50", "--progress-bar", "off",
+                 "--out", str(out), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames"] == 200 and result["config"]["algorithm"] == "ippo"
+    assert main(["compare", "--pairs", "2", "--episodes", "1", "--max-cycles", "40",
+                 "--policies", f"nominal,benchmarl:{out}", "--shield", "on", "--jobs", "1",
+                 "--out", str(tmp_path / "cmp")]) == 0
+    table = (tmp_path / "cmp" / "compare.md").read_text()
+    assert f"benchmarl:{out}" in table

@@ -1,0 +1,136 @@
+"""The configuration of a BenchMARL training run (:class:`BenchmarlConfig`) and its command-line
+glue (the options ``aeroground train --engine benchmarl`` adds, and the config of parsed
+arguments). Importing this module needs no BenchMARL (``train.benchmarl_engine`` does)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+from train.ppo_config import TrainConfig
+
+ALGORITHMS: tuple[str, ...] = ("mappo", "ippo", "masac")
+"""BenchMARL algorithms ``--algorithm`` accepts (continuous actions: the env's)."""
+
+
+@dataclass(frozen=True)
+class BenchmarlConfig:
+    """Everything one BenchMARL training run depends on (frozen; variants via
+    ``dataclasses.replace``).
+
+    The env fields mean what they mean in :class:`train.ppo.TrainConfig` (same defaults, same
+    validation): the same training env (:func:`train.training_env.make_env`) seen through
+    :class:`shields.FlatInfos` and TorchRL's ``PettingZooWrapper``, one group per agent kind.
+    """
+
+    algorithm: str = "mappo"
+    """BenchMARL algorithm: 'mappo' (centralised critic), 'ippo' or 'masac' (off-policy)."""
+    pairs: int = 3
+    """Number of UAV-UGV pairs N in each training env."""
+    uav_model: str = "kinematic"
+    """UAV dynamics: 'kinematic' (p' = u) or 'dynamic' (quadrotor)."""
+    shield: bool = True
+    """Filter the actions through the CBF shield (off: same wrapper, actions unfiltered)."""
+    intervention_penalty: float = 0.0
+    """lambda: each reward loses lambda * |u_safe - u_nominal|^2."""
+    frames: int = 100_000
+    """Env steps to train for (each gives 2N agent-steps), rounded up to whole batches."""
+    frames_per_batch: int = 2_000
+    """Env steps collected per iteration (on-policy algorithms; masac: per collection)."""
+    minibatch_size: int = 400
+    """Minibatch size, env steps (on-policy: per PPO epoch pass; masac: train batch)."""
+    minibatch_iters: int = 10
+    """PPO epochs over each batch (on-policy) / optimizer steps per collection (masac)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount factor."""
+    seed: int = 0
+    """Seed of BenchMARL (torch) and of the env."""
+    out: str = "runs/benchmarl"
+    """Output folder: BenchMARL's experiment folder, the final checkpoint, benchmarl_result.json."""
+    landing_time: float = TrainConfig.landing_time
+    """Time of the landing signal in the training envs, s."""
+    landing_time_jitter: float = TrainConfig.landing_time_jitter
+    """Each episode draws its signal time from [max(0, landing_time - this), landing_time +
+    this], s (0: always landing_time)."""
+    max_cycles: int = TrainConfig.max_cycles
+    """Episode length limit, steps of dt = 0.05 s."""
+    stop_when_landed: bool = TrainConfig.stop_when_landed
+    """End an episode once every UAV has docked (off: the UGVs drive on until max_cycles)."""
+    track_weight: float = TrainConfig.track_weight
+    """Per-step penalty per metre of task tracking error."""
+    landing_bonus: float = TrainConfig.landing_bonus
+    """Reward of a UAV on the step it docks."""
+    approach_weight: float = TrainConfig.approach_weight
+    """Per-step penalty per metre from the landing point after the signal."""
+    progress_bar: bool = True
+    """Show BenchMARL's tqdm bar over the iterations (mean return beside it)."""
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got "
+                             f"{self.algorithm!r}")
+        self.train_config()  # validates the env fields with TrainConfig's rules
+        for name in ("frames", "frames_per_batch", "minibatch_size", "minibatch_iters"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.minibatch_size > self.frames_per_batch:
+            raise ValueError(f"minibatch_size ({self.minibatch_size}) must be <= "
+                             f"frames_per_batch ({self.frames_per_batch})")
+        for name in ("learning_rate", "gamma"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value <= 1):
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+
+    @property
+    def iterations(self) -> int:
+        """Training iterations: ``frames`` in batches of ``frames_per_batch``, rounded up."""
+        return math.ceil(self.frames / self.frames_per_batch)
+
+    def train_config(self) -> TrainConfig:
+        """The :class:`TrainConfig` of the same env (what :func:`train.ppo.make_env` reads)."""
+        shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(self)}
+        shared -= {"out", "gamma", "learning_rate", "seed"}
+        return TrainConfig(**{name: getattr(self, name) for name in shared})
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> BenchmarlConfig:
+        """Inverse of :meth:`as_dict` (unknown keys are an error)."""
+        return cls(**dict(data))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the benchmarl engine that ``aeroground train`` does not already have (the
+    shared ones come from :func:`train.ppo.add_arguments`)."""
+    group = parser.add_argument_group("benchmarl engine (--engine benchmarl)")
+    group.add_argument("--algorithm", choices=ALGORITHMS, default=BenchmarlConfig.algorithm,
+                       help=f"BenchMARL algorithm (default: {BenchmarlConfig.algorithm})")
+    group.add_argument("--frames-per-batch", type=int, default=BenchmarlConfig.frames_per_batch,
+                       metavar="STEPS", help="env steps collected per iteration (default: "
+                       f"{BenchmarlConfig.frames_per_batch})")
+
+
+def config_from_args(args: argparse.Namespace) -> BenchmarlConfig:
+    """The :class:`BenchmarlConfig` of ``aeroground train`` arguments: the shared options keep
+    their meaning; ``--timesteps`` (agent-steps) becomes env steps (frames, 2N agent-steps
+    each), ``--n-epochs`` the PPO epochs and ``--batch-size`` (agent-steps) the minibatch."""
+    agents = 2 * args.pairs
+    frames_per_batch = args.frames_per_batch
+    names = {f.name for f in fields(BenchmarlConfig)} - {"frames", "minibatch_size",
+                                                         "minibatch_iters"}
+    values = {name: getattr(args, name) for name in names if hasattr(args, name)}
+    if values.get("out") == TrainConfig.out:  # the SB3 default folder: use ours
+        values["out"] = BenchmarlConfig.out
+    return BenchmarlConfig(
+        **values, frames=max(1, math.ceil(args.timesteps / agents)),
+        minibatch_size=max(1, min(frames_per_batch, math.ceil(args.batch_size / agents))),
+        minibatch_iters=args.n_epochs)
