@@ -70,13 +70,16 @@ class BenchmarlConfig:
     """Per-step penalty per metre from the landing point after the signal."""
     progress_bar: bool = True
     """Show BenchMARL's tqdm bar over the iterations (mean return beside it)."""
+    torch_threads: int = TrainConfig.torch_threads
+    """torch CPU threads (1: two runs side by side on two cores do not oversubscribe them)."""
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got "
                              f"{self.algorithm!r}")
         self.train_config()  # validates the env fields with TrainConfig's rules
-        for name in ("frames", "frames_per_batch", "minibatch_size", "minibatch_iters"):
+        for name in ("frames", "frames_per_batch", "minibatch_size", "minibatch_iters",
+                     "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -96,7 +99,7 @@ class BenchmarlConfig:
     def train_config(self) -> TrainConfig:
         """The :class:`TrainConfig` of the same env (what :func:`train.ppo.make_env` reads)."""
         shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(self)}
-        shared -= {"out", "gamma", "learning_rate", "seed"}
+        shared -= {"out", "gamma", "learning_rate", "seed", "torch_threads"}
         return TrainConfig(**{name: getattr(self, name) for name in shared})
 
     def as_dict(self) -> dict[str, Any]:

@@ -230,6 +230,7 @@ def train(config: BenchmarlConfig) -> BenchmarlResult:
     ``benchmarl_result.json``."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.torch_threads)
     task = AeroGroundTask.PAIRS.get_task(config={"benchmarl_config": config.as_dict()})
     experiment = Experiment(
         task=task, algorithm_config=_ALGORITHMS[config.algorithm].get_from_yaml(),

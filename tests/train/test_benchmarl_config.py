@@ -38,11 +38,12 @@ def test_train_options_map_to_the_engine() -> None:
     args = build_parser().parse_args(
         ["train", "--engine", "benchmarl", "--algorithm", "ippo", "--pairs", "2",
          "--timesteps", "10000", "--batch-size", "400", "--n-epochs", "3",
-         "--frames-per-batch", "500", "--uav-model", "dynamic"])
+         "--frames-per-batch", "500", "--uav-model", "dynamic", "--torch-threads", "2"])
     config = config_from_args(args)
     assert (config.algorithm, config.pairs, config.uav_model) == ("ippo", 2, "dynamic")
     assert (config.frames, config.minibatch_size, config.minibatch_iters) == (2500, 100, 3)
     assert config.out == BenchmarlConfig.out  # not the SB3 default folder
+    assert config.torch_threads == 2
 
 
 @pytest.mark.skipif(importlib.util.find_spec("benchmarl") is not None,
