@@ -91,7 +91,7 @@ class RLlibPolicy:
         from ray.rllib.core.rl_module.rl_module import RLModule
 
         silence_known_ray_noise()
-        root = Path(path)
+        root = Path(path).resolve()  # RLlib reads a relative path as a URI without a scheme
         dirs = {m: root / MODULES_DIR / m for m in MODULE_IDS}
         absent = [str(d) for d in dirs.values() if not d.is_dir()]
         if absent:

@@ -23,6 +23,7 @@ Needs the ``benchmarl`` extra (``pip install 'aeroground[benchmarl]'``), whose t
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -231,6 +232,8 @@ def train(config: BenchmarlConfig) -> BenchmarlResult:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.torch_threads)
+    # torchrl logs INFO lines (its replay buffers' storage) to stdout: they would break --json
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     task = AeroGroundTask.PAIRS.get_task(config={"benchmarl_config": config.as_dict()})
     experiment = Experiment(
         task=task, algorithm_config=_ALGORITHMS[config.algorithm].get_from_yaml(),

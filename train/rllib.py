@@ -212,7 +212,13 @@ class RLlibResult:
 
 def algorithm_config(config: RLlibConfig) -> Any:
     """The RLlib ``PPOConfig``: two modules mapped by kind, ``config.env_runners`` env runners,
-    the local learner in the driver."""
+    the local learner in the driver.
+
+    On a local Ray (no ``address``) a failed env runner is not restarted: the env is this
+    process's own code, so a failure is a bug to see (with its traceback), and RLlib's restart
+    (Ray's ``max_restarts > 0``) made Ray's core worker log an error-level line on every start
+    ("constructor arguments in the object store and max_restarts > 0"). On a cluster, where a
+    node may go away, RLlib's restarts stay on."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
@@ -237,6 +243,7 @@ def algorithm_config(config: RLlibConfig) -> Any:
                   lr=config.learning_rate, gamma=config.gamma, lambda_=config.gae_lambda,
                   clip_param=config.clip_param, entropy_coeff=config.entropy_coeff,
                   vf_clip_param=100.0)
+        .fault_tolerance(restart_failed_env_runners=config.address is not None)
         .callbacks(callback_class())
         .debugging(seed=config.seed, log_level="ERROR", log_sys_usage=False)
         .reporting(metrics_num_episodes_for_smoothing=WINDOW)

@@ -5,6 +5,7 @@ in .venv-benchmarl; in the main environment it is skipped)."""
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -127,6 +128,9 @@ def test_cli_trains_ippo_and_compare_runs_it(tmp_path: Path,
                  "--out", str(out), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["frames"] == 200 and result["config"]["algorithm"] == "ippo"
+    # torchrl's INFO lines go to the real stdout (its handler's stream), past capsys: --json
+    # stays one JSON object only if they are off
+    assert logging.getLogger("torchrl").getEffectiveLevel() >= logging.WARNING
     assert main(["compare", "--pairs", "2", "--episodes", "1", "--max-cycles", "40",
                  "--policies", f"nominal,benchmarl:{out}", "--shield", "on", "--jobs", "1",
                  "--out", str(tmp_path / "cmp")]) == 0

@@ -107,12 +107,24 @@ def test_rllib_policy_acts_for_every_agent(trained) -> None:
         np.testing.assert_array_equal(mean, policy.act_module(kind, batch))
 
 
-def test_make_policy_and_cli_accept_rllib_paths(trained) -> None:
+def test_make_policy_and_cli_accept_rllib_paths(trained, monkeypatch) -> None:
     env = shielded_env()
     assert isinstance(make_policy(f"rllib:{trained.checkpoint}", env), RLlibPolicy)
+    final = Path(trained.checkpoint)
+    monkeypatch.chdir(final.parent)  # a relative path ("URI has empty scheme" before)
+    assert isinstance(make_policy(f"rllib:{final.name}", env), RLlibPolicy)
     assert policy_list(f"nominal,ppo,rllib:{trained.checkpoint}")[-1].startswith("rllib:")
     with pytest.raises(FileNotFoundError):
         make_policy(f"rllib:{trained.checkpoint}/nowhere", env)
+
+
+def test_env_runners_restart_on_a_cluster_only() -> None:
+    """A local run does not restart failed env runners (Ray's max_restarts 0: no error-level
+    "max_restarts > 0" line from its core worker at start); on a cluster RLlib's restarts stay."""
+    from train.rllib import algorithm_config
+
+    assert algorithm_config(RLlibConfig()).restart_failed_env_runners is False
+    assert algorithm_config(RLlibConfig(address="auto")).restart_failed_env_runners is True
 
 
 def test_bad_values_are_refused() -> None:
