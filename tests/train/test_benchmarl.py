@@ -132,7 +132,7 @@ def test_cli_trains_ippo_and_compare_runs_it(tmp_path: Path,
     # stays one JSON object only if they are off
     assert logging.getLogger("torchrl").getEffectiveLevel() >= logging.WARNING
     assert main(["compare", "--pairs", "2", "--episodes", "1", "--max-cycles", "40",
-                 "--policies", f"nominal,benchmarl:{out}", "--shield", "on", "--jobs", "1",
+                 "--policies", f"nominal,ppo,benchmarl:{out}", "--shield", "on", "--jobs", "1",
                  "--out", str(tmp_path / "cmp")]) == 0
-    table = (tmp_path / "cmp" / "compare.md").read_text()
-    assert f"benchmarl:{out}" in table
+    table = (tmp_path / "cmp" / "compare.md").read_text()  # the SB3 policy beside it
+    assert f"benchmarl:{out}, shield on" in table and "| ppo, shield on" in table
