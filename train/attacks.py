@@ -186,6 +186,8 @@ class CampaignConfig:
     latency: int = 0
     loss: float = 0.0
     jitter: int = 0
+    max_age: int = 20
+    """The link's watchdog age, steps (``LinkConfig.max_age``)."""
     jobs: int = field(default_factory=lambda: max(1, min(2, os.cpu_count() or 1)))
 
     def label(self) -> str:
@@ -193,6 +195,8 @@ class CampaignConfig:
         parts = [f"{k}={v}" for k, v in (*self.env_overrides, *self.shield_overrides)]
         if self.latency or self.loss or self.jitter:
             parts.append(f"link={self.latency}/{self.loss}/{self.jitter}")
+        if self.max_age != 20:
+            parts.append(f"max_age={self.max_age}")
         return ",".join(parts) or "default"
 
 
@@ -242,7 +246,8 @@ def make_env(config: CampaignConfig, model: str, n_pairs: int) -> Any:
     from shields import CBFShield, ShieldConfig
     from shields.link import LinkConfig
 
-    link = LinkConfig(latency=config.latency, loss=config.loss, jitter=config.jitter)
+    link = LinkConfig(latency=config.latency, loss=config.loss, jitter=config.jitter,
+                      max_age=config.max_age)
     shield = ShieldConfig(link=link, **dict(config.shield_overrides))
     return CBFShield(aeroground_env.parallel_env(config=env_config(config, model, n_pairs)),
                      shield)
@@ -561,6 +566,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
     p.add_argument("--latency", type=int, default=0, help="link latency, steps")
     p.add_argument("--loss", type=float, default=0.0, help="link loss probability")
     p.add_argument("--jitter", type=int, default=0, help="link jitter, steps")
+    p.add_argument("--max-age", type=int, default=20,
+                   help="the link's watchdog age, steps (LinkConfig.max_age, default 20)")
     p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     p.add_argument("--out", type=Path, default=None, help="directory for attacks.csv and "
                    "attacks_summary.md")
@@ -575,6 +582,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
         seed_values=a.seed_values, base_seed=a.base_seed, max_cycles=a.max_cycles,
         landing_time=a.landing_time, env_overrides=tuple(a.env),
         shield_overrides=tuple(shield), latency=a.latency, loss=a.loss, jitter=a.jitter,
+        max_age=a.max_age,
         jobs=a.jobs), a.out
 
 

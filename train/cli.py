@@ -182,6 +182,8 @@ def _add_stress(sub: Any) -> None:
     stress.add_argument("--seeds", type=positive_int, default=2, help="episodes per cell")
     stress.add_argument("--max-cycles", type=positive_int, default=300, help="steps/episode")
     stress.add_argument("--landing-time", type=float, default=7.5, help="landing signal, s")
+    stress.add_argument("--max-age", type=positive_int, default=20,
+                        help="the links' watchdog age, steps (LinkConfig.max_age, default 20)")
     stress.add_argument("--jobs", type=positive_int, default=2,
                         help="worker processes (or CPUs of a local Ray)")
     add_campaign_arguments(stress, "stress_episodes.csv")
@@ -393,11 +395,13 @@ def _stress(args: argparse.Namespace) -> int:
     config = StressConfig(latencies=args.latency, losses=args.loss, policies=args.policies,
                           pairs=args.pairs, margins=args.margin, uav_models=args.uav_model,
                           seeds=args.seeds, max_cycles=args.max_cycles,
-                          landing_time=args.landing_time, jobs=args.jobs, engine=args.engine)
+                          landing_time=args.landing_time, max_age=args.max_age, jobs=args.jobs,
+                          engine=args.engine)
     from shields.link import LinkConfig
 
     for latency, loss in itertools.product(config.latencies, config.losses):
-        LinkConfig(latency=latency, loss=loss)  # a clear error before the campaign starts
+        # a clear error before the campaign starts
+        LinkConfig(latency=latency, loss=loss, max_age=config.max_age)
     results = run_campaign(config, Path(args.out) / EPISODES_FILE, resume=args.resume)
     files = [Path(args.out) / EPISODES_FILE, *write_outputs(results, args.out)]
     rows = group(results, ("margin", "latency", "loss"))

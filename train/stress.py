@@ -50,6 +50,8 @@ class StressConfig:
     """Extra random delay 0..jitter steps on links with latency > 0 (reorders messages)."""
     max_cycles: int = 300
     """Steps per episode."""
+    max_age: int = 20
+    """The links' watchdog age, steps (``LinkConfig.max_age``)."""
     landing_time: float = 7.5
     """Landing signal, s."""
     jobs: int = max(1, min(2, os.cpu_count() or 1))
@@ -98,7 +100,8 @@ CELL_KEYS = ("uav_model", "pairs", "policy", "margin", "latency", "loss")
 EPISODE_SCHEMA = Schema(
     key=(("uav_model", "str"), ("pairs", "int"), ("policy", "str"), ("margin", "bool"),
          ("latency", "int"), ("loss", "float"), ("seed", "int")),
-    fixed=(("jitter", "int"), ("max_cycles", "int"), ("landing_time", "float")),
+    fixed=(("jitter", "int"), ("max_cycles", "int"), ("landing_time", "float"),
+           ("max_age", "int")),
     values=(("collisions", "int"), ("safety_rate", "float"), ("relaxed_rate", "float"),
             ("fallback_rate", "float"), ("watchdog_rate", "float"), ("landing_rate", "float"),
             ("age_mean", "float"), ("age_max", "int"), ("steps", "int"), ("h_floor", "json")),
@@ -120,7 +123,8 @@ def _episode(task: tuple[tuple[Any, ...], StressConfig]) -> dict[str, Any]:
     key, config = task
     uav_model, pairs, policy_name, margin, latency, loss, seed = key
     link = LinkConfig(latency=latency, loss=loss, jitter=config.jitter if latency else 0,
-                      age_margin=margin, unsafe_without_age_margin=not margin)
+                      age_margin=margin, unsafe_without_age_margin=not margin,
+                      max_age=config.max_age)
     # (the margin-off cells measure what the margin buys: the study the opt-in is for)
     env = CBFShield(aeroground_env.parallel_env(n_pairs=pairs, uav_model=uav_model,
                                                 landing_time=config.landing_time,
@@ -147,7 +151,7 @@ def run_campaign(config: StressConfig, episodes: str | Path | None = None,
     cells = config.cells()
     keys = {(*cell, BASE_SEED + k): None for cell in cells for k in range(config.seeds)}
     fixed = {"jitter": config.jitter, "max_cycles": config.max_cycles,
-             "landing_time": config.landing_time}
+             "landing_time": config.landing_time, "max_age": config.max_age}
     with EpisodeLog(episodes, EPISODE_SCHEMA, fixed, resume) as log:
         run_missing(_episode, {key: (key, config) for key in keys}, log,
                     command="aeroground stress", engine=config.engine, jobs=config.jobs)

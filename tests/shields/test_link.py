@@ -14,6 +14,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, ru
 import aeroground_env
 from agents import AdversarialPolicy, NominalPolicy
 from shields import CBFShield, ShieldConfig
+from shields.constraints import BOX, PAD
 from shields.fallback import safe_altitude
 from shields.link import Link, LinkConfig
 
@@ -160,9 +161,17 @@ def test_injected_solver_exception_gives_the_safe_fallback(monkeypatch) -> None:
         obs, _, _, _, infos = env.step(NominalPolicy(env).act(obs))
     assert any("injected" in str(w.message) for w in caught)
     for name, info in infos.items():
-        assert info["shield"]["status"] == "fallback", name
-        assert np.all(np.isfinite(info["shield"]["u_safe"]))
-    np.testing.assert_allclose(env.last_filter.u_safe[2:], 0.0)  # UGVs brake
+        assert np.all(np.isfinite(info["shield"]["u_safe"])), name
+    for name in ("uav_0", "uav_1"):  # each has its funnel's rows: its QP met the broken solver
+        assert infos[name]["shield"]["status"] == "fallback", name
+    # the UGVs are far apart at this start: box rows only, a problem with no CBF rows, which
+    # qp.solve answers exactly (the clip) without calling a backend
+    kind = env.last_rows.ugv.kind
+    assert not ((kind != BOX) & (kind != PAD)).any()
+    for name in ("ugv_0", "ugv_1"):
+        assert infos[name]["shield"]["status"] == "optimal", name
+    f = env.last_filter  # inside their boxes: the nominal itself
+    np.testing.assert_array_equal(f.u_safe[2:], f.u_nominal[2:])
     assert np.all(np.isfinite(env.unwrapped.state()))
 
 
