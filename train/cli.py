@@ -271,10 +271,10 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.engine == "benchmarl":  # before the resume check: it has no resume state
+        return _train_benchmarl(args)
     if args.resume is not None:
         _check_resume_alone(args)
-    if args.engine == "benchmarl":
-        return _train_benchmarl(args)
     if args.engine == "rllib":
         from train import rllib
 

@@ -153,8 +153,9 @@ def finalize(
     """
     status = np.asarray(status, dtype=np.int8).copy()
     if not status.any() and np.isfinite(u).all():  # common case: every agent optimal
-        return QPSolution(u=np.clip(u, problem.lo, problem.hi), status=status,
-                          slack=np.zeros(len(status)), active=_active(problem, u))
+        u_box = np.clip(u, problem.lo, problem.hi)
+        return QPSolution(u=u_box, status=status, slack=np.zeros(len(status)),
+                          active=_active(problem, u_box))
     relaxed = status == Status.RELAXED
     broken = ~np.isfinite(u).all(axis=1) | (relaxed & ~np.isfinite(slack))
     status[broken & (status != Status.FALLBACK)] = Status.FALLBACK

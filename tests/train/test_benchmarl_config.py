@@ -53,8 +53,10 @@ def test_without_benchmarl_the_cli_names_the_extra(capsys: pytest.CaptureFixture
     assert "pip install 'aeroground[benchmarl]'" in capsys.readouterr().err
 
 
-def test_resume_is_refused_by_name(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
-    assert main(["train", "--engine", "benchmarl", "--resume", str(tmp_path)]) == 2
+@pytest.mark.parametrize("extra", [[], ["--pairs", "3"]])
+def test_resume_is_refused_by_name(capsys: pytest.CaptureFixture[str], tmp_path,
+                                   extra: list[str]) -> None:
+    assert main(["train", "--engine", "benchmarl", "--resume", str(tmp_path), *extra]) == 2
     assert "--resume is not available with --engine benchmarl" in capsys.readouterr().err
 
 
