@@ -222,8 +222,12 @@ def test_one_client_killed_leaves_the_others_alone() -> None:
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_drops_duplicates_and_delays(clock: str) -> None:
     """Faults injected on the receiving side: the held data never goes back in time
-    (duplicates and reordered messages are discarded), late data ages, no contact."""
-    faults = EdgeFaults(drop=0.3, duplicate=0.3, jitter_s=0.06, seed=3)
+    (duplicates and reordered messages are discarded), late data ages, no contact. Lock-step
+    sends a missing pose again up to 4 times within its timeout, so data is late only when
+    all 5 tries are lost: drop 0.6 there (a message in 13) makes that certain within the
+    episode; at 0.3 (one in 400) a run could end with no late data at all."""
+    drop = 0.6 if clock == "lockstep" else 0.3
+    faults = EdgeFaults(drop=drop, duplicate=0.3, jitter_s=0.06, seed=3)
     edge = EdgeConfig(endpoint=_endpoint(), run=f"faults-{clock}", clock=clock, timeout_s=0.1,
                       faults=faults)
     with _through_watcher(edge, LATE, n_pairs=3, landing_time=0.5) as (env, _):
