@@ -15,8 +15,13 @@ def test_frozen_heap_freezes_for_the_block_only() -> None:
         garbage.append(garbage)  # a cycle made inside is still collected
         del garbage
         assert gc.collect() >= 1
+        # The count is not constant: a frozen object freed by its reference count leaves it.
+        # A second freeze would add these new objects; a nested block must neither add nor
+        # unfreeze.
+        new = [[] for _ in range(1000)]
         frozen = gc.get_freeze_count()
         with frozen_heap():  # nested: the outer freeze stays as it is
-            assert gc.get_freeze_count() == frozen
-        assert gc.get_freeze_count() == frozen
+            assert 0 < gc.get_freeze_count() <= frozen
+        assert 0 < gc.get_freeze_count() <= frozen
+        del new
     assert gc.get_freeze_count() == 0
