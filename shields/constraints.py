@@ -225,12 +225,13 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
           escape: Array, h: Array, limit: Array,
           step: int | Array) -> tuple[ConstraintData, Array]:
     """Candidate rows into per-agent slots, most urgent (lowest ``h``: the speed at which the row
-    holds for any command) first, at most ``limit[agent]`` each; also the indices of the
+    holds for any command) first (ties: the lower ``other`` first, so that the order the
+    candidates come in does not matter), at most ``limit[agent]`` each; also the indices of the
     candidates that capacity dropped."""
     n_agents = len(limit)
     per_agent = np.bincount(agent, minlength=n_agents)
     slots = int(np.minimum(per_agent, limit).max(initial=0))  # the most any agent keeps
-    order = np.lexsort((h, agent))
+    order = np.lexsort((other, h, agent))
     start = np.cumsum(per_agent) - per_agent
     owner = agent[order]
     rank = np.arange(len(order)) - start[owner]

@@ -27,7 +27,7 @@ from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
 from shields.barriers import reach_lower_bound
 from shields.config import ShieldConfig
-from shields.constraints import AA, AGC, AGO, BOX, PAD, ConstraintSet, RowBlock, StepForecast
+from shields.constraints import AA, AGC, AGO, BOX, ConstraintSet, RowBlock, StepForecast
 from shields.fallback import fallback_velocity
 from shields.funnel import platform_speed_caps
 from shields.qp import QPProblem, QPSolution, Status, solve
@@ -251,23 +251,24 @@ class ShieldFilter:
         lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
         lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
         held = np.zeros((m, 3))
-        held[:, :d] = np.clip(backup[:, :d], -speed, speed)
-        out = np.any((held < lo - 1e-12) | (held > hi + 1e-12), axis=1)
+        held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
+        out = (np.maximum(lo - held, held - hi) > 1e-12).any(axis=1)
         # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
         # neighbours than its capacity: the backup meets every row, dropped ones included,
         # lemmas 2, 3, so the agent takes it), or a wall or ceiling whose set the state has
         # already left (the quadrotor's tube: the bound widens to the backup, so that the pair
         # rows stay hard; the wall is restored from inside the backup's reach)
-        collapse = out & np.isfinite(cap[rows])
+        collapse = np.flatnonzero(out & np.isfinite(cap[rows]))
         lo[collapse], hi[collapse] = held[collapse], held[collapse]
-        lo, hi = np.minimum(lo, held), np.maximum(hi, held)
+        np.minimum(lo, held, out=lo)
+        np.maximum(hi, held, out=hi)
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
         # a backup the speed box moves (a quadrotor faster than the box) no longer carries the
         # lemmas' promise for this agent's rows
-        inside = (block.h[:, keep] >= 0.0) & np.all(np.abs(held - backup) <= 1e-12,
-                                                     axis=1)[:, None]
+        inside = (block.h[:, keep] >= 0.0) & (np.abs(held - backup).max(axis=1)
+                                              <= 1e-12)[:, None]
         soft = (block.kind[:, keep] == AGC) & soft_funnel
         return _Stage(rows, problem, fallback[rows], soft, held, inside)
 
@@ -397,7 +398,8 @@ def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]
     lo_c, hi_c = np.maximum(lo, -inner), np.minimum(hi, inner)
     clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins
     lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
-    return np.clip(lo_c, -speed, speed), np.clip(hi_c, -speed, speed)
+    return (np.minimum(np.maximum(lo_c, -speed), speed),
+            np.minimum(np.maximum(hi_c, -speed), speed))
 
 
 def _command(u: Array, speed: float) -> Array:
@@ -425,7 +427,7 @@ def _n_box(block: RowBlock) -> int:
 
 def _last_real_column(kind: Array) -> int:
     """Index of the last column that is not padding for some agent (-1: none)."""
-    real = np.flatnonzero((kind != PAD).any(axis=0)) if kind.size else np.zeros(0, dtype=int)
+    real = np.flatnonzero(kind.any(axis=0)) if kind.size else np.zeros(0, dtype=int)  # PAD is 0
     return int(real[-1]) if len(real) else -1
 
 

@@ -84,16 +84,15 @@ def _none_if_inf(values: Array) -> list[float | None]:
 def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[str, Any]]:
     """``info["shield"]`` of each of ``agents`` (K,) (world rows) at ``level`` ("full" or
     "summary"; module docstring), new dicts of Python values."""
-    result, before = report.result, report.before
-    rows = report.rows_before if level == "full" else None  # "summary": its n_active only
+    if level == "summary":
+        holders: list[dict[str, Any]] = [{} for _ in range(len(agents))]
+        _add_summaries(holders, report, agents)
+        return [holder["shield"] for holder in holders]
+    result, before, rows = report.result, report.before, report.rows_before
     n_active = report.n_active_before[agents].tolist()
     inter = result.intervention[agents].tolist()
     h_min = _none_if_inf(report.h_min[agents])
     status = _STATUS_LABELS[result.status[agents]].tolist()
-    if level == "summary":
-        return [{"intervention": i, "status": s, "n_active": a, "h_min": h}
-                for i, s, a, h in zip(inter, status, n_active, h_min, strict=True)]
-    assert rows is not None
     n_pairs = len(result.intervention) // 2
     uav = agents < n_pairs
     u_nominal = result.u_nominal[agents].tolist()
@@ -115,6 +114,16 @@ def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[
                  cap) in columns]
 
 
+def _add_summaries(infos: Sequence[dict[str, Any]], report: ShieldReport, agents: Array) -> None:
+    """``info["shield"]`` at "summary" of each of ``agents`` (K,) into ``infos`` (K dicts)."""
+    result = report.result
+    for info, i, s, a, h in zip(infos, result.intervention[agents].tolist(),
+                                _STATUS_LABELS[result.status[agents]].tolist(),
+                                report.n_active_before[agents].tolist(),
+                                _none_if_inf(report.h_min[agents]), strict=True):
+        info["shield"] = {"intervention": i, "status": s, "n_active": a, "h_min": h}
+
+
 def extend_infos(infos: Sequence[dict[str, Any]], agents: Sequence[int] | Array,
                  report: ShieldReport, level: str) -> None:
     """Extend the env's info dicts ``infos`` of ``agents`` (K,) (world rows) in place, at
@@ -126,7 +135,9 @@ def extend_infos(infos: Sequence[dict[str, Any]], agents: Sequence[int] | Array,
             info.clear()
         return
     rows = np.asarray(agents, dtype=np.intp)
-    if level != "off":
+    if level == "summary":  # the common case, written straight into the dicts
+        _add_summaries(infos, report, rows)
+    elif level != "off":
         for info, table in zip(infos, shield_tables(report, rows, level), strict=True):
             info["shield"] = table
     violations = report.violations[rows]

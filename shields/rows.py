@@ -183,10 +183,16 @@ def write_pair_rows(pairs: PairSlots, hv: Array, grad: Array, bv: Array, out: Ro
                                                                hv[wide], np.inf)
             out.kind[at], out.other[at], out.relax[at] = (p.kind[wide], p.other[wide],
                                                           weight[wide])
-    out.A[row, col] = grad
-    out.b[row, col] = bv
-    out.h[row, col] = hv
-    out.h_true[row, col] = hv + np.where(funnel, landing_margin, true_margin)
-    out.kind[row, col] = p.kind
-    out.other[row, col] = p.other
-    out.relax[row, col] = weight
+    at = row * out.b.shape[1] + col  # flat (row, col): one index is the faster scatter
+    _rows_view(out.A)[at] = grad
+    for name, value in (("b", bv), ("h", hv),
+                        ("h_true", hv + np.where(funnel, landing_margin, true_margin)),
+                        ("kind", p.kind), ("other", p.other), ("relax", weight)):
+        _rows_view(getattr(out, name))[at] = value
+
+
+def _rows_view(a: Array) -> Array:
+    """A block's array (M, c, ...) as a writable view (M c, ...) of its slots."""
+    if not a.flags.c_contiguous:
+        raise ValueError("a RowBlock's arrays must be C-contiguous to be written in place")
+    return a.reshape(-1, *a.shape[2:])

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aeroground_env.config import EnvConfig
+from aeroground_env.pairs import PairList
 from aeroground_env.state import WorldState
 from shields import barriers, constraints, split
 from shields.config import ShieldConfig
@@ -136,6 +137,9 @@ class Watcher:
             cfg.v_max, cfg.v_ugv_max, config.kappa, self.uav_box, self.ugv_box, cfg.alpha,
             cfg.beta, self.gamma, cfg.platform_height, self.platform_speed)
         self._grid: dict[tuple[int, float, float], tuple[Array, Array]] = {}
+        # candidates from a neighbour list kept over steps, built again after about three
+        # steps of the fastest body (exact whatever the motion: aeroground_env.pairs)
+        self._neighbours = PairList(skin=6.0 * max(self.uav_speed, self.ugv_speed) * cfg.dt)
 
     # ---------------------------------------------------------------------------------------------
     def activation_distance(self, kind: int, other_speed: float) -> float:
@@ -530,8 +534,11 @@ class Watcher:
         """Ordered (agent, other) pairs that may need a row: the snapshot's k-d tree over every
         UAV centre and UGV platform point (``WorldState.body_tree``, shared with the env),
         queried once with the largest activation distance (GG pairs are found through their
-        platforms: offset points are ``offset`` from them). The caller keeps the pairs within
-        each kind's own distance. ``prune=False``: every pair."""
+        platforms: offset points are ``offset`` from them) through a neighbour list kept over
+        steps (:class:`aeroground_env.pairs.PairList`: the same pairs, or a few more just beyond
+        the distance). The caller keeps the pairs within each kind's own distance, and orders
+        them whatever order they come in (``constraints.pack``). ``prune=False``: every
+        pair."""
         n = state.n_pairs
         if not prune:
             i, j = np.meshgrid(np.arange(2 * n), np.arange(2 * n), indexing="ij")
@@ -542,7 +549,7 @@ class Watcher:
                 i, j = i[same], j[same]
             return i, j
         reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
-        pairs = state.body_tree.query_pairs(reach, output_type="ndarray").reshape(-1, 2)
+        pairs = self._neighbours.within(state.body_tree, state.tree_points, reach)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
 
