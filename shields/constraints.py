@@ -247,11 +247,11 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     out_shared = np.zeros((n_agents, slots), dtype=bool)
     out_kind[owner, col] = kind[sel]
     out_other[owner, col] = other[sel]
-    out_point[owner, col] = point[sel]
-    out_vel[owner, col] = vel[sel]
+    out_point[owner, col] = point.take(sel, axis=0)
+    out_vel[owner, col] = vel.take(sel, axis=0)
     out_shared[owner, col] = shared_kept
     out_escape = np.zeros((n_agents, slots, 3))
-    out_escape[owner, col] = escape[sel]
+    out_escape[owner, col] = escape.take(sel, axis=0)
     count = np.bincount(owner, minlength=n_agents)
     data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
                           per_agent - count, limit, np.full(n_agents, step),

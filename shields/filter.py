@@ -169,7 +169,7 @@ class ShieldFilter:
         if self.env_config.uav_model == "kinematic":
             return np.zeros((len(uavs), 3))
         brake = 1.0 - 2.0 * self.watcher.rate / self.env_config.quad.k_vel
-        return brake * np.asarray(state.uav_vel)[uavs]
+        return brake * np.asarray(state.uav_vel).take(uavs, axis=0)
 
     def platform_caps(self, state: WorldState, sel: ConstraintSet, age: Array) -> Array:
         """Speed caps (2P,) m/s on the UGVs' offset points (inf elsewhere) that keep every
@@ -264,13 +264,14 @@ class ShieldFilter:
         np.maximum(hi, held, out=hi)
         A = np.zeros((m, keep.stop - keep.start, 3))
         A[:, :, :d] = block.A[:, keep]
-        problem = QPProblem(target[rows], A, block.b[:, keep], lo, hi, block.relax[:, keep])
+        problem = QPProblem(target.take(rows, axis=0), A, block.b[:, keep], lo, hi,
+                            block.relax[:, keep])
         # a backup the speed box moves (a quadrotor faster than the box) no longer carries the
         # lemmas' promise for this agent's rows
         inside = (block.h[:, keep] >= 0.0) & (np.abs(held - backup).max(axis=1)
                                               <= 1e-12)[:, None]
         soft = (block.kind[:, keep] == AGC) & soft_funnel
-        return _Stage(rows, problem, fallback[rows], soft, held, inside)
+        return _Stage(rows, problem, fallback.take(rows, axis=0), soft, held, inside)
 
     def _solve(self, stage: _Stage) -> QPSolution:
         """A stage's QPs with every row hard but the landing funnel's (``docs/shield.md``,

@@ -232,17 +232,17 @@ class Watcher:
         i, j = self._candidates(state, radius, prune)
         uav_i, uav_j = i < n, j < n
         kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
-        i, j, kind = i[kind != PAD], j[kind != PAD], kind[kind != PAD]  # UGVs ignore UAVs
+        i, j, kind = _keep(np.flatnonzero(kind != PAD), i, j, kind)  # UGVs ignore UAVs
         if prune:
             rel = points.own(i) - points.of(j, kind)[0]
             reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]])
             near = np.einsum("pd,pd->p", rel, rel) <= np.square(reach)[kind]
-            i, j, kind = i[near], j[near], kind[near]
+            i, j, kind = _keep(np.flatnonzero(near), i, j, kind)
         agent, other = i, j
         shared = np.where(kind == AA, ~landed[j % n], kind == GG)
         valid = (other != agent) & ~((agent < n) & landed[agent % n])  # docked: no filter
         valid &= ~((kind == AGO) & (other - n == agent))  # own UGV: the funnel row, not AGO
-        agent, other, kind, shared = agent[valid], other[valid], kind[valid], shared[valid]
+        agent, other, kind, shared = _keep(np.flatnonzero(valid), agent, other, kind, shared)
         # the landing funnel of every flying UAV against its own UGV, most critical of all
         flying = np.flatnonzero(~landed)
         agent = np.concatenate([flying, agent])
@@ -286,7 +286,7 @@ class Watcher:
         slot; the funnel's extra rows and the reach's carry no value of their own). What the
         infos report after a step, at a fraction of the rows' cost."""
         flying = np.flatnonzero(~state.landed)
-        own = state.uav_pos[flying]
+        own = state.uav_pos.take(flying, axis=0)
         box = self.uav_box.of(own)
         h_box = box.h + self._uav_box_true
         h_min = h_box.min(axis=1, initial=np.inf)
@@ -298,8 +298,9 @@ class Watcher:
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         slot = flying[row] * data.kind.shape[1] + col
         k = data.kind.reshape(-1)[slot]
-        point, vel = data.point.reshape(-1, 3)[slot], data.vel.reshape(-1, 3)[slot]
-        rel = own[row] - point
+        point = data.point.reshape(-1, 3).take(slot, axis=0)
+        vel = data.vel.reshape(-1, 3).take(slot, axis=0)
+        rel = own.take(row, axis=0) - point
         funnel = k == AGC
         radius = self.radius[k]
         hv = barriers.sphere(rel, vel, radius).h
@@ -425,7 +426,8 @@ class Watcher:
         if self.age_robust(age_margin):
             data = self.own_platform_now(state, data)
         flying = np.flatnonzero(~state.landed)
-        return self._block(flying, state.uav_pos[flying], state.uav_vel[flying], data, age,
+        return self._block(flying, state.uav_pos.take(flying, axis=0),
+                           state.uav_vel.take(flying, axis=0), data, age,
                            age_margin, forecast, is_uav=True)
 
     # ---------------------------------------------------------------------------------------------
@@ -503,7 +505,8 @@ class Watcher:
         slot = src * data.kind.shape[1] + col  # the occupied slots, flat
         k = data.kind.reshape(-1)[slot]
         who = data.other.reshape(-1)[slot]
-        point, vel = data.point.reshape(-1, 3)[slot, :d], data.vel.reshape(-1, 3)[slot, :d]
+        point = data.point.reshape(-1, 3).take(slot, axis=0)[:, :d]
+        vel = data.vel.reshape(-1, 3).take(slot, axis=0)[:, :d]
         elapsed = age[src] * dt
         funnel = k == AGC
         if elapsed.any() and not robust:  # dead-reckon the own UGV's platform (module docstring)
@@ -517,7 +520,7 @@ class Watcher:
             moved[platform] = forecast.platform[who[platform] % n, :d] / dt
             moved[docked] = forecast.docked[who[docked] % n, :d] / dt
             vel = np.where((platform | docked)[:, None], moved, vel)
-        rel = own[row] - point
+        rel = own.take(row, axis=0) - point
         radius = self.radius[k]
         reach = np.zeros(len(k))
         if robust:  # how far the other may be from its point in the data (lemma 5)
@@ -527,7 +530,7 @@ class Watcher:
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
         return PairSlots(row, col, src, k, who, vel, rel, dist, radius, reach, funnel,
                       shared & (self.config.pairwise == "shared"), shared,
-                      data.escape.reshape(-1, 3)[slot])
+                      data.escape.reshape(-1, 3).take(slot, axis=0))
 
     def _candidates(self, state: WorldState, radius: dict[int, float],
                     prune: bool) -> tuple[Array, Array]:
@@ -554,6 +557,12 @@ class Watcher:
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
 
 
+def _keep(at: Array, *arrays: Array) -> tuple[Array, ...]:
+    """The entries ``at`` (K,) of each of ``arrays`` (P, ...): one index for all (faster than a
+    boolean mask per array)."""
+    return tuple(a.take(at, axis=0) for a in arrays)
+
+
 def uav_floor(config: EnvConfig) -> float:
     """Height of the UAVs' floor row: ``gamma`` above the platforms' height, the landing
     funnel's lowest level (the shield's funnel, at ``gamma + landing_margin``, stays above it).
@@ -578,12 +587,12 @@ class _Points:
         n = len(self.point) // 3
         table = _KIND_TABLE[kind]  # 0: UAV centres, 1: platforms, 2: offset points
         row = table * n + other % n
-        return self.point[row], self.vel[row]
+        return self.point.take(row, axis=0), self.vel.take(row, axis=0)
 
     def own(self, agent: Array) -> Array:
         """Each agent's own point (P, 3): UAV centre or UGV offset point (z = 0)."""
         n = len(self.point) // 3  # UAV a: row a; UGV a (n <= a < 2n): its offset point, a + n
-        return self.point[np.where(agent < n, agent, agent + n)]
+        return self.point.take(np.where(agent < n, agent, agent + n), axis=0)
 
 
 def _points(state: WorldState, platform_height: float) -> _Points:
