@@ -11,32 +11,24 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from train.ppo_config import TrainConfig
+from train.ppo_config import TrainConfig, TrainingEnvFields
 
 ALGORITHMS: tuple[str, ...] = ("mappo", "ippo", "masac")
 """BenchMARL algorithms ``--algorithm`` accepts (continuous actions: the env's)."""
 
 
 @dataclass(frozen=True)
-class BenchmarlConfig:
+class BenchmarlConfig(TrainingEnvFields):
     """Everything one BenchMARL training run depends on (frozen; variants via
     ``dataclasses.replace``).
 
-    The env fields mean what they mean in :class:`train.ppo.TrainConfig` (same defaults, same
+    The env fields are :class:`train.ppo_config.TrainingEnvFields` (TrainConfig's defaults and
     validation): the same training env (:func:`train.training_env.make_env`) seen through
     :class:`shields.FlatInfos` and TorchRL's ``PettingZooWrapper``, one group per agent kind.
     """
 
     algorithm: str = "mappo"
     """BenchMARL algorithm: 'mappo' (centralised critic), 'ippo' or 'masac' (off-policy)."""
-    pairs: int = 3
-    """Number of UAV-UGV pairs N in each training env."""
-    uav_model: str = "kinematic"
-    """UAV dynamics: 'kinematic' (p' = u) or 'dynamic' (quadrotor)."""
-    shield: bool = True
-    """Filter the actions through the CBF shield (off: same wrapper, actions unfiltered)."""
-    intervention_penalty: float = 0.0
-    """lambda: each reward loses lambda * |u_safe - u_nominal|^2."""
     frames: int = 100_000
     """Env steps to train for (each gives 2N agent-steps), rounded up to whole batches."""
     frames_per_batch: int = 2_000
@@ -53,21 +45,6 @@ class BenchmarlConfig:
     """Seed of BenchMARL (torch) and of the env."""
     out: str = "runs/benchmarl"
     """Output folder: BenchMARL's experiment folder, the final checkpoint, benchmarl_result.json."""
-    landing_time: float = TrainConfig.landing_time
-    """Time of the landing signal in the training envs, s."""
-    landing_time_jitter: float = TrainConfig.landing_time_jitter
-    """Each episode draws its signal time from [max(0, landing_time - this), landing_time +
-    this], s (0: always landing_time)."""
-    max_cycles: int = TrainConfig.max_cycles
-    """Episode length limit, steps of dt = 0.05 s."""
-    stop_when_landed: bool = TrainConfig.stop_when_landed
-    """End an episode once every UAV has docked (off: the UGVs drive on until max_cycles)."""
-    track_weight: float = TrainConfig.track_weight
-    """Per-step penalty per metre of task tracking error."""
-    landing_bonus: float = TrainConfig.landing_bonus
-    """Reward of a UAV on the step it docks."""
-    approach_weight: float = TrainConfig.approach_weight
-    """Per-step penalty per metre from the landing point after the signal."""
     progress_bar: bool = True
     """Show BenchMARL's tqdm bar over the iterations (mean return beside it)."""
     torch_threads: int = TrainConfig.torch_threads
@@ -95,12 +72,6 @@ class BenchmarlConfig:
     def iterations(self) -> int:
         """Training iterations: ``frames`` in batches of ``frames_per_batch``, rounded up."""
         return math.ceil(self.frames / self.frames_per_batch)
-
-    def train_config(self) -> TrainConfig:
-        """The :class:`TrainConfig` of the same env (what :func:`train.ppo.make_env` reads)."""
-        shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(self)}
-        shared -= {"out", "gamma", "learning_rate", "seed", "torch_threads"}
-        return TrainConfig(**{name: getattr(self, name) for name in shared})
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -1,8 +1,8 @@
 """The configuration of an SB3 PPO training run (:class:`TrainConfig`) and its validation rules.
 
 The defaults are the recipe of the shipped ``agents/checkpoints/ppo_pairs3.zip`` (see
-:mod:`train.ppo`); the RLlib engine reuses the env fields and their rules
-(:class:`train.rllib_config.RLlibConfig`).
+:mod:`train.ppo`); the other engines' configs share the env fields and their rules
+(:class:`TrainingEnvFields`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,10 @@ VEC_BACKENDS: tuple[str, ...] = ("batched", "per_copy")
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """Everything one training run depends on (frozen; variants via ``dataclasses.replace``)."""
+class TrainingEnvFields:
+    """What the training env (:func:`train.training_env.make_env`) depends on: the fields every
+    engine's config shares (:class:`TrainConfig`, :class:`train.rllib_config.RLlibConfig`,
+    :class:`train.benchmarl_config.BenchmarlConfig`), with :class:`TrainConfig`'s rules."""
 
     pairs: int = 3
     """Number of UAV-UGV pairs N in each training env."""
@@ -34,6 +36,37 @@ class TrainConfig:
     intervention_penalty: float = 0.0
     """lambda: each reward loses lambda * |u_safe - u_nominal|^2 (teaches the policy to need the
     shield less)."""
+    landing_time: float = 6.0
+    """Time of the landing signal in the training envs, s (the env's default is 15)."""
+    landing_time_jitter: float = 3.0
+    """Each training episode draws its signal time uniformly from [max(0, landing_time - this),
+    landing_time + this], s (the policy cannot anticipate the signal; the evaluation uses
+    landing_time)."""
+    max_cycles: int = 400
+    """Episode length limit of the training envs, steps of dt = 0.05 s (env default 800)."""
+    track_weight: float = 0.3
+    """Per-step penalty per metre of task tracking error (``RewardWeights.track``: UAVs before
+    the signal, UGVs always; env default 0.1)."""
+    landing_bonus: float = 30.0
+    """Reward of a UAV on the step it docks (``RewardWeights.landing_bonus``, env default 10)."""
+    approach_weight: float = 0.1
+    """Per-step penalty per metre from the landing point after the signal
+    (``RewardWeights.approach``, env default 0.1)."""
+    stop_when_landed: bool = False
+    """End a training episode once every UAV has docked (``EnvConfig.stop_when_landed``); off,
+    the UGVs keep driving (and earning their tracking reward) until max_cycles."""
+
+    def train_config(self) -> TrainConfig:
+        """The :class:`TrainConfig` of the same env (what :func:`train.training_env.make_env`
+        reads); building it checks these fields with its rules."""
+        return TrainConfig(**{f.name: getattr(self, f.name)
+                              for f in dataclasses.fields(TrainingEnvFields)})
+
+
+@dataclass(frozen=True)
+class TrainConfig(TrainingEnvFields):
+    """Everything one training run depends on (frozen; variants via ``dataclasses.replace``)."""
+
     timesteps: int = 1_500_000
     """Training budget in agent-steps (one env step of N pairs counts 2N)."""
     seed: int = 0
@@ -75,25 +108,6 @@ class TrainConfig:
     """Passes of the warm start's regression over its demonstrations."""
     normalize_reward: bool = True
     """Scale rewards by a running estimate of the return's standard deviation (VecNormalize)."""
-    landing_time: float = 6.0
-    """Time of the landing signal in the training envs, s (the env's default is 15)."""
-    landing_time_jitter: float = 3.0
-    """Each training episode draws its signal time uniformly from [max(0, landing_time - this),
-    landing_time + this], s (the policy cannot anticipate the signal; the evaluation uses
-    landing_time)."""
-    max_cycles: int = 400
-    """Episode length limit of the training envs, steps of dt = 0.05 s (env default 800)."""
-    track_weight: float = 0.3
-    """Per-step penalty per metre of task tracking error (``RewardWeights.track``: UAVs before
-    the signal, UGVs always; env default 0.1)."""
-    landing_bonus: float = 30.0
-    """Reward of a UAV on the step it docks (``RewardWeights.landing_bonus``, env default 10)."""
-    approach_weight: float = 0.1
-    """Per-step penalty per metre from the landing point after the signal
-    (``RewardWeights.approach``, env default 0.1)."""
-    stop_when_landed: bool = False
-    """End a training episode once every UAV has docked (``EnvConfig.stop_when_landed``); off,
-    the UGVs keep driving (and earning their tracking reward) until max_cycles."""
     checkpoint_every: int = 300_000
     """Save a checkpoint every this many timesteps (0: only the final model)."""
     eval_episodes: int = 10
@@ -111,6 +125,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not ok(value):
                 raise ValueError(f"{name} must be {rule}, got {value!r}")
+
+    def train_config(self) -> TrainConfig:
+        return self
 
     def env_config(self) -> EnvConfig:
         """The env of each training copy (and of the final evaluation)."""

@@ -10,25 +10,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from train.ppo_config import TrainConfig
+from train.ppo_config import TrainConfig, TrainingEnvFields
 
 
 @dataclass(frozen=True)
-class RLlibConfig:
+class RLlibConfig(TrainingEnvFields):
     """Everything one RLlib training run depends on (frozen; variants via ``dataclasses.replace``).
 
-    The env fields mean what they mean in :class:`train.ppo.TrainConfig` (same defaults, same
+    The env fields are :class:`train.ppo_config.TrainingEnvFields` (TrainConfig's defaults and
     validation).
     """
 
-    pairs: int = 3
-    """Number of UAV-UGV pairs N in each training env."""
-    uav_model: str = "kinematic"
-    """UAV dynamics: 'kinematic' (p' = u) or 'dynamic' (quadrotor)."""
-    shield: bool = True
-    """Filter the actions through the CBF shield (off: same wrapper, actions unfiltered)."""
-    intervention_penalty: float = 0.0
-    """lambda: each reward loses lambda * |u_safe - u_nominal|^2."""
     iterations: int = 50
     """Training iterations (``algo.train()`` calls), each sampling ``train_batch_size`` env
     steps and updating both modules."""
@@ -61,21 +53,6 @@ class RLlibConfig:
     """Seed of RLlib; env runner k's env starts from seed + k."""
     out: str = "runs/rllib"
     """Output folder: checkpoints, TensorBoard logs, rllib_result.json."""
-    landing_time: float = TrainConfig.landing_time
-    """Time of the landing signal in the training envs, s."""
-    landing_time_jitter: float = TrainConfig.landing_time_jitter
-    """Each episode draws its signal time from [max(0, landing_time - this), landing_time +
-    this], s (0: always landing_time)."""
-    max_cycles: int = TrainConfig.max_cycles
-    """Episode length limit, steps of dt = 0.05 s."""
-    stop_when_landed: bool = TrainConfig.stop_when_landed
-    """End an episode once every UAV has docked (off: the UGVs drive on until max_cycles)."""
-    track_weight: float = TrainConfig.track_weight
-    """Per-step penalty per metre of task tracking error."""
-    landing_bonus: float = TrainConfig.landing_bonus
-    """Reward of a UAV on the step it docks."""
-    approach_weight: float = TrainConfig.approach_weight
-    """Per-step penalty per metre from the landing point after the signal."""
     checkpoint_every: int = 10
     """Save a checkpoint every this many iterations (0: only the final one)."""
     tensorboard: bool = True
@@ -108,12 +85,6 @@ class RLlibConfig:
                              f"{self.residual!r}")
         if self.num_cpus is not None and self.num_cpus < 1:
             raise ValueError(f"num_cpus must be None or >= 1, got {self.num_cpus!r}")
-
-    def train_config(self) -> TrainConfig:
-        """The :class:`TrainConfig` of the same env (what :func:`train.ppo.make_env` reads)."""
-        shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(self)}
-        shared -= {"out", "net_arch", "gamma", "checkpoint_every"}
-        return TrainConfig(**{name: getattr(self, name) for name in shared})
 
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
