@@ -46,3 +46,22 @@ def test_pair_list_rebuilds_for_a_new_world_and_refuses_a_bad_skin() -> None:
     for skin in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="skin"):
             PairList(skin=skin)
+
+
+def test_pair_list_keeps_one_list_per_recent_shape() -> None:
+    """A batched world's every step, and now and then its ended copies alone: the full world's
+    list survives the other shape's calls."""
+    rng = np.random.default_rng(3)
+    full = rng.uniform(0.0, 10.0, size=(200, 3))
+    pairs = PairList(skin=0.5)
+    tree = cKDTree(full)
+    for size in (10, 20, 30):
+        assert _set(pairs.within(tree, full, 1.0)) == _set(tree.query_pairs(1.0,
+                                                                            output_type="ndarray"))
+        part = full[:size]
+        part_tree = cKDTree(part)
+        assert _set(pairs.within(part_tree, part, 1.0)) == _set(
+            part_tree.query_pairs(1.0, output_type="ndarray"))
+    assert pairs.built == 4  # the full world once, each of the three parts once
+    with pytest.raises(ValueError, match="shapes"):
+        PairList(skin=0.5, shapes=0)
