@@ -195,7 +195,7 @@ class CampaignConfig:
         parts = [f"{k}={v}" for k, v in (*self.env_overrides, *self.shield_overrides)]
         if self.latency or self.loss or self.jitter:
             parts.append(f"link={self.latency}/{self.loss}/{self.jitter}")
-        if self.max_age != 20:
+        if self.max_age != CampaignConfig.max_age:
             parts.append(f"max_age={self.max_age}")
         return ",".join(parts) or "default"
 
@@ -566,8 +566,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
     p.add_argument("--latency", type=int, default=0, help="link latency, steps")
     p.add_argument("--loss", type=float, default=0.0, help="link loss probability")
     p.add_argument("--jitter", type=int, default=0, help="link jitter, steps")
-    p.add_argument("--max-age", type=int, default=20,
-                   help="the link's watchdog age, steps (LinkConfig.max_age, default 20)")
+    p.add_argument("--max-age", type=int, default=CampaignConfig.max_age,
+                   help=f"the link's watchdog age, steps (LinkConfig.max_age, default "
+                        f"{CampaignConfig.max_age})")
     p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     p.add_argument("--out", type=Path, default=None, help="directory for attacks.csv and "
                    "attacks_summary.md")

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS
+from shields.link import LinkConfig
 from train.interrupt import TrainingInterrupted
 from train.world_options import (
     add_world_arguments,
@@ -182,8 +183,9 @@ def _add_stress(sub: Any) -> None:
     stress.add_argument("--seeds", type=positive_int, default=2, help="episodes per cell")
     stress.add_argument("--max-cycles", type=positive_int, default=300, help="steps/episode")
     stress.add_argument("--landing-time", type=float, default=7.5, help="landing signal, s")
-    stress.add_argument("--max-age", type=positive_int, default=20,
-                        help="the links' watchdog age, steps (LinkConfig.max_age, default 20)")
+    stress.add_argument("--max-age", type=positive_int, default=LinkConfig.max_age,
+                        help=f"the links' watchdog age, steps (LinkConfig.max_age, default "
+                             f"{LinkConfig.max_age})")
     stress.add_argument("--jobs", type=positive_int, default=2,
                         help="worker processes (or CPUs of a local Ray)")
     add_campaign_arguments(stress, "stress_episodes.csv")
@@ -397,8 +399,6 @@ def _stress(args: argparse.Namespace) -> int:
                           seeds=args.seeds, max_cycles=args.max_cycles,
                           landing_time=args.landing_time, max_age=args.max_age, jobs=args.jobs,
                           engine=args.engine)
-    from shields.link import LinkConfig
-
     for latency, loss in itertools.product(config.latencies, config.losses):
         # a clear error before the campaign starts
         LinkConfig(latency=latency, loss=loss, max_age=config.max_age)

@@ -240,3 +240,15 @@ def test_barrier_values_match_the_formulas() -> None:
     assert h["box_uav"].reshape(2, 5)[0, 4] == pytest.approx(ub[4] - uav[0, 2])
     landed = barrier_values(_state(uav, ugv, landed=(True, False)), CFG)
     assert len(landed["AGC"]) == 1  # docked UAVs have no funnel row
+
+
+def test_campaigns_default_to_the_links_watchdog_age() -> None:
+    """The attack and stress campaigns run the link's own default ``max_age`` unless told."""
+    from shields.link import LinkConfig
+    from train.attacks import CampaignConfig, parse_args
+    from train.stress import StressConfig
+
+    assert CampaignConfig.max_age == StressConfig.max_age == LinkConfig.max_age
+    assert parse_args([])[0].max_age == LinkConfig.max_age
+    assert "max_age" not in CampaignConfig().label()
+    assert "max_age=40" in dataclasses.replace(CampaignConfig(), max_age=40).label()
