@@ -248,10 +248,13 @@ class ShieldFilter:
         m, _, d = block.A.shape
         n_box = _n_box(block)
         keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
-        lo, hi = np.zeros((m, 3)), np.zeros((m, 3))
-        lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
-        held = np.zeros((m, 3))
-        held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
+        if d == 3:
+            lo, hi = box_bounds(block, speed, cap[rows])
+            held = np.minimum(np.maximum(backup, -speed), speed)
+        else:  # a UGV's plane: the third entry stays 0
+            lo, hi, held = np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3))
+            lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
+            held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
         out = (np.maximum(lo - held, held - hi) > 1e-12).any(axis=1)
         # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
         # neighbours than its capacity: the backup meets every row, dropped ones included,
@@ -262,8 +265,11 @@ class ShieldFilter:
         lo[collapse], hi[collapse] = held[collapse], held[collapse]
         np.minimum(lo, held, out=lo)
         np.maximum(hi, held, out=hi)
-        A = np.zeros((m, keep.stop - keep.start, 3))
-        A[:, :, :d] = block.A[:, keep]
+        if d == 3:
+            A = np.ascontiguousarray(block.A[:, keep])
+        else:
+            A = np.zeros((m, keep.stop - keep.start, 3))
+            A[:, :, :d] = block.A[:, keep]
         problem = QPProblem(target.take(rows, axis=0), A, block.b[:, keep], lo, hi,
                             block.relax[:, keep])
         # a backup the speed box moves (a quadrotor faster than the box) no longer carries the
@@ -391,16 +397,18 @@ def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]
         for side, out, tighter in ((sign > 0, lo, np.maximum), (sign < 0, hi, np.minimum)):
             axes = axis[side]
             if len(set(axes.tolist())) == len(axes):  # a box: one row per axis and side
-                out[:, axes] = tighter(out[:, axes], bound[:, side])
+                out[:, axes] = bound[:, side]  # (each bound replaces the infinity there)
             else:
                 for j in np.flatnonzero(side):
                     out[:, axis[j]] = tighter(out[:, axis[j]], bound[:, j])
     inner = np.minimum(speed, cap / np.sqrt(d))[:, None]
     lo_c, hi_c = np.maximum(lo, -inner), np.minimum(hi, inner)
     clash = lo_c > hi_c  # the cap would keep the agent outside a wall's rate: the wall wins
-    lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
-    return (np.minimum(np.maximum(lo_c, -speed), speed),
-            np.minimum(np.maximum(hi_c, -speed), speed))
+    if clash.any():
+        lo_c, hi_c = np.where(clash, lo, lo_c), np.where(clash, hi, hi_c)
+    for x in (lo_c, hi_c):  # new arrays: clipped in place
+        np.minimum(np.maximum(x, -speed, out=x), speed, out=x)
+    return lo_c, hi_c
 
 
 def _command(u: Array, speed: float) -> Array:
@@ -428,6 +436,8 @@ def _n_box(block: RowBlock) -> int:
 
 def _last_real_column(kind: Array) -> int:
     """Index of the last column that is not padding for some agent (-1: none)."""
+    if kind.size and kind[:, -1].any():  # the common case: blocks are as wide as they need
+        return kind.shape[1] - 1
     real = np.flatnonzero(kind.any(axis=0)) if kind.size else np.zeros(0, dtype=int)  # PAD is 0
     return int(real[-1]) if len(real) else -1
 

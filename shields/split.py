@@ -136,42 +136,43 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     # both agents of every pair in one call per measure (escape works row by row)
     both, at, direction = (np.concatenate([agent, other]), np.concatenate([own, point]),
                            np.concatenate([away, -away]))
-    pinned = escape(limits, state, both, at, direction, rate=CORNER_RATE)
-    free = escape(limits, state, both, at, direction, funnel=True)
+    free, pinned = escape(limits, state, both, at, direction)
     walls = np.minimum(pinned[:p], pinned[p:])
     limit = np.where(agent < state.n_pairs, limits.v_max, limits.v_ugv_max)
     return np.column_stack([free[:p], free[p:], np.clip(1.0 - walls / limit, 0.0, 1.0)])
 
 
-def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array, direction: Array,
-           funnel: bool = False, rate: float | None = None) -> Array:
-    """Largest speed (P,) of ``agent`` (P,) at ``x`` (P, d) along ``direction`` (P, d) within
-    the speed box and the walls' rows at rate ``kappa`` (with ``funnel``, also the funnel's
-    least climb); with ``rate`` the side walls and ceiling at that slower rate and no floor:
-    how close the walls pin the agent."""
+def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array,
+           direction: Array) -> tuple[Array, Array]:
+    """Two largest speeds (P,) of ``agent`` (P,) at ``x`` (P, d) along ``direction`` (P, d):
+    ``free`` within the speed box, the walls' rows at rate ``kappa`` and the funnel's least
+    climb; ``pinned`` within the speed box and the side walls and ceiling at the slower
+    :data:`CORNER_RATE`, no floor: how close the walls pin the agent."""
     n = state.n_pairs
     uav = agent < n
     d = x.shape[1]
     speed = np.where(uav, limits.v_max, limits.v_ugv_max)[:, None]
-    kappa = limits.kappa if rate is None else rate
-    floor = limits.uav_box.lower.copy()
-    if rate is not None:
-        floor[2] = -np.inf
-    lower = np.where(uav[:, None], floor[:d],
+    lower = np.where(uav[:, None], limits.uav_box.lower[:d],
                      np.append(limits.ugv_box.lower, -np.inf)[:d])
     upper = np.where(uav[:, None], limits.uav_box.upper[:d],
                      np.append(limits.ugv_box.upper, np.inf)[:d])
-    hi = np.clip(kappa * (upper - x), -speed, speed)
-    lo = np.clip(-kappa * (x - lower), -speed, speed)
-    lo[~uav, 2:] = hi[~uav, 2:] = 0.0
-    if funnel and uav.any():  # the funnel's least climb
-        i = agent[uav] % n
-        rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
-                                                  np.full(len(i), limits.platform_height)])
-        fun = landing_funnel(rel, np.zeros((len(i), 2)), limits.alpha, limits.beta,
-                             limits.gamma)
-        slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
-        climb = -kappa * fun.h + slope * limits.platform_speed
-        climb = np.where(state.landed[i], -np.inf, climb)
-        lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
-    return np.maximum(direction * hi, direction * lo).sum(axis=1)
+    room_up, room_down = upper - x, x - lower
+    out = []
+    for kappa, floor in ((limits.kappa, True), (CORNER_RATE, False)):
+        hi = np.clip(kappa * room_up, -speed, speed)
+        lo = np.clip(-kappa * room_down, -speed, speed)
+        if not floor and d > 2:  # a UAV's floor at -inf: its lower bound is the speed box's
+            lo[uav, 2] = -speed[uav, 0]
+        lo[~uav, 2:] = hi[~uav, 2:] = 0.0
+        if floor and uav.any():  # the funnel's least climb
+            i = agent[uav] % n
+            rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
+                                                      np.full(len(i), limits.platform_height)])
+            fun = landing_funnel(rel, np.zeros((len(i), 2)), limits.alpha, limits.beta,
+                                 limits.gamma)
+            slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
+            climb = -kappa * fun.h + slope * limits.platform_speed
+            climb = np.where(state.landed[i], -np.inf, climb)
+            lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
+        out.append(np.maximum(direction * hi, direction * lo).sum(axis=1))
+    return out[0], out[1]

@@ -71,14 +71,36 @@ def invalid_agents(problem: QPProblem) -> np.ndarray:
     np.ndarray, shape (B,), bool
     """
     arrays = (problem.u_nom, problem.A, problem.b, problem.lo, problem.hi)
+    # common case: a finite sum means every entry is finite (a NaN or an infinity makes it
+    # NaN or infinite; a finite sum that overflows only takes the exact path below)
+    if all(np.isfinite(x.sum()) for x in arrays):
+        return (problem.lo > problem.hi).any(axis=1)
     with np.errstate(invalid="ignore"):
         ordered = (problem.lo <= problem.hi).all(axis=1)
-    if all(np.isfinite(x).all() for x in arrays):  # common case: one pass per array
-        return ~ordered
     finite = np.ones(problem.batch_size, dtype=bool)
     for x in arrays:
         finite &= np.isfinite(x).reshape(x.shape[0], -1).all(axis=1)
     return ~(finite & ordered)
+
+
+def checked_fallback(problem: QPProblem, fallback: np.ndarray | None) -> np.ndarray | None:
+    """The caller's fallback as a float64 (B, n) array (an (n,) one broadcast), or None; its
+    values are not yet made finite or clipped (:func:`fallback_controls`).
+
+    Raises
+    ------
+    ValueError
+        If ``fallback`` has neither shape (B, n) nor (n,).
+    """
+    if fallback is None:
+        return None
+    B, n = problem.u_nom.shape
+    fb = np.asarray(fallback, dtype=np.float64)
+    if fb.shape == (n,):
+        return np.broadcast_to(fb, (B, n))
+    if fb.shape != (B, n):
+        raise ValueError(f"fallback: expected shape {(B, n)} or ({n},), got {fb.shape}")
+    return fb
 
 
 def fallback_controls(problem: QPProblem, fallback: np.ndarray | None) -> np.ndarray:
@@ -102,16 +124,8 @@ def fallback_controls(problem: QPProblem, fallback: np.ndarray | None) -> np.nda
     ValueError
         If ``fallback`` has neither shape (B, n) nor (n,).
     """
-    B, n = problem.u_nom.shape
-    if fallback is None:
-        fb = np.zeros((B, n))
-    else:
-        fb = np.asarray(fallback, dtype=np.float64)
-        if fb.shape == (n,):
-            fb = np.broadcast_to(fb, (B, n))
-        elif fb.shape != (B, n):
-            raise ValueError(f"fallback: expected shape {(B, n)} or ({n},), got {fb.shape}")
-        fb = np.where(np.isfinite(fb), fb, 0.0)
+    fb = checked_fallback(problem, fallback)
+    fb = np.zeros(problem.u_nom.shape) if fb is None else np.where(np.isfinite(fb), fb, 0.0)
     lo = np.where(np.isfinite(problem.lo), problem.lo, -np.inf)
     hi = np.where(np.isfinite(problem.hi), problem.hi, np.inf)
     return np.minimum(np.maximum(fb, lo), hi)
@@ -153,9 +167,7 @@ def finalize(
     """
     status = np.asarray(status, dtype=np.int8).copy()
     if not status.any() and np.isfinite(u).all():  # common case: every agent optimal
-        u_box = np.clip(u, problem.lo, problem.hi)
-        return QPSolution(u=u_box, status=status, slack=np.zeros(len(status)),
-                          active=_active(problem, u_box))
+        return all_optimal(problem, u)
     relaxed = status == Status.RELAXED
     broken = ~np.isfinite(u).all(axis=1) | (relaxed & ~np.isfinite(slack))
     status[broken & (status != Status.FALLBACK)] = Status.FALLBACK
@@ -170,11 +182,23 @@ def box_solution(problem: QPProblem, fallback: np.ndarray | None) -> QPSolution:
     """The exact solution of a batch with no CBF rows (``m = 0``), whatever the backend: the
     nominal clipped into the box; agents with bad data (:func:`invalid_agents`) get the
     fallback control."""
-    fallback_u = fallback_controls(problem, fallback)
     bad = invalid_agents(problem)
+    if not bad.any():  # common case
+        checked_fallback(problem, fallback)  # a badly shaped one is the caller's error
+        return all_optimal(problem, problem.u_nom)
+    fallback_u = fallback_controls(problem, fallback)
     status = np.where(bad, Status.FALLBACK, Status.OPTIMAL).astype(np.int8)
     u = np.where(bad[:, None], fallback_u, problem.u_nom) if bad.any() else problem.u_nom
     return finalize(problem, u, status, np.zeros(len(status)), fallback_u)
+
+
+def all_optimal(problem: QPProblem, u: np.ndarray) -> QPSolution:
+    """The solution where every agent is optimal at finite controls u (B, n): u clipped into
+    the box (what :func:`finalize` gives then, without its fallback's work)."""
+    u_box = np.clip(u, problem.lo, problem.hi)
+    B = len(u_box)
+    return QPSolution(u=u_box, status=np.zeros(B, dtype=np.int8), slack=np.zeros(B),
+                      active=_active(problem, u_box))
 
 
 def _active(problem: QPProblem, u: np.ndarray) -> np.ndarray:

@@ -62,7 +62,14 @@ from math import comb
 import numpy as np
 
 from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
-from shields.qp._common import check_slack_weight, fallback_controls, finalize, invalid_agents
+from shields.qp._common import (
+    all_optimal,
+    check_slack_weight,
+    checked_fallback,
+    fallback_controls,
+    finalize,
+    invalid_agents,
+)
 
 __all__ = ["FEAS_TOL", "PIVOT_TOL", "solve"]
 
@@ -102,12 +109,21 @@ def solve(
     QPSolution
     """
     rho = check_slack_weight(slack_weight)
+    bad = invalid_agents(problem)
+    if not bad.any():  # common case: the fallback is only needed where the solve fails
+        checked_fallback(problem, fallback)  # a badly shaped one is the caller's error
+        assert problem.relax is not None
+        u, status, slack = _solve_valid(problem.u_nom, problem.A, problem.b, problem.lo,
+                                        problem.hi, problem.relax, rho)
+        if not status.any() and np.isfinite(u).all():
+            return all_optimal(problem, u)
+        return finalize(problem, u, status, slack, fallback_controls(problem, fallback))
     fallback_u = fallback_controls(problem, fallback)
     B = problem.batch_size
     u = fallback_u.copy()
     status = np.full(B, Status.FALLBACK, dtype=np.int8)
     slack = np.zeros(B)
-    valid = np.flatnonzero(~invalid_agents(problem))
+    valid = np.flatnonzero(~bad)
     if valid.size:
         sub = problem if valid.size == B else problem.subset(valid)
         assert sub.relax is not None

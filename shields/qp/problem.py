@@ -108,7 +108,8 @@ class QPProblem:
         if relax.shape != (B, m):
             raise ValueError(f"QPProblem.relax: expected shape (B, m) = {(B, m)}, got "
                              f"{relax.shape}")
-        if not (np.isfinite(relax).all() and (relax > 0).all()):
+        # min and max carry a NaN through, and fail both tests then
+        if relax.size and not (relax.min() > 0.0 and relax.max() < np.inf):
             raise ValueError("QPProblem.relax: every row's slack coefficient must be finite "
                              "and > 0")
         object.__setattr__(self, "relax", relax)
