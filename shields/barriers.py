@@ -122,8 +122,18 @@ def sphere(r: Array, other_vel: Array, radius: float | Array) -> Barrier:
     other_vel : (P, d) velocity of the other agent's point.
     radius : safety radius s (scalar or (P,)).
     """
-    h = np.einsum("pd,pd->p", r, r) - np.square(radius)
-    return Barrier(h, 2.0 * r, -2.0 * np.einsum("pd,pd->p", r, other_vel))
+    return Barrier(sphere_value(r, radius), 2.0 * r, -2.0 * np.einsum("pd,pd->p", r, other_vel))
+
+
+def sphere_value(r: Array, radius: float | Array) -> Array:
+    """h (P,) of :func:`sphere` alone, r (P, d)."""
+    return np.einsum("pd,pd->p", r, r) - np.square(radius)
+
+
+def funnel_value(r: Array, alpha: float, beta: float, gamma: float) -> Array:
+    """h (P,) of :func:`landing_funnel` alone (the same float operations), r (P, 3)."""
+    l = r[:, 0] ** 2 + r[:, 1] ** 2
+    return r[:, 2] - beta * alpha * l * np.exp(-alpha * l) - gamma
 
 
 def landing_funnel(r: Array, ugv_vel: Array, alpha: float, beta: float, gamma: float) -> Barrier:
@@ -231,10 +241,19 @@ class BoxBarrier:
         keep = order[np.isfinite(np.concatenate([upper, lower])[order])]
         return cls(lower, upper, keep, np.concatenate([-np.eye(d), np.eye(d)])[keep])
 
+    def values(self, x: Array) -> Array:
+        """h (N, R) for the agents' points x (N, d)."""
+        n, d = x.shape
+        h = np.empty((n, d, 2))  # (upper_k - x_k, x_k - lower_k) side by side: the rows' order
+        np.subtract(self.upper, x, out=h[:, :, 0])
+        np.subtract(x, self.lower, out=h[:, :, 1])
+        h = h.reshape(n, 2 * d)
+        return h if len(self.keep) == 2 * d else h[:, self.keep]
+
     def of(self, x: Array) -> Barrier:
         """h (N, R), grad (R, d), dh_dt (N, R) zeros for the agents' points x (N, d)."""
-        h = np.concatenate([self.upper - x, x - self.lower], axis=1)[:, self.keep]
-        return Barrier(h, self.grad, np.zeros_like(h))
+        h = self.values(x)
+        return Barrier(h, self.grad, np.zeros(h.shape))
 
 
 def box(x: Array, lower: Array, upper: Array) -> Barrier:

@@ -245,13 +245,12 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     out_point = np.zeros((n_agents, slots, 3))
     out_vel = np.zeros((n_agents, slots, 3))
     out_shared = np.zeros((n_agents, slots), dtype=bool)
-    out_kind[owner, col] = kind[sel]
-    out_other[owner, col] = other[sel]
-    out_point[owner, col] = point.take(sel, axis=0)
-    out_vel[owner, col] = vel.take(sel, axis=0)
-    out_shared[owner, col] = shared_kept
     out_escape = np.zeros((n_agents, slots, 3))
-    out_escape[owner, col] = escape.take(sel, axis=0)
+    at = owner * slots + col  # flat (owner, col): one index is the faster scatter
+    for out, value in ((out_kind, kind.take(sel)), (out_other, other.take(sel)),
+                       (out_shared, shared_kept), (out_point, point.take(sel, axis=0)),
+                       (out_vel, vel.take(sel, axis=0)), (out_escape, escape.take(sel, axis=0))):
+        out.reshape(-1, *out.shape[2:])[at] = value
     count = np.bincount(owner, minlength=n_agents)
     data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
                           per_agent - count, limit, np.full(n_agents, step),

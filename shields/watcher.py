@@ -287,8 +287,7 @@ class Watcher:
         infos report after a step, at a fraction of the rows' cost."""
         flying = np.flatnonzero(~state.landed)
         own = state.uav_pos.take(flying, axis=0)
-        box = self.uav_box.of(own)
-        h_box = box.h + self._uav_box_true
+        h_box = self.uav_box.values(own) + self._uav_box_true
         h_min = h_box.min(axis=1, initial=np.inf)
         violations = np.count_nonzero(h_box < 0, axis=1)
         count = data.count[flying]
@@ -299,15 +298,13 @@ class Watcher:
         slot = flying[row] * data.kind.shape[1] + col
         k = data.kind.reshape(-1)[slot]
         point = data.point.reshape(-1, 3).take(slot, axis=0)
-        vel = data.vel.reshape(-1, 3).take(slot, axis=0)
         rel = own.take(row, axis=0) - point
         funnel = k == AGC
         radius = self.radius[k]
-        hv = barriers.sphere(rel, vel, radius).h
+        hv = barriers.sphere_value(rel, radius)
         if funnel.any():
             cfg = self.env_config
-            hv[funnel] = barriers.landing_funnel(rel[funnel], vel[funnel, :2], cfg.alpha,
-                                                 cfg.beta, self.gamma).h
+            hv[funnel] = barriers.funnel_value(rel[funnel], cfg.alpha, cfg.beta, self.gamma)
         true_margin = radius**2 - self.true_radius[k] ** 2
         h_true = hv + np.where(funnel, self.config.landing_margin, true_margin)
         np.minimum.at(h_min, row, h_true)
@@ -347,7 +344,7 @@ class Watcher:
         shared_row = shared & (self.config.pairwise == "shared")
         other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
         reach_d = d + reach
-        if np.any(reach):
+        if not isinstance(reach, float) and np.any(reach):  # (a float: no reach)
             q = np.where(shared_row, 0.5 * xi, xi - 2.0 * reach_d * other)
         else:
             q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
