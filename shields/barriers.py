@@ -28,6 +28,7 @@ through :func:`hocbf_offset`.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -248,7 +249,14 @@ class BoxBarrier:
         np.subtract(self.upper, x, out=h[:, :, 0])
         np.subtract(x, self.lower, out=h[:, :, 1])
         h = h.reshape(n, 2 * d)
-        return h if len(self.keep) == 2 * d else h[:, self.keep]
+        return h if len(self.keep) == 2 * d else h[:, self._columns]
+
+    @functools.cached_property
+    def _columns(self) -> Array:
+        """``keep`` in the side-by-side layout of :meth:`values` (upper_k at 2k, lower_k at
+        2k + 1)."""
+        d = len(self.lower)
+        return 2 * (self.keep % d) + (self.keep >= d)
 
     def of(self, x: Array) -> Barrier:
         """h (N, R), grad (R, d), dh_dt (N, R) zeros for the agents' points x (N, d)."""
