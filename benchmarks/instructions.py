@@ -9,7 +9,9 @@ episode twice under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``), 2 and 
 3 warm-up steps, and prints one JSON line with the instructions per step (the difference over
 6 steps: start-up and imports cancel). Needs valgrind (``apt install valgrind``); about a minute
 per run at N = 1000. Instructions are not time (cache misses and the k-d tree's branches are
-not counted alike), but two commits' counts differ only by what their code does.
+not counted alike), but two commits' counts differ only by what their code does. The garbage
+collector is off in the counted steps: its collections come wherever the allocation count
+says, which moved a count by up to 2M between two commits with the same hot path.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import tempfile
 from pathlib import Path
 
 _CHILD = """
+import gc
 import sys
 sys.path.insert(0, {root!r})
 import aeroground_env
@@ -34,6 +37,7 @@ if {level!r} != "bare":
     env = CBFShield(env, ShieldConfig(infos={level!r}))
 policy = NominalPolicy(env)
 obs, _ = env.reset(seed=0)
+gc.disable()  # a collection comes wherever the allocation count says: +-2M between commits
 for _ in range(3 + {steps}):
     obs, *_ = env.step(policy.act(obs))
 """
@@ -47,8 +51,10 @@ def count(root: str, level: str, n: int, model: str, steps: int) -> int:
         run = subprocess.run(
             ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/out",
              sys.executable, str(script)],
-            capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"},
-            check=True)
+            capture_output=True, text=True, check=True,
+            # one BLAS thread: the threads' spin-waits moved a count by 5M from run to run
+            env={**os.environ, "PYTHONHASHSEED": "0", "OPENBLAS_NUM_THREADS": "1",
+                 "OMP_NUM_THREADS": "1"})
     found = re.search(r"Collected : (\d+)", run.stderr)
     if found is None:
         raise RuntimeError(f"no instruction count in valgrind's output:\n{run.stderr[-2000:]}")

@@ -234,7 +234,10 @@ class ShieldFilter:
         fallback = np.zeros_like(u_nominal)
         fallback[: state.n_pairs] = fallback_velocity(state.uav_pos, self.env_config,
                                                       self.config.margin)
-        return np.where(self.watchdog(age)[:, None], fallback, u_nominal), fallback
+        watched = self.watchdog(age)
+        if not watched.any():
+            return u_nominal, fallback
+        return np.where(watched[:, None], fallback, u_nominal), fallback
 
     @staticmethod
     def _stage(block: RowBlock, target: Array, fallback: Array, speed: float,
@@ -274,8 +277,9 @@ class ShieldFilter:
                             block.relax[:, keep])
         # a backup the speed box moves (a quadrotor faster than the box) no longer carries the
         # lemmas' promise for this agent's rows
-        inside = (block.h[:, keep] >= 0.0) & (np.abs(held - backup).max(axis=1)
-                                              <= 1e-12)[:, None]
+        inside = block.h[:, keep] >= 0.0
+        if not np.array_equal(held, backup):
+            inside &= (np.abs(held - backup).max(axis=1) <= 1e-12)[:, None]
         soft = (block.kind[:, keep] == AGC) & soft_funnel
         return _Stage(rows, problem, fallback.take(rows, axis=0), soft, held, inside)
 
@@ -294,7 +298,7 @@ class ShieldFilter:
         config = self.config
         sol = solve(stage.problem, config.backend, slack_weight=config.slack_weight,
                     fallback=stage.fallback)
-        bad = np.flatnonzero(sol.status == Status.RELAXED)
+        bad = np.flatnonzero(sol.status == Status.RELAXED.value)
         if not len(bad):
             return sol
         problem = stage.problem.subset(bad)
@@ -304,7 +308,7 @@ class ShieldFilter:
                              problem.hi, problem.relax)
         again = solve(loosened, config.backend, slack_weight=config.slack_weight,
                       fallback=stage.backup[bad])
-        ok = again.status == Status.OPTIMAL
+        ok = again.status == Status.OPTIMAL.value
         loosened_rows = short > LOOSEN_TOL  # less is rounding at a degenerate vertex
         # the lemmas promise the backup meets a hard row whose set the state is in; a row the
         # state has already left (the quadrotor's tube) is loosened, but is no broken promise
@@ -420,7 +424,7 @@ def _broken_rows(stage: _Stage, sol: QPSolution) -> Array:
     """(M,) hard rows of a stage (all but the funnel's) that the solution's commands miss by
     more than ``LOOSEN_TOL`` (checked where the status is not "optimal" only)."""
     out = np.zeros(len(stage.rows), dtype=int)
-    bad = np.flatnonzero(sol.status != Status.OPTIMAL)
+    bad = np.flatnonzero(sol.status != Status.OPTIMAL.value)
     if len(bad):
         p = stage.problem.subset(bad)
         value = np.einsum("mcd,md->mc", p.A, sol.u[bad]) + p.b

@@ -162,8 +162,8 @@ def team_records(report: ShieldReport, copy_of: Array, n_copies: int,
     inter = np.bincount(copy_of[f], weights=filt.intervention[f], minlength=b)
     rows = (np.bincount(copy_of[used.uav.agents], weights=used.uav.n_active, minlength=b)
             + np.bincount(copy_of[used.ugv.agents], weights=used.ugv.n_active, minlength=b))
-    relaxed = np.bincount(copy_of[f & (filt.status == Status.RELAXED)], minlength=b)
-    fallback = np.bincount(copy_of[f & (filt.status == Status.FALLBACK)], minlength=b)
+    relaxed = np.bincount(copy_of[f & (filt.status == Status.RELAXED.value)], minlength=b)
+    fallback = np.bincount(copy_of[f & (filt.status == Status.FALLBACK.value)], minlength=b)
     return [{"collisions": new_contacts[c], "agents": int(agents[c]),
              "intervened": int(inter_n[c]), "intervention": float(inter[c]),
              "rows": float(rows[c]), "relaxed": int(relaxed[c]), "fallback": int(fallback[c])}

@@ -168,13 +168,13 @@ def finalize(
     status = np.asarray(status, dtype=np.int8).copy()
     if not status.any() and np.isfinite(u).all():  # common case: every agent optimal
         return all_optimal(problem, u)
-    relaxed = status == Status.RELAXED
+    relaxed = status == Status.RELAXED.value
     broken = ~np.isfinite(u).all(axis=1) | (relaxed & ~np.isfinite(slack))
-    status[broken & (status != Status.FALLBACK)] = Status.FALLBACK
-    use_fallback = status == Status.FALLBACK
+    status[broken & (status != Status.FALLBACK.value)] = Status.FALLBACK
+    use_fallback = status == Status.FALLBACK.value
     u_out = np.where(use_fallback[:, None], fallback_u, u)
     u_out = np.where(use_fallback[:, None], u_out, np.clip(u_out, problem.lo, problem.hi))
-    slack_out = np.where(status == Status.RELAXED, np.maximum(slack, 0.0), 0.0)
+    slack_out = np.where(status == Status.RELAXED.value, np.maximum(slack, 0.0), 0.0)
     return QPSolution(u=u_out, status=status, slack=slack_out, active=_active(problem, u_out))
 
 
@@ -268,7 +268,7 @@ def solve_agentwise(
     fallback_u = fallback_controls(problem, fallback)
     B, n = problem.u_nom.shape
     u = np.zeros((B, n))
-    status = np.full(B, Status.FALLBACK, dtype=np.int8)
+    status = np.full(B, Status.FALLBACK.value, dtype=np.int8)
     slack = np.zeros(B)
     for k in np.flatnonzero(~invalid_agents(problem)):
         try:

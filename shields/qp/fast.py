@@ -121,7 +121,7 @@ def solve(
     fallback_u = fallback_controls(problem, fallback)
     B = problem.batch_size
     u = fallback_u.copy()
-    status = np.full(B, Status.FALLBACK, dtype=np.int8)
+    status = np.full(B, Status.FALLBACK.value, dtype=np.int8)
     slack = np.zeros(B)
     valid = np.flatnonzero(~bad)
     if valid.size:
@@ -154,7 +154,7 @@ def _solve_valid(
     """
     B = p.shape[0]
     u = np.clip(p, lo, hi)
-    status = np.full(B, Status.OPTIMAL, dtype=np.int8)
+    status = np.full(B, Status.OPTIMAL.value, dtype=np.int8)
     slack = np.zeros(B)
     # Screen: the box projection is optimal whenever it satisfies every CBF row (within
     # tol, measured as a distance to the row).  Only agents with a negative row value
@@ -174,7 +174,7 @@ def _solve_valid(
                     relax[rest])
     u_rest, feasible = _solve_hard(rows)
     infeasible = np.flatnonzero(~feasible)
-    status_rest = np.full(rest.size, Status.OPTIMAL, dtype=np.int8)
+    status_rest = np.full(rest.size, Status.OPTIMAL.value, dtype=np.int8)
     slack_rest = np.zeros(rest.size)
     if infeasible.size:
         u_rest[infeasible], slack_rest[infeasible], solved = _solve_relaxed(

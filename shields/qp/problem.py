@@ -14,7 +14,8 @@ DEFAULT_SLACK_WEIGHT = 1e4
 
 
 class Status(enum.IntEnum):
-    """Per-agent outcome of a shield QP."""
+    """Per-agent outcome of a shield QP. (The hot paths compare status arrays with
+    ``Status.X.value``: numpy converts a plain int 5x faster than the enum member.)"""
 
     OPTIMAL = 0
     """The hard problem was feasible and solved."""
