@@ -192,21 +192,25 @@ def box_solution(problem: QPProblem, fallback: np.ndarray | None) -> QPSolution:
     return finalize(problem, u, status, np.zeros(len(status)), fallback_u)
 
 
-def all_optimal(problem: QPProblem, u: np.ndarray) -> QPSolution:
+def all_optimal(problem: QPProblem, u: np.ndarray,
+                values: np.ndarray | None = None) -> QPSolution:
     """The solution where every agent is optimal at finite controls u (B, n): u clipped into
-    the box (what :func:`finalize` gives then, without its fallback's work)."""
-    u_box = np.clip(u, problem.lo, problem.hi)
+    the box (what :func:`finalize` gives then, without its fallback's work). ``values`` (B, m):
+    the rows' values ``A u + b`` where u is already the box's point they were taken at."""
+    u_box = np.clip(u, problem.lo, problem.hi) if values is None else u
     B = len(u_box)
     return QPSolution(u=u_box, status=np.zeros(B, dtype=np.int8), slack=np.zeros(B),
-                      active=_active(problem, u_box))
+                      active=_active(problem, u_box, values))
 
 
-def _active(problem: QPProblem, u: np.ndarray) -> np.ndarray:
-    """(B, m) rows with ``A u + b <= ACTIVE_TOL`` at u (B, n), padding rows excluded."""
+def _active(problem: QPProblem, u: np.ndarray, values: np.ndarray | None = None) -> np.ndarray:
+    """(B, m) rows with ``A u + b <= ACTIVE_TOL`` at u (B, n), padding rows excluded
+    (``values``: ``A u + b`` when known)."""
     if problem.n_rows == 0:
         return np.zeros((problem.batch_size, 0), dtype=bool)
-    with np.errstate(invalid="ignore", over="ignore"):
-        values = np.matmul(problem.A, u[..., None])[..., 0] + problem.b
+    if values is None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            values = np.matmul(problem.A, u[..., None])[..., 0] + problem.b
     padding = problem.b == 0.0
     for i in range(problem.n_vars):  # column by column: much faster than .all(axis=2)
         padding &= problem.A[..., i] == 0.0

@@ -113,8 +113,10 @@ def solve(
     if not bad.any():  # common case: the fallback is only needed where the solve fails
         checked_fallback(problem, fallback)  # a badly shaped one is the caller's error
         assert problem.relax is not None
-        u, status, slack = _solve_valid(problem.u_nom, problem.A, problem.b, problem.lo,
-                                        problem.hi, problem.relax, rho)
+        u, status, slack, at_u = _solve_valid(problem.u_nom, problem.A, problem.b, problem.lo,
+                                              problem.hi, problem.relax, rho)
+        if at_u is not None:  # every agent passed the screen: its box projection, rows known
+            return all_optimal(problem, u, at_u)
         if not status.any() and np.isfinite(u).all():
             return all_optimal(problem, u)
         return finalize(problem, u, status, slack, fallback_controls(problem, fallback))
@@ -129,14 +131,14 @@ def solve(
         assert sub.relax is not None
         u[valid], status[valid], slack[valid] = _solve_valid(
             sub.u_nom, sub.A, sub.b, sub.lo, sub.hi, sub.relax, rho
-        )
+        )[:3]
     return finalize(problem, u, status, slack, fallback_u)
 
 
 def _solve_valid(
     p: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     relax: np.ndarray, rho: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Solve agents with finite data and ``lo <= hi``: screen, hard problem, relaxed problem.
 
     Parameters
@@ -151,6 +153,9 @@ def _solve_valid(
     u : np.ndarray, shape (B, n)
     status : np.ndarray, shape (B,), int8
     slack : np.ndarray, shape (B,)
+    at_u : np.ndarray, shape (B, m), or None
+        The rows' values ``A u + b`` where every agent passed the screen (u is then the box
+        projection the screen took them at); None otherwise.
     """
     B = p.shape[0]
     u = np.clip(p, lo, hi)
@@ -168,7 +173,7 @@ def _solve_valid(
     failed = ~(at_q[rest] >= -tol[:, None] * norm).all(axis=1)
     rest, norm, tol = rest[failed], norm[failed], tol[failed]
     if rest.size == 0:
-        return u, status, slack
+        return u, status, slack, at_q
 
     rows = _CbfRows(p[rest], A[rest], b[rest], lo[rest], hi[rest], norm, at_q[rest], tol,
                     relax[rest])
@@ -182,7 +187,7 @@ def _solve_valid(
         )
         status_rest[infeasible] = np.where(solved, Status.RELAXED, Status.FALLBACK)
     u[rest], status[rest], slack[rest] = u_rest, status_rest, slack_rest
-    return u, status, slack
+    return u, status, slack, None
 
 
 @dataclass(frozen=True, eq=False)
