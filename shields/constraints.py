@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.dynamics import UgvPlan
+from aeroground_env.rowwise import row_count, row_min
 
 Array = np.ndarray
 
@@ -132,7 +133,7 @@ class RowBlock:
     @property
     def n_active(self) -> Array:
         """(M,) non-padding rows per agent."""
-        return np.count_nonzero(self.kind != PAD, axis=1)
+        return row_count(self.kind != PAD)
 
 
 class ConstraintSet:
@@ -169,8 +170,8 @@ class ConstraintSet:
         if isinstance(self._uav, RowBlock) or self._uav_values is None:
             block = self.uav
             real = block.kind != PAD
-            return (block.agents, np.where(real, block.h_true, np.inf).min(axis=1, initial=np.inf),
-                    np.count_nonzero(real & (block.h_true < 0), axis=1))
+            return (block.agents, row_min(np.where(real, block.h_true, np.inf), initial=np.inf),
+                    row_count(real & (block.h_true < 0)))
         return self._uav_values()
 
     def __setattr__(self, name: str, value: object) -> None:

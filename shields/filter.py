@@ -23,6 +23,7 @@ import numpy as np
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.dynamics import UgvPlan
+from aeroground_env.rowwise import row_any, row_count, row_max
 from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
 from shields.barriers import reach_lower_bound
@@ -103,7 +104,7 @@ class ShieldFilter:
             on_bound = ((np.abs(sol.u - stage.problem.lo) < 1e-9)
                         | (np.abs(sol.u - stage.problem.hi) < 1e-9)) & (stage.problem.hi
                                                                         > stage.problem.lo)
-            binding[rows] = sol.active.sum(axis=1) + on_bound.sum(axis=1)
+            binding[rows] = row_count(sol.active) + row_count(on_bound)
             filtered[rows] = True
             loosened[rows] = _broken_rows(stage, sol)
         change = u_safe - u_nominal
@@ -258,7 +259,7 @@ class ShieldFilter:
             lo, hi, held = np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3))
             lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
             held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
-        out = (np.maximum(lo - held, held - hi) > 1e-12).any(axis=1)
+        out = row_any(np.maximum(lo - held, held - hi) > 1e-12)
         # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
         # neighbours than its capacity: the backup meets every row, dropped ones included,
         # lemmas 2, 3, so the agent takes it), or a wall or ceiling whose set the state has
@@ -279,7 +280,7 @@ class ShieldFilter:
         # lemmas' promise for this agent's rows
         inside = block.h[:, keep] >= 0.0
         if not np.array_equal(held, backup):
-            inside &= (np.abs(held - backup).max(axis=1) <= 1e-12)[:, None]
+            inside &= (row_max(np.abs(held - backup)) <= 1e-12)[:, None]
         soft = (block.kind[:, keep] == AGC) & soft_funnel
         return _Stage(rows, problem, fallback.take(rows, axis=0), soft, held, inside)
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.dynamics import UgvPlan
+from aeroground_env.rowwise import row_count, row_min
 from shields.constraints import (
     AA,
     AGC,
@@ -169,8 +170,8 @@ def agent_values(sel: ConstraintSet, n_agents: int) -> AgentValues:
     block = sel.ugv
     if len(block.agents):
         real = block.kind != PAD
-        h_min[block.agents] = np.where(real, block.h_true, np.inf).min(axis=1)
-        violations[block.agents] = np.count_nonzero(real & (block.h_true < 0), axis=1)
+        h_min[block.agents] = row_min(np.where(real, block.h_true, np.inf), initial=np.inf)
+        violations[block.agents] = row_count(real & (block.h_true < 0))
     return AgentValues(h_min, violations)
 
 

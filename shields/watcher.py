@@ -53,6 +53,7 @@ import numpy as np
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.pairs import PairList
+from aeroground_env.rowwise import row_count, row_min
 from aeroground_env.state import WorldState
 from shields import barriers, constraints, split
 from shields.config import ShieldConfig
@@ -288,8 +289,8 @@ class Watcher:
         flying = np.flatnonzero(~state.landed)
         own = state.uav_pos.take(flying, axis=0)
         h_box = self.uav_box.values(own) + self._uav_box_true
-        h_min = h_box.min(axis=1, initial=np.inf)
-        violations = np.count_nonzero(h_box < 0, axis=1)
+        h_min = row_min(h_box, initial=np.inf)
+        violations = row_count(h_box < 0)
         count = data.count[flying]
         if count.sum() == 0:
             return flying, h_min, violations

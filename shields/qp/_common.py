@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from aeroground_env.rowwise import row_any
 from shields.qp.problem import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
 
 ACTIVE_TOL = 1e-7
@@ -74,7 +75,7 @@ def invalid_agents(problem: QPProblem) -> np.ndarray:
     # common case: a finite sum means every entry is finite (a NaN or an infinity makes it
     # NaN or infinite; a finite sum that overflows only takes the exact path below)
     if all(np.isfinite(x.sum()) for x in arrays):
-        return (problem.lo > problem.hi).any(axis=1)
+        return row_any(problem.lo > problem.hi)
     with np.errstate(invalid="ignore"):
         ordered = (problem.lo <= problem.hi).all(axis=1)
     finite = np.ones(problem.batch_size, dtype=bool)

@@ -61,6 +61,7 @@ from math import comb
 
 import numpy as np
 
+from aeroground_env.rowwise import row_any
 from shields.qp import DEFAULT_SLACK_WEIGHT, QPProblem, QPSolution, Status
 from shields.qp._common import (
     all_optimal,
@@ -165,7 +166,7 @@ def _solve_valid(
     # tol, measured as a distance to the row).  Only agents with a negative row value
     # need the row norms for that test.
     at_q = np.matmul(A, u[..., None])[..., 0] + b
-    rest = np.flatnonzero((at_q < 0.0).any(axis=1))
+    rest = np.flatnonzero(row_any(at_q < 0.0))
     norm = np.sqrt(np.einsum("bmn,bmn->bm", A[rest], A[rest]))
     tol = FEAS_TOL * np.abs(np.concatenate([p[rest], lo[rest], hi[rest]], axis=1)).max(
         axis=1, initial=1.0
