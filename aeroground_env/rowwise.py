@@ -4,15 +4,15 @@ NumPy's own reductions along a short last axis (``x.min(axis=1)``, ``mask.any(ax
 ``mask.sum(axis=1)``) cost 20-40 us for M = 1000 rows of C <= 11 entries (NumPy 2.4, this
 project's blocks: the shield's rows per agent, the box's walls); the same taken column by
 column, or as a product with a vector of ones, 5-15 us. Every function here gives exactly
-NumPy's values (minimum and maximum are exact, NaN included; counts are integers); rows
-wider than :data:`NARROW` take NumPy's own reduction.
+NumPy's values (minimum and maximum are exact, NaN included; counts are integers; a sum adds
+in NumPy's order); rows wider than :data:`NARROW` take NumPy's own reduction.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NARROW", "row_all", "row_any", "row_count", "row_max", "row_min"]
+__all__ = ["NARROW", "row_all", "row_any", "row_count", "row_max", "row_min", "row_sum"]
 
 Array = np.ndarray
 
@@ -48,6 +48,19 @@ def row_min(x: Array, initial: float | None = None) -> Array:
 def row_max(x: Array, initial: float | None = None) -> Array:
     """x (M, C) -> (M,) the largest entry of each row (``x.max(axis=1, initial=initial)``)."""
     return _reduce(np.maximum, x, initial)
+
+
+def row_sum(x: Array) -> Array:
+    """x (M, C) float -> (M,) each row's sum, bit for bit ``x.sum(axis=1)``: NumPy adds rows
+    shorter than 8 from left to right (longer ones pairwise, by blocks of 8: NumPy's own
+    reduction then)."""
+    c = x.shape[1]
+    if c >= 8 or c == 0:
+        return x.sum(axis=1)
+    out = x[:, 0] + x[:, 1] if c > 1 else x[:, 0].copy()
+    for k in range(2, c):
+        np.add(out, x[:, k], out=out)
+    return out
 
 
 def _reduce(op: np.ufunc, x: Array, initial: float | None) -> Array:

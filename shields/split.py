@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env.rowwise import row_sum
 from aeroground_env.state import WorldState
 from shields.barriers import BoxBarrier, landing_funnel
 
@@ -174,5 +175,5 @@ def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array,
             climb = -kappa * fun.h + slope * limits.platform_speed
             climb = np.where(state.landed[i], -np.inf, climb)
             lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
-        out.append(np.maximum(direction * hi, direction * lo).sum(axis=1))
+        out.append(row_sum(np.maximum(direction * hi, direction * lo)))
     return out[0], out[1]

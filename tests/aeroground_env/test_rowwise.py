@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from aeroground_env.rowwise import NARROW, row_all, row_any, row_count, row_max, row_min
+from aeroground_env.rowwise import (
+    NARROW,
+    row_all,
+    row_any,
+    row_count,
+    row_max,
+    row_min,
+    row_sum,
+)
 
 
 def _layouts(x):
@@ -13,7 +21,7 @@ def _layouts(x):
     yield np.asfortranarray(x)
 
 
-@pytest.mark.parametrize("width", [0, 1, 2, 3, 6, 11, NARROW, NARROW + 1, 300])
+@pytest.mark.parametrize("width", [0, 1, 2, 3, 6, 7, 8, 11, NARROW, NARROW + 1, 300])
 def test_row_reductions_match_numpy(width):
     rng = np.random.default_rng(width)
     base = rng.normal(size=(40, width))
@@ -27,6 +35,8 @@ def test_row_reductions_match_numpy(width):
             kwargs = {} if initial is None else {"initial": initial}
             np.testing.assert_array_equal(row_min(x, initial), x.min(axis=1, **kwargs))
             np.testing.assert_array_equal(row_max(x, initial), x.max(axis=1, **kwargs))
+        wide = x * rng.choice([1e-8, 1.0, 1e8], size=x.shape)  # rounding shows the order
+        np.testing.assert_array_equal(row_sum(wide), wide.sum(axis=1))
         mask = x > 0.2
         assert row_count(mask).dtype == np.intp
         np.testing.assert_array_equal(row_count(mask), np.count_nonzero(mask, axis=1))
