@@ -189,7 +189,7 @@ def box_solution(problem: QPProblem, fallback: np.ndarray | None) -> QPSolution:
         return all_optimal(problem, problem.u_nom)
     fallback_u = fallback_controls(problem, fallback)
     status = np.where(bad, Status.FALLBACK, Status.OPTIMAL).astype(np.int8)
-    u = np.where(bad[:, None], fallback_u, problem.u_nom) if bad.any() else problem.u_nom
+    u = np.where(bad[:, None], fallback_u, problem.u_nom)
     return finalize(problem, u, status, np.zeros(len(status)), fallback_u)
 
 
