@@ -78,7 +78,10 @@ _STATUS_LABELS = np.array(STATUS_LABELS, dtype=object)
 
 def _none_if_inf(values: Array) -> list[float | None]:
     """values (K,) -> Python floats, None where not finite."""
-    return np.where(np.isfinite(values), values, None).tolist()
+    out = values.tolist()
+    for k in np.flatnonzero(~np.isfinite(values)).tolist():  # few: agents without rows
+        out[k] = None
+    return out
 
 
 def shield_tables(report: ShieldReport, agents: Array, level: str) -> list[dict[str, Any]]:
