@@ -67,7 +67,7 @@ class PairList:
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:
             del self._kept[next(iter(self._kept))]
-        rel = points[kept.pairs[:, 0]] - points[kept.pairs[:, 1]]
+        rel = points.take(kept.pairs[:, 0], axis=0) - points.take(kept.pairs[:, 1], axis=0)
         near = np.einsum("pd,pd->p", rel, rel) <= (radius * (1.0 + _TOL)) ** 2
         return kept.pairs[near]
 

@@ -333,7 +333,8 @@ class Watcher:
         d = np.maximum(np.sqrt(square), 1e-9)
         uav = kind != GG
         reach = 0.0
-        if lifetime and self.age_robust(self.config.link.age_margin):
+        late = lifetime and self.age_robust(self.config.link.age_margin)
+        if late:
             horizon = self.config.link.max_age * self.env_config.dt
             reach = (np.where(uav, self.uav_speed, self.ugv_speed) + self.reach_speed[kind]) \
                 * horizon
@@ -345,7 +346,7 @@ class Watcher:
         shared_row = shared & (self.config.pairwise == "shared")
         other = np.where(kind == AA, self.docked_speed, self.other_speed[kind])
         reach_d = d + reach
-        if not isinstance(reach, float) and np.any(reach):  # (a float: no reach)
+        if late and np.any(reach):
             q = np.where(shared_row, 0.5 * xi, xi - 2.0 * reach_d * other)
         else:
             q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
