@@ -20,6 +20,11 @@ INFO_LEVELS: tuple[str, ...] = ("full", "summary", "off", "none")
 """``ShieldConfig.infos`` (:mod:`shields.infos`)."""
 MIN_CAPACITY = 11
 """A UAV's own rows (6 box, 4 funnel) and one neighbour."""
+IDEAL_CAPACITY = 20
+"""``ShieldConfig.capacity`` when None on the ideal link."""
+LATE_CAPACITY = 40
+"""``ShieldConfig.capacity`` when None on a late link, where every neighbour within reach
+over the data's whole lifetime is proximal (a dropped row's speed cap holds for that long)."""
 ATTITUDE_BANDWIDTH = 3.5
 """The quadrotor's attitude loop must be at least this many times faster than its velocity
 loop (``quad.att_freq >= ATTITUDE_BANDWIDTH * quad.k_vel``): the second-order rows model the
@@ -75,11 +80,14 @@ class ShieldConfig:
     landing_margin: float = 0.04
     """Added to the landing funnel's gamma, m (must stay below the env's land_tol_z so that a
     UAV held on the funnel can still touch down)."""
-    capacity: int = 20
+    capacity: int | None = None
     """C, constraint rows per agent (a UAV's 6 box and 4 funnel rows included, so at least 11:
     one neighbour row for a UAV); the most critical neighbours are kept when more are proximal,
     the overflow is counted, and the agent's speed box shrinks to the speed at which the
-    dropped rows hold for any command (``info["shield"]["speed_cap"]``)."""
+    dropped rows hold for any command (``info["shield"]["speed_cap"]``). None (the default):
+    :data:`IDEAL_CAPACITY` on the ideal link, :data:`LATE_CAPACITY` on a late one (its
+    neighbours are proximal over the data's whole lifetime, and a dropped row's cap must hold
+    that long: at 20 an N = 10 crowd on a 0.5 s link froze; :attr:`row_capacity`)."""
     dynamic_rate: float = 2.5
     """Rate (1/s) of the quadrotor's second-order rows (``uav_model="dynamic"``): its velocity
     follows the command through the velocity loop, so each barrier gets the exponential CBF
@@ -124,12 +132,21 @@ class ShieldConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         for name, minimum in (("capacity", MIN_CAPACITY),):
             value = getattr(self, name)
+            if value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
         if self.class_k is not None:
             _check_class_k(self.class_k, self.class_k_slope)
         elif self.class_k_slope is not None:
             raise ValueError("class_k_slope is the slope of a custom class_k: set class_k too")
+
+    @property
+    def row_capacity(self) -> int:
+        """The capacity in use: ``capacity``, or its default for this link when None."""
+        if self.capacity is not None:
+            return self.capacity
+        return IDEAL_CAPACITY if self.link.ideal else LATE_CAPACITY
 
     @property
     def xi(self) -> ClassK:

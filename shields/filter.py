@@ -161,7 +161,7 @@ class ShieldFilter:
 
     def watchdog(self, age: Array) -> Array:
         """Agents whose data is too old to follow their policy: age (2P,) -> (2P,) bool."""
-        return age > self.config.link.max_age
+        return age > self.config.link.watchdog_age
 
     def backup(self, state: WorldState, uavs: Array) -> Array:
         """The command (M, 3) m/s that meets every hard row of the UAVs ``uavs`` (M,) at once
@@ -210,7 +210,8 @@ class ShieldFilter:
         rel = np.asarray(state.uav_pos)[agent] - data.point[agent, slot]
         dist = np.maximum(np.sqrt(np.einsum("pd,pd->p", rel, rel)), 1e-9)
         kind = uav_rows[agent, slot]
-        reach = watcher.reach_speed[kind] * age[agent] * cfg.dt if robust else 0.0
+        reach = watcher.reach(kind, ~data.shared[agent, slot], age[agent] * cfg.dt) if robust \
+            else 0.0
         h = reach_lower_bound(dist, reach, watcher.radius[kind])  # of the true barrier (lemma 5)
         if robust:
             h = np.maximum(h, 0.0)

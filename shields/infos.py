@@ -38,7 +38,7 @@ The full table (:func:`shield_tables`):
 | u_nominal    | the policy's velocity command, m/s (list: 3 UAV, 2 UGV)                  |
 | u_safe       | the filter's velocity (applied unless ``enabled=False``), m/s (list)     |
 | age          | age of the constraint data used, steps (0 on the ideal link)             |
-| watchdog     | the data was older than ``link.max_age``: the safe behaviour was filtered |
+| watchdog     | data older than ``link.watchdog_age``: the safe behaviour was filtered   |
 | speed_cap    | m/s the speed box shrank to (dropped rows; UGVs: a UAV near), or None   |
 
 ``h_min`` takes the minimum over the agent's rows of every family (m^2 for the spheres, m for the

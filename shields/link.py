@@ -23,6 +23,10 @@ import numpy as np
 
 Array = np.ndarray
 
+WATCHDOG_SLACK = 20
+"""Steps past a link's design age (its delay when nothing is lost) that its data may reach
+before the watchdog takes over, when ``LinkConfig.max_age`` is None: 1 s at the default step."""
+
 
 @dataclass(frozen=True)
 class LinkConfig:
@@ -42,10 +46,13 @@ class LinkConfig:
     """Inflate each neighbour's safety radius by its worst speed times the data's age. False
     switches the pair rows' guarantee off on a late link (UAV-UAV centres came 7 mm apart at
     latency 5): refused unless ``unsafe_without_age_margin`` is also set."""
-    max_age: int = 20
+    max_age: int | None = None
     """Watchdog: data older than this many steps replaces the policy's command by the safe
     behaviour (UAV: climb to the safe altitude, no horizontal motion; UGV: stop), still filtered
-    with the freshest data."""
+    with the freshest data. None (the default): :data:`WATCHDOG_SLACK` steps past the link's
+    :attr:`design_age`, i.e. 1 s of lost messages in a row on top of the link's own delay
+    (:attr:`watchdog_age`). The rows hold for any value (the Watcher's activation distances
+    and speed caps cover the data's whole lifetime)."""
     seed: int = 0
     """Seed of the link's randomness, combined with the episode's seed."""
     trace: tuple[int, ...] = ()
@@ -67,6 +74,8 @@ class LinkConfig:
         for name, minimum in (("period", 1), ("latency", 0), ("jitter", 0), ("max_age", 0),
                               ("seed", 0)):
             value = getattr(self, name)
+            if name == "max_age" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"link.{name} must be an integer >= {minimum}, got {value!r}")
         for name in ("loss", "duplicate"):
@@ -110,11 +119,16 @@ class LinkConfig:
                 and self.loss == 0.0 and self.duplicate == 0.0 and not self.trace)
 
     @property
+    def watchdog_age(self) -> int:
+        """The watchdog's age in steps: ``max_age``, or :data:`WATCHDOG_SLACK` past the
+        :attr:`design_age` when it is None."""
+        return self.design_age + WATCHDOG_SLACK if self.max_age is None else self.max_age
+
+    @property
     def design_age(self) -> int:
-        """The oldest data (steps) the Watcher's proximity bound covers: the largest age of data
-        when no message is lost (0 on the ideal link). A lost message makes data older than
-        that; neighbours that come from beyond the bound in the extra time are unseen until
-        fresh data arrives (the campaign measures the effect)."""
+        """The largest age of data (steps) when no message is lost (0 on the ideal link); the
+        default :attr:`watchdog_age` counts from it. (The Watcher's proximity bound covers data
+        up to the watchdog's age, lost messages included.)"""
         if self.trace:
             return self.period - 1 + max(self.trace)
         return self.period - 1 + self.latency + self.jitter

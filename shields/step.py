@@ -113,7 +113,7 @@ class ShieldStep:
             age = state.step - held.stamp
             if self.config.link.ideal:  # rows that trust fresh data only: late data (a
                 # timeout, the Watcher down) means the safe behaviour, at once
-                age = np.where(age > 0, self.config.link.max_age + 1, 0)
+                age = np.where(age > 0, self.config.link.watchdog_age + 1, 0)
         elif self.link is None:
             return self.selection, np.zeros(self.n_agents, dtype=int)
         else:

@@ -14,7 +14,7 @@ admissible input once ``xi(d^2 - s^2) >= 2 d (V_i + V_j)``, where V_i bounds the
 (sqrt(n) times its per-axis limit) and V_j is the largest speed of any agent of the neighbour's
 kind in the snapshot; call that distance d*(V) (:func:`~shields.barriers.redundancy_distance`).
 The Watcher activates every neighbour within ``d* + (V_i + V_j) a dt``, where a is the oldest age
-its data is meant to be used at (0 on the ideal link; ``LinkConfig.design_age`` otherwise):
+its data may be used at (0 on the ideal link; ``LinkConfig.watchdog_age`` otherwise):
 beyond it the row stays redundant for as long as the data is used, so pruning never changes the
 filtered action (the tests check this against the all-pairs set). Candidates come
 from k-d trees (``scipy.spatial.cKDTree``), O(N log N); no all-pairs distances. When more
@@ -131,6 +131,9 @@ class Watcher:
         # UAV neighbour may have docked since and ride its platform)
         self.reach_speed = self.other_speed.copy()
         self.reach_speed[AA] = max(self.uav_speed, self.docked_speed)
+        # a UAV docked in the data rides its platform rigidly, at most land_tol_xy off its
+        # centre: its offset turns by a chord of at most twice that (:meth:`reach`)
+        self.dock_chord = 2.0 * cfg.land_tol_xy
         # the funnel's convexity within one step's relative horizontal displacement
         reach = (math.sqrt(2.0) * cfg.v_max + self.platform_speed) * cfg.dt
         self.convexity = barriers.ConvexityTable.make(cfg.alpha, cfg.beta, reach)
@@ -143,6 +146,19 @@ class Watcher:
         self._neighbours = PairList(skin=6.0 * max(self.uav_speed, self.ugv_speed) * cfg.dt)
 
     # ---------------------------------------------------------------------------------------------
+    def reach(self, kind: Array, docked: Array, elapsed: Array | float) -> Array:
+        """How far (P,) m a neighbour may be from its point in data ``elapsed`` s old (lemma 5):
+        ``Watcher.reach_speed`` of its kind (P,) times the age, but for a UAV docked in the data
+        (``docked`` (P,) bool, AA rows only): it rides its platform rigidly, ``land_tol_xy`` at
+        most off the centre, so its point moves at most the centre's travel plus the chord its
+        offset turns through, ``platform_speed e + land_tol_xy min(omega_max e, 2)`` (never more
+        than ``docked_speed e``)."""
+        cfg = self.env_config
+        far = self.reach_speed[kind] * elapsed
+        turn = np.minimum(cfg.omega_max * elapsed, 2.0) * cfg.land_tol_xy
+        ride = self.platform_speed * elapsed + turn
+        return np.where(docked & (kind == AA), np.minimum(far, ride), far)
+
     def activation_distance(self, kind: int, other_speed: float) -> float:
         """Distance beyond which a neighbour of this kind needs no row (see module docstring).
 
@@ -153,7 +169,7 @@ class Watcher:
         ``xi(d^2 - s^2) >= 4 d V_i``; both forms are covered. The quadrotor's second-order rows
         use the rate of ``ShieldConfig.dynamic_rate`` and keep ``h' + rate h >= 0``, which holds
         for any velocities beyond the same bound with that rate; one step of travel is added. On
-        a non-ideal link the data may be used up to ``link.max_age`` steps later (then the
+        a non-ideal link the data may be used up to ``link.watchdog_age`` steps later (then the
         watchdog takes over), while the neighbour may speed up to its worst speed and the
         age-aware margin inflates its radius: the bound takes both into account. The late
         link's rows (lemma 5) take half of a lower bound of the budget, less a term of the
@@ -172,7 +188,7 @@ class Watcher:
         robust = self.age_robust(link.age_margin)  # every late row takes half (lemma 5)
         if (self.config.pairwise == "shared" and kind in (AA, GG)) or robust:
             speed = max(speed, 2.0 * own)
-        steps = 0 if link.ideal else link.max_age
+        steps = 0 if link.ideal else link.watchdog_age
         horizon = steps * self.env_config.dt
         if self.dynamic and uav_row:
             horizon += self.env_config.dt
@@ -260,9 +276,9 @@ class Watcher:
         urgency = self._speed_cap(own, point, kind, shared, escape, lifetime=False)
         urgency[kind == AGC] = -np.inf
         if prune:
-            limit = np.concatenate([np.full(n, self.config.capacity - UAV_BOX_ROWS
-                                            - (AGC_ROWS - 1)),
-                                    np.full(n, self.config.capacity - UGV_BOX_ROWS)])
+            capacity = self.config.row_capacity
+            limit = np.concatenate([np.full(n, capacity - UAV_BOX_ROWS - (AGC_ROWS - 1)),
+                                    np.full(n, capacity - UGV_BOX_ROWS)])
         else:
             limit = np.bincount(agent, minlength=2 * n)
         stamp = state.step if state.copy_index is None else np.tile(state.step, 2)
@@ -322,10 +338,11 @@ class Watcher:
 
         On a late link (lemma 5, ``lifetime``: not for ordering the rows, which the snapshot's
         urgency does) the cap must hold for as long as the data may be used: up to
-        ``link.max_age`` steps, over which this agent and the dropped neighbour may each travel
-        their worst speed, ``R`` in all. With the lower bound ``h- = (|r| - R)^2 - s^2``
-        (clipped at 0) the cap is ``q / (2 (|r| + R))``, ``q`` half of ``xi(h-)`` for a shared
-        row (the neighbour keeps the other half, in its row or its own cap) and
+        ``link.watchdog_age`` steps, over which this agent travels at its worst speed and the
+        dropped neighbour within its reach (:meth:`reach`), ``R`` in all. With the lower
+        bound ``h- = (|r| - R)^2 - s^2`` (clipped at 0) the cap is ``q / (2 (|r| + R))``,
+        ``q`` half of ``xi(h-)`` for a shared row (the neighbour keeps the other half, in its
+        row or its own cap) and
         ``xi(h-) - 2 (|r| + R) V_o`` against a platform (whose UGV does not see the dropped
         row)."""
         rel = own - point
@@ -335,9 +352,9 @@ class Watcher:
         reach = 0.0
         late = lifetime and self.age_robust(self.config.link.age_margin)
         if late:
-            horizon = self.config.link.max_age * self.env_config.dt
-            reach = (np.where(uav, self.uav_speed, self.ugv_speed) + self.reach_speed[kind]) \
-                * horizon
+            horizon = self.config.link.watchdog_age * self.env_config.dt
+            reach = np.where(uav, self.uav_speed, self.ugv_speed) * horizon \
+                + self.reach(kind, ~shared, horizon)
             h = np.maximum(barriers.reach_lower_bound(d, reach, self.radius[kind]), 0.0)
         else:
             h = square - self.radius[kind] ** 2  # the barrier values at the shield's radii
@@ -523,7 +540,7 @@ class Watcher:
         radius = self.radius[k]
         reach = np.zeros(len(k))
         if robust:  # how far the other may be from its point in the data (lemma 5)
-            reach = np.where(funnel, 0.0, self.reach_speed[k] * elapsed)
+            reach = np.where(funnel, 0.0, self.reach(k, ~shared, elapsed))
         elif age_margin:
             radius = radius + self.other_speed[k] * elapsed
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))

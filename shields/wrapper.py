@@ -11,7 +11,8 @@ batched SB3 face :class:`shields.vec.ShieldedVecEnv` shares); the per-step math 
 2. the rows of every agent come from the Watcher's selection at the current state, computed at
    the end of the previous step (or at reset); with a non-ideal link
    (``ShieldConfig.link``) each agent instead builds them from the freshest data it has received,
-   with its own current state, and past ``max_age`` its command becomes the safe behaviour;
+   with its own current state, and past ``link.watchdog_age`` its command becomes the safe
+   behaviour;
 3. one batched QP per agent kind returns the closest safe velocity ``u*`` (``eq:qp``);
 4. ``env.step`` with the safe actions (or, with ``enabled=False``, the policy's own actions);
 5. the Watcher reads the new state: its rows serve the next step and its barrier values measure

@@ -186,8 +186,8 @@ class CampaignConfig:
     latency: int = 0
     loss: float = 0.0
     jitter: int = 0
-    max_age: int = 20
-    """The link's watchdog age, steps (``LinkConfig.max_age``)."""
+    max_age: int | None = None
+    """The link's watchdog age, steps (``LinkConfig.max_age``; None: the link's default)."""
     jobs: int = field(default_factory=lambda: max(1, min(2, os.cpu_count() or 1)))
 
     def label(self) -> str:
@@ -546,6 +546,7 @@ def _override(text: str) -> Override:
 def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]:
     """The CampaignConfig of the command line and the output directory."""
     from agents.attacks import ATTACKS
+    from shields.link import WATCHDOG_SLACK
 
     p = argparse.ArgumentParser(prog="python -m train.attacks", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -567,8 +568,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CampaignConfig, Path | None]
     p.add_argument("--loss", type=float, default=0.0, help="link loss probability")
     p.add_argument("--jitter", type=int, default=0, help="link jitter, steps")
     p.add_argument("--max-age", type=int, default=CampaignConfig.max_age,
-                   help=f"the link's watchdog age, steps (LinkConfig.max_age, default "
-                        f"{CampaignConfig.max_age})")
+                   help=f"the link's watchdog age, steps (LinkConfig.max_age; default: "
+                        f"{WATCHDOG_SLACK} past the link's design age)")
     p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     p.add_argument("--out", type=Path, default=None, help="directory for attacks.csv and "
                    "attacks_summary.md")

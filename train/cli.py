@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from aeroground_env.config import UAV_MODELS
-from shields.link import LinkConfig
+from shields.link import WATCHDOG_SLACK, LinkConfig
 from train.interrupt import TrainingInterrupted
 from train.world_options import (
     add_world_arguments,
@@ -184,8 +184,8 @@ def _add_stress(sub: Any) -> None:
     stress.add_argument("--max-cycles", type=positive_int, default=300, help="steps/episode")
     stress.add_argument("--landing-time", type=float, default=7.5, help="landing signal, s")
     stress.add_argument("--max-age", type=positive_int, default=LinkConfig.max_age,
-                        help=f"the links' watchdog age, steps (LinkConfig.max_age, default "
-                             f"{LinkConfig.max_age})")
+                        help=f"the links' watchdog age, steps (LinkConfig.max_age; default: "
+                             f"{WATCHDOG_SLACK} past each link's design age)")
     stress.add_argument("--jobs", type=positive_int, default=2,
                         help="worker processes (or CPUs of a local Ray)")
     add_campaign_arguments(stress, "stress_episodes.csv")

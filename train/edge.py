@@ -54,9 +54,10 @@ def add_parser(sub: Any) -> None:
     edge.add_argument("--late", type=int, default=None, metavar="STEPS",
                       help="rows robust to late data, as for a link of this latency (needed "
                       "by --clock realtime; the watchdog past --max-age)")
-    edge.add_argument("--max-age", type=positive_int, default=20,
+    edge.add_argument("--max-age", type=positive_int, default=None,
                       help="watchdog: data older than this many steps means the safe "
-                      "behaviour (with --late)")
+                      "behaviour (with --late; default: LinkConfig's, 20 past the link's "
+                      "design age)")
     edge.add_argument("--timeout", type=float, default=5.0,
                       help="lock-step: the longest wait for a step's data, s")
     edge.add_argument("--episodes", type=positive_int, default=1, help="run: episodes")

@@ -163,6 +163,11 @@ def platforms(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator)
     top = np.column_stack([pose[:, :2], np.full(n, config.platform_height)])
     landed = rng.random(n) < 0.3
     pos = top + np.array([0.0, 0.0, config.gamma + 0.5 * config.land_tol_z])
+    # docked UAVs sit up to land_tol_xy off their platform's centre (they turn with it)
+    off = rng.normal(size=(n, 2))
+    off *= config.land_tol_xy * rng.uniform(0.0, 1.0, (n, 1)) / np.maximum(
+        np.linalg.norm(off, axis=1, keepdims=True), 1e-12)
+    pos[landed, :2] += off[landed]
     vel = np.zeros((n, 3))
     box = watcher.uav_box
     for i in np.flatnonzero(~landed):
@@ -208,7 +213,9 @@ def platforms(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator)
     centre_vel = v[:, None] * heading
     flying = ~landed
     vel[flying] = rng.uniform(-1.0, 1.0, (int(flying.sum()), 3)) * config.v_max
-    vel[landed, :2] = centre_vel[landed]
+    arm = pos[landed, :2] - pose[landed, :2]  # a docked UAV turns with its platform
+    vel[landed, :2] = centre_vel[landed] + omega[landed, None] * np.column_stack(
+        [-arm[:, 1], arm[:, 0]])
     return WorldState(
         uav_pos=pos, uav_vel=vel, uav_att=np.zeros((n, 3)), ugv_pose=pose,
         ugv_vel=centre_vel, ugv_omega=omega, ugv_offset_pos=offset_point(pose, config.offset),
@@ -223,26 +230,37 @@ SCENES = {"crowd": crowd, "platforms": platforms}
 def past_state(state: WorldState, watcher: Watcher, age: int,
                rng: np.random.Generator) -> WorldState:
     """A state ``age`` steps before ``state`` from which every agent reaches its point in
-    ``state`` at no more than its worst speed: each flying UAV and each UGV (translated, its
-    heading kept) displaced by a random vector within its reach; docked UAVs ride along."""
-    n, e = state.n_pairs, age * watcher.env_config.dt
+    ``state`` at no more than its worst speed: each flying UAV displaced by a random vector
+    within its reach; each UGV turned by up to ``omega_max`` times the age and its centre
+    translated by what is left of its worst travel once its offset point's turn is counted
+    (both stay within their reach); docked UAVs ride along, turning with their platform."""
+    cfg = watcher.env_config
+    n, e = state.n_pairs, age * cfg.dt
 
-    def within(count: int, d: int, reach: float) -> Array:
+    def within(count: int, d: int, reach: float | Array) -> Array:
         v = rng.normal(size=(count, d))
         v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-        return v * reach * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / d)
+        return v * np.reshape(reach, (-1, 1)) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / d)
 
-    shift = within(n, 2, watcher.platform_speed * e)
-    pose = np.asarray(state.ugv_pose).copy()
+    turn = rng.uniform(-1.0, 1.0, n) * min(cfg.omega_max * e, math.pi)
+    chord = 2.0 * cfg.offset * np.abs(np.sin(0.5 * turn))  # the offset point's turn
+    shift = within(n, 2, np.maximum(min(watcher.platform_speed, watcher.ugv_speed) * e - chord,
+                                    0.0))
+    now = np.asarray(state.ugv_pose)
+    pose = now.copy()
     pose[:, :2] -= shift
+    pose[:, 2] -= turn
     pos = np.asarray(state.uav_pos).copy()
     landed = np.asarray(state.landed)
     pos[~landed] -= within(int((~landed).sum()), 3, watcher.uav_speed * e)
-    pos[landed, :2] -= shift[landed]
+    arm = pos[landed, :2] - now[landed, :2]
+    c, s = np.cos(turn[landed]), np.sin(turn[landed])  # turned back by the platform's turn
+    pos[landed, :2] = pose[landed, :2] + np.column_stack([c * arm[:, 0] + s * arm[:, 1],
+                                                          -s * arm[:, 0] + c * arm[:, 1]])
     return WorldState(
         uav_pos=pos, uav_vel=state.uav_vel, uav_att=state.uav_att, ugv_pose=pose,
         ugv_vel=state.ugv_vel, ugv_omega=state.ugv_omega,
-        ugv_offset_pos=np.asarray(state.ugv_offset_pos) - shift,
+        ugv_offset_pos=offset_point(pose, cfg.offset),
         ugv_offset_vel=state.ugv_offset_vel, landed=landed,
         landing_signal=state.landing_signal, t=state.t, step=state.step,
         platform_height=state.platform_height)
@@ -330,11 +348,13 @@ def successor_outside(state: WorldState, shield_filter: ShieldFilter, u_safe: Ar
 
 
 def run(model: str, agent_states: int, n_pairs: int, seed: int = 0,
-        scene: str = "crowd", age: int = 0) -> SampledReport:
+        scene: str = "crowd", age: int = 0, capacity: int | None = None) -> SampledReport:
     """Check at least ``agent_states`` filtered agent-states of ``scene`` states of
-    ``n_pairs`` pairs, the filters' data ``age`` steps old (a late link)."""
+    ``n_pairs`` pairs, the filters' data ``age`` steps old (a late link), at the shield's
+    ``capacity`` (None: its default for the link)."""
     config = EnvConfig(n_pairs=n_pairs, uav_model=model)
-    shield = ShieldConfig(link=LinkConfig(latency=age)) if age else ShieldConfig()
+    shield = ShieldConfig(capacity=capacity,
+                          link=LinkConfig(latency=age) if age else LinkConfig())
     shield_filter = ShieldFilter(config, shield, Watcher(config, shield))
     rng = np.random.default_rng(seed)
     report = SampledReport(f"{model} {scene}" + (f" age {age}" if age else ""))
@@ -355,10 +375,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene", choices=tuple(SCENES), default="crowd")
     p.add_argument("--age", type=int, default=0, help="steps of age of the filters' data")
+    p.add_argument("--capacity", type=int, default=None,
+                   help="ShieldConfig.capacity (default: the shield's for the link)")
     a = p.parse_args(argv)
     if a.age < 0:
         p.error(f"--age must be >= 0, got {a.age}")
-    report = run(a.model, a.states, a.pairs, a.seed, a.scene, a.age)
+    report = run(a.model, a.states, a.pairs, a.seed, a.scene, a.age, a.capacity)
     print(report.line())
     if report.failures_by_kind:
         print("backup failures by row kind:", report.failures_by_kind)

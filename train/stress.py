@@ -50,8 +50,8 @@ class StressConfig:
     """Extra random delay 0..jitter steps on links with latency > 0 (reorders messages)."""
     max_cycles: int = 300
     """Steps per episode."""
-    max_age: int = 20
-    """The links' watchdog age, steps (``LinkConfig.max_age``)."""
+    max_age: int | None = None
+    """The links' watchdog age, steps (``LinkConfig.max_age``; None: each link's default)."""
     landing_time: float = 7.5
     """Landing signal, s."""
     jobs: int = max(1, min(2, os.cpu_count() or 1))
@@ -101,7 +101,7 @@ EPISODE_SCHEMA = Schema(
     key=(("uav_model", "str"), ("pairs", "int"), ("policy", "str"), ("margin", "bool"),
          ("latency", "int"), ("loss", "float"), ("seed", "int")),
     fixed=(("jitter", "int"), ("max_cycles", "int"), ("landing_time", "float"),
-           ("max_age", "int")),
+           ("max_age", "json")),
     values=(("collisions", "int"), ("safety_rate", "float"), ("relaxed_rate", "float"),
             ("fallback_rate", "float"), ("watchdog_rate", "float"), ("landing_rate", "float"),
             ("age_mean", "float"), ("age_max", "int"), ("steps", "int"), ("h_floor", "json")),

@@ -250,12 +250,12 @@ def test_on_a_late_link_the_quadrotors_brake_meets_every_row_on_sampled_states(a
 
 
 def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_states() -> None:
-    """16 pairs, data 20 steps old: most agents' data drops rows for capacity. Each dropped row
-    still holds: the agent's speed cap keeps its own side, and the platforms yield to the rows
-    against them (``constraints.with_yield_rows``)."""
+    """16 pairs, data 20 steps old, the ideal link's capacity (20): most agents' data drops rows
+    for capacity. Each dropped row still holds: the agent's speed cap keeps its own side, and
+    the platforms yield to the rows against them (``constraints.with_yield_rows``)."""
     from train.sampled import run
 
-    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
+    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20, capacity=20)
     assert report.overflow_samples > 0
     assert report.failures == 0, report.line()
 
@@ -267,7 +267,7 @@ def test_without_the_yield_rows_overflowing_late_data_lets_platforms_ram(monkeyp
     from train.sampled import run
 
     monkeypatch.setattr(shields.constraints, "with_yield_rows", lambda data, *_: data)
-    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20)
+    report = run("kinematic", 5000, 16, seed=9, scene="platforms", age=20, capacity=20)
     assert report.overflow_successor_failures > 0, report.line()
 
 

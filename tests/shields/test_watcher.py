@@ -331,3 +331,48 @@ def test_escape_speeds_of_both_orders_are_computed_once_and_mirrored_exactly(
     got = watcher.escape_speeds(ws, agent, other, own, point)
     want = split.escape_speeds(watcher.escape_limits, ws, agent, other, own, point)
     np.testing.assert_array_equal(got, want)
+
+
+def test_a_docked_neighbours_reach_bounds_its_ride_on_a_turning_platform() -> None:
+    """``Watcher.reach`` for a UAV docked in the data (lemma 5): docked off its platform's
+    centre, on a UGV driven each step to move it fastest (turns included), the UAV's
+    displacement over every window of up to 3 s stays within the bound, which its centre's
+    worst travel alone would not give, and the bound is nearly reached."""
+    import aeroground_env
+
+    env = aeroground_env.parallel_env(n_pairs=1, uav_model="kinematic", landing_time=0.0,
+                                      stop_when_landed=False)
+    env.reset(seed=0)
+    cfg = env.config
+    for _ in range(400):  # dock 0.09 m off the centre, across the platform's heading
+        ws = env.world_state()
+        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
+        target = np.r_[ws.ugv_pose[0, :2] + 0.09 * np.r_[-s, c], cfg.platform_height + cfg.gamma]
+        u = np.clip(np.r_[ws.ugv_vel[0], 0.0] - 2.0 * (ws.uav_pos[0] - target), -1, 1)
+        env.step({"uav_0": u, "ugv_0": np.zeros(2)})
+        if env.world_state().landed[0]:
+            break
+    ws = env.world_state()
+    assert ws.landed[0] and np.linalg.norm(ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]) > 0.05
+    corners = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+    track = [ws.uav_pos[0].copy()]
+    for _ in range(60):  # the corner action under which the docked UAV moves fastest now
+        ws = env.world_state()
+        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
+        arm = ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]
+        w = corners * cfg.v_ugv_max
+        vel = (w @ np.r_[c, s])[:, None] * np.r_[c, s] \
+            + (w @ np.r_[-s, c] / cfg.offset)[:, None] * np.r_[-arm[1], arm[0]]
+        env.step({"ugv_0": corners[np.argmax(np.linalg.norm(vel, axis=1))]})
+        track.append(env.world_state().uav_pos[0].copy())
+    track = np.array(track)
+    w = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=5)))
+    worst, beyond_centre = 0.0, 0.0
+    for lag in range(1, len(track)):
+        moved = np.linalg.norm(track[lag:] - track[:-lag], axis=1)
+        bound = float(w.reach(np.array([AA]), np.array([True]), lag * cfg.dt)[0])
+        assert np.all(moved <= bound + 1e-9), (lag, moved.max(), bound)
+        assert bound <= w.reach_speed[AA] * lag * cfg.dt
+        worst = max(worst, float(moved.max()) / bound)
+        beyond_centre = max(beyond_centre, float(moved.max()) - w.platform_speed * lag * cfg.dt)
+    assert worst > 0.5 and beyond_centre > 0.005  # the turn's chord counts

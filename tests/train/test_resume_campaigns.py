@@ -41,7 +41,7 @@ def test_every_episode_is_a_row_and_the_cells_come_from_them(reference) -> None:
     lines = _rows(reference / EPISODES_FILE)
     assert lines[0].split(",") == EPISODE_SCHEMA.names and len(lines) == 1 + EPISODES
     log = EpisodeLog(reference / EPISODES_FILE, EPISODE_SCHEMA,
-                     {"jitter": 1, "max_cycles": 60, "landing_time": 7.5, "max_age": 20},
+                     {"jitter": 1, "max_cycles": 60, "landing_time": 7.5, "max_age": None},
                      resume=True)
     cells = [c for c in read_cells(reference / "stress_cells.csv")]
     keys = [(c.uav_model, c.pairs, c.policy, c.margin, c.latency, c.loss) for c in cells]
