@@ -1,23 +1,34 @@
-"""How often the nominal controller lands the quadrotors on late links, with the shield on.
+"""How often the nominal controller lands on late, lossy links, with the shield on.
 
-    python benchmarks/late_liveness.py [ROOT]
+    python benchmarks/late_liveness.py [--root ROOT] [--models M,..] [--pairs N,..]
+        [--links LAT/LOSS,..] [--seeds S] [--landing-time T] [--max-cycles C] [--jobs J]
 
-ROOT: the checkout whose code runs (default: this one), e.g. a ``git worktree`` of an older
-commit to compare with. Links (latency / loss) 1 / 0, 2 / 0.3, 5 / 0.3; N = 4 and 10; seeds
-0-2; 400 steps, landing signal at 1 s. Prints one line per cell: UAVs landed, and body contacts
-judged from geometry (``train.attacks.geometric_contacts``).
+The EDGE issue's liveness grid by default: both UAV models, N = 4 and 10, links (latency in
+steps / loss) 10 / 0.7, 10 / 0.9 and 20 / 0.5 with 1 step of jitter, 20 seeds, the EnvConfig
+defaults (landing signal at 15 s, 800 steps) and the shield's defaults (its watchdog age and
+capacity for the link). ROOT: the checkout whose code runs (default: this one), e.g. a ``git
+worktree`` of an older commit to compare with. Prints one line per cell: UAVs landed, body
+contacts judged from geometry (``train.attacks.geometric_contacts``, not the env's counters),
+and the watchdog's share of agent-steps.
 """
 
 from __future__ import annotations
 
+import argparse
+import multiprocessing as mp
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+Episode = tuple[str, str, int, int, float, int, float | None, int | None]
 
-def main(argv: list[str]) -> None:
-    root = argv[0] if argv else str(Path(__file__).resolve().parents[1])
+
+def _episode(task: Episode) -> tuple[Episode, int, int, float]:
+    """(task, UAVs landed, body contacts, watchdog share) of one episode."""
+    root, model, n, latency, loss, seed, landing_time, max_cycles = task
     sys.path.insert(0, root)
     import aeroground_env
     from agents import NominalPolicy
@@ -25,25 +36,56 @@ def main(argv: list[str]) -> None:
     from shields.link import LinkConfig
     from train.attacks import geometric_contacts
 
-    total = [0, 0]
-    for latency, loss in ((1, 0.0), (2, 0.3), (5, 0.3)):
-        for n in (4, 10):
-            landed = contacts = 0
-            for seed in range(3):
-                env = CBFShield(aeroground_env.parallel_env(n_pairs=n, landing_time=1.0,
-                                                            max_cycles=400),
-                                ShieldConfig(link=LinkConfig(latency=latency, loss=loss)))
-                policy = NominalPolicy(env)
-                obs, _ = env.reset(seed=seed)
-                while env.agents:
-                    obs, *_ = env.step(policy.act(obs))
-                    found = geometric_contacts(env.unwrapped.world_state(), env.unwrapped.config)
-                    contacts += sum(int(np.count_nonzero(v)) for v in found.values())
-                landed += int(env.unwrapped.world_state().landed.sum())
-            total[0], total[1] = total[0] + landed, total[1] + 3 * n
-            print(f"latency {latency} loss {loss} N {n}: landed {landed} / {3 * n}, body "
-                  f"contacts {contacts}", flush=True)
-    print(f"landed {total[0]} / {total[1]}")
+    env_kw: dict[str, Any] = {"n_pairs": n, "uav_model": model}
+    if landing_time is not None:
+        env_kw["landing_time"] = landing_time
+    if max_cycles is not None:
+        env_kw["max_cycles"] = max_cycles
+    link = LinkConfig(latency=latency, loss=loss, jitter=1 if latency else 0)
+    env = CBFShield(aeroground_env.parallel_env(**env_kw), ShieldConfig(link=link))
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=seed)
+    contacts = watched = steps = 0
+    while env.agents:
+        obs, *_ = env.step(policy.act(obs))
+        found = geometric_contacts(env.unwrapped.world_state(), env.unwrapped.config)
+        contacts += sum(int(np.count_nonzero(v)) for v in found.values())
+        watched += int(np.count_nonzero(env.last_report.result.watchdog))
+        steps += 1
+    landed = int(env.unwrapped.world_state().landed.sum())
+    return task, landed, contacts, watched / max(1, steps * 2 * n)
+
+
+def main(argv: Sequence[str]) -> None:
+    p = argparse.ArgumentParser(prog="python benchmarks/late_liveness.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--root", default=str(Path(__file__).resolve().parents[1]))
+    p.add_argument("--models", default="kinematic,dynamic")
+    p.add_argument("--pairs", default="4,10")
+    p.add_argument("--links", default="10/0.7,10/0.9,20/0.5", help="LAT/LOSS,...")
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--landing-time", type=float, default=None, help="s (default: EnvConfig's)")
+    p.add_argument("--max-cycles", type=int, default=None, help="(default: EnvConfig's)")
+    p.add_argument("--jobs", type=int, default=2)
+    a = p.parse_args(argv)
+    links = [(int(lat), float(loss)) for lat, loss in (c.split("/") for c in a.links.split(","))]
+    cells = [(model, int(n), lat, loss) for model in a.models.split(",")
+             for n in a.pairs.split(",") for lat, loss in links]
+    tasks = [(a.root, model, n, lat, loss, seed, a.landing_time, a.max_cycles)
+             for model, n, lat, loss in cells for seed in range(a.seeds)]
+    with mp.Pool(a.jobs) as pool:
+        results = pool.map(_episode, tasks, chunksize=1)
+    total = [0, 0, 0]
+    for model, n, lat, loss in cells:
+        mine = [r for r in results if r[0][1:5] == (model, n, lat, loss)]
+        landed = sum(r[1] for r in mine)
+        contacts = sum(r[2] for r in mine)
+        watchdog = float(np.mean([r[3] for r in mine]))
+        total = [total[0] + landed, total[1] + n * len(mine), total[2] + contacts]
+        print(f"{model} N {n} latency {lat} loss {loss}: landed {landed} / {n * len(mine)} "
+              f"({100.0 * landed / (n * len(mine)):.0f} %), body contacts {contacts}, "
+              f"watchdog {100.0 * watchdog:.1f} % of agent-steps", flush=True)
+    print(f"landed {total[0]} / {total[1]}, body contacts {total[2]}")
 
 
 if __name__ == "__main__":
