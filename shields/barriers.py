@@ -74,6 +74,30 @@ def reach_lower_bound(dist: Array, reach: Array | float, radius: Array | float) 
     return gap * gap - radius**2
 
 
+def box_reach_lower_bound(rel: Array, half: Array, extra: Array,
+                          radius: Array | float) -> Array:
+    """A lower bound of the sphere barrier ``|r_true|^2 - s^2`` for a neighbour anywhere within
+    the box of half-width ``half`` per axis around its known point, widened by a ball of
+    radius ``extra`` (``docs/shield.md``, lemma 5: a kinematic UAV's reach): the distance to
+    the box less ``extra``, clipped at 0, squared, less ``s^2``. rel (P, d) the agent's point
+    minus the other's known point; half, extra (P,) m -> (P,)."""
+    gap = np.maximum(np.abs(rel) - half[:, None], 0.0)
+    out = np.maximum(np.sqrt(np.einsum("pd,pd->p", gap, gap)) - extra, 0.0)
+    return out * out - radius**2
+
+
+def box_uncertain_rows(rel: Array, width: Array) -> Array:
+    """The rows of ``2 r.u - 2 w |u|_1 >= -q`` (P, 2^d, d): ``(2 r - 2 w s).u >= -q`` for every
+    sign vector s of the world's axes, exactly (``|u|_1 = max_s s.u``). A neighbour within the
+    box of half-width ``half`` per axis widened by a ball of radius ``extra`` has ``2 r_true.u
+    >= 2 r.u - 2 half |u|_1 - 2 extra |u| >= 2 r.u - 2 (half + extra) |u|_1``: ``width`` (P,)
+    is ``half + extra``. Each row is met by u = 0 when q >= 0. rel (P, d) as in
+    :func:`uncertain_rows`."""
+    d = rel.shape[1]
+    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
+    return 2.0 * rel[:, None, :] - 2.0 * width[:, None, None] * signs[None]
+
+
 def uncertain_rows(rel: Array, reach: Array) -> Array:
     """The rows of ``2 r.u - 2 rho |u| >= -q`` as linear rows that imply it (P, 2^d, d).
 

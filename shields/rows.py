@@ -37,7 +37,9 @@ class PairSlots:
     vel (P, d) the other point's velocity (this step's motion where the forecast knows it);
     rel (P, d) the agent's point minus the other's, dist (P,) its norm; radius (P,) the
     shield's (age-inflated where asked); reach (P,) how far the other may be from its point
-    (lemma 5; 0 on the ideal link and for the funnel); funnel (P,) the own funnel's slots;
+    (lemma 5; 0 on the ideal link and for the funnel); box, extra (P,) a tighter reach where
+    known (a kinematic UAV flying in the data: within the box of half-width ``box`` per axis
+    widened by a ball of radius ``extra``; 0 elsewhere); funnel (P,) the own funnel's slots;
     split (P,) shared rows the pair splits; shared (P,) the other runs a filter; escape (P, 3)
     the pair's escape speeds."""
 
@@ -51,6 +53,8 @@ class PairSlots:
     dist: Array
     radius: Array
     reach: Array
+    box: Array
+    extra: Array
     funnel: Array
     split: Array
     shared: Array
@@ -139,6 +143,10 @@ def first_order_pair_rows(pairs: PairSlots, nominal: Array | None, out: RowBlock
     hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
     if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
         hv = np.where(funnel, hv, barriers.reach_lower_bound(p.dist, p.reach, p.radius))
+        boxed = p.box > 0.0  # the better of the two bounds where the box is known
+        if boxed.any():
+            hv[boxed] = np.maximum(hv[boxed], barriers.box_reach_lower_bound(
+                p.rel[boxed], p.box[boxed], p.extra[boxed], p.radius[boxed]))
     bv = barriers.pairwise_rows(bar, xi, p.split, split.first_order_part(p.escape, p.dist))[1]
     if robust:  # data of any age: half of the lower bound's budget each (lemma 5)
         bv = np.where(funnel, bv, 0.5 * xi(np.maximum(hv, 0.0)))
@@ -175,6 +183,11 @@ def write_pair_rows(pairs: PairSlots, hv: Array, grad: Array, bv: Array, out: Ro
     if spread > 1:  # the other rows of each uncertain pair (they share its h)
         wide = ~funnel & (p.reach > 0.0)
         rows = barriers.uncertain_rows(p.rel[wide], p.reach[wide])
+        # a box reach's rows where their worst case, sqrt(d) (box + extra) |u|, is the smaller
+        width = p.box[wide] + p.extra[wide]
+        boxed = (p.box[wide] > 0.0) & (width <= p.reach[wide])
+        if boxed.any():
+            rows[boxed] = barriers.box_uncertain_rows(p.rel[wide][boxed], width[boxed])
         grad = grad.copy()
         grad[wide] = rows[:, 0]
         for extra in range(1, spread):

@@ -159,6 +159,27 @@ class Watcher:
         ride = self.platform_speed * elapsed + turn
         return np.where(docked & (kind == AA), np.minimum(far, ride), far)
 
+    def box_reach(self, elapsed: Array) -> tuple[Array, Array]:
+        """A kinematic UAV's reach over data ``elapsed`` (P,) s old, when it was flying in the
+        data (lemma 5): (half (P,), extra (P,)) m, within the box of half-width ``half`` per
+        axis around its point widened by a ball of radius ``extra``. It flies at most
+        ``v_max`` per axis (its command is clipped to the speed box), and if it docks after
+        ``t1`` it rides its platform for ``t2 = e - t1``, at most ``V_platform t2`` plus its
+        offset's chord ``land_tol_xy min(omega_max t2, 2)``; a ball of ``v_max t2`` lies in the
+        box of that half-width, so ``extra`` is the most that ride exceeds ``v_max t2`` by: the
+        concave ``g(t2) = (V_platform - v_max) t2 + land_tol_xy min(omega_max t2, 2)`` at its
+        break ``2 / omega_max`` or at ``e``, and 0 at least."""
+        cfg = self.env_config
+        elapsed = np.asarray(elapsed, dtype=float)
+
+        def excess(t: Array) -> Array:
+            return (self.platform_speed - cfg.v_max) * t \
+                + cfg.land_tol_xy * np.minimum(cfg.omega_max * t, 2.0)
+
+        knee = np.minimum(elapsed, 2.0 / cfg.omega_max)
+        extra = np.maximum(np.maximum(excess(knee), excess(elapsed)), 0.0)
+        return cfg.v_max * elapsed, extra
+
     def activation_distance(self, kind: int, other_speed: float) -> float:
         """Distance beyond which a neighbour of this kind needs no row (see module docstring).
 
@@ -539,12 +560,18 @@ class Watcher:
         rel = own.take(row, axis=0) - point
         radius = self.radius[k]
         reach = np.zeros(len(k))
+        box = extra = reach
         if robust:  # how far the other may be from its point in the data (lemma 5)
             reach = np.where(funnel, 0.0, self.reach(k, ~shared, elapsed))
+            if not self.dynamic:  # a kinematic UAV flying in the data: its box
+                flying = (k == AA) & shared
+                half, wide = self.box_reach(elapsed)
+                box, extra = np.where(flying, half, 0.0), np.where(flying, wide, 0.0)
         elif age_margin:
             radius = radius + self.other_speed[k] * elapsed
         dist = np.sqrt(np.einsum("pd,pd->p", rel, rel))
-        return PairSlots(row, col, src, k, who, vel, rel, dist, radius, reach, funnel,
+        return PairSlots(row, col, src, k, who, vel, rel, dist, radius, reach, box, extra,
+                         funnel,
                       shared & (self.config.pairwise == "shared"), shared,
                       data.escape.reshape(-1, 3).take(slot, axis=0))
 

@@ -111,6 +111,9 @@ def crowd(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> 
         p = rng.uniform(lo, region_hi)
         pin = rng.random(3) < 0.25  # pinned at the bound of that axis
         p = np.where(pin, np.where(rng.random(3) < 0.5, lo, region_hi), p)
+        if len(pos) and rng.random() < 0.3:  # on another UAV's sphere
+            d = rng.normal(size=3)
+            p = pos[rng.integers(len(pos))] + (radius + 1e-9) * d / np.linalg.norm(d)
         p = np.clip(p, lo, hi)
         if len(pos) == 0 or np.min(np.sum((pos - p) ** 2, axis=1)) >= radius**2:
             pos = np.vstack([pos, p])
@@ -231,9 +234,11 @@ def past_state(state: WorldState, watcher: Watcher, age: int,
                rng: np.random.Generator) -> WorldState:
     """A state ``age`` steps before ``state`` from which every agent reaches its point in
     ``state`` at no more than its worst speed: each flying UAV displaced by a random vector
-    within its reach; each UGV turned by up to ``omega_max`` times the age and its centre
-    translated by what is left of its worst travel once its offset point's turn is counted
-    (both stay within their reach); docked UAVs ride along, turning with their platform."""
+    within its reach (a kinematic one's box of ``v_max`` per axis, often at its faces and
+    corners; the quadrotor's ball of its worst speed); each UGV turned by up to
+    ``omega_max`` times the age and its centre translated by what is left of its worst travel
+    once its offset point's turn is counted (both stay within their reach); docked UAVs ride
+    along, turning with their platform."""
     cfg = watcher.env_config
     n, e = state.n_pairs, age * cfg.dt
 
@@ -252,7 +257,14 @@ def past_state(state: WorldState, watcher: Watcher, age: int,
     pose[:, 2] -= turn
     pos = np.asarray(state.uav_pos).copy()
     landed = np.asarray(state.landed)
-    pos[~landed] -= within(int((~landed).sum()), 3, watcher.uav_speed * e)
+    flying = int((~landed).sum())
+    if watcher.dynamic:  # the quadrotor's velocity is not clipped per axis: its speed's ball
+        pos[~landed] -= within(flying, 3, watcher.uav_speed * e)
+    else:  # a kinematic UAV's is (its box); half of them at a corner or on a face of it
+        step = rng.uniform(-1.0, 1.0, (flying, 3))
+        edge = rng.random((flying, 3)) < 0.5
+        step[edge] = np.sign(step[edge])
+        pos[~landed] -= step * cfg.v_max * e
     arm = pos[landed, :2] - now[landed, :2]
     c, s = np.cos(turn[landed]), np.sin(turn[landed])  # turned back by the platform's turn
     pos[landed, :2] = pose[landed, :2] + np.column_stack([c * arm[:, 0] + s * arm[:, 1],

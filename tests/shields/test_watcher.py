@@ -333,39 +333,55 @@ def test_escape_speeds_of_both_orders_are_computed_once_and_mirrored_exactly(
     np.testing.assert_array_equal(got, want)
 
 
-def test_a_docked_neighbours_reach_bounds_its_ride_on_a_turning_platform() -> None:
-    """``Watcher.reach`` for a UAV docked in the data (lemma 5): docked off its platform's
-    centre, on a UGV driven each step to move it fastest (turns included), the UAV's
-    displacement over every window of up to 3 s stays within the bound, which its centre's
-    worst travel alone would not give, and the bound is nearly reached."""
+def _dock_and_ride(env, arm: float, rides: int) -> tuple[np.ndarray, int]:
+    """Dock env's UAV ``arm`` m off its platform's centre across the heading, then drive the
+    UGV ``rides`` steps by the corner action under which the docked UAV moves fastest: the
+    UAV's positions after each step (T, 3), and the index of the first docked one."""
+    cfg = env.config
+    track = []
+    for _ in range(400):
+        ws = env.world_state()
+        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
+        target = np.r_[ws.ugv_pose[0, :2] + arm * np.r_[-s, c], cfg.platform_height + cfg.gamma]
+        u = np.clip(np.r_[ws.ugv_vel[0], 0.0] - 2.0 * (ws.uav_pos[0] - target), -1, 1)
+        env.step({"uav_0": u, "ugv_0": np.zeros(2)})
+        track.append(env.world_state().uav_pos[0].copy())
+        if env.world_state().landed[0]:
+            break
+    ws = env.world_state()
+    assert ws.landed[0] and np.linalg.norm(ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]) > 0.05
+    docked = len(track) - 1
+    corners = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+    for _ in range(rides):  # the corner action under which the docked UAV moves fastest now
+        ws = env.world_state()
+        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
+        offset = ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]
+        w = corners * cfg.v_ugv_max
+        vel = (w @ np.r_[c, s])[:, None] * np.r_[c, s] \
+            + (w @ np.r_[-s, c] / cfg.offset)[:, None] * np.r_[-offset[1], offset[0]]
+        env.step({"ugv_0": corners[np.argmax(np.linalg.norm(vel, axis=1))]})
+        track.append(env.world_state().uav_pos[0].copy())
+    return np.array(track), docked
+
+
+def _one_pair_env():
     import aeroground_env
 
     env = aeroground_env.parallel_env(n_pairs=1, uav_model="kinematic", landing_time=0.0,
                                       stop_when_landed=False)
     env.reset(seed=0)
+    return env
+
+
+def test_a_docked_neighbours_reach_bounds_its_ride_on_a_turning_platform() -> None:
+    """``Watcher.reach`` for a UAV docked in the data (lemma 5): docked off its platform's
+    centre, on a UGV driven each step to move it fastest (turns included), the UAV's
+    displacement over every window of up to 3 s stays within the bound, which its centre's
+    worst travel alone would not give, and the bound is nearly reached."""
+    env = _one_pair_env()
+    track, docked = _dock_and_ride(env, 0.09, 60)
+    track = track[docked:]
     cfg = env.config
-    for _ in range(400):  # dock 0.09 m off the centre, across the platform's heading
-        ws = env.world_state()
-        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
-        target = np.r_[ws.ugv_pose[0, :2] + 0.09 * np.r_[-s, c], cfg.platform_height + cfg.gamma]
-        u = np.clip(np.r_[ws.ugv_vel[0], 0.0] - 2.0 * (ws.uav_pos[0] - target), -1, 1)
-        env.step({"uav_0": u, "ugv_0": np.zeros(2)})
-        if env.world_state().landed[0]:
-            break
-    ws = env.world_state()
-    assert ws.landed[0] and np.linalg.norm(ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]) > 0.05
-    corners = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
-    track = [ws.uav_pos[0].copy()]
-    for _ in range(60):  # the corner action under which the docked UAV moves fastest now
-        ws = env.world_state()
-        c, s = np.cos(ws.ugv_pose[0, 2]), np.sin(ws.ugv_pose[0, 2])
-        arm = ws.uav_pos[0, :2] - ws.ugv_pose[0, :2]
-        w = corners * cfg.v_ugv_max
-        vel = (w @ np.r_[c, s])[:, None] * np.r_[c, s] \
-            + (w @ np.r_[-s, c] / cfg.offset)[:, None] * np.r_[-arm[1], arm[0]]
-        env.step({"ugv_0": corners[np.argmax(np.linalg.norm(vel, axis=1))]})
-        track.append(env.world_state().uav_pos[0].copy())
-    track = np.array(track)
     w = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=5)))
     worst, beyond_centre = 0.0, 0.0
     for lag in range(1, len(track)):
@@ -376,3 +392,27 @@ def test_a_docked_neighbours_reach_bounds_its_ride_on_a_turning_platform() -> No
         worst = max(worst, float(moved.max()) / bound)
         beyond_centre = max(beyond_centre, float(moved.max()) - w.platform_speed * lag * cfg.dt)
     assert worst > 0.5 and beyond_centre > 0.005  # the turn's chord counts
+
+
+def test_a_flying_kinematic_neighbours_box_bounds_its_flight_and_ride() -> None:
+    """``Watcher.box_reach`` (lemma 5): a kinematic UAV flown at full speed on every axis, then
+    docking and riding its platform as fast as it can go, stays within the box of ``v_max``
+    per axis widened by ``extra`` over every window, and its full-speed flight reaches the
+    box's corner (a box any smaller fails)."""
+    env = _one_pair_env()
+    cfg = env.config
+    flight = [env.world_state().uav_pos[0].copy()]
+    for k in range(30):  # a corner of the box, then another
+        env.step({"uav_0": np.array([1.0, -1.0, 1.0 if k < 15 else -1.0]), "ugv_0": np.zeros(2)})
+        flight.append(env.world_state().uav_pos[0].copy())
+    track = np.concatenate([np.array(flight), _dock_and_ride(env, 0.09, 40)[0]])
+    w = Watcher(cfg, ShieldConfig(link=LinkConfig(latency=5)))
+    for lag in range(1, len(track)):
+        moved = np.abs(track[lag:] - track[:-lag])
+        half, extra = w.box_reach(np.array([lag * cfg.dt]))
+        gap = np.linalg.norm(np.maximum(moved - half[0], 0.0), axis=1)
+        assert np.all(gap <= extra[0] + 1e-9), (lag, gap.max(), extra[0])
+        if lag <= 15:  # windows of the flight alone: the box itself, reached on every axis
+            alone = moved[: len(flight) - lag]
+            assert np.all(alone <= half[0] + 1e-12)
+            assert alone.min(axis=1).max() >= half[0] - 1e-12
