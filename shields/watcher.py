@@ -122,6 +122,11 @@ class Watcher:
         self.ugv_speed = math.sqrt(2.0) * cfg.v_ugv_max
         self.platform_speed = min(self.ugv_speed, cfg.wheel_speed_max)
         self.docked_speed = self.platform_speed + cfg.land_tol_xy * cfg.omega_max
+        # ... and at most its offset point's speed times sqrt(1 + (L / offset)^2): with the
+        # centre's speed v = w.h and omega = w.n / offset (aeroground_env.dynamics.step_ugv),
+        # |v| + L |omega| <= |w| sqrt(1 + (L / offset)^2) (the quadrotor's late rows)
+        self.docked_top_speed = min(self.docked_speed, self.ugv_speed * math.hypot(
+            1.0, cfg.land_tol_xy / cfg.offset))
         # the largest horizontal speed of a UAV relative to its platform
         self.funnel_top_speed = math.sqrt(2.0) * cfg.v_max + self.platform_speed
         # worst speed of the other agent of each pairwise kind, for the age-aware margin
@@ -489,7 +494,7 @@ class Watcher:
                 pairs, own_vel, out, funnel_columns, cfg=cfg, rate=self.rate, gamma=self.gamma,
                 convexity=self.convexity, top_speed=self.funnel_top_speed, robust=robust,
                 other_top_speed=np.where(pairs.kind == AGO, self.platform_speed,
-                                         self.docked_speed))
+                                         self.docked_top_speed))
         else:
             nominal = None if forecast is None else forecast.nominal[pairs.src[pairs.funnel], :2]
             hv, grad, bv = first_order_pair_rows(

@@ -394,6 +394,18 @@ def test_a_docked_neighbours_reach_bounds_its_ride_on_a_turning_platform() -> No
     assert worst > 0.5 and beyond_centre > 0.005  # the turn's chord counts
 
 
+def test_a_docked_uavs_speed_stays_below_its_top_speed_on_a_turning_platform() -> None:
+    """``Watcher.docked_top_speed`` (the quadrotor's late rows): a UAV docked off its
+    platform's centre, on a UGV driven each step to move it fastest, never moves faster, and
+    comes within 20 % of it (the looser ``docked_speed``, 1.67 m/s by default, is 50 % above)."""
+    env = _one_pair_env()
+    track, docked = _dock_and_ride(env, env.config.land_tol_xy - 1e-3, 60)
+    speed = np.linalg.norm(np.diff(track[docked:], axis=0), axis=1) / env.config.dt
+    w = Watcher(env.config, ShieldConfig(link=LinkConfig(latency=5)))
+    assert speed.max() <= w.docked_top_speed + 1e-9
+    assert speed.max() >= 0.8 * w.docked_top_speed and w.docked_speed > 1.4 * w.docked_top_speed
+
+
 def test_a_flying_kinematic_neighbours_box_bounds_its_flight_and_ride() -> None:
     """``Watcher.box_reach`` (lemma 5): a kinematic UAV flown at full speed on every axis, then
     docking and riding its platform as fast as it can go, stays within the box of ``v_max``
