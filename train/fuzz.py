@@ -85,7 +85,9 @@ def draw_sample(rng: np.random.Generator) -> Sample:
         if rng.random() < CHANGE:
             env.append((f"quad.{name}", _draw(rng, getattr(quad_default, name),
                                               integer=name == "n_substeps")))
-    shield = [(name, _draw(rng, getattr(shield_default, name), integer=name == "capacity"))
+    # the capacity is drawn around its ideal-link default, 20 (``capacity=None`` resolves per link)
+    shield = [(name, _draw(rng, shield_default.row_capacity if name == "capacity"
+                           else getattr(shield_default, name), integer=name == "capacity"))
               for name in SHIELD_FIELDS if rng.random() < CHANGE]
     lossy = rng.random() < 0.3
     return Sample(
