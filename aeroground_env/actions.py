@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from aeroground_env.rowwise import row_any
+
 Array = np.ndarray
 
 
@@ -53,6 +55,28 @@ def stack_actions(
     """
     if not isinstance(actions, Mapping):
         raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+    names = list(actions)
+    groups = _live_groups(actions, names, index, n_pairs) if names == list(live) else None
+    if groups is None:
+        groups = _checked_groups(actions, live, index, n_pairs)
+    raw = np.zeros((2 * n_pairs, 3))
+    given = np.zeros(2 * n_pairs, dtype=bool)
+    for rows, group, dim in groups:
+        raw[rows, :dim] = _stack_checked([actions[a] for a in group], group, dim)
+        given[rows] = True
+    clipped = row_any(np.abs(raw) > 1.0)
+    raw = np.clip(raw, -1.0, 1.0)
+    return ActionBatch(raw[:n_pairs], raw[n_pairs:, :2], given, clipped)
+
+
+Group = tuple[Array, list[str], int]
+"""(rows (k,), names, width) of the acting agents of one kind."""
+
+
+def _checked_groups(actions: Mapping[str, Any], live: Sequence[str], index: Mapping[str, int],
+                    n_pairs: int) -> list[Group]:
+    """The UAVs' and the UGVs' groups of any action dict: unknown agents and live agents
+    without an action raise ``ValueError``; actions of agents not live are ignored."""
     live_set = set(live)
     for name in actions:
         if name not in index:
@@ -60,27 +84,38 @@ def stack_actions(
     missing = [name for name in live if name not in actions]
     if missing:
         raise ValueError(f"missing actions for active agents: {missing[:8]}")
-    raw = np.zeros((2 * n_pairs, 3))
-    given = np.zeros(2 * n_pairs, dtype=bool)
+    groups = []
     for is_uav, dim in ((True, 3), (False, 2)):
         names = [a for a in actions if a in live_set and (index[a] < n_pairs) == is_uav]
-        if not names:
-            continue
-        rows = np.fromiter((index[a] for a in names), dtype=np.intp, count=len(names))
-        values = _stack_checked([actions[a] for a in names], names, dim)
-        raw[rows, :dim] = values
-        given[rows] = True
-    clipped = np.any(np.abs(raw) > 1.0, axis=1)
-    raw = np.clip(raw, -1.0, 1.0)
-    return ActionBatch(raw[:n_pairs], raw[n_pairs:, :2], given, clipped)
+        if names:
+            rows = np.fromiter((index[a] for a in names), dtype=np.intp, count=len(names))
+            groups.append((rows, names, dim))
+    return groups
+
+
+def _live_groups(actions: Mapping[str, Any], names: list[str], index: Mapping[str, int],
+                 n_pairs: int) -> list[Group] | None:
+    """The groups of a dict whose keys are the live agents in their order (``names``): every
+    name is known and none is missing. None unless its UAVs come first (``possible_agents``
+    order), which the general path then sorts out."""
+    rows = np.fromiter(map(index.__getitem__, names), dtype=np.intp, count=len(names))
+    uav = rows < n_pairs
+    k = int(np.count_nonzero(uav))
+    if not uav[:k].all():  # then the rest are all UGVs
+        return None
+    return [(rows[part], names[part], dim)
+            for part, dim in ((slice(0, k), 3), (slice(k, len(rows)), 2))
+            if part.stop > part.start]
 
 
 def _stack_checked(values: list[Any], names: list[str], dim: int) -> Array:
     """(k, dim) float array of the agents' actions; a ValueError naming the first bad agent."""
-    try:
-        stacked = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        stacked = None
+    stacked = _stack_fast(values, dim)
+    if stacked is None:
+        try:
+            stacked = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            stacked = None
     if stacked is None or stacked.shape != (len(values), dim):
         for name, value in zip(names, values, strict=True):  # find the culprit
             try:
@@ -90,11 +125,25 @@ def _stack_checked(values: list[Any], names: list[str], dim: int) -> Array:
             if arr.shape != (dim,):
                 raise ValueError(f"action of {name!r} must have shape ({dim},), got {arr.shape}")
         raise AssertionError("unreachable: every action has the right shape")
-    bad = ~np.isfinite(stacked).all(axis=1)
-    if bad.any():
-        k = int(np.argmax(bad))
+    if not np.isfinite(stacked).all():
+        k = int(np.argmax(~np.isfinite(stacked).all(axis=1)))
         raise ValueError(f"action of {names[k]!r} is not finite: {stacked[k]}")
     return stacked
+
+
+def _stack_fast(values: list[Any], dim: int) -> Array | None:
+    """The actions (k, dim) as ``np.asarray(values, dtype=float)`` gives them, by one
+    concatenation (a third of its time for 1000 arrays); None where that is not sure to give
+    the same (a value that is not a flat sequence of ``dim`` real numbers)."""
+    try:
+        if any(len(v) != dim for v in values):
+            return None
+        flat = np.concatenate(values)
+    except (TypeError, ValueError):
+        return None
+    if flat.ndim != 1 or flat.dtype.kind not in "biuf":
+        return None
+    return flat.astype(float).reshape(len(values), dim)
 
 
 def array_actions(uav: Array, ugv: Array, given: Array, names: Sequence[str]) -> ActionBatch:

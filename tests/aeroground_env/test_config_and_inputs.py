@@ -188,3 +188,36 @@ def test_step_arrays_is_step_with_arrays() -> None:
         b.step_arrays(np.zeros((2, 3)), np.zeros((3, 2)))
     with pytest.raises(ValueError, match="ugv_1"):
         b.step_arrays(np.zeros((3, 3)), np.array([[0, 0], [np.nan, 0], [0, 0]]))
+
+
+@pytest.mark.parametrize("value", [
+    np.array([0.5, -2.0, 0.25], dtype=np.float32), [1, 0, -1], (True, False, True),
+    np.array([[0.1], [0.2], [0.3]]), np.array([[0.1, 0.2, 0.3]]), "abc", [0.1, 0.2],
+    np.array([1.0 + 2.0j, 0.0, 0.0]), [np.float16(0.3), 2, 0.1], np.array([np.nan, 0, 0]),
+])
+def test_the_live_order_fast_path_stacks_as_the_general_one(value) -> None:
+    """A policy's dict over env.agents, in their order, takes the fast path (one concatenation
+    per kind); the same dict in another order the general one: the same batch, or the same
+    error, for every kind of value."""
+    import warnings
+
+    from aeroground_env.actions import _live_groups, stack_actions
+
+    env = _env()
+    live = {a: np.zeros(env.action_space(a).shape) for a in env.agents}
+    live["uav_1"] = value
+    shuffled = dict(reversed(list(live.items())))
+    n = env.config.n_pairs
+    assert _live_groups(live, list(live), env.agent_index, n) is not None
+    assert _live_groups(shuffled, list(shuffled), env.agent_index, n) is None
+    outcomes = []
+    for actions in (live, shuffled):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the complex value's cast, alike on both paths
+            try:
+                batch = stack_actions(actions, env.agents, env.agent_index, env.config.n_pairs)
+                outcomes.append((batch.uav.tobytes(), batch.ugv.tobytes(),
+                                 batch.clipped.tobytes(), batch.given.tobytes()))
+            except ValueError as err:
+                outcomes.append(str(err))
+    assert outcomes[0] == outcomes[1]
