@@ -209,18 +209,21 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
                                        moved.wheel_saturated)
         acting = self.agents
         done, cut = world.done_flags(self.config.stop_when_landed, self.max_cycles)
-        done_l, cut_l = done.tolist(), cut.tolist()
-        terminated, truncated = {}, {}
-        for name in acting:
-            i = self.agent_index[name]
-            terminated[name] = done_l[i]
-            truncated[name] = cut_l[i]  # also when it terminates on that step (RLlib, TorchRL)
+        # truncated also when it terminates on that step (RLlib, TorchRL)
+        obs, done_l, cut_l, rew = sensed.obs, done.tolist(), cut.tolist(), rewards.tolist()
+        if acting == self.possible_agents:  # everyone acts: rows in agent order
+            terminated = dict(zip(acting, done_l, strict=True))
+            truncated = dict(zip(acting, cut_l, strict=True))
+            obs_d = dict(zip(acting, obs, strict=True))
+            rew_d = dict(zip(acting, rew, strict=True))
+        else:
+            rows = [self.agent_index[a] for a in acting]
+            terminated = {a: done_l[i] for a, i in zip(acting, rows, strict=True)}
+            truncated = {a: cut_l[i] for a, i in zip(acting, rows, strict=True)}
+            obs_d = {a: obs[i] for a, i in zip(acting, rows, strict=True)}
+            rew_d = {a: rew[i] for a, i in zip(acting, rows, strict=True)}
         self.agents = [a for a in acting if not (terminated[a] or truncated[a])]
         self._acting &= ~(done | cut)
-        obs = sensed.obs
-        rew = rewards.tolist()
-        obs_d = {a: obs[self.agent_index[a]] for a in acting}
-        rew_d = {a: rew[self.agent_index[a]] for a in acting}
         infos = self._infos(acting, self.last_step)
         if self.render_mode == "human":
             self.render()
