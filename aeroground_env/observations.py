@@ -267,12 +267,12 @@ def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int
     idx, dist = idx.reshape(n, want), dist.reshape(n, want)
     rows = np.arange(n)[:, None]
     keep = (idx != rows) & (idx != partner[:, None]) & (idx < n) & (dist < COPY_SPACING / 2)
-    order = np.argsort(~keep, axis=1, kind="stable")[:, :k]
-    chosen = np.take_along_axis(idx, order, axis=1)
-    valid = np.take_along_axis(keep, order, axis=1)
-    out = np.where(valid, chosen, -1)
-    if out.shape[1] < k:
-        out = np.pad(out, ((0, 0), (0, k - out.shape[1])), constant_values=-1)
+    # the kept ones in their order (nearest first), then -1: each kept entry goes to its rank
+    # among the kept of its row (a stable sort of short rows, without the sort's per-row cost)
+    rank = np.cumsum(keep, axis=1) - 1
+    put = keep & (rank < k)
+    out = np.full((n, k), -1, dtype=idx.dtype)
+    out[np.nonzero(put)[0], rank[put]] = idx[put]
     return out
 
 

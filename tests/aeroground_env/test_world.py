@@ -205,3 +205,25 @@ def test_a_shields_ugv_forecast_is_the_envs_step_and_only_an_exact_one_is_reused
         world.advance(batch, wrong)
         assert world.ugv_pose is not wrong.step.pose
         np.testing.assert_array_equal(world.ugv_pose, ugv_step(pose, u, cfg).pose)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 60])
+@pytest.mark.parametrize("k", [0, 1, 4, 9])
+def test_nearest_neighbours_match_a_brute_force_ranking(n: int, k: int) -> None:
+    """Each agent's k nearest others, nearest first, its partner and bodies of other copies
+    excluded, -1 where fewer exist: as ranking every pair by distance gives it (ties broken by
+    index, as the k-d tree does on these untied points)."""
+    from aeroground_env.observations import COPY_SPACING, nearest_neighbours
+
+    rng = np.random.default_rng(n * 10 + k)
+    points = np.column_stack([rng.uniform(0.0, 6.0, (n, 3)),
+                              rng.integers(0, 2, n) * COPY_SPACING])  # two copies
+    partner = rng.permutation(n)
+    got = nearest_neighbours(cKDTree(points), points, partner, k)
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    want = np.full((n, k), -1)
+    for i in range(n):
+        others = [j for j in np.argsort(d[i], kind="stable") if j not in (i, partner[i])
+                  and d[i, j] < COPY_SPACING / 2]
+        want[i, :min(k, len(others))] = others[:k]
+    assert got.shape == (n, k) and np.array_equal(got, want)
