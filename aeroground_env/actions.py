@@ -136,7 +136,7 @@ def _stack_fast(values: list[Any], dim: int) -> Array | None:
     concatenation (a third of its time for 1000 arrays); None where that is not sure to give
     the same (a value that is not a flat sequence of ``dim`` real numbers)."""
     try:
-        if any(len(v) != dim for v in values):
+        if set(map(len, values)) != {dim}:
             return None
         flat = np.concatenate(values)
     except (TypeError, ValueError):
