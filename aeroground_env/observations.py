@@ -295,12 +295,20 @@ def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
     obs[:, at.progress] = inp.progress
     if k:
         present = neighbours >= 0
-        j = np.where(present, neighbours, 0)
+        everyone = bool(present.all())  # then the products by present change no bit
+        j = neighbours if everyone else np.where(present, neighbours, 0)
         nb = at.neighbour
-        block = np.zeros((n, k, nb.size), dtype=np.float32)
-        block[:, :, nb.rel_pos] = (inp.body_pos[j] - inp.body_pos[:, None, :]) * present[..., None]
-        block[:, :, nb.rel_vel] = (inp.body_vel[j] - inp.body_vel[:, None, :]) * present[..., None]
+        view = obs[:, at.base_dim:]
+        block = view.reshape(n, k, nb.size)  # a view of obs (each row's tail is contiguous)
+        rel_pos = inp.body_pos[j] - inp.body_pos[:, None, :]
+        rel_vel = inp.body_vel[j] - inp.body_vel[:, None, :]
+        if not everyone:
+            rel_pos *= present[..., None]
+            rel_vel *= present[..., None]
+        block[:, :, nb.rel_pos] = rel_pos
+        block[:, :, nb.rel_vel] = rel_vel
         block[:, :, nb.is_uav] = inp.is_uav[j] & present
         block[:, :, nb.present] = present
-        obs[:, at.base_dim:] = block.reshape(n, k * nb.size)
+        if not np.may_share_memory(block, obs):  # a NumPy that copied instead
+            view[...] = block.reshape(n, k * nb.size)
     return obs
