@@ -136,9 +136,6 @@ class Watcher:
         # UAV neighbour may have docked since and ride its platform)
         self.reach_speed = self.other_speed.copy()
         self.reach_speed[AA] = max(self.uav_speed, self.docked_speed)
-        # a UAV docked in the data rides its platform rigidly, at most land_tol_xy off its
-        # centre: its offset turns by a chord of at most twice that (:meth:`reach`)
-        self.dock_chord = 2.0 * cfg.land_tol_xy
         # the funnel's convexity within one step's relative horizontal displacement
         reach = (math.sqrt(2.0) * cfg.v_max + self.platform_speed) * cfg.dt
         self.convexity = barriers.ConvexityTable.make(cfg.alpha, cfg.beta, reach)
