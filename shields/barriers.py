@@ -93,9 +93,12 @@ def box_uncertain_rows(rel: Array, width: Array) -> Array:
     >= 2 r.u - 2 half |u|_1 - 2 extra |u| >= 2 r.u - 2 (half + extra) |u|_1``: ``width`` (P,)
     is ``half + extra``. Each row is met by u = 0 when q >= 0. rel (P, d) as in
     :func:`uncertain_rows`."""
-    d = rel.shape[1]
-    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
-    return 2.0 * rel[:, None, :] - 2.0 * width[:, None, None] * signs[None]
+    return 2.0 * rel[:, None, :] - 2.0 * width[:, None, None] * _signs(rel.shape[1])[None]
+
+
+def _signs(d: int) -> Array:
+    """The 2^d sign vectors (2^d, d) of +-1, all +1 first."""
+    return np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
 
 
 def uncertain_rows(rel: Array, reach: Array) -> Array:
@@ -124,9 +127,8 @@ def uncertain_rows(rel: Array, reach: Array) -> Array:
         first /= np.linalg.norm(first, axis=1, keepdims=True)
         frame[:, 1] = first
         frame[:, 2] = np.cross(normal, first)
-    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
     return 2.0 * rel[:, None, :] - 2.0 * reach[:, None, None] * np.einsum(
-        "sk,pkd->psd", signs, frame)
+        "sk,pkd->psd", _signs(d), frame)
 
 
 def linear_class_k(kappa: float) -> ClassK:

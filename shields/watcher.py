@@ -155,11 +155,15 @@ class Watcher:
         most off the centre, so its point moves at most the centre's travel plus the chord its
         offset turns through, ``platform_speed e + land_tol_xy min(omega_max e, 2)`` (never more
         than ``docked_speed e``)."""
-        cfg = self.env_config
         far = self.reach_speed[kind] * elapsed
-        turn = np.minimum(cfg.omega_max * elapsed, 2.0) * cfg.land_tol_xy
-        ride = self.platform_speed * elapsed + turn
+        ride = self.platform_speed * elapsed + self._dock_chord(elapsed)
         return np.where(docked & (kind == AA), np.minimum(far, ride), far)
+
+    def _dock_chord(self, elapsed: Array | float) -> Array:
+        """The most a docked UAV's offset from its platform's centre (at most ``land_tol_xy``)
+        moves as the platform turns for ``elapsed`` s: ``land_tol_xy min(omega_max e, 2)``."""
+        cfg = self.env_config
+        return np.minimum(cfg.omega_max * np.asarray(elapsed), 2.0) * cfg.land_tol_xy
 
     def box_reach(self, elapsed: Array) -> tuple[Array, Array]:
         """A kinematic UAV's reach over data ``elapsed`` (P,) s old, when it was flying in the
@@ -175,8 +179,7 @@ class Watcher:
         elapsed = np.asarray(elapsed, dtype=float)
 
         def excess(t: Array) -> Array:
-            return (self.platform_speed - cfg.v_max) * t \
-                + cfg.land_tol_xy * np.minimum(cfg.omega_max * t, 2.0)
+            return (self.platform_speed - cfg.v_max) * t + self._dock_chord(t)
 
         knee = np.minimum(elapsed, 2.0 / cfg.omega_max)
         extra = np.maximum(np.maximum(excess(knee), excess(elapsed)), 0.0)
