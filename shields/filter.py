@@ -183,7 +183,8 @@ class ShieldFilter:
         speed caps them (0 where the row is already violated: the UGV stops). On a late link
         (lemma 5) ``h`` is the lower bound ``max(h-, 0)`` of the true barrier, ``rho`` the reach
         of the UAV's data of age ``age`` (2P,) steps, and a first-order UAV's UGV keeps the half
-        of the budget the UAV's row leaves, ``xi(h) / (4 (|r| + rho))``; UAVs that have docked
+        of the budget the UAV's row leaves, ``xi(h) / (4 (|r| + rho))`` (a quadrotor's,
+        ``rate h / (8 (|r| + rho))``: section 7); UAVs that have docked
         since the data was taken count as docked; and each UGV yields to its own flying UAV's
         funnel (:meth:`Watcher.platform_yields`, lemma 6: ``funnel.platform_speed_caps``)."""
         cfg, watcher, data = self.env_config, self.watcher, sel.data
@@ -215,10 +216,10 @@ class ShieldFilter:
         h = reach_lower_bound(dist, reach, watcher.radius[kind])  # of the true barrier (lemma 5)
         if robust:
             h = np.maximum(h, 0.0)
-        if not first_order:  # the platform's worst velocity in the quadrotor's row (on a
-            # late link a UAV that has docked since keeps a shared row: half of it)
+        if not first_order and robust:  # half the budget, the UAV's row keeps the other half
+            speed = watcher.rate * h / (8.0 * (dist + reach))
+        elif not first_order:  # the platform's worst velocity in the quadrotor's row
             speed = watcher.rate * h / (4.0 * dist)
-            speed = np.where(data.shared[agent, slot], 0.5 * speed, speed)
         elif robust:  # the half the UAV's late-link row leaves
             speed = watcher.xi(h) / (4.0 * (dist + reach))
         else:

@@ -79,12 +79,16 @@ def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowBlock, funnel_
     hv, grad = bar.h, bar.grad  # the funnel's rows overwrite theirs in place
     if robust:  # data of any age: a lower bound of the true barrier (docs/shield.md, lemma 5)
         hv = np.where(funnel, hv, barriers.reach_lower_bound(dist, p.reach, p.radius))
-        # a platform's velocity is unknown: the worst its cap allows (lemma 3)
+        # a platform's velocity is unknown: the worst its cap allows (lemma 3), a cap that
+        # leaves this row half of the lower bound's budget, ``rate h / (8 (|r| + rho))``,
+        # charged at ``|r| + rho`` (the true distance's bound; section 7)
         yielding = (k == AGO) | ((k == AA) & ~p.shared)
-        worst = rate * np.maximum(hv, 0.0) / (4.0 * np.maximum(dist, 1e-9))
+        far = np.maximum(dist + p.reach, 1e-9)
+        worst = rate * np.maximum(hv, 0.0) / (8.0 * far)
         if other_top_speed is not None:  # no faster than it can move at all
             worst = np.minimum(worst, other_top_speed)
-        vel = np.where(yielding[:, None], (worst / np.maximum(dist, 1e-9))[:, None] * rel, vel)
+        along = worst * far / np.maximum(dist, 1e-9) ** 2
+        vel = np.where(yielding[:, None], along[:, None] * rel, vel)
     mine = own_vel[p.row]
     w = mine - vel
     curvature = 2.0 * np.einsum("pd,pd->p", w, w)
