@@ -17,6 +17,9 @@ funnel (far above its platform) and the UAV-UAV rows. For every state it checks
    against other platforms, UGV-UGV) at least the shield's radius apart and every UAV inside
    the shield's box (up to 1e-9). The quadrotor's rows are exact for its first-order velocity
    loop only: its successor is judged by the attack campaign's measured tube, not here.
+4. *platform charge* (the quadrotor on a late link): every row against a platform or a docked
+   UAV charges at least what that body may add to the row's drive under its UGV's cap, at the
+   true distance's bound (:func:`platform_undercharged`).
 
 ``--age A`` (lemmas 5, 6): the filters hold data A steps old, taken at a past state from which
 every agent moved, at most its worst speed, to the sampled one (a random displacement within
@@ -50,7 +53,7 @@ import numpy as np
 from aeroground_env import EnvConfig, WorldState
 from aeroground_env.dynamics import offset_point
 from shields import ShieldConfig
-from shields.constraints import AA, AGO, GG
+from shields.constraints import AA, AGO, GG, RELAX_UNSHARED, RowBlock
 from shields.filter import ShieldFilter
 from shields.link import LinkConfig
 from shields.qp import Status
@@ -75,6 +78,9 @@ class SampledReport:
     """Samples where some agent's data dropped rows for capacity (its speed cap keeps them)."""
     overflow_successor_failures: int = 0
     """The successor failures of those samples (counted in ``successor_failures`` too)."""
+    charge_failures: int = 0
+    """(The quadrotor on a late link) UAVs with a row against a platform or a docked UAV that
+    charges less than that platform may do under its cap (:func:`platform_undercharged`)."""
     worst_backup_row: float = math.inf
     seconds: float = 0.0
     failures_by_kind: dict[str, int] = field(default_factory=dict)
@@ -83,15 +89,16 @@ class SampledReport:
     def failures(self) -> int:
         """Backup misses, fallback QPs and successors outside the set ("relaxed" is not one:
         only the landing funnel may give way, and is reported apart)."""
-        return self.backup_failures + self.fallback + self.successor_failures
+        return (self.backup_failures + self.fallback + self.successor_failures
+                + self.charge_failures)
 
     def line(self) -> str:
         return (f"{self.model}: {self.agent_states} agent-states in {self.samples} samples "
                 f"({self.seconds:.0f} s): backup fails {self.backup_failures}, relaxed "
                 f"{self.relaxed}, fallback {self.fallback}, successor fails "
                 f"{self.successor_failures} ({self.overflow_successor_failures} in the "
-                f"{self.overflow_samples} samples with capacity overflow); smallest backup row "
-                f"value {self.worst_backup_row:.3g}")
+                f"{self.overflow_samples} samples with capacity overflow), platform charge fails "
+                f"{self.charge_failures}; smallest backup row value {self.worst_backup_row:.3g}")
 
 
 def crowd(config: EnvConfig, shield: ShieldConfig, rng: np.random.Generator) -> WorldState:
@@ -280,7 +287,7 @@ def past_state(state: WorldState, watcher: Watcher, age: int,
 
 def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.Generator,
                 report: SampledReport, age: int = 0) -> None:
-    """Run the three checks of the module docstring on one state, counting into ``report``
+    """Run the checks of the module docstring on one state, counting into ``report``
     (the filters' data ``age`` steps old: :func:`past_state`)."""
     cfg, watcher = shield_filter.env_config, shield_filter.watcher
     n = state.n_pairs
@@ -316,12 +323,52 @@ def check_state(state: WorldState, shield_filter: ShieldFilter, rng: np.random.G
     report.fallback += int(np.count_nonzero(status == Status.FALLBACK))
     overflow = bool(np.any(sel.data.overflow))
     report.overflow_samples += overflow
+    if watcher.dynamic and age:  # the rows against platforms cover what their caps allow
+        caps = np.minimum(sel.data.speed_cap, shield_filter.platform_caps(state, sel, ages))
+        report.charge_failures += int(np.count_nonzero(platform_undercharged(
+            state, shield_filter, stages.used.uav, caps, age)))
     if cfg.uav_model == "kinematic":
         outside = int(np.count_nonzero(successor_outside(state, shield_filter, result.u_safe)))
         report.successor_failures += outside
         report.overflow_successor_failures += outside if overflow else 0
     report.samples += 1
     report.agent_states += int(np.count_nonzero(result.filtered))
+
+
+def platform_undercharged(state: WorldState, shield_filter: ShieldFilter, block: RowBlock,
+                          caps: Array, age: int) -> Array:
+    """(M,) the quadrotors of ``block`` (a late link's UAV rows, data ``age`` steps old) with a
+    row against a platform or a docked UAV that charges less than its body may do under the
+    UGVs' ``caps`` (2N,) m/s (``docs/shield.md``, section 7). A row ``grad.u + b >= 0`` charges
+    the other body's velocity ``c = 2 rate grad.v + rate^2 h - k_vel (b + grad.v)`` (v the
+    UAV's velocity, h >= 0 the row's level; no curvature term on a late link); over the true
+    distance, at most ``|r| + rho`` (rho the body's reach over the age), that body adds at most
+    ``4 rate (|r| + rho) V`` to the drive, V its speed bound: the cap (a docked UAV: times
+    ``sqrt(1 + (land_tol_xy / offset)^2)``, it swings with the turn), and never more than it
+    can move at all."""
+    cfg, watcher = shield_filter.env_config, shield_filter.watcher
+    n, rate = state.n_pairs, watcher.rate
+    yielding = ((block.kind == AGO) | (block.kind == AA)) & (block.relax == RELAX_UNSHARED)
+    m, c = np.nonzero(yielding)
+    if len(m) == 0:
+        return np.zeros(len(block.agents), dtype=bool)
+    grad = block.A[m, c]
+    mine = np.asarray(state.uav_vel)[block.agents[m]]
+    g_v = np.einsum("pd,pd->p", grad, mine)
+    level = np.maximum(block.h[m, c], 0.0)
+    charge = 2.0 * rate * g_v + rate**2 * level - cfg.quad.k_vel * (block.b[m, c] + g_v)
+    kind, other = block.kind[m, c], block.other[m, c]
+    docked = kind == AA
+    reach = watcher.reach(kind, docked, age * cfg.dt)
+    ugv = np.where(docked, other + n, other)
+    speed = np.where(docked, np.minimum(caps[ugv] * math.hypot(1.0, cfg.land_tol_xy / cfg.offset),
+                                        watcher.docked_top_speed),
+                     np.minimum(caps[ugv], watcher.platform_speed))
+    far = 0.5 * np.linalg.norm(grad, axis=1) + reach
+    short = charge < 4.0 * rate * far * speed - 1e-6 * (1.0 + charge)
+    out = np.zeros(len(block.agents), dtype=bool)
+    out[m[short]] = True
+    return out
 
 
 def successor_outside(state: WorldState, shield_filter: ShieldFilter, u_safe: Array) -> Array:

@@ -247,6 +247,45 @@ def test_on_a_late_link_the_quadrotors_brake_meets_every_row_on_sampled_states(a
 
     report = run("dynamic", 1500, 16, seed=9, scene=scene, age=age)
     assert report.backup_failures == 0 and report.fallback == 0, report.line()
+    assert report.charge_failures == 0, report.line()
+
+
+def test_platforms_faster_than_the_quadrotors_late_rows_charge_fail_the_sampled_check(
+        monkeypatch) -> None:
+    """The check can fail: UGV caps twice what the quadrotors' late rows charge their
+    platforms for. (The previous rows charged the cap at the data's distance, not at the
+    true distance's bound ``|r| + rho``: 1 213 short rows in 3 018 agent-states, platforms,
+    16 pairs, age 5, seed 9.)"""
+    from shields.filter import ShieldFilter
+    from train.sampled import run
+
+    caps = ShieldFilter.platform_caps
+    monkeypatch.setattr(ShieldFilter, "platform_caps",
+                        lambda self, state, sel, age: 2.0 * caps(self, state, sel, age))
+    report = run("dynamic", 1500, 16, seed=9, scene="platforms", age=5)
+    assert report.charge_failures > 0, report.line()
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_on_a_late_link_the_nominal_lands_every_quadrotor(seed) -> None:
+    """Latency 10 (0.5 s) with 70 % loss, 4 quadrotors, landing signal at 2 s: every pair lands
+    within 15 s, no body contact (from geometry). (Before the platforms and the UAVs' rows
+    split the budget, each UAV's row against a platform or a docked UAV was charged all of it:
+    1 and 2 of the 4 landed.)"""
+    from train.attacks import geometric_contacts
+
+    link = LinkConfig(latency=10, loss=0.7, jitter=1)
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=4, uav_model="dynamic", landing_time=2.0,
+                                                max_cycles=300), ShieldConfig(link=link))
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=seed)
+    contacts = 0
+    while env.agents:
+        obs, *_ = env.step(policy.act(obs))
+        found = geometric_contacts(env.unwrapped.world_state(), env.unwrapped.config)
+        contacts += sum(int(np.count_nonzero(v)) for v in found.values())
+    assert env.unwrapped.world_state().landed.all()
+    assert contacts == 0
 
 
 def test_late_data_that_overflows_the_capacity_keeps_the_lemmas_on_sampled_states() -> None:
