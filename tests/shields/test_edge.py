@@ -174,8 +174,8 @@ def test_watcher_killed_then_restarted() -> None:
     """Kill the Watcher mid-episode: every agent's data ages and its watchdog takes over past
     max_age, no contact; restart it: the data is fresh again and the pairs land."""
     edge = EdgeConfig(endpoint=_endpoint(), run="kill", timeout_s=0.2)
-    # kinematic: every pair lands; the quadrotor's late-link liveness is partial yet (with or
-    # without the edge: docs/safety.md)
+    # kinematic UAVs (the quadrotor's late-link landing has its own test:
+    # tests/shields/test_guarantee.py::test_on_a_late_link_the_nominal_lands_every_quadrotor)
     with _through_watcher(edge, LATE, n_pairs=4, uav_model="kinematic",
                           landing_time=1.0) as (env, watcher):
         policy = NominalPolicy(env)
