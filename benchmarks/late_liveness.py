@@ -9,7 +9,8 @@ defaults (landing signal at 15 s, 800 steps) and the shield's defaults (its watc
 capacity for the link). ROOT: the checkout whose code runs (default: this one), e.g. a ``git
 worktree`` of an older commit to compare with. Prints one line per cell: UAVs landed, body
 contacts judged from geometry (``train.attacks.geometric_contacts``, not the env's counters),
-and the watchdog's share of agent-steps.
+the watchdog's share of agent-steps, and the UGVs' mean task tracking error (what their
+yielding to the UAVs costs them).
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ from typing import Any
 import numpy as np
 
 Episode = tuple[str, str, int, int, float, int, float | None, int | None]
+Result = tuple[Episode, int, int, float, float]
 
 
-def _episode(task: Episode) -> tuple[Episode, int, int, float]:
-    """(task, UAVs landed, body contacts, watchdog share) of one episode."""
+def _episode(task: Episode) -> Result:
+    """(task, UAVs landed, body contacts, watchdog share, UGVs' mean tracking error in m) of
+    one episode."""
     root, model, n, latency, loss, seed, landing_time, max_cycles = task
     sys.path.insert(0, root)
     import aeroground_env
@@ -46,14 +49,16 @@ def _episode(task: Episode) -> tuple[Episode, int, int, float]:
     policy = NominalPolicy(env)
     obs, _ = env.reset(seed=seed)
     contacts = watched = steps = 0
+    tracking = []
     while env.agents:
-        obs, *_ = env.step(policy.act(obs))
+        obs, _, _, _, infos = env.step(policy.act(obs))
+        tracking += [i["tracking_error"] for a, i in infos.items() if a.startswith("ugv")]
         found = geometric_contacts(env.unwrapped.world_state(), env.unwrapped.config)
         contacts += sum(int(np.count_nonzero(v)) for v in found.values())
         watched += int(np.count_nonzero(env.last_report.result.watchdog))
         steps += 1
     landed = int(env.unwrapped.world_state().landed.sum())
-    return task, landed, contacts, watched / max(1, steps * 2 * n)
+    return task, landed, contacts, watched / max(1, steps * 2 * n), float(np.mean(tracking))
 
 
 def main(argv: Sequence[str]) -> None:
@@ -81,10 +86,12 @@ def main(argv: Sequence[str]) -> None:
         landed = sum(r[1] for r in mine)
         contacts = sum(r[2] for r in mine)
         watchdog = float(np.mean([r[3] for r in mine]))
+        tracking = float(np.mean([r[4] for r in mine]))
         total = [total[0] + landed, total[1] + n * len(mine), total[2] + contacts]
         print(f"{model} N {n} latency {lat} loss {loss}: landed {landed} / {n * len(mine)} "
               f"({100.0 * landed / (n * len(mine)):.0f} %), body contacts {contacts}, "
-              f"watchdog {100.0 * watchdog:.1f} % of agent-steps", flush=True)
+              f"watchdog {100.0 * watchdog:.1f} % of agent-steps, UGV tracking error "
+              f"{tracking:.3f} m", flush=True)
     print(f"landed {total[0]} / {total[1]}, body contacts {total[2]}")
 
 
