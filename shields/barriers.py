@@ -66,6 +66,14 @@ def pairwise_rows(bar: Barrier, xi: ClassK, shared: Array,
     return A, np.where(shared, part(xi(bar.h)), b)
 
 
+def late_platform_speed(rate: float, h: Array, far: Array) -> Array:
+    """The speed (P,) m/s a platform (or a docked UAV's) may close on a quadrotor's sphere at on
+    a late link: ``rate h / (8 far)``, h >= 0 the lower bound of the barrier, far (P,) > 0 the
+    bound ``|r| + rho`` of the true distance; at that distance it takes half of the row's
+    ``rate^2 h`` (``docs/shield.md``, section 7). The UGV's cap and the UAV's row both use it."""
+    return rate * h / (8.0 * far)
+
+
 def reach_lower_bound(dist: Array, reach: Array | float, radius: Array | float) -> Array:
     """A lower bound of the sphere barrier ``|r_true|^2 - s^2`` for a neighbour anywhere within
     ``reach`` of its known point, ``dist = |r|`` away (``docs/shield.md``, lemma 5):

@@ -26,7 +26,7 @@ from aeroground_env.dynamics import UgvPlan
 from aeroground_env.rowwise import row_any, row_count, row_max
 from aeroground_env.state import WorldState
 from aeroground_env.world import ugv_step
-from shields.barriers import reach_lower_bound
+from shields.barriers import late_platform_speed, reach_lower_bound
 from shields.config import ShieldConfig
 from shields.constraints import AA, AGC, AGO, BOX, ConstraintSet, RowBlock, StepForecast
 from shields.fallback import fallback_velocity
@@ -217,7 +217,7 @@ class ShieldFilter:
         if robust:
             h = np.maximum(h, 0.0)
         if not first_order and robust:  # half the budget, the UAV's row keeps the other half
-            speed = watcher.rate * h / (8.0 * (dist + reach))
+            speed = late_platform_speed(watcher.rate, h, dist + reach)
         elif not first_order:  # the platform's worst velocity in the quadrotor's row
             speed = watcher.rate * h / (4.0 * dist)
         elif robust:  # the half the UAV's late-link row leaves

@@ -84,7 +84,7 @@ def quadrotor_pair_rows(pairs: PairSlots, own_vel: Array, out: RowBlock, funnel_
         # charged at ``|r| + rho`` (the true distance's bound; section 7)
         yielding = (k == AGO) | ((k == AA) & ~p.shared)
         far = np.maximum(dist + p.reach, 1e-9)
-        worst = rate * np.maximum(hv, 0.0) / (8.0 * far)
+        worst = barriers.late_platform_speed(rate, np.maximum(hv, 0.0), far)
         if other_top_speed is not None:  # no faster than it can move at all
             worst = np.minimum(worst, other_top_speed)
         along = worst * far / np.maximum(dist, 1e-9) ** 2
