@@ -38,13 +38,16 @@ into contact, counted from ``env.unwrapped.last_step.new_contacts``, once per en
 return (all agents summed), landing rate, episode collisions and length, the share of agent-steps
 the shield corrected, the mean correction and the mean active constraint rows per agent.
 
-*Defaults* are the from-scratch recipe of the previous release (1.5M agent-steps, a signal at
-3-9 s in 400-step episodes in which the UGVs keep driving after every UAV has docked, tracking
-weight 0.3, landing bonus 30, initial action std e^-1; it landed 85 % at N = 3). The shipped
-``agents/checkpoints/ppo_pairs3.zip`` is made by another command (exact command and figures in
-``ppo_pairs3.json``, README "Learning"): a behaviour-cloning warm start from the nominal
-controller (``--pretrain-steps 400``, :mod:`train.pretrain`), then 1M agent-steps of PPO on 64
-copies with tracking weight 3 and initial action std e^-2, under the shield.
+*Defaults* are the from-scratch recipe (no demonstrations, no residual on the nominal): 6M
+agent-steps on 64 copies (rollouts of 64 steps, minibatches of 4096, 5 epochs), a signal at 3-9 s
+in 400-step episodes that end once every UAV has docked, tracking weight 3, approach weight 1,
+landing bonus 30, initial action std e^-1; at N = 3 it lands every UAV of the evaluation on both
+UAV models, with no contact in training (docs/learning.md, "Learning from scratch", with the
+ablation of each part). The shipped ``agents/checkpoints/ppo_pairs3.zip`` is made by another
+command (exact command and figures in ``ppo_pairs3.json``, README "Learning"): a
+behaviour-cloning warm start from the nominal controller (``--pretrain-steps 400``,
+:mod:`train.pretrain`), then 1M agent-steps of PPO on 64 copies with tracking weight 3 and
+initial action std e^-2, under the shield.
 """
 
 from __future__ import annotations

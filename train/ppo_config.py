@@ -1,7 +1,8 @@
 """The configuration of an SB3 PPO training run (:class:`TrainConfig`) and its validation rules.
 
-The defaults are the recipe of the shipped ``agents/checkpoints/ppo_pairs3.zip`` (see
-:mod:`train.ppo`); the other engines' configs share the env fields and their rules
+The defaults are the from-scratch recipe (no demonstrations; docs/learning.md, "Learning from
+scratch"); the shipped ``agents/checkpoints/ppo_pairs3.zip`` was made by the command in its
+sidecar. The other engines' configs share the env fields, their defaults and their rules
 (:class:`TrainingEnvFields`).
 """
 
@@ -44,15 +45,17 @@ class TrainingEnvFields:
     landing_time)."""
     max_cycles: int = 400
     """Episode length limit of the training envs, steps of dt = 0.05 s (env default 800)."""
-    track_weight: float = 0.3
+    track_weight: float = 3.0
     """Per-step penalty per metre of task tracking error (``RewardWeights.track``: UAVs before
-    the signal, UGVs always; env default 0.1)."""
+    the signal, UGVs always; env default 0.1). Below about 1 a policy learned from scratch
+    leaves its task and waits by its platform for the signal (docs/learning.md)."""
     landing_bonus: float = 30.0
     """Reward of a UAV on the step it docks (``RewardWeights.landing_bonus``, env default 10)."""
-    approach_weight: float = 0.1
+    approach_weight: float = 1.0
     """Per-step penalty per metre from the landing point after the signal
-    (``RewardWeights.approach``, env default 0.1)."""
-    stop_when_landed: bool = False
+    (``RewardWeights.approach``, env default 0.1). At 0.3 or less a policy learned from scratch
+    never finds the landing (docs/learning.md)."""
+    stop_when_landed: bool = True
     """End a training episode once every UAV has docked (``EnvConfig.stop_when_landed``); off,
     the UGVs keep driving (and earning their tracking reward) until max_cycles."""
 
@@ -67,13 +70,13 @@ class TrainingEnvFields:
 class TrainConfig(TrainingEnvFields):
     """Everything one training run depends on (frozen; variants via ``dataclasses.replace``)."""
 
-    timesteps: int = 1_500_000
+    timesteps: int = 6_000_000
     """Training budget in agent-steps (one env step of N pairs counts 2N)."""
     seed: int = 0
     """Seed of PPO and of the envs (env copy i starts from seed + i)."""
     out: str = "runs/ppo"
     """Output folder: final model, checkpoints, TensorBoard logs, train_result.json."""
-    n_envs: int = 4
+    n_envs: int = 64
     """Env copies stepped together (each gives 2N SB3 slots)."""
     vec_backend: str = "batched"
     """How the copies are stepped: 'batched' (all of them as one array world,
@@ -81,11 +84,11 @@ class TrainConfig(TrainingEnvFields):
     ``aeroground_env.vector.AeroGroundVecEnv``). Both give the same observations, rewards, dones
     and infos, so the same training run; 'batched' falls back to 'per_copy' (with a warning) for
     a shield link that is not ideal (see ``train.training_env.training_vec_env``)."""
-    n_steps: int = 128
+    n_steps: int = 64
     """Steps per slot per PPO rollout (rollout size n_envs * 2N * n_steps)."""
-    batch_size: int = 768
+    batch_size: int = 4096
     """PPO minibatch size."""
-    n_epochs: int = 10
+    n_epochs: int = 5
     """PPO epochs over each rollout."""
     learning_rate: float = 3e-4
     """Adam learning rate."""
@@ -108,7 +111,7 @@ class TrainConfig(TrainingEnvFields):
     """Passes of the warm start's regression over its demonstrations."""
     normalize_reward: bool = True
     """Scale rewards by a running estimate of the return's standard deviation (VecNormalize)."""
-    checkpoint_every: int = 300_000
+    checkpoint_every: int = 1_000_000
     """Save a checkpoint every this many timesteps (0: only the final model)."""
     eval_episodes: int = 10
     """Episodes (seeds 0, 1, ...) of the final evaluation under the shield, at the training env

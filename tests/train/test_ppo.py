@@ -81,6 +81,27 @@ def test_smoke_training_with_the_shield_trains_logs_and_checkpoints(trained) -> 
             "aeroground/shield/active_rows_mean"} <= tags
 
 
+@pytest.mark.slow
+def test_the_default_recipe_explores_without_contacts_where_it_collides_unshielded(
+        tmp_path) -> None:
+    """The first rollouts of ``aeroground train``'s defaults (the from-scratch recipe, 64
+    copies of N = 3), shield on and off, same seed, into the first episodes' second half (where
+    the untrained policy's drift reaches walls and other bodies): the shield explores with no
+    contact, counted from the env's geometry (``new_contacts``), where the same policy's
+    exploration collides (18 events in these 10 rollouts, about 1 000 in the run's 6M steps)."""
+    defaults = TrainConfig()
+    assert (defaults.shield, defaults.pretrain_steps, defaults.pairs) == (True, 0, 3)
+    rollout = defaults.n_envs * 2 * defaults.pairs * defaults.n_steps
+    totals = {}
+    for shield in (True, False):
+        run = dataclasses.replace(defaults, shield=shield, timesteps=10 * rollout,
+                                  checkpoint_every=0, eval_episodes=0, tensorboard=False,
+                                  progress_bar=False, out=str(tmp_path / str(shield)))
+        totals[shield] = train(run).collisions_total
+    assert totals[True] == 0
+    assert totals[False] >= 10
+
+
 def test_training_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch) -> None:
     import tempfile
 
