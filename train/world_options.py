@@ -8,6 +8,7 @@ from typing import Any
 
 from aeroground_env.config import UAV_MODELS, EnvConfig
 from shields.config import BACKENDS, PAIRWISE_MODES, ShieldConfig
+from shields.link import LinkConfig
 
 
 def positive_int(text: str) -> int:
@@ -27,6 +28,22 @@ def int_list(text: str) -> tuple[int, ...]:
     return values
 
 
+def room_size(text: str) -> tuple[float, float]:
+    try:
+        lx, ly = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected LX,LY in metres like 12,9, got {text!r}") from None
+    return lx, ly
+
+
+def probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text}")
+    return value
+
+
 def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None:
     """Options shared by the commands that build an env and a shield."""
     parser.add_argument("--pairs", type=positive_int, default=pairs,
@@ -37,6 +54,15 @@ def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None
                         help="time of the landing signal, s (default: EnvConfig's 15 s)")
     parser.add_argument("--max-cycles", type=positive_int, default=None,
                         help="steps before truncation (default: EnvConfig's 800)")
+    parser.add_argument("--room-size", type=room_size, default=None,
+                        help="the room's LX,LY, m (EnvConfig.room_size; default: sized from N "
+                        "and cell_size, 3 m per pair); refused if it cannot hold N cells")
+    parser.add_argument("--latency", type=int, default=0,
+                        help="the Watcher's link: delay of its data, steps (LinkConfig.latency; "
+                        "default 0, the ideal link)")
+    parser.add_argument("--loss", type=probability, default=0.0,
+                        help="the Watcher's link: probability that a message is lost "
+                        "(LinkConfig.loss; default 0)")
     parser.add_argument("--backend", choices=BACKENDS, default="fast", help="QP solver")
     parser.add_argument("--pairwise", choices=PAIRWISE_MODES, default="shared",
                         help="how two filtered agents share a barrier (ShieldConfig.pairwise)")
@@ -49,8 +75,11 @@ def env_config_from_args(args: argparse.Namespace) -> EnvConfig:
         changes["landing_time"] = args.landing_time
     if args.max_cycles is not None:
         changes["max_cycles"] = args.max_cycles
+    if args.room_size is not None:
+        changes["room_size"] = args.room_size
     return EnvConfig(**changes)
 
 
 def shield_config_from_args(args: argparse.Namespace, enabled: bool = True) -> ShieldConfig:
-    return ShieldConfig(backend=args.backend, enabled=enabled, pairwise=args.pairwise)
+    return ShieldConfig(backend=args.backend, enabled=enabled, pairwise=args.pairwise,
+                        link=LinkConfig(latency=args.latency, loss=args.loss))
