@@ -16,9 +16,12 @@ import importlib.util
 import multiprocessing as mp
 import platform
 import resource
+import subprocess
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -85,8 +88,29 @@ class BenchRow:
     agent_steps_per_s: float
     agent_steps_per_s_shielded: float
     peak_mb: float
+    """Peak resident memory of this configuration's worker (five envs, every backend), MB."""
     rows_mean: float
     intervened_share: float
+    peak_mb_env: float = float("nan")
+    """Peak resident memory of a fresh process that only steps the bare env (:func:`_peak`), MB."""
+    peak_mb_fast: float = float("nan")
+    """The same for the shielded env with the default ``fast`` QP and summary infos, MB."""
+    peak_mb_compiled: float = float("nan")
+    """The same with ``ShieldConfig(backend="compiled")`` (nan without numba), MB."""
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB: Linux's ``VmHWM``, which starts again at exec
+    (``ru_maxrss`` keeps the forking parent's peak across it, so a worker would report at least
+    its parent's), else ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
@@ -135,7 +159,7 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
         cvxpy_us_per_agent_p99=1e6 * p99(slow["cvxpy"]),
         agent_steps_per_s=agents_n / med(env_t),
         agent_steps_per_s_shielded=agents_n / med(shield_t),
-        peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        peak_mb=peak_rss_mb(),
         rows_mean=float(np.mean(qp["rows"])), intervened_share=float(np.mean(qp["intervened"])),
     ))
 
@@ -283,6 +307,48 @@ def _mpe(agents: int, steps: int) -> dict[str, Any]:
     return {"agents": agents, "mpe_ms": 1e3 * float(np.median(times))}
 
 
+PEAK_SETTINGS: tuple[str, ...] = ("env", "fast", "compiled")
+"""What :func:`_peak` steps: the bare env, or the shield with that QP backend."""
+
+
+def _peak(args: tuple[int, str, str, BenchConfig]) -> float:
+    """Peak resident memory, MB, of this fresh process after it built one env of N pairs
+    (``setting``: the bare env, or the shield with the ``fast`` or ``compiled`` backend and
+    summary infos) and stepped it ``warmup + steps`` times on the nominal policy's actions:
+    the memory beside each figure, interpreter and imports included. nan for ``compiled``
+    without numba."""
+    n, model, setting, cfg = args
+    if setting == "compiled" and importlib.util.find_spec("numba") is None:
+        return float("nan")
+    import aeroground_env
+    from agents import NominalPolicy
+
+    env = aeroground_env.parallel_env(n_pairs=n, uav_model=model,
+                                      landing_time=0.6 * cfg.steps * 0.05 + 1.0,
+                                      max_cycles=10 * (cfg.steps + cfg.warmup))
+    if setting != "env":
+        from shields import CBFShield, ShieldConfig
+
+        env = CBFShield(env, ShieldConfig(backend=setting, infos="summary"))
+    policy = NominalPolicy(env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(cfg.warmup + cfg.steps):
+        if not env.agents:
+            obs, _ = env.reset(seed=1)
+        obs, *_ = env.step(policy.act(obs))
+    return peak_rss_mb()
+
+
+def peak_in_fresh_interpreter(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
+    """:func:`_peak` in a new Python interpreter that imports only what it steps (a ``spawn``
+    worker would first import the parent's ``__main__``, the whole command line), MB."""
+    code = ("import sys; from benchmarks.bench import BenchConfig, _peak; "
+            f"print(_peak(({n}, {model!r}, {setting!r}, BenchConfig(**{asdict(cfg)!r}))))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, check=True)
+    return float(done.stdout.strip().splitlines()[-1])
+
+
 def _mpe_worker(args: tuple[int, int]) -> dict[str, Any]:
     return _mpe(*args)
 
@@ -294,7 +360,10 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
     for n in config.pairs:
         for model in config.models:
             with ctx.Pool(1) as pool:
-                rows.append(pool.apply(_measure, ((n, model, config),)))
+                row = pool.apply(_measure, ((n, model, config),))
+            for setting in PEAK_SETTINGS:
+                row[f"peak_mb_{setting}"] = peak_in_fresh_interpreter(n, model, setting, config)
+            rows.append(row)
     mpe = []
     for n in config.pairs:
         agents = 2 * n
@@ -340,6 +409,10 @@ def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> di
         out["whole_off_us_per_agent_N1000"] = kin[1000]["whole_off_us_per_agent"]
         out["summary_infos_us_per_agent_N1000"] = kin[1000]["summary_infos_us_per_agent"]
         out["peak_mb_N1000"] = max(r["peak_mb"] for r in rows if r["pairs"] == 1000)
+        for setting in PEAK_SETTINGS:
+            peaks = [r[f"peak_mb_{setting}"] for r in rows if r["pairs"] == 1000]
+            if np.isfinite(peaks).all():
+                out[f"peak_mb_{setting}_N1000"] = max(peaks)
         if 10 in kin:
             out["per_agent_N1000_vs_N10"] = (kin[1000]["shield_us_per_agent"]
                                              / kin[10]["shield_us_per_agent"])
@@ -385,7 +458,8 @@ def table(result: dict[str, Any]) -> str:
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
             "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "whole compiled",
             "whole full", "whole off", "summary infos", "clarabel us/ag",
-            "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB")
+            "cvxpy us/ag", "ag-steps/s", "shielded ag-steps/s", "peak MB", "MB env",
+            "MB fast", "MB compiled")
     lines = ["  ".join(f"{h:>10}" for h in head)]
     for r in result["rows"]:
         vals = (r["pairs"], r["model"], r["env_ms"], r["shielded_ms"], r["watcher_ms"],
@@ -396,7 +470,8 @@ def table(result: dict[str, Any]) -> str:
                 r["summary_infos_us_per_agent"],
                 r["clarabel_us_per_agent"],
                 r["cvxpy_us_per_agent"],
-                r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"])
+                r["agent_steps_per_s"], r["agent_steps_per_s_shielded"], r["peak_mb"],
+                r["peak_mb_env"], r["peak_mb_fast"], r["peak_mb_compiled"])
         lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"
                                for v in vals))
     lines.append("")

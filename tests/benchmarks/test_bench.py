@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import math
 
-from benchmarks.bench import BenchConfig, _measure, derived
+from benchmarks.bench import (
+    PEAK_SETTINGS,
+    BenchConfig,
+    _measure,
+    derived,
+    peak_in_fresh_interpreter,
+)
 
 
 def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
@@ -23,6 +29,20 @@ def test_measure_gives_every_figure_on_a_tiny_configuration() -> None:
     for key in ("summary_infos_us_per_agent", "full_infos_us_per_agent", "whole_off_us_per_agent"):
         assert math.isfinite(row[key]), key
     assert derived([row], []) == {}  # no N = 1000 or 50 row: no targets
+
+
+def test_peak_memory_of_each_setting_comes_from_a_fresh_interpreter() -> None:
+    """Each of the bare env, the ``fast`` and the ``compiled`` shield is stepped in a new
+    interpreter of its own, whose peak resident memory is the figure (nan: compiled without
+    numba); the shield's process holds at least the bare env's modules and arrays."""
+    import importlib.util
+
+    cfg = BenchConfig(pairs=(2,), models=("kinematic",), steps=2, warmup=1)
+    peaks = {s: peak_in_fresh_interpreter(2, "kinematic", s, cfg) for s in PEAK_SETTINGS}
+    has_numba = importlib.util.find_spec("numba") is not None
+    assert 0 < peaks["env"] <= peaks["fast"]
+    assert (peaks["compiled"] > peaks["fast"]) if has_numba else math.isnan(peaks["compiled"]), (
+        peaks, has_numba)
 
 
 def test_bench_outside_a_checkout_is_a_one_line_error(monkeypatch, capsys) -> None:
