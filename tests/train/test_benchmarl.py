@@ -72,7 +72,8 @@ def test_log_info_counts_the_agents_that_acted() -> None:
     mean over the docking steps (finite), and the means leave out docked agents' zeros;
     BenchMARL's mask-blind mean of the same entries would be NaN and pulled toward 0."""
     n = 3
-    config = BenchmarlConfig(pairs=n, landing_time=0.5, landing_time_jitter=0.0, max_cycles=150)
+    config = BenchmarlConfig(pairs=n, landing_time=0.5, landing_time_jitter=0.0, max_cycles=150,
+                             stop_when_landed=False)  # docked UAVs stay in the batch
     env, task = _task_env(config)
     td = env.rollout(150, policy=_nominal(env, n), break_when_any_done=True)
     logged = task.log_info(td)
