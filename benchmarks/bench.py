@@ -311,13 +311,12 @@ PEAK_SETTINGS: tuple[str, ...] = ("env", "fast", "compiled")
 """What :func:`_peak` steps: the bare env, or the shield with that QP backend."""
 
 
-def _peak(args: tuple[int, str, str, BenchConfig]) -> float:
+def _peak(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
     """Peak resident memory, MB, of this fresh process after it built one env of N pairs
     (``setting``: the bare env, or the shield with the ``fast`` or ``compiled`` backend and
     summary infos) and stepped it ``warmup + steps`` times on the nominal policy's actions:
     the memory beside each figure, interpreter and imports included. nan for ``compiled``
     without numba."""
-    n, model, setting, cfg = args
     if setting == "compiled" and importlib.util.find_spec("numba") is None:
         return float("nan")
     import aeroground_env
@@ -342,10 +341,13 @@ def _peak(args: tuple[int, str, str, BenchConfig]) -> float:
 def peak_in_fresh_interpreter(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
     """:func:`_peak` in a new Python interpreter that imports only what it steps (a ``spawn``
     worker would first import the parent's ``__main__``, the whole command line), MB."""
-    code = ("import sys; from benchmarks.bench import BenchConfig, _peak; "
-            f"print(_peak(({n}, {model!r}, {setting!r}, BenchConfig(**{asdict(cfg)!r}))))")
+    code = ("from benchmarks.bench import BenchConfig, _peak; "
+            f"print(_peak({n}, {model!r}, {setting!r}, BenchConfig(**{asdict(cfg)!r})))")
     done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
-                          capture_output=True, text=True, check=True)
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"the peak-memory run of {setting} at N = {n} ({model}) failed:\n"
+                           + "\n".join(done.stderr.strip().splitlines()[-5:]))
     return float(done.stdout.strip().splitlines()[-1])
 
 
