@@ -164,6 +164,13 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     ))
 
 
+def _env_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
+    """The env of every measured setting: N pairs, the landing signal during the timed steps, an
+    episode longer than the bench."""
+    return dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
+                max_cycles=10 * (cfg.steps + cfg.warmup))
+
+
 class _Steps:
     """The five envs of a configuration, stepped on the nominal policy's actions: 0 the bare
     env, 1 the shielded one (``fast``), 2 the shield with the compiled QP (``fast`` without
@@ -176,8 +183,7 @@ class _Steps:
         from shields import CBFShield, ShieldConfig
         from shields.qp import solve
 
-        kwargs = dict(n_pairs=n, uav_model=model, landing_time=0.6 * cfg.steps * 0.05 + 1.0,
-                      max_cycles=10 * (cfg.steps + cfg.warmup))
+        kwargs = _env_kwargs(n, model, cfg)
         self.compiled = importlib.util.find_spec("numba") is not None
         raw = aeroground_env.parallel_env(**kwargs)
         self.shielded = CBFShield(aeroground_env.parallel_env(**kwargs),
@@ -322,9 +328,7 @@ def _peak(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
     import aeroground_env
     from agents import NominalPolicy
 
-    env = aeroground_env.parallel_env(n_pairs=n, uav_model=model,
-                                      landing_time=0.6 * cfg.steps * 0.05 + 1.0,
-                                      max_cycles=10 * (cfg.steps + cfg.warmup))
+    env = aeroground_env.parallel_env(**_env_kwargs(n, model, cfg))
     if setting != "env":
         from shields import CBFShield, ShieldConfig
 

@@ -47,7 +47,7 @@ class TrainingEnvFields:
     """Episode length limit of the training envs, steps of dt = 0.05 s (env default 800)."""
     track_weight: float = 3.0
     """Per-step penalty per metre of task tracking error (``RewardWeights.track``: UAVs before
-    the signal, UGVs always; env default 0.1). Below about 1 a policy learned from scratch
+    the signal, UGVs always; env default 0.1). At 1 or less a policy learned from scratch
     leaves its task and waits by its platform for the signal (docs/learning.md)."""
     landing_bonus: float = 30.0
     """Reward of a UAV on the step it docks (``RewardWeights.landing_bonus``, env default 10)."""
