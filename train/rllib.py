@@ -72,6 +72,7 @@ from train.training_env import make_env
 
 __all__ = [
     "ENV_ID",
+    "DistinctSeeds",
     "IterationStats",
     "RLlibConfig",
     "RLlibResult",
@@ -81,6 +82,7 @@ __all__ = [
     "config_from_args",
     "make_rllib_env",
     "resume",
+    "seed_offset",
     "start_ray",
     "train",
 ]
@@ -118,14 +120,42 @@ class ResidualNominal(BaseParallelWrapper):
         return (self._obs, *rest)  # type: ignore[return-value]
 
 
+class DistinctSeeds(BaseParallelWrapper):
+    """Add ``offset`` to the first reset's seed, so that env copies of different env runners
+    start from different seeds.
+
+    RLlib seeds copy i of env runner k (k = 1..K, i = 0..E-1 of ``num_envs_per_env_runner``) with
+    seed + k + i, which repeats scenarios across runners when E > 1; with ``offset`` (k - 1)(E - 1)
+    (:func:`seed_offset`) copy i of runner k starts from seed + (k - 1)E + i + 1 instead, each
+    seed once. Resets without a seed go on from the copy's own generator, as before.
+    """
+
+    def __init__(self, env: Any, offset: int) -> None:
+        super().__init__(env)
+        self.offset = offset
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Array], dict[str, dict[str, Any]]]:
+        return self.env.reset(seed=None if seed is None else seed + self.offset, options=options)
+
+
+def seed_offset(worker_index: int, envs_per_runner: int) -> int:
+    """What :class:`DistinctSeeds` adds for env runner ``worker_index`` (0: the driver's local
+    runner, used when there are no remote ones) with ``envs_per_runner`` copies."""
+    return max(worker_index - 1, 0) * (envs_per_runner - 1)
+
+
 ENV_ID = "aeroground_shielded"
 """The name :func:`train` registers :func:`make_rllib_env` under (``ray.tune.register_env``)."""
 
 
 def make_rllib_env(env_config: Mapping[str, Any]) -> Any:
-    """The env of one env runner: ``ParallelPettingZooEnv([ResidualNominal](make_env(...)))``.
+    """One env copy of an env runner:
+    ``ParallelPettingZooEnv([DistinctSeeds]([ResidualNominal](make_env(...))))``.
 
-    ``env_config["config"]`` is the :class:`RLlibConfig` (RLlib's env creator signature).
+    ``env_config["config"]`` is the :class:`RLlibConfig` (RLlib's env creator signature; its
+    ``worker_index``, when RLlib's ``EnvContext`` gives one, places the copy's seeds).
     """
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
@@ -133,7 +163,8 @@ def make_rllib_env(env_config: Mapping[str, Any]) -> Any:
     env = make_env(config.train_config())
     if config.residual is not None:
         env = ResidualNominal(env, config.residual)
-    return ParallelPettingZooEnv(env)
+    offset = seed_offset(getattr(env_config, "worker_index", 0), config.envs_per_runner)
+    return ParallelPettingZooEnv(DistinctSeeds(env, offset) if offset else env)
 
 
 # -------------------------------------------------------------------------------------------------
@@ -228,8 +259,8 @@ def algorithm_config(config: RLlibConfig) -> Any:
         PPOConfig()
         .environment(env=ENV_ID, env_config={"config": config})
         .framework("torch")
-        .env_runners(num_env_runners=config.env_runners, num_envs_per_env_runner=1,
-                     num_cpus_per_env_runner=1)
+        .env_runners(num_env_runners=config.env_runners,
+                     num_envs_per_env_runner=config.envs_per_runner, num_cpus_per_env_runner=1)
         .learners(num_learners=0)
         .multi_agent(policies=set(MODULE_IDS), policy_mapping_fn=module_of)
         .rl_module(

@@ -48,9 +48,13 @@ class RLlibConfig(TrainingEnvFields):
     clip(nominal(obs) + s * action, -1, 1), a learned correction of the nominal controller
     (s = 0 runs the nominal controller exactly)."""
     env_runners: int = 2
-    """K: RLlib env runners (one Ray actor and one env copy each) sampling in parallel."""
+    """K: RLlib env runners (one Ray actor each) sampling in parallel."""
+    envs_per_runner: int = 1
+    """Env copies each env runner steps together (RLlib's ``num_envs_per_env_runner``: one
+    batched forward pass of the modules per step for all of them)."""
     seed: int = 0
-    """Seed of RLlib; env runner k's env starts from seed + k."""
+    """Seed of RLlib; env runner k's env starts from seed + k (with E envs per runner, copy i
+    of runner k from seed + (k - 1)E + i + 1: :func:`train.rllib.seed_offset`)."""
     out: str = "runs/rllib"
     """Output folder: checkpoints, TensorBoard logs, rllib_result.json."""
     checkpoint_every: int = 10
@@ -68,7 +72,8 @@ class RLlibConfig(TrainingEnvFields):
     def __post_init__(self) -> None:
         self.train_config()  # validates the env fields with TrainConfig's rules
         for name, minimum in (("iterations", 1), ("train_batch_size", 1), ("minibatch_size", 1),
-                              ("num_epochs", 1), ("env_runners", 0), ("checkpoint_every", 0)):
+                              ("num_epochs", 1), ("env_runners", 0), ("envs_per_runner", 1),
+                              ("checkpoint_every", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -106,6 +111,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--env-runners", type=int, default=RLlibConfig.env_runners, metavar="K",
                        help="RLlib env runners sampling in parallel (default: "
                        f"{RLlibConfig.env_runners})")
+    group.add_argument("--envs-per-runner", type=int, default=RLlibConfig.envs_per_runner,
+                       metavar="E", help="env copies each env runner steps together, one "
+                       f"batched forward pass (default: {RLlibConfig.envs_per_runner})")
     group.add_argument("--iterations", type=int, default=None, metavar="I",
                        help="training iterations (default: --timesteps / agent-steps per "
                        "iteration, rounded up)")

@@ -134,6 +134,8 @@ def test_bad_values_are_refused() -> None:
         policy_list("nominal,rllib:")
     with pytest.raises(ValueError, match="env_runners"):
         RLlibConfig(env_runners=-1)
+    with pytest.raises(ValueError, match="envs_per_runner"):
+        RLlibConfig(envs_per_runner=0)
     with pytest.raises(ValueError, match="pairs"):
         RLlibConfig(pairs=0)
     with pytest.raises(ValueError, match="residual"):
@@ -200,3 +202,35 @@ def test_the_progress_bar_counts_iterations_with_steps_landing_and_collisions() 
     assert bar.postfix == "env_steps=400, landing=0.50, collisions=2"
     bar.close()
     assert _progress(RLlibConfig(progress_bar=False), first=1).disable
+
+
+@pytest.mark.parametrize(("runners", "copies"), [(1, 1), (2, 1), (1, 4), (3, 4)])
+def test_every_env_copy_of_every_runner_starts_from_its_own_seed(runners: int,
+                                                                  copies: int) -> None:
+    """RLlib seeds copy i of runner k with seed + k + i; with the offset every copy of every
+    runner gets its own seed, seed + 1 .. seed + K E (E = 1: RLlib's seeds unchanged)."""
+    from train.rllib import seed_offset
+
+    seeds = [SEED + k + i + seed_offset(k, copies) for k in range(1, runners + 1)
+             for i in range(copies)]
+    assert sorted(seeds) == list(range(SEED + 1, SEED + 1 + runners * copies))
+    assert seed_offset(0, copies) == 0  # the driver's local runner: seed .. seed + E - 1
+
+
+def test_the_rllib_env_copy_resets_from_its_offset_seed() -> None:
+    from ray.rllib.env.env_context import EnvContext
+
+    from train.rllib import make_rllib_env, seed_offset
+
+    config = RLlibConfig(pairs=PAIRS, uav_model="kinematic", envs_per_runner=3)
+    env = make_rllib_env(EnvContext({"config": config}, worker_index=2))
+    obs, _ = env.reset(seed=SEED)
+    plain = make_rllib_env(EnvContext({"config": RLlibConfig(pairs=PAIRS, uav_model="kinematic")},
+                                      worker_index=2))
+    offset = seed_offset(2, 3)
+    assert offset == 2
+    expected, _ = plain.reset(seed=SEED + offset)
+    for agent, value in expected.items():
+        np.testing.assert_array_equal(obs[agent], value)
+    other, _ = plain.reset(seed=SEED)
+    assert any(not np.array_equal(other[a], obs[a]) for a in obs)
