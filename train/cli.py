@@ -273,6 +273,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.engine != "sb3" and getattr(args, "more_pairs", None):
+        raise ValueError(f"--more-pairs trains one SB3 policy on several crowd sizes; "
+                         f"--engine {args.engine} trains at --pairs only")
     if args.engine == "benchmarl":  # before the resume check: it has no resume state
         return _train_benchmarl(args)
     if args.resume is not None:

@@ -338,7 +338,7 @@ def _plot_curve(config: TrainConfig, out: Path, warm: Any) -> None:
 
     warm_note = f", warm start {config.pretrain_steps} steps" if warm else ""
     curve_plot(out / "curve.csv", out / "curve.png",
-               f"PPO, N = {config.pairs}, {config.uav_model} UAVs, "
+               f"PPO, N = {', '.join(map(str, config.crowds))}, {config.uav_model} UAVs, "
                f"shield {'on' if config.shield else 'off'}{warm_note}")
 
 

@@ -30,9 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if isinstance(default, bool):
             parser.add_argument(flag, type=convert, default=default, metavar="{on,off}",
                                 help=help_text)
-        elif isinstance(default, tuple):
-            parser.add_argument(flag, type=convert, nargs="+", default=list(default),
-                                metavar="N", help=help_text)
+        elif isinstance(default, tuple):  # tuples of integers; an empty default: may stay so
+            parser.add_argument(flag, type=convert, nargs="+" if default else "*",
+                                default=list(default), metavar="N", help=help_text)
         elif f.name == "uav_model":
             parser.add_argument(flag, choices=UAV_MODELS, default=default, help=help_text)
         else:
@@ -43,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` of parsed arguments (other attributes of ``args`` are ignored)."""
     values = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
-    if "net_arch" in values:
-        values["net_arch"] = tuple(values["net_arch"])
+    for name in ("net_arch", "more_pairs"):
+        if name in values:
+            values[name] = tuple(values[name])
     return TrainConfig(**values)
 
 
@@ -71,8 +72,8 @@ def _format_value(value: Any) -> str:
 
 def _value_parser(name: str, default: Any) -> Callable[[str], Any]:
     """argparse ``type`` for field ``name``: convert, then validate with TrainConfig's rules."""
-    kind = bool if isinstance(default, bool) else type(default[0] if isinstance(default, tuple)
-                                                        else default)
+    kind = bool if isinstance(default, bool) else int if isinstance(default, tuple) \
+        else type(default)
 
     def convert(text: str) -> Any:
         try:
@@ -87,8 +88,10 @@ def _value_parser(name: str, default: Any) -> Callable[[str], Any]:
                 f"expected {'on or off' if kind is bool else kind.__name__}, got {text!r}"
             ) from None
         try:
-            dataclasses.replace(TrainConfig(), **{name: (value,) if isinstance(default, tuple)
-                                                  else value})
+            # the value alone (a crowd size is checked against --pairs once both are known)
+            base = TrainConfig(pairs=abs(value) + 1) if name == "more_pairs" else TrainConfig()
+            dataclasses.replace(base, **{name: (value,) if isinstance(default, tuple)
+                                         else value})
         except ValueError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
         return value

@@ -78,6 +78,10 @@ class TrainConfig(TrainingEnvFields):
     """Output folder: final model, checkpoints, TensorBoard logs, train_result.json."""
     n_envs: int = 64
     """Env copies stepped together (each gives 2N SB3 slots)."""
+    more_pairs: tuple[int, ...] = ()
+    """Further crowd sizes trained at once, beside ``pairs``: n_envs copies of each N more, all
+    in one rollout (one policy for crowds of every size: a policy trained at one N sees
+    neighbour blocks of that density only, and tracks its task worse at others)."""
     vec_backend: str = "batched"
     """How the copies are stepped: 'batched' (all of them as one array world,
     ``shields.vec.ShieldedVecEnv``) or 'per_copy' (one ``make_env`` env object per copy,
@@ -128,6 +132,9 @@ class TrainConfig(TrainingEnvFields):
             value = getattr(self, name)
             if not ok(value):
                 raise ValueError(f"{name} must be {rule}, got {value!r}")
+        if self.pairs in self.more_pairs:
+            raise ValueError(f"more_pairs {self.more_pairs!r} repeats pairs ({self.pairs}): "
+                             "list each crowd size once")
 
     def train_config(self) -> TrainConfig:
         return self
@@ -147,15 +154,23 @@ class TrainConfig(TrainingEnvFields):
         return ShieldConfig(enabled=self.shield, intervention_penalty=self.intervention_penalty,
                             infos="none")
 
+    @property
+    def crowds(self) -> tuple[int, ...]:
+        """Every N trained on: ``pairs`` first, then ``more_pairs``."""
+        return (self.pairs, *self.more_pairs)
+
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         out["net_arch"] = list(self.net_arch)
+        out["more_pairs"] = list(self.more_pairs)
         return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`as_dict` (unknown keys are an error)."""
-        return cls(**{**data, "net_arch": tuple(data.get("net_arch", cls.net_arch))})
+        """Inverse of :meth:`as_dict` (unknown keys are an error; runs saved before
+        ``more_pairs`` existed train on ``pairs`` only)."""
+        return cls(**{**data, "net_arch": tuple(data.get("net_arch", cls.net_arch)),
+                      "more_pairs": tuple(data.get("more_pairs", ()))})
 
 
 def _is_int(minimum: int) -> Callable[[Any], bool]:
@@ -179,6 +194,8 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("seed", _is_int(0), "an integer >= 0"),
     ("out", lambda v: isinstance(v, str) and bool(v), "a non-empty path"),
     ("n_envs", _is_int(1), "an integer >= 1"),
+    ("more_pairs", lambda v: isinstance(v, tuple) and all(_is_int(1)(x) for x in v)
+     and len(set(v)) == len(v), "a tuple of distinct integers >= 1"),
     ("vec_backend", lambda v: v in VEC_BACKENDS, f"one of {VEC_BACKENDS}"),
     ("n_steps", _is_int(2), "an integer >= 2"),
     ("batch_size", _is_int(2), "an integer >= 2"),

@@ -148,7 +148,9 @@ def make_env(config: TrainConfig, infos: str | None = None) -> BaseParallelWrapp
 
 def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
     """The SB3 vector env ``aeroground train`` samples from: ``config.n_envs`` copies of
-    :func:`make_env`'s env, copy i reset with ``seed + i`` first.
+    :func:`make_env`'s env, copy i reset with ``seed + i`` first; with ``more_pairs``, a
+    :class:`ConcatVecEnv` of one such vector env per crowd size (``config.crowds``), the j-th
+    seeded from ``seed + j * n_envs``.
 
     ``vec_backend="batched"``: a :class:`shields.vec.ShieldedVecEnv` (every copy one
     slice of one array world, shielded in one call) with the training records and the signal
@@ -160,6 +162,13 @@ def training_vec_env(config: TrainConfig, seed: int | None) -> VecEnv:
     world has no lossy link, so a shield link that is not ideal falls back to ``"per_copy"``
     with a ``UserWarning``.
     """
+    if config.more_pairs:
+        from train.concat_vec import ConcatVecEnv
+
+        return ConcatVecEnv([
+            training_vec_env(dataclasses.replace(config, pairs=n, more_pairs=()),
+                             None if seed is None else seed + j * config.n_envs)
+            for j, n in enumerate(config.crowds)])
     from aeroground_env.vector import AeroGroundVecEnv
 
     shield = config.shield_config()

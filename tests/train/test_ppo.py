@@ -310,7 +310,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def test_command_line_round_trips_the_config() -> None:
     config = TrainConfig(pairs=4, uav_model="dynamic", shield=False, intervention_penalty=0.5,
-                         timesteps=1234, seed=9, out="a dir/x", net_arch=(32, 16))
+                         timesteps=1234, seed=9, out="a dir/x", net_arch=(32, 16),
+                         more_pairs=(10, 2))
     argv = command_line(config).split(" ", 2)[2]
     assert config_from_args(_parser().parse_args(shlex.split(argv))) == config
     assert config_from_args(_parser().parse_args([])) == TrainConfig()
@@ -322,6 +323,7 @@ def test_command_line_round_trips_the_config() -> None:
     (["--intervention-penalty", "-1"], "intervention_penalty must be a finite number >= 0"),
     (["--timesteps", "lots"], "--timesteps: expected int"),
     (["--uav-model", "rocket"], "--uav-model: invalid choice"),
+    (["--more-pairs", "0"], "--more-pairs: more_pairs must be a tuple of distinct integers >= 1"),
 ])
 def test_bad_options_are_one_line_parser_errors(argv, message, capsys) -> None:
     with pytest.raises(SystemExit) as exit_info:
@@ -340,6 +342,13 @@ def test_config_validation_names_the_field() -> None:
         TrainConfig(landing_time_jitter=-1.0)
     with pytest.raises(ValueError, match=r"vec_backend must be one of \('batched', 'per_copy'\)"):
         TrainConfig(vec_backend="gpu")
+    with pytest.raises(ValueError, match=r"more_pairs \(10, 3\) repeats pairs \(3\)"):
+        TrainConfig(more_pairs=(10, 3))
+    with pytest.raises(ValueError, match="more_pairs must be a tuple of distinct integers"):
+        TrainConfig(more_pairs=(10, 10))
+    # a run saved before the field existed trains on its pairs only
+    old = {k: v for k, v in TrainConfig(pairs=5).as_dict().items() if k != "more_pairs"}
+    assert TrainConfig.from_dict(old).crowds == (5,)
 
 
 def test_training_does_not_need_supersuit(tmp_path) -> None:
