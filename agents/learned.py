@@ -36,6 +36,9 @@ from agents.base import Array, MatrixPolicy
 
 METADATA_ENTRY = "aeroground.json"
 """Name of the entry that ``PPOPolicy.save`` adds to SB3's zip archive."""
+_ROLLOUT_STATE = ("_last_obs", "_last_original_obs", "_last_episode_starts", "ep_info_buffer",
+                  "ep_success_buffer")
+"""SB3 model attributes a policy checkpoint leaves out (rollout state, not the policy)."""
 
 # Inference-only load: the training schedules are not needed (and are cloudpickled functions that
 # may not unpickle on another Python version).
@@ -150,7 +153,9 @@ class PPOPolicy(MatrixPolicy):
         if path.suffix != ".zip":
             path = path.with_name(path.name + ".zip")
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.model.save(path)
+        # the last rollout's observations (one row per training slot: MBs at thousands of
+        # slots) restart training, not acting; loaded policies act without them
+        self.model.save(path, exclude=list(_ROLLOUT_STATE))
         entry = {"observation_dim": self.observation_dim,
                  "observation_layout": LAYOUT.as_dict(),
                  "observation_scaling": self.scaling.as_dict(),
