@@ -13,12 +13,25 @@ RLLIB_PREFIX = "rllib:"
 """``rllib:PATH``: an RLlib checkpoint directory (``aeroground train --engine rllib``)."""
 BENCHMARL_PREFIX = "benchmarl:"
 """``benchmarl:PATH``: a BenchMARL policy directory (``aeroground train --engine benchmarl``)."""
-SHIPPED_CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo_pairs3.zip"
-"""The small PPO policy that ships with the package (see its JSON sidecar for the command)."""
+SHIPPED_CHECKPOINTS: dict[str, Path] = {
+    model: Path(__file__).parent / "checkpoints" / f"ppo_{model}.zip"
+    for model in ("dynamic", "kinematic")}
+"""The small PPO policies that ship with the package, one per UAV model (each JSON sidecar
+has its command and figures); ``ppo`` is the one of the env's model."""
+SHIPPED_CHECKPOINT = SHIPPED_CHECKPOINTS["dynamic"]
+"""The shipped policy of the paper's UAV model (the quadrotor)."""
+
+
+def shipped_checkpoint(env: object) -> Path:
+    """The shipped checkpoint for ``env``'s UAV model (``env.unwrapped.config.uav_model``; the
+    quadrotor's for an env without one)."""
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    return SHIPPED_CHECKPOINTS.get(getattr(config, "uav_model", "dynamic"), SHIPPED_CHECKPOINT)
 
 
 def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
-    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint), the path of a
+    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint of the env's UAV
+    model, :func:`shipped_checkpoint`), the path of a
     PPO checkpoint ``.zip`` saved by ``aeroground train``, ``rllib:PATH``, a checkpoint
     directory of ``aeroground train --engine rllib`` (:class:`agents.rllib_policy.RLlibPolicy`),
     or ``benchmarl:PATH``, the output of ``aeroground train --engine benchmarl``
@@ -33,7 +46,7 @@ def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
     if spec == "adversarial":
         return AdversarialPolicy(env)
     if spec == "ppo" or spec.endswith(".zip"):
-        path = SHIPPED_CHECKPOINT if spec == "ppo" else Path(spec)
+        path = shipped_checkpoint(env) if spec == "ppo" else Path(spec)
         if not path.is_file():
             raise FileNotFoundError(f"no PPO checkpoint at {path}")
         from agents.learned import PPOPolicy

@@ -43,11 +43,12 @@ agent-steps on 64 copies (rollouts of 64 steps, minibatches of 4096, 5 epochs), 
 in 400-step episodes that end once every UAV has docked, tracking weight 3, approach weight 1,
 landing bonus 30, initial action std e^-1; at N = 3 it lands every UAV of the evaluation on both
 UAV models, with no contact in training (docs/learning.md, "Learning from scratch", with the
-ablation of each part). The shipped ``agents/checkpoints/ppo_pairs3.zip`` is made by another
-command (exact command and figures in ``ppo_pairs3.json``, README "Learning"): a
-behaviour-cloning warm start from the nominal controller (``--pretrain-steps 400``,
-:mod:`train.pretrain`), then 1M agent-steps of PPO on 64 copies with tracking weight 3 and
-initial action std e^-2, under the shield.
+ablation of each part). The shipped ``agents/checkpoints/ppo_{dynamic,kinematic}.zip`` (one per
+UAV model, what ``--policy ppo`` loads for the env's model) are made by another command (exact
+command and figures in their JSON sidecars, docs/learning.md): a behaviour-cloning warm start
+from the nominal controller (``--pretrain-steps 200``, :mod:`train.pretrain`), then PPO on
+N = 3, 10 and 25 at once (``--more-pairs 10 25``) with intervention penalty 30, learning rate
+1e-4 and initial action std e^-2, under the shield.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The configuration of an SB3 PPO training run (:class:`TrainConfig`) and its validation rules.
 
 The defaults are the from-scratch recipe (no demonstrations; docs/learning.md, "Learning from
-scratch"); the shipped ``agents/checkpoints/ppo_pairs3.zip`` was made by the command in its
-sidecar. The other engines' configs share the env fields, their defaults and their rules
-(:class:`TrainingEnvFields`).
+scratch"); the shipped ``agents/checkpoints/ppo_{dynamic,kinematic}.zip`` were made by the
+commands in their sidecars. The other engines' configs share the env fields, their defaults and
+their rules (:class:`TrainingEnvFields`).
 """
 
 from __future__ import annotations

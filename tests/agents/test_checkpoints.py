@@ -15,7 +15,7 @@ import aeroground_env
 from aeroground_env.observations import LAYOUT
 from agents import PPOPolicy
 from agents.learned import METADATA_ENTRY
-from agents.registry import SHIPPED_CHECKPOINT
+from agents.registry import SHIPPED_CHECKPOINT, SHIPPED_CHECKPOINTS
 from shields import CBFShield
 from train.rollout import run_episode
 
@@ -113,14 +113,25 @@ def test_stochastic_actions_are_seeded_by_reset() -> None:
         np.testing.assert_array_equal(action, first[name])
 
 
-def test_the_shipped_policy_lands_under_the_shield() -> None:
+@pytest.mark.parametrize("model", ["dynamic", "kinematic"])
+def test_the_shipped_policies_land_under_the_shield(model: str) -> None:
     # the acceptance figure (>= 80 % landed, no collision) on 4 of the README's 20 seeds
-    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model="kinematic",
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=3, uav_model=model,
                                                 landing_time=6.0, max_cycles=400))
-    policy = PPOPolicy.load(SHIPPED_CHECKPOINT, env=env)
+    policy = PPOPolicy.load(SHIPPED_CHECKPOINTS[model], env=env)
     episodes = [run_episode(env, policy, seed=seed) for seed in range(4)]
     assert sum(m.landed for m in episodes) >= 10  # of 12 UAVs
     assert all(sum(m.collisions.values()) == 0 for m in episodes)
+
+
+def test_the_shipped_checkpoints_are_small_and_carry_no_rollout_state() -> None:
+    """A policy checkpoint leaves out SB3's last rollout (one observation row per training
+    slot: 3.3 MB of the 3.9 of a run on 4 864 slots)."""
+    for path in SHIPPED_CHECKPOINTS.values():
+        assert path.stat().st_size < 1_000_000, path
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        assert "_last_obs" not in data and "_last_original_obs" not in data
 
 
 def test_an_rllib_checkpoint_of_another_layout_is_refused(tmp_path) -> None:

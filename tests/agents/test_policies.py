@@ -10,7 +10,13 @@ import pytest
 import aeroground_env
 from aeroground_env.observations import LAYOUT
 from agents import AdversarialPolicy, NominalPolicy, Policy, RandomPolicy
-from agents.registry import BUILTIN, RLLIB_PREFIX, SHIPPED_CHECKPOINT, make_policy
+from agents.registry import (
+    BUILTIN,
+    RLLIB_PREFIX,
+    SHIPPED_CHECKPOINT,
+    SHIPPED_CHECKPOINTS,
+    make_policy,
+)
 from shields import CBFShield
 from train.rollout import run_episode
 
@@ -102,13 +108,16 @@ def test_the_registry_refuses_a_missing_rllib_checkpoint(tmp_path) -> None:
         make_policy(f"{RLLIB_PREFIX}{tmp_path / 'nowhere'}", _env())
 
 
-def test_the_registry_loads_the_shipped_ppo_checkpoint() -> None:
+@pytest.mark.parametrize("model", ["dynamic", "kinematic"])
+def test_the_registry_loads_the_shipped_ppo_checkpoint_of_the_env_model(model: str) -> None:
     pytest.importorskip("stable_baselines3")
     from agents import PPOPolicy
 
-    assert SHIPPED_CHECKPOINT.is_file()
-    env = _env(n_pairs=3)
+    assert SHIPPED_CHECKPOINTS[model].is_file()
+    env = _env(n_pairs=3, uav_model=model)
     policy = make_policy("ppo", env)
     assert isinstance(policy, PPOPolicy)
+    assert policy.metadata["train_config"]["uav_model"] == model
     obs, _ = env.reset(seed=0)
     _check_actions(env, obs, policy.act(obs))
+    assert SHIPPED_CHECKPOINTS["dynamic"] == SHIPPED_CHECKPOINT
