@@ -53,8 +53,10 @@ def command_line(config: TrainConfig, program: str = "aeroground train") -> str:
     """The command line that reproduces ``config`` (every option spelled out)."""
     parts = [program]
     for f in fields(TrainConfig):
-        parts.append("--" + f.name.replace("_", "-"))
         value = getattr(config, f.name)
+        if value == ():  # an empty list option (no extra crowds): its default, left out
+            continue
+        parts.append("--" + f.name.replace("_", "-"))
         if isinstance(value, tuple):
             parts.extend(str(v) for v in value)
         else:

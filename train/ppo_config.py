@@ -81,7 +81,8 @@ class TrainConfig(TrainingEnvFields):
     more_pairs: tuple[int, ...] = ()
     """Further crowd sizes trained at once, beside ``pairs``: n_envs copies of each N more, all
     in one rollout (one policy for crowds of every size: a policy trained at one N sees
-    neighbour blocks of that density only, and tracks its task worse at others)."""
+    neighbour blocks of that density only, and tracks its task worse at others). The final
+    evaluation (``eval_episodes``) runs at ``pairs``."""
     vec_backend: str = "batched"
     """How the copies are stepped: 'batched' (all of them as one array world,
     ``shields.vec.ShieldedVecEnv``) or 'per_copy' (one ``make_env`` env object per copy,

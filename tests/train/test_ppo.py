@@ -315,6 +315,9 @@ def test_command_line_round_trips_the_config() -> None:
     argv = command_line(config).split(" ", 2)[2]
     assert config_from_args(_parser().parse_args(shlex.split(argv))) == config
     assert config_from_args(_parser().parse_args([])) == TrainConfig()
+    default = command_line(TrainConfig())
+    assert "--more-pairs" not in default
+    assert config_from_args(_parser().parse_args(shlex.split(default)[2:])) == TrainConfig()
 
 
 @pytest.mark.parametrize(("argv", "message"), [
