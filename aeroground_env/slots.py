@@ -3,14 +3,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
-__all__ = ["CopySlotsVecEnv"]
+__all__ = ["CopySlotsVecEnv", "chosen_slots"]
+
+
+def chosen_slots(num_envs: int, indices: VecEnvIndices) -> list[int]:
+    """The slots SB3's ``indices`` name among ``num_envs`` (None: all; an int: that one;
+    negative slots count from the end; IndexError out of range)."""
+    slots = range(num_envs)
+    if indices is None:
+        return list(slots)
+    if isinstance(indices, (int, np.integer)):
+        return [slots[indices]]
+    return [slots[i] for i in indices]
 
 
 class CopySlotsVecEnv(VecEnv):
@@ -62,14 +73,7 @@ class CopySlotsVecEnv(VecEnv):
     def _copies(self, indices: VecEnvIndices) -> list[int]:
         """The copy of every slot in ``indices`` (None: all; negative slots count from the
         end; IndexError out of range)."""
-        slots = range(self.num_envs)
-        if indices is None:
-            chosen: Iterable[int] = slots
-        elif isinstance(indices, (int, np.integer)):
-            chosen = [slots[indices]]
-        else:
-            chosen = [slots[i] for i in indices]
-        return [slot // self.slots_per_copy for slot in chosen]
+        return [slot // self.slots_per_copy for slot in chosen_slots(self.num_envs, indices)]
 
     def _describe(self, slot: int) -> str:
         c, k = divmod(slot, self.slots_per_copy)

@@ -17,6 +17,8 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from aeroground_env.slots import chosen_slots
+
 __all__ = ["ConcatVecEnv"]
 
 Array = np.ndarray
@@ -99,13 +101,7 @@ class ConcatVecEnv(VecEnv):
     def _each(self, method: str, indices: VecEnvIndices, *args: Any, **kwargs: Any) -> list[Any]:
         """Call ``method`` of every part on its share of ``indices`` (None: all slots;
         negative slots count from the end), results in the order of ``indices``."""
-        slots = list(range(self.num_envs))
-        if indices is None:
-            chosen = slots
-        elif isinstance(indices, (int, np.integer)):
-            chosen = [slots[indices]]
-        else:
-            chosen = [slots[i] for i in indices]
+        chosen = chosen_slots(self.num_envs, indices)
         out: dict[int, Any] = {}
         for part, (a, b) in zip(self.parts, self._bounds(), strict=True):
             mine = [s for s in chosen if a <= s < b]
