@@ -47,6 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
+from aeroground_env.pairs import NearestList
 from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
@@ -254,16 +255,19 @@ class ObservationInputs:
     progress: float | Array
 
 
-def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int) -> Array:
+def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int,
+                       kept: NearestList | None = None) -> Array:
     """Indices (2N, k) of each agent's k nearest others (itself and its partner excluded), nearest
     first, -1 where fewer exist. ``tree`` is built over ``tree_points`` (2N, 3) or, in a view of
     several copies of a batched world, (2N, 4) (:attr:`WorldState.tree_points`): bodies of other
-    copies are never neighbours."""
+    copies are never neighbours. ``kept``: a list of candidates kept over steps that gives the
+    tree's answer from fewer queries (:class:`~aeroground_env.pairs.NearestList`)."""
     n = len(tree_points)
     if k == 0:
         return np.zeros((n, 0), dtype=np.intp)
     want = min(k + 2, n)
-    dist, idx = tree.query(tree_points, k=want)
+    dist, idx = (tree.query(tree_points, k=want) if kept is None
+                 else kept.query(tree, tree_points, want))
     idx, dist = idx.reshape(n, want), dist.reshape(n, want)
     rows = np.arange(n)[:, None]
     keep = (idx != rows) & (idx != partner[:, None]) & (idx < n) & (dist < COPY_SPACING / 2)

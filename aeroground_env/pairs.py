@@ -1,4 +1,5 @@
-"""Close pairs of points kept over steps: a Verlet (neighbour) list over a snapshot's k-d tree.
+"""Close pairs and nearest neighbours of points kept over steps: Verlet (neighbour) lists over a
+snapshot's k-d tree.
 
 A k-d tree pair query costs the same whether it finds many pairs or none. Points move little per
 step, so :class:`PairList` queries at ``radius + skin`` once and answers the next steps from
@@ -8,6 +9,13 @@ points now within ``r`` were within ``r + 2 delta`` then, so the list holds ever
 while ``r + 2 delta <= radius + skin``; past that (or for points of another shape, e.g. a new
 world) the list is built again. A teleport (a reset, a batched world's copy reset) is a large
 move and so a rebuild.
+
+:class:`NearestList` does the same for the k nearest of every point (the observations'
+neighbours): it keeps each point's ``k + spare`` nearest from a tree query, with the distance of
+the farthest kept, and answers the next steps by sorting each point's kept candidates by their
+current distance. A point's answer is exact while its k-th candidate is nearer than any point it
+did not keep can have come (module docstring of the class); the points for which that no longer
+holds are queried again, alone.
 """
 
 from __future__ import annotations
@@ -77,3 +85,104 @@ def _covers(kept: _Kept, points: Array, radius: float) -> bool:
     moved = points - kept.points
     delta = np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0))
     return bool(radius + 2.0 * delta <= kept.radius)
+
+
+@dataclass
+class _Nearest:
+    """One kept k-nearest list: the candidates (P, c) of each point (nearest first at the last
+    answer), the distance of the farthest when they were queried (P,) and the odometer then
+    (P,)."""
+
+    candidates: Array
+    bound: Array
+    odometer: Array
+    last: Array
+    """The points of the previous answer (P, k), from which the next step's motion is taken."""
+    travelled: float = 0.0
+    """The odometer: the largest motion of any point, summed over the answers so far, m."""
+
+
+@dataclass
+class NearestList:
+    """Each point's k nearest points (itself included), nearest first, from candidate lists
+    kept over steps: what ``tree.query(points, k)`` returns, distances included.
+
+    Each point keeps its ``k + spare`` nearest of a tree query and the distance ``r`` of the
+    farthest of them. Every step adds the largest motion of any point since the previous step
+    to an odometer ``D``; a point ``j`` it did not keep was at least ``r`` away when its list was
+    queried, so it is now at least ``r - 2 (D - D_then)`` away (each of the two moved at most
+    ``D - D_then``). While the point's k-th candidate is nearer than that, its k nearest are
+    among its candidates, in the order of their current distances; the points for which that no
+    longer holds are queried again (only they). A teleport (a reset) is a large motion: every
+    point is queried again. Distances are computed in the tree's own order of operations
+    (squared differences summed coordinate by coordinate, then the square root), so they are the
+    query's bit for bit; among candidates at exactly the same distance the order may differ from
+    the tree's, which leaves it unspecified as well.
+
+    spare : candidates kept beyond k (>= 1): more make each step's sort longer and the queries
+        again rarer.
+    shapes : how many point sets of different shapes keep a list each (:class:`PairList`).
+    """
+
+    spare: int = 6
+    shapes: int = 2
+    queried: int = field(default=0, init=False)
+    """How many points were queried so far (for tests and benchmarks)."""
+    _kept: dict[tuple[int, ...], _Nearest] = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("spare", "shapes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"NearestList.{name} must be an integer >= 1, got {value!r}")
+
+    def query(self, tree: cKDTree, points: Array, k: int) -> tuple[Array, Array]:
+        """Distances (P, k) and indices (P, k) of the k nearest of each of ``points`` (P, d),
+        those ``tree`` is built over (1 <= k <= P), nearest first: ``tree.query(points, k)``."""
+        n = len(points)
+        c = min(k + self.spare, n)
+        kept = self._kept.pop(points.shape, None)
+        if kept is None or kept.candidates.shape[1] != c:
+            dist, idx = tree.query(points, k=c)
+            kept = _Nearest(idx.reshape(n, c), _bound(dist.reshape(n, c), c, n),
+                            np.zeros(n), np.array(points, dtype=float))
+            self.queried += n
+        else:
+            moved = points - kept.last
+            kept.travelled += float(np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0)))
+            kept.last = np.array(points, dtype=float)
+        self._kept[points.shape] = kept  # the most recently used last
+        while len(self._kept) > self.shapes:
+            del self._kept[next(iter(self._kept))]
+        squared = _squared_distances(points, kept.candidates)
+        order = np.argsort(squared, axis=1, kind="stable")
+        squared = np.take_along_axis(squared, order, axis=1)
+        kept.candidates = np.take_along_axis(kept.candidates, order, axis=1)  # nearly sorted next
+        dist = np.sqrt(squared[:, :k])
+        reach = kept.bound - 2.0 * (kept.travelled - kept.odometer)
+        stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
+        if len(stale):
+            again, idx = tree.query(points[stale], k=c)
+            again, idx = again.reshape(len(stale), c), idx.reshape(len(stale), c)
+            kept.candidates[stale] = idx
+            kept.bound[stale] = _bound(again, c, n)
+            kept.odometer[stale] = kept.travelled
+            dist[stale] = again[:, :k]
+            self.queried += len(stale)
+        return dist, kept.candidates[:, :k].copy()
+
+
+def _bound(dist: Array, c: int, n: int) -> Array:
+    """How far (P,) every point not among the c nearest of each point was: the c-th distance,
+    or infinity where the c nearest are all n points."""
+    return np.full(len(dist), np.inf) if c == n else dist[:, -1].copy()
+
+
+def _squared_distances(points: Array, candidates: Array) -> Array:
+    """|points[candidates[i, j]] - points[i]|^2 (P, c), summed coordinate by coordinate as the
+    k-d tree sums them (so that the square roots are its distances, bit for bit)."""
+    rel = points.take(candidates, axis=0) - points[:, None, :]
+    out = rel[..., 0] * rel[..., 0]
+    for d in range(1, points.shape[1]):
+        out += rel[..., d] * rel[..., d]
+    return out

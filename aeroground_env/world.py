@@ -30,6 +30,7 @@ from aeroground_env import dynamics, observations, tasks
 from aeroground_env.actions import ActionBatch
 from aeroground_env.collisions import KINDS, Contacts, detect_contacts
 from aeroground_env.config import EnvConfig
+from aeroground_env.pairs import NearestList
 from aeroground_env.rewards import compute_rewards
 from aeroground_env.state import WorldState
 
@@ -120,6 +121,7 @@ class World:
         self._contact_keys = np.zeros(0, dtype=np.int64)
         self._at_wall = np.zeros(2 * p, dtype=bool)
         self._snapshot: WorldState | None = None
+        self._nearest = NearestList()  # the observations' neighbours, kept over steps
 
     # ---------------------------------------------------------------------------------------------
     # episodes
@@ -466,7 +468,7 @@ class World:
             progress=np.tile(progress, 2) if several else float(progress[0]),
         )
         neighbours = observations.nearest_neighbours(ws.body_tree, ws.tree_points, partner,
-                                                     cfg.n_neighbors)
+                                                     cfg.n_neighbors, self._nearest)
         error = np.linalg.norm(setpoint_pos - control_pos, axis=1)
         error[:q][ws.landed] = 0.0
         return observations.build_observations(inp, neighbours), error

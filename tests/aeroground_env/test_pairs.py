@@ -1,4 +1,5 @@
-"""aeroground_env.pairs.PairList: the kept list answers exactly what a fresh k-d tree query does."""
+"""aeroground_env.pairs: the kept lists (PairList, NearestList) answer exactly what a fresh k-d tree
+query does."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from aeroground_env.pairs import PairList
+from aeroground_env.pairs import NearestList, PairList
 
 
 def _set(pairs: np.ndarray) -> set[tuple[int, int]]:
@@ -65,3 +66,66 @@ def test_pair_list_keeps_one_list_per_recent_shape() -> None:
     assert pairs.built == 4  # the full world once, each of the three parts once
     with pytest.raises(ValueError, match="shapes"):
         PairList(skin=0.5, shapes=0)
+
+
+def _copies(points: np.ndarray, size: int) -> np.ndarray:
+    """A batched world's tree points: a fourth coordinate of copy index times 1e6."""
+    return np.column_stack([points, np.repeat(np.arange(len(points) // size), size) * 1e6])
+
+
+@pytest.mark.parametrize(("n", "k", "copies"), [(400, 6, 0), (6, 6, 0), (9, 6, 0), (60, 6, 6),
+                                                (80, 1, 0), (120, 6, 20)])
+def test_nearest_list_gives_the_trees_answer_bit_for_bit(n: int, k: int, copies: int) -> None:
+    """Slow and fast moves, teleports, every shape the env asks for (fewer points than
+    candidates, a batched world's copies): indices and distances as ``tree.query(points, k)``,
+    with fewer points queried than a query per step would."""
+    rng = np.random.default_rng(n + k)
+    points = rng.uniform(0.0, 15.0, size=(n, 3))
+    kept = NearestList()
+    for step in range(80):
+        points = points + rng.normal(scale=0.02 if step % 9 else 0.6, size=points.shape)
+        if step % 13 == 12:
+            points[rng.integers(n, size=3)] = rng.uniform(0.0, 15.0, size=(3, 3))
+        tree_points = _copies(points, copies) if copies else points
+        tree = cKDTree(tree_points, balanced_tree=False)
+        want_d, want_i = (a.reshape(n, k) for a in tree.query(tree_points, k=k))
+        got_d, got_i = kept.query(tree, tree_points, k)
+        np.testing.assert_array_equal(got_i, want_i, err_msg=f"step {step}")
+        np.testing.assert_array_equal(got_d, want_d, err_msg=f"step {step}")
+    assert kept.queried < 0.6 * 80 * n
+
+
+def test_nearest_list_queries_again_only_when_a_stranger_may_have_come() -> None:
+    """Two clusters far apart: small moves are answered from the lists; a point that jumps to
+    the other cluster moves farther than any list reaches, so every point is queried again."""
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.uniform(0, 3, (50, 3)), rng.uniform(100, 103, (50, 3))])
+    kept = NearestList(spare=4)
+    kept.query(cKDTree(points), points, 5)
+    assert kept.queried == 100
+    points = points + rng.normal(scale=1e-3, size=points.shape)
+    kept.query(cKDTree(points), points, 5)
+    assert kept.queried == 100  # nobody can have come near anybody new
+    points[0] = [101.0, 101.0, 101.0]  # a teleport: every list's reach shrinks by its size
+    tree = cKDTree(points)
+    got_d, got_i = kept.query(tree, points, 5)
+    want_d, want_i = tree.query(points, k=5)
+    np.testing.assert_array_equal(got_i, want_i)
+    np.testing.assert_array_equal(got_d, want_d)
+    assert kept.queried == 200
+
+
+def test_nearest_list_keeps_one_list_per_shape_and_refuses_bad_settings() -> None:
+    rng = np.random.default_rng(7)
+    full = rng.uniform(0.0, 10.0, size=(90, 3))
+    kept = NearestList()
+    for size in (10, 20, 10):
+        part = full[:size]
+        for pts in (full, part):
+            tree = cKDTree(pts)
+            np.testing.assert_array_equal(kept.query(tree, pts, 4)[1], tree.query(pts, k=4)[1])
+    assert kept.queried == 90 + 10 + 20 + 10  # the full world's list outlived the parts'
+    for name in ("spare", "shapes"):
+        for bad in (0, -1, 1.5, True):
+            with pytest.raises(ValueError, match=name):
+                NearestList(**{name: bad})
