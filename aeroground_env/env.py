@@ -222,8 +222,12 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
             truncated = {a: cut_l[i] for a, i in zip(acting, rows, strict=True)}
             obs_d = {a: obs[i] for a, i in zip(acting, rows, strict=True)}
             rew_d = {a: rew[i] for a, i in zip(acting, rows, strict=True)}
-        self.agents = [a for a in acting if not (terminated[a] or truncated[a])]
-        self._acting &= ~(done | cut)
+        finished = done | cut
+        if finished[self._acting].any():
+            self.agents = [a for a in acting if not (terminated[a] or truncated[a])]
+        else:  # nobody finished (most steps)
+            self.agents = list(acting)
+        self._acting &= ~finished
         infos = self._infos(acting, self.last_step)
         if self.render_mode == "human":
             self.render()

@@ -291,9 +291,10 @@ def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
     obs[:, at.heading] = inp.heading
     obs[:, at.setpoint_rel] = inp.setpoint_pos - inp.control_pos
     obs[:, at.setpoint_vel] = inp.setpoint_vel
-    obs[:, at.partner_rel_pos] = inp.body_pos[inp.partner] - inp.body_pos
-    obs[:, at.partner_vel] = inp.body_vel[inp.partner]
-    obs[:, at.partner_heading] = inp.heading[inp.partner]
+    # gathers by take: 2-10x faster than fancy indexing (docs/speed.md), the same values
+    obs[:, at.partner_rel_pos] = inp.body_pos.take(inp.partner, axis=0) - inp.body_pos
+    obs[:, at.partner_vel] = inp.body_vel.take(inp.partner, axis=0)
+    obs[:, at.partner_heading] = inp.heading.take(inp.partner, axis=0)
     obs[:, at.docked] = inp.docked
     obs[:, at.box_dist] = inp.box_dist
     obs[:, at.progress] = inp.progress
@@ -304,14 +305,14 @@ def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
         nb = at.neighbour
         view = obs[:, at.base_dim:]
         block = view.reshape(n, k, nb.size)  # a view of obs (each row's tail is contiguous)
-        rel_pos = inp.body_pos[j] - inp.body_pos[:, None, :]
-        rel_vel = inp.body_vel[j] - inp.body_vel[:, None, :]
+        rel_pos = inp.body_pos.take(j, axis=0) - inp.body_pos[:, None, :]
+        rel_vel = inp.body_vel.take(j, axis=0) - inp.body_vel[:, None, :]
         if not everyone:
             rel_pos *= present[..., None]
             rel_vel *= present[..., None]
         block[:, :, nb.rel_pos] = rel_pos
         block[:, :, nb.rel_vel] = rel_vel
-        block[:, :, nb.is_uav] = inp.is_uav[j] & present
+        block[:, :, nb.is_uav] = inp.is_uav.take(j) & present
         block[:, :, nb.present] = present
         if not np.may_share_memory(block, obs):  # a NumPy that copied instead
             view[...] = block.reshape(n, k * nb.size)
