@@ -24,7 +24,9 @@ path's own overhead: the time per copy-step spent outside the shield's ``step`` 
 (auto-resets happen within the timed steps). The batched world and the unshielded paths have no
 shield object to time: n/a.
 
-``--quick``: N = 3, B in (1, 8, 64), short slices; ``--json``: the result as JSON instead of
+Each row's peak memory comes from a fresh interpreter that builds the row alone
+(``--no-memory`` leaves the column out). ``--quick``: N = 3, B in (1, 8, 64), short slices, no
+memory column; ``--json``: the result as JSON instead of
 the table. ``aeroground bench --vector`` prints the same table.
 """
 
@@ -32,16 +34,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from functools import partial
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
 import aeroground_env
-from benchmarks.bench import machine
+from benchmarks.bench import machine, peak_rss_mb
 from shields import CBFShield, ShieldConfig
 from train.heap import frozen_heap
 
@@ -82,6 +87,10 @@ class VectorBenchConfig:
     peers: bool = True
     """Also VMAS ``simple_spread`` (the speed peer, ``pip install vmas``) with 2N agents at each
     B of ``batches`` (B >= 8), beside the same N and model; "not installed" without it."""
+    memory: bool = True
+    """Also each row's peak memory: a fresh interpreter builds the row alone and steps it
+    ``warmup + memory_steps`` times (:func:`row_peak_mb`)."""
+    memory_steps: int = 20
 
 
 class TimedShield(CBFShield):
@@ -256,6 +265,40 @@ def _specs(n: int, model: str, cfg: VectorBenchConfig) -> list[_Spec]:
     return specs
 
 
+def _row_peak(n: int, model: str, index: int, cfg: VectorBenchConfig) -> float:
+    """Peak resident memory, MB, of this fresh process after it built row ``index`` of
+    :func:`_specs` alone and stepped it ``warmup + memory_steps`` times."""
+    timer = _specs(n, model, cfg)[index].make()
+    for _ in range(cfg.warmup + cfg.memory_steps):
+        timer.step()
+    return peak_rss_mb()
+
+
+def row_peak_mb(n: int, model: str, index: int, cfg: VectorBenchConfig) -> float:
+    """:func:`_row_peak` in a new Python interpreter (the interpreter and the row's imports
+    included: the import-only figure is :func:`imports_peak_mb`), MB."""
+    return _fresh(f"from benchmarks.vector import VectorBenchConfig, _row_peak; "
+                  f"print(_row_peak({n}, {model!r}, {index}, "
+                  f"VectorBenchConfig(**{asdict(cfg)!r})))")
+
+
+def imports_peak_mb(vmas: bool) -> float:
+    """Peak resident memory of a new interpreter that imports what every row imports (and
+    VMAS when ``vmas``) and builds nothing, MB: the floor under each row's figure."""
+    return _fresh("import benchmarks.vector, aeroground_env, train.vec; "
+                  + ("import vmas; " if vmas else "")
+                  + "from benchmarks.bench import peak_rss_mb; print(peak_rss_mb())")
+
+
+def _fresh(code: str) -> float:
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError("a peak-memory run failed:\n"
+                           + "\n".join(done.stderr.strip().splitlines()[-5:]))
+    return float(done.stdout.strip().splitlines()[-1])
+
+
 def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
     """Every row at one N and model, timed in alternating slices."""
     specs = _specs(n, model, cfg)
@@ -272,14 +315,15 @@ def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
                 best[i] = max(best[i], timer.run(cfg.seconds / cfg.rounds))
     base = {s.shield: rate for s, rate in zip(specs, best, strict=True) if s.path == "supersuit"}
     rows = []
-    for spec, rate, timer in zip(specs, best, timers, strict=True):
+    for index, (spec, rate, timer) in enumerate(zip(specs, best, timers, strict=True)):
         timer.close()
+        peak = row_peak_mb(n, model, index, cfg) if cfg.memory else None
         overhead = 1e6 * float(np.median(timer.overhead)) if timer.overhead else None
         rows.append({"pairs": n, "model": model, "shield": spec.shield, "path": spec.path,
                      "impl": type(timer.env).__name__, "copies": spec.copies,
                      "slots": timer.slots, "steps": timer.steps, "agent_steps_per_s": rate,
                      "vs_supersuit": rate / base[spec.shield],
-                     "overhead_us_per_copy_step": overhead})
+                     "overhead_us_per_copy_step": overhead, "peak_mb": peak})
     return rows
 
 
@@ -342,20 +386,25 @@ def vmas_line(result: dict[str, Any]) -> str:
 
 def run(cfg: VectorBenchConfig) -> dict[str, Any]:
     rows = [row for n in cfg.pairs for model in cfg.models for row in measure(n, model, cfg)]
+    floor = None
+    if cfg.memory:
+        floor = {"ours": imports_peak_mb(False),
+                 "vmas": imports_peak_mb(True) if cfg.peers and vmas_installed() else None}
     return {"machine": machine(), "config": asdict(cfg), "rows": rows,
-            "acceptance": acceptance(rows), "vs_vmas": vs_vmas(rows)}
+            "acceptance": acceptance(rows), "vs_vmas": vs_vmas(rows), "imports_peak_mb": floor}
 
 
 def table(result: dict[str, Any]) -> str:
     """Plain-text report, one line per row, then the acceptance line."""
     head = ("N", "model", "shield", "path", "B", "slots", "steps", "agent-steps/s",
-            "vs supersuit", "overhead us")
+            "vs supersuit", "overhead us", "peak MB")
     lines = ["  ".join(f"{h:>13}" for h in head)]
     for r in result["rows"]:
-        over = r["overhead_us_per_copy_step"]
+        over, peak = r["overhead_us_per_copy_step"], r.get("peak_mb")
         vals = (r["pairs"], r["model"], "on" if r["shield"] else "off", r["path"], r["copies"],
                 r["slots"], r["steps"], f"{r['agent_steps_per_s']:.0f}",
-                f"{r['vs_supersuit']:.2f}", "n/a" if over is None else f"{over:.0f}")
+                f"{r['vs_supersuit']:.2f}", "n/a" if over is None else f"{over:.0f}",
+                "n/a" if peak is None else f"{peak:.0f}")
         lines.append("  ".join(f"{v:>13}" for v in vals))
     m, c = result["machine"], result["config"]
     lines.append(f"random actions, max_cycles={c['max_cycles']}; best of {c['rounds']} slices "
@@ -363,6 +412,12 @@ def table(result: dict[str, Any]) -> str:
                  f"supersuit row ({c['copies']} copies) of the same N, model and shield; "
                  f"overhead: us per copy-step outside CBFShield step/reset (median over "
                  f"slices; n/a without CBFShield objects)")
+    floor = result.get("imports_peak_mb")
+    if floor:
+        vmas = "" if floor["vmas"] is None else f", {floor['vmas']:.0f} MB with VMAS"
+        lines.append(f"peak MB: resident memory of a fresh interpreter that built the row alone "
+                     f"and stepped it {c['warmup'] + c['memory_steps']} times; its imports "
+                     f"alone: {floor['ours']:.0f} MB{vmas}")
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
                  f"NumPy {m['numpy']}")
     lines.append(acceptance_line(result))
@@ -370,7 +425,9 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-QUICK = VectorBenchConfig(pairs=(3,), batches=(1, 8, 64), seconds=0.4, rounds=2, warmup=1)
+QUICK = VectorBenchConfig(pairs=(3,), batches=(1, 8, 64), seconds=0.4, rounds=2, warmup=1,
+                          memory=False)
+"""``--quick``: a small run, without the peak-memory column (a fresh process per row)."""
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -382,8 +439,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--pairs", help="N values, comma-separated (default 3,10)")
     p.add_argument("--batches", help="B values of vector_env (and VMAS), comma-separated")
     p.add_argument("--models", help="UAV models, comma-separated")
+    p.add_argument("--no-memory", action="store_true",
+                   help="leave out the peak-memory column (a fresh process per row)")
     args = p.parse_args(argv)
     cfg = QUICK if args.quick else VectorBenchConfig()
+    if args.no_memory:
+        cfg = replace(cfg, memory=False)
     if args.seconds is not None:
         cfg = replace(cfg, seconds=args.seconds)
     for name, cast in (("pairs", int), ("batches", int), ("models", str)):

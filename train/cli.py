@@ -215,7 +215,8 @@ def _add_bench(sub: Any) -> None:
                        "--quick: 10)")
     bench.add_argument("--vector", action="store_true",
                        help="also the vector-env table and the vector_env-vs-SuperSuit line "
-                       "(a few minutes by default; --quick: under a minute)")
+                       "(a few minutes by default, each row's peak memory from a fresh "
+                       "process; --quick: under a minute, no memory column)")
     bench.add_argument("--vector-only", action="store_true",
                        help="the vector-env table alone (implies --vector)")
     bench.add_argument("--vector-pairs", type=int_list, default=None,

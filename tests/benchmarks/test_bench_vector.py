@@ -27,7 +27,7 @@ def test_the_vmas_peer_rows_and_ratio(monkeypatch) -> None:
     monkeypatch.setattr(vector, "_VmasTimer", FakeVmas)
     cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(8,),
                                    per_copy=(), copies=2, seconds=0.02, rounds=1, warmup=1,
-                                   max_cycles=4)
+                                   max_cycles=4, memory=False)
     result = vector.run(cfg)
     peer = [r for r in result["rows"] if r["path"] == vector.VMAS_PATH]
     assert [(r["copies"], r["slots"]) for r in peer] == [(8, 16)]
@@ -41,7 +41,7 @@ def test_vector_bench_rows_ratios_and_acceptance(monkeypatch) -> None:
     monkeypatch.setattr(vector, "vmas_installed", lambda: False)
     cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(1, 2),
                                    per_copy=(2,), copies=2, seconds=0.02, rounds=1, warmup=1,
-                                   max_cycles=4)  # resets inside the timed steps
+                                   max_cycles=4, memory=False)  # resets inside the timed steps
     result = vector.run(cfg)
     rows = result["rows"]
     assert [(r["path"], r["copies"], r["shield"]) for r in rows] == [
@@ -74,3 +74,20 @@ def test_bench_vector_only_prints_the_ratio(capsys) -> None:
     assert main(argv) == 0
     assert "vector_env B=1 vs SuperSuit path, N=1, shield on:" in capsys.readouterr().out
     assert main(["bench", "--vector-only", "--vector-batches", "0"]) == 2
+
+
+def test_each_row_gets_its_peak_memory_from_a_fresh_process(monkeypatch) -> None:
+    """The peak-memory column: one fresh interpreter per row, at least what its imports alone
+    take (the floor line under the table)."""
+    monkeypatch.setattr(vector, "vmas_installed", lambda: False)
+    cfg = vector.VectorBenchConfig(pairs=(1,), models=("kinematic",), batches=(2,), per_copy=(),
+                                   copies=2, shield=(True,), seconds=0.02, rounds=1, warmup=1,
+                                   max_cycles=4, memory_steps=3)
+    result = vector.run(cfg)
+    floor = result["imports_peak_mb"]
+    assert floor["vmas"] is None and floor["ours"] > 20
+    assert [r["path"] for r in result["rows"]] == ["supersuit", "pettingzoo", "vector_env"]
+    for r in result["rows"]:
+        assert r["peak_mb"] >= 0.9 * floor["ours"]
+    text = vector.table(result)
+    assert "peak MB" in text.splitlines()[0] and "its imports alone" in text
