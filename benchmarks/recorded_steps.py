@@ -15,12 +15,17 @@ on the first differences, which it prints.
 
 from __future__ import annotations
 
+import os
 import pickle
 import sys
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+# the shield's default QP backend "auto" may stand for "compiled" (numba's cache permitting),
+# which agrees with "fast" to about 1e-10: recordings compare the reference, as before "auto"
+os.environ.setdefault("AEROGROUND_QP_AUTO", "fast")
 
 
 def _plain(x: Any) -> Any:

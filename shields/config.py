@@ -48,9 +48,11 @@ ACCELERATION_SHARE = 0.6
 class ShieldConfig:
     """Parameters of the Watcher and of every agent's CBF-QP filter."""
 
-    backend: str = "fast"
-    """QP solver: 'fast' (exact, all agents in one vectorized call), 'compiled' (fast's algorithm
-    compiled with numba, ``aeroground[speed]``), 'clarabel' or 'cvxpy'."""
+    backend: str = "auto"
+    """QP solver: 'auto' (the default: 'compiled' where numba is installed and its kernel is
+    cached, else 'fast'; decided once per process, :func:`shields.qp.resolve`), 'fast' (exact,
+    all agents in one vectorized call), 'compiled' (fast's algorithm compiled with numba,
+    ``aeroground[speed]``), 'clarabel' or 'cvxpy'."""
     enabled: bool = True
     """False: pass the policy's actions through unchanged but still compute and report
     everything (an unshielded baseline with identical telemetry)."""

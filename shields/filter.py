@@ -31,7 +31,7 @@ from shields.config import ShieldConfig
 from shields.constraints import AA, AGC, AGO, BOX, ConstraintSet, RowBlock, StepForecast
 from shields.fallback import fallback_velocity
 from shields.funnel import platform_speed_caps
-from shields.qp import QPProblem, QPSolution, Status, solve
+from shields.qp import QPProblem, QPSolution, Status, resolve, solve
 from shields.telemetry import FilterResult
 from shields.watcher import Watcher
 
@@ -63,6 +63,9 @@ class ShieldFilter:
     env_config: EnvConfig
     config: ShieldConfig
     watcher: Watcher
+
+    def __post_init__(self) -> None:
+        resolve(self.config.backend)  # "auto" decides now, not in the first step
 
     def nominal(self, uav: Array, ugv: Array) -> Array:
         """Normalized actions uav (P, 3), ugv (P, 2) -> nominal velocities (2P, 3) in m/s (UGV

@@ -63,7 +63,8 @@ def add_world_arguments(parser: argparse.ArgumentParser, pairs: int = 4) -> None
     parser.add_argument("--loss", type=probability, default=0.0,
                         help="the Watcher's link: probability that a message is lost "
                         "(LinkConfig.loss; default 0)")
-    parser.add_argument("--backend", choices=BACKENDS, default="fast", help="QP solver")
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="QP solver (auto: compiled where numba has it cached, else fast)")
     parser.add_argument("--pairwise", choices=PAIRWISE_MODES, default="shared",
                         help="how two filtered agents share a barrier (ShieldConfig.pairwise)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

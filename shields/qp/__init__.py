@@ -23,8 +23,11 @@ into the box.  A :class:`QPSolution` never contains NaN.
 
 Backends (one module each, same signature ``solve(problem, *, slack_weight, fallback)``):
 
+``"auto"``
+    the default: ``"compiled"`` where numba is installed and its kernel is in numba's cache,
+    else ``"fast"`` (:func:`resolve`, decided once per process).
 ``"fast"``
-    exact vectorised active-face enumeration in numpy (default; see :mod:`.fast`).
+    exact vectorised active-face enumeration in numpy (see :mod:`.fast`).
 ``"clarabel"``
     Clarabel's own Python API, one solve per agent (see :mod:`.clarabel_backend`).
 ``"cvxpy"``
@@ -40,6 +43,8 @@ Backend modules are imported lazily so that ``import shields.qp`` does not pull 
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import os
 import warnings
 
 import numpy as np
@@ -54,11 +59,16 @@ __all__ = [
     "QPProblem",
     "QPSolution",
     "Status",
+    "resolve",
     "solve",
 ]
 
-BACKENDS: tuple[str, ...] = ("fast", "clarabel", "cvxpy", "compiled")
+BACKENDS: tuple[str, ...] = ("auto", "fast", "clarabel", "cvxpy", "compiled")
 """Names accepted by :func:`solve`."""
+
+AUTO_ENV = "AEROGROUND_QP_AUTO"
+"""Environment variable that fixes what ``"auto"`` stands for ("fast" or "compiled"), e.g. for
+runs that must repeat bit for bit across machines (the two agree to about 1e-10 in u)."""
 
 NEEDS_NUMBA = "backend 'compiled' needs numba: pip install 'aeroground[speed]'"
 """The error of choosing ``"compiled"`` where numba is not installed."""
@@ -71,9 +81,51 @@ _BACKEND_MODULES = {
 }
 
 
+_auto: list[str] = []
+"""What "auto" stands for in this process, once decided."""
+
+
+def resolve(backend: str) -> str:
+    """The backend that answers for ``backend``: itself, or for ``"auto"`` the one this process
+    decided at its first "auto" (then fixed, so that every shield of a process solves alike):
+
+    - ``$AEROGROUND_QP_AUTO`` when set ("fast" or "compiled");
+    - ``"compiled"`` where numba is installed and its kernel loads from numba's cache
+      (:func:`shields.qp.compiled.load_cached`: well under a second, never a compilation);
+    - else ``"fast"``, and where numba is installed a background process compiles the kernel
+      into the cache (:func:`shields.qp.compiled.compile_in_background`), so that later
+      processes take ``"compiled"`` and no step ever waits for the compiler.
+    """
+    if backend != "auto":
+        return backend
+    if not _auto:
+        _auto.append(_decide_auto())
+    return _auto[0]
+
+
+def _decide_auto() -> str:
+    chosen = os.environ.get(AUTO_ENV)
+    if chosen is not None:
+        if chosen not in ("fast", "compiled"):
+            raise ValueError(f"${AUTO_ENV} must be 'fast' or 'compiled', got {chosen!r}")
+        if chosen == "compiled" and importlib.util.find_spec("numba") is None:
+            raise ValueError(f"${AUTO_ENV}=compiled: {NEEDS_NUMBA}")
+        return chosen
+    if importlib.util.find_spec("numba") is None:
+        return "fast"
+    try:
+        from shields.qp import compiled
+    except ImportError:  # numba there but broken
+        return "fast"
+    if compiled.load_cached():
+        return "compiled"
+    compiled.compile_in_background()
+    return "fast"
+
+
 def solve(
     problem: QPProblem,
-    backend: str = "fast",
+    backend: str = "auto",
     *,
     slack_weight: float = DEFAULT_SLACK_WEIGHT,
     fallback: np.ndarray | None = None,
@@ -85,7 +137,7 @@ def solve(
     problem : QPProblem
         The batch, ``B`` agents with ``n`` variables and ``m`` rows.
     backend : str
-        One of :data:`BACKENDS`.
+        One of :data:`BACKENDS` (``"auto"``: :func:`resolve`).
     slack_weight : float
         Weight ``rho > 0`` of ``t**2`` in the relaxed problem.
     fallback : np.ndarray, shape (B, n) or (n,), optional
@@ -107,8 +159,9 @@ def solve(
     ImportError
         For ``"compiled"`` without numba (:data:`NEEDS_NUMBA`).
     """
-    if backend not in _BACKEND_MODULES:
+    if backend not in BACKENDS:
         raise ValueError(f"unknown QP backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    backend = resolve(backend)
     if problem.n_rows == 0:  # a box projection: the same exact answer for every backend
         _common.check_slack_weight(slack_weight)
         return _common.box_solution(problem, fallback)

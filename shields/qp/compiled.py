@@ -26,11 +26,17 @@ tried again in this process). The kernel uses numpy's floating-point semantics
 (``error_model="numpy"``: a division by zero gives ``inf``, as in ``fast``); its indexing was
 checked with ``NUMBA_BOUNDSCHECK=1`` on the test suite.
 
-Requires numba (``pip install 'aeroground[speed]'``).
+Requires numba (``pip install 'aeroground[speed]'``). Compiling takes about 10 s; numba keeps
+the machine code (``cache=True``) and later processes load it in well under a second.
+:func:`load_cached` loads it without ever compiling (what the default backend ``"auto"`` asks
+before it picks this one, :func:`shields.qp.resolve`); ``python -m shields.qp.compiled`` compiles
+it into the cache (what ``"auto"`` starts in the background when the cache is empty).
 """
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -44,7 +50,7 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised by a test that hides numba
     raise ImportError(NEEDS_NUMBA) from exc
 
-__all__ = ["solve"]
+__all__ = ["compile_in_background", "load_cached", "solve"]
 
 _ACTIVE_TOL = ACTIVE_TOL
 _FEAS_TOL = _fast.FEAS_TOL
@@ -98,6 +104,48 @@ def solve(
     warnings.warn(f"QP backend 'compiled' {why}; this call is solved by 'fast'", RuntimeWarning,
                   stacklevel=3)
     return _fast.solve(problem, slack_weight=rho, fallback=fallback)
+
+
+def _warm_args() -> tuple:
+    """Arguments of :func:`_solve_batch` for a problem of one agent: its only signature (every
+    array C-contiguous, as :func:`solve` passes them)."""
+    B, m, n = 1, 1, 3
+    return (np.zeros((B, n)), np.zeros((B, m, n)), np.zeros((B, m)), -np.ones((B, n)),
+            np.ones((B, n)), np.ones((B, m)), np.zeros((B, n)), 1.0, np.empty((B, n)),
+            np.empty(B, dtype=np.int8), np.empty(B), np.empty((B, m), dtype=bool))
+
+
+def load_cached() -> bool:
+    """Make the kernel ready from numba's on-disk cache, never compiling it: True when it is
+    ready (compiled or loaded in this process before, or loaded now), False when it would have
+    to be compiled (no cache, a stale one, a cache numba cannot read, a kernel that failed)."""
+    if _broken:
+        return False
+    try:
+        sig = tuple(numba.typeof(a) for a in _warm_args())
+        if sig in _solve_batch.overloads:
+            return True
+        if _solve_batch._cache.load_overload(sig, _solve_batch.targetctx) is None:
+            return False
+        _solve_batch.compile(sig)  # found in the cache: loaded, not compiled
+    except Exception:  # numba's cache internals moved: as if there were no cache
+        return False
+    return sig in _solve_batch.overloads
+
+
+_started: list[subprocess.Popen] = []
+"""The background compilation of this process, once started."""
+
+
+def compile_in_background() -> None:
+    """Start, once per process, a detached ``python -m shields.qp.compiled`` that compiles the
+    kernel into numba's cache for later processes (its output is discarded; a failure only
+    leaves the cache empty)."""
+    if _started:
+        return
+    _started.append(subprocess.Popen(
+        [sys.executable, "-m", "shields.qp.compiled"], stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
 
 
 @_jit
@@ -444,3 +492,7 @@ def _dot_batch(A, k, j, x, n):  # pragma: no cover
 def _clip(x, lo, hi):  # pragma: no cover
     """``np.clip(x, lo, hi)`` for ``lo <= hi``, NaN kept (numba's ``max`` drops a NaN)."""
     return lo if x < lo else (hi if x > hi else x)
+
+
+if __name__ == "__main__":  # python -m shields.qp.compiled: compile the kernel into the cache
+    _solve_batch(*_warm_args())
