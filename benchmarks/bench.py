@@ -173,9 +173,9 @@ def _env_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
 
 class _Steps:
     """The five envs of a configuration, stepped on the nominal policy's actions: 0 the bare
-    env, 1 the shielded one (``fast``), 2 the shield with the compiled QP (``fast`` without
-    numba), both with summary infos, 3 that one with the full info table, 4 the ``fast`` one
-    with no info table."""
+    env, 1 the shielded one (``backend="fast"``), 2 the shield with the compiled QP (``fast``
+    without numba), both with summary infos, 3 that one with the full info table, 4 the
+    ``fast`` one with no info table."""
 
     def __init__(self, n: int, model: str, cfg: BenchConfig) -> None:
         import aeroground_env
@@ -187,12 +187,13 @@ class _Steps:
         self.compiled = importlib.util.find_spec("numba") is not None
         raw = aeroground_env.parallel_env(**kwargs)
         self.shielded = CBFShield(aeroground_env.parallel_env(**kwargs),
-                                  ShieldConfig(infos="summary"))
+                                  ShieldConfig(backend="fast", infos="summary"))
         backend = "compiled" if self.compiled else "fast"
         fastest = CBFShield(aeroground_env.parallel_env(**kwargs),
                             ShieldConfig(backend=backend, infos="summary"))
         full = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(backend=backend))
-        off = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(infos="off"))
+        off = CBFShield(aeroground_env.parallel_env(**kwargs),
+                        ShieldConfig(backend="fast", infos="off"))
         self.envs = (raw, self.shielded, fastest, full, off)
         self.policy = NominalPolicy(raw)
         self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
@@ -379,8 +380,10 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
             continue
         with ctx.Pool(1) as pool:
             mpe.append(pool.apply(_mpe_worker, ((agents, 3 if agents > 50 else 20),)))
+    from shields.qp import resolve
+
     return {"machine": machine(), "config": asdict(config), "rows": rows, "mpe": mpe,
-            "derived": derived(rows, mpe)}
+            "derived": derived(rows, mpe), "auto_backend": resolve("auto")}
 
 
 def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
@@ -498,6 +501,9 @@ def table(result: dict[str, Any]) -> str:
     for key, value in d.items():
         if key not in {t[0] for t in TARGETS}:
             lines.append(f"  {key:<52} {value:10.2f}")
+    if "auto_backend" in result:
+        lines.append(f"the default QP backend 'auto' stands for '{result['auto_backend']}' here "
+                     f"(the columns name theirs)")
     m = result["machine"]
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
                  f"NumPy {m['numpy']}, SciPy {m['scipy']}")

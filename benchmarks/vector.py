@@ -48,11 +48,13 @@ import numpy as np
 import aeroground_env
 from benchmarks.bench import machine, peak_rss_mb
 from shields import CBFShield, ShieldConfig
+from shields.qp import resolve
 from train.heap import frozen_heap
 
 SHIELD = ShieldConfig(infos="summary")
-"""The shield of every shielded row: summary infos, the per-agent dicts a user's own SB3 loop
-would read (``aeroground train`` samples with ``infos="none"``, faster: docs/speed.md)."""
+"""The shield of every shielded row: the default QP backend, summary infos, the per-agent
+dicts a user's own SB3 loop would read (``aeroground train`` samples with ``infos="none"``,
+faster: docs/speed.md)."""
 
 ACCEPT_PAIRS, ACCEPT_RATIO = 3, 50.0
 """The target: ``vector_env`` at its largest B >= 50x the SuperSuit path at N = 3, shield on."""
@@ -391,7 +393,8 @@ def run(cfg: VectorBenchConfig) -> dict[str, Any]:
         floor = {"ours": imports_peak_mb(False),
                  "vmas": imports_peak_mb(True) if cfg.peers and vmas_installed() else None}
     return {"machine": machine(), "config": asdict(cfg), "rows": rows,
-            "acceptance": acceptance(rows), "vs_vmas": vs_vmas(rows), "imports_peak_mb": floor}
+            "acceptance": acceptance(rows), "vs_vmas": vs_vmas(rows), "imports_peak_mb": floor,
+            "qp_backend": resolve(SHIELD.backend)}
 
 
 def table(result: dict[str, Any]) -> str:
@@ -407,7 +410,8 @@ def table(result: dict[str, Any]) -> str:
                 "n/a" if peak is None else f"{peak:.0f}")
         lines.append("  ".join(f"{v:>13}" for v in vals))
     m, c = result["machine"], result["config"]
-    lines.append(f"random actions, max_cycles={c['max_cycles']}; best of {c['rounds']} slices "
+    lines.append(f"random actions, max_cycles={c['max_cycles']}; shield on: the default QP "
+                 f"backend ({result['qp_backend']} here); best of {c['rounds']} slices "
                  f"of {c['seconds'] / c['rounds']:.2f} s per row; vs supersuit: over the "
                  f"supersuit row ({c['copies']} copies) of the same N, model and shield; "
                  f"overhead: us per copy-step outside CBFShield step/reset (median over "
