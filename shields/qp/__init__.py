@@ -95,11 +95,15 @@ def resolve(backend: str) -> str:
     - else ``"fast"``, and where numba is installed a background process compiles the kernel
       into the cache (:func:`shields.qp.compiled.compile_in_background`), so that later
       processes take ``"compiled"`` and no step ever waits for the compiler.
+
+    The decision is written into ``$AEROGROUND_QP_AUTO``, so that the worker processes a run
+    starts afterwards (``--jobs``, SB3's subprocess envs) take the same backend.
     """
     if backend != "auto":
         return backend
     if not _auto:
         _auto.append(_decide_auto())
+        os.environ[AUTO_ENV] = _auto[0]  # worker processes started from here solve alike
     return _auto[0]
 
 

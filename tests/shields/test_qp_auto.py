@@ -64,6 +64,7 @@ def test_with_numba_auto_takes_the_cached_kernel_or_compiles_it_aside(
     monkeypatch.setattr(compiled, "compile_in_background", lambda: started.append(1))
     assert qp.resolve("auto") == ("compiled" if cached else "fast")
     assert started == ([] if cached else [1])
+    assert os.environ[qp.AUTO_ENV] == qp.resolve("auto")  # what worker processes inherit
 
 
 @pytest.mark.skipif(not HAS_NUMBA, reason="numba not installed")
