@@ -382,8 +382,9 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
             mpe.append(pool.apply(_mpe_worker, ((agents, 3 if agents > 50 else 20),)))
     from shields.qp import resolve
 
+    auto = resolve("auto")
     return {"machine": machine(), "config": asdict(config), "rows": rows, "mpe": mpe,
-            "derived": derived(rows, mpe), "auto_backend": resolve("auto")}
+            "derived": derived(rows, mpe, auto), "auto_backend": auto}
 
 
 def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
@@ -392,9 +393,22 @@ def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The figures the targets are stated in."""
+def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]],
+            auto: str = "fast") -> dict[str, Any]:
+    """The figures the targets are stated in; ``auto``: what the default backend stands for
+    (the speed issue's figures are the default's)."""
     out: dict[str, Any] = {}
+    for r in rows:
+        if r["pairs"] not in (10, 1000):
+            continue
+        compiled = auto == "compiled" and np.isfinite(r["whole_compiled_us_per_agent"])
+        tag = f"{r['model']}_N{r['pairs']}"
+        out[f"whole_default_us_per_agent_{tag}"] = r[
+            "whole_compiled_us_per_agent" if compiled else "whole_shield_us_per_agent"]
+        if r["pairs"] == 1000:
+            out[f"qp_default_us_per_agent_{tag}"] = r[
+                "compiled_us_per_agent" if compiled else "fast_us_per_agent"]
+            out[f"env_ms_{tag}"] = r["env_ms"]
     kin = {r["pairs"]: r for r in rows if r["model"] == "kinematic"}
     for model in sorted({r["model"] for r in rows}):
         mine = sorted((r for r in rows if r["model"] == model), key=lambda r: r["pairs"])
@@ -444,6 +458,9 @@ def machine() -> dict[str, Any]:
             "numpy": np.__version__, "scipy": scipy.__version__}
 
 
+_MODELS = ("kinematic", "dynamic")
+"""UAV models of the per-model targets (this module imports no env code)."""
+
 TARGETS = (
     ("fast_vs_cvxpy_N50", ">=", 300.0, "fast vs cvxpy per agent-QP, N = 50"),
     ("shield_us_per_agent_N1000", "<=", 3.0, "us per agent-QP incl. Watcher, N = 1000"),
@@ -459,6 +476,15 @@ TARGETS = (
     ("shielded_vs_env_N100", "<=", 2.0, "shielded / unshielded step, N = 100 (kinematic)"),
     ("per_agent_N1000_vs_N10", "<=", 1.5, "shield time per agent, N = 1000 vs N = 10"),
     ("peak_mb_N1000", "<=", 500.0, "peak memory at N = 1000, MB"),
+    # the speed issue (25): the default backend's figures, both models
+    *((f"whole_default_us_per_agent_{m}_N1000", "<=", 1.0,
+       f"whole shield, default backend, us per agent, N = 1000 ({m})") for m in _MODELS),
+    *((f"whole_default_us_per_agent_{m}_N10", "<=", 3.0,
+       f"whole shield, default backend, us per agent, N = 10 ({m})") for m in _MODELS),
+    *((f"qp_default_us_per_agent_{m}_N1000", "<=", 0.3,
+       f"the default backend's QP, us per agent, N = 1000 ({m})") for m in _MODELS),
+    *((f"env_ms_{m}_N1000", "<=", 4.0, f"the bare env's step, ms, N = 1000 ({m})")
+      for m in _MODELS),
 )
 
 

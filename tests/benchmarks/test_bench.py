@@ -53,3 +53,34 @@ def test_bench_outside_a_checkout_is_a_one_line_error(monkeypatch, capsys) -> No
     monkeypatch.setattr(train.cli, "__file__", "/nowhere/site-packages/train/cli.py")
     assert train.cli.main(["bench", "--quick"]) == 2
     assert "source checkout" in capsys.readouterr().err
+
+
+def test_the_speed_issues_figures_are_the_default_backends() -> None:
+    """The targets of the speed issue read the column of what "auto" stood for: compiled where
+    it did (and measured), fast otherwise; the table says met or NOT met."""
+    from benchmarks.bench import table
+
+    rows = [{"model": m, "pairs": n, "agents": 2 * n, "env_ms": 7.5, "shielded_ms": 12.0,
+             "whole_shield_us_per_agent": 2.5, "whole_compiled_us_per_agent": c,
+             "fast_us_per_agent": 0.5, "compiled_us_per_agent": 0.1, "shield_us_per_agent": 1.0,
+             "whole_full_us_per_agent": 4.0, "whole_off_us_per_agent": 2.0,
+             "summary_infos_us_per_agent": 0.4, "peak_mb": 90.0,
+             **{f"peak_mb_{setting}": 90.0 for setting in PEAK_SETTINGS}}
+            for m in ("kinematic", "dynamic") for n, c in ((10, 80.0), (1000, 0.9))]
+    compiled = derived(rows, [], "compiled")
+    assert compiled["whole_default_us_per_agent_dynamic_N1000"] == 0.9
+    assert compiled["qp_default_us_per_agent_kinematic_N1000"] == 0.1
+    fast = derived(rows, [], "fast")
+    assert fast["whole_default_us_per_agent_dynamic_N1000"] == 2.5
+    assert fast["qp_default_us_per_agent_kinematic_N1000"] == 0.5
+    rows[1]["whole_compiled_us_per_agent"] = math.nan  # compiled not measured: fast's
+    assert derived(rows, [], "compiled")["whole_default_us_per_agent_kinematic_N1000"] == 2.5
+    text = table({"rows": [], "mpe": [], "derived": compiled, "auto_backend": "compiled",
+                  "config": {"sample": 24, "slow_steps": 4},
+                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
+                              "scipy": "1"}})
+    line = {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
+    assert line["whole shield, default backend, us per agent, N = 1000 (dynamic)"].endswith(
+        "0.90  (target <= 1: met)")
+    assert line["the bare env's step, ms, N = 1000 (kinematic)"].endswith(
+        "7.50  (target <= 4: NOT met)")
