@@ -84,3 +84,15 @@ def test_the_speed_issues_figures_are_the_default_backends() -> None:
         "0.90  (target <= 1: met)")
     assert line["the bare env's step, ms, N = 1000 (kinematic)"].endswith(
         "7.50  (target <= 4: NOT met)")
+
+
+def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
+    import json
+    from pathlib import Path
+
+    from benchmarks import env_step
+
+    env_step.main([str(Path(env_step.__file__).resolve().parents[1]), "2"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["pairs"] == 2 and set(out["ms"]) == {"kinematic", "dynamic"}
+    assert all(v > 0 for v in out["ms"].values())
