@@ -117,8 +117,8 @@ def _decide_auto() -> str:
         return chosen
     if importlib.util.find_spec("numba") is None:
         return "fast"
-    try:
-        from shields.qp import compiled
+    try:  # by name, as solve() loads every backend module (they import this package)
+        compiled = importlib.import_module(_BACKEND_MODULES["compiled"])
     except ImportError:  # numba there but broken
         return "fast"
     if compiled.load_cached():
