@@ -38,6 +38,7 @@ import math
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -144,8 +145,9 @@ def compile_in_background() -> None:
     if _started:
         return
     _started.append(subprocess.Popen(
-        [sys.executable, "-m", "shields.qp.compiled"], stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        [sys.executable, "-m", "shields.qp.compiled"], cwd=Path(__file__).resolve().parents[2],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True))  # from this module's own tree, whatever the caller's path
 
 
 @_jit

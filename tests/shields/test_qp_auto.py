@@ -72,13 +72,16 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(tmp_
     """A fresh numba cache: the first process takes fast and starts the compilation; once it
     is done, the next process loads the kernel (no compilation) and takes compiled."""
     env = {k: v for k, v in os.environ.items() if k != qp.AUTO_ENV}
-    env["NUMBA_CACHE_DIR"] = str(tmp_path)
     probe = ("import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
              "c._started and c._started[0].wait(timeout=300)")
-    first = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, text=True,
+    elsewhere = tmp_path / "elsewhere"  # the background compilation runs from the package's tree
+    elsewhere.mkdir()
+    env["PYTHONPATH"] = str(ROOT)
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    first = subprocess.run([sys.executable, "-c", probe], cwd=elsewhere, env=env, text=True,
                            capture_output=True, timeout=400)
     assert first.stdout.split() == ["fast"], first.stderr
-    assert any(tmp_path.iterdir())  # the background compilation wrote the cache
+    assert any((tmp_path / "cache").iterdir())  # the background compilation wrote the cache
     check = ("import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
              "print(sum(c._solve_batch._cache_misses.values()), len(c._started))")
     second = subprocess.run([sys.executable, "-c", check], cwd=ROOT, env=env, text=True,
