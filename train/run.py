@@ -14,6 +14,7 @@ from tqdm import tqdm
 import aeroground_env
 from agents.registry import make_policy
 from shields import CBFShield
+from shields.qp import resolve
 from train.campaign import EpisodeLog, Schema
 from train.heap import frozen_heap
 from train.interrupt import Interrupted, StopRequest, TrainingInterrupted
@@ -58,7 +59,7 @@ def run_command(args: argparse.Namespace) -> int:
     policy = make_policy(args.policy, env, seed=args.seed)
     fixed = {"policy": args.policy, "shield": args.shield, "pairs": config.n_pairs,
              "uav_model": config.uav_model, "landing_time": config.landing_time,
-             "max_cycles": config.max_cycles, "backend": args.backend,
+             "max_cycles": config.max_cycles, "backend": resolve(args.backend),
              "pairwise": args.pairwise}
     with frozen_heap():  # each step's info dicts: train/heap.py
         episodes, first = _run_seeds(args, env, policy, config.max_cycles, recorder, fixed)
@@ -123,7 +124,7 @@ def _report(args: argparse.Namespace, config: Any, episodes: list[EpisodeMetrics
             "command": "run", "policy": args.policy, "shield": args.shield,
             "config": {"n_pairs": config.n_pairs, "uav_model": config.uav_model,
                        "landing_time": config.landing_time, "max_cycles": config.max_cycles,
-                       "backend": args.backend, "seed": args.seed},
+                       "backend": resolve(args.backend), "seed": args.seed},
             "summary": summary.as_dict(), "episodes": [m.as_dict() for m in episodes],
             "files": written,
         }
