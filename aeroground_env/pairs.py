@@ -82,9 +82,13 @@ class PairList:
 
 def _covers(kept: _Kept, points: Array, radius: float) -> bool:
     """Whether ``kept`` holds every pair of ``points`` (its shape) within ``radius``."""
-    moved = points - kept.points
-    delta = np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0))
-    return bool(radius + 2.0 * delta <= kept.radius)
+    return bool(radius + 2.0 * _largest_motion(points, kept.points) <= kept.radius)
+
+
+def _largest_motion(points: Array, before: Array) -> float:
+    """The largest distance any of ``points`` (P, d) moved from ``before`` (P, d)."""
+    moved = points - before
+    return float(np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0)))
 
 
 @dataclass
@@ -97,7 +101,7 @@ class _Nearest:
     bound: Array
     odometer: Array
     last: Array
-    """The points of the previous answer (P, k), from which the next step's motion is taken."""
+    """The points of the previous answer (P, d), from which the next step's motion is taken."""
     travelled: float = 0.0
     """The odometer: the largest motion of any point, summed over the answers so far, m."""
 
@@ -148,8 +152,7 @@ class NearestList:
                             np.zeros(n), np.array(points, dtype=float))
             self.queried += n
         else:
-            moved = points - kept.last
-            kept.travelled += float(np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0)))
+            kept.travelled += _largest_motion(points, kept.last)
             kept.last = np.array(points, dtype=float)
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:

@@ -346,12 +346,19 @@ def _peak(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
 def peak_in_fresh_interpreter(n: int, model: str, setting: str, cfg: BenchConfig) -> float:
     """:func:`_peak` in a new Python interpreter that imports only what it steps (a ``spawn``
     worker would first import the parent's ``__main__``, the whole command line), MB."""
-    code = ("from benchmarks.bench import BenchConfig, _peak; "
-            f"print(_peak({n}, {model!r}, {setting!r}, BenchConfig(**{asdict(cfg)!r})))")
+    return fresh_interpreter_value(
+        "from benchmarks.bench import BenchConfig, _peak; "
+        f"print(_peak({n}, {model!r}, {setting!r}, BenchConfig(**{asdict(cfg)!r})))",
+        f"the peak-memory run of {setting} at N = {n} ({model})")
+
+
+def fresh_interpreter_value(code: str, what: str) -> float:
+    """The number the Python ``code`` prints last, run in a new interpreter from the checkout's
+    root; a RuntimeError naming ``what`` (and the end of its stderr) when it fails."""
     done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
                           capture_output=True, text=True)
     if done.returncode != 0:
-        raise RuntimeError(f"the peak-memory run of {setting} at N = {n} ({model}) failed:\n"
+        raise RuntimeError(f"{what} failed:\n"
                            + "\n".join(done.stderr.strip().splitlines()[-5:]))
     return float(done.stdout.strip().splitlines()[-1])
 

@@ -34,19 +34,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from functools import partial
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
 import aeroground_env
-from benchmarks.bench import machine, peak_rss_mb
+from benchmarks.bench import fresh_interpreter_value, machine, peak_rss_mb
 from shields import CBFShield, ShieldConfig
 from shields.qp import resolve
 from train.heap import frozen_heap
@@ -279,26 +276,20 @@ def _row_peak(n: int, model: str, index: int, cfg: VectorBenchConfig) -> float:
 def row_peak_mb(n: int, model: str, index: int, cfg: VectorBenchConfig) -> float:
     """:func:`_row_peak` in a new Python interpreter (the interpreter and the row's imports
     included: the import-only figure is :func:`imports_peak_mb`), MB."""
-    return _fresh(f"from benchmarks.vector import VectorBenchConfig, _row_peak; "
-                  f"print(_row_peak({n}, {model!r}, {index}, "
-                  f"VectorBenchConfig(**{asdict(cfg)!r})))")
+    return fresh_interpreter_value(
+        f"from benchmarks.vector import VectorBenchConfig, _row_peak; "
+        f"print(_row_peak({n}, {model!r}, {index}, VectorBenchConfig(**{asdict(cfg)!r})))",
+        f"the peak-memory run of row {index} at N = {n} ({model})")
 
 
 def imports_peak_mb(vmas: bool) -> float:
     """Peak resident memory of a new interpreter that imports what every row imports (and
     VMAS when ``vmas``) and builds nothing, MB: the floor under each row's figure."""
-    return _fresh("import benchmarks.vector, aeroground_env, train.vec; "
-                  + ("import vmas; " if vmas else "")
-                  + "from benchmarks.bench import peak_rss_mb; print(peak_rss_mb())")
-
-
-def _fresh(code: str) -> float:
-    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError("a peak-memory run failed:\n"
-                           + "\n".join(done.stderr.strip().splitlines()[-5:]))
-    return float(done.stdout.strip().splitlines()[-1])
+    return fresh_interpreter_value(
+        "import benchmarks.vector, aeroground_env, train.vec; "
+        + ("import vmas; " if vmas else "")
+        + "from benchmarks.bench import peak_rss_mb; print(peak_rss_mb())",
+        "the imports-only peak-memory run")
 
 
 def measure(n: int, model: str, cfg: VectorBenchConfig) -> list[dict[str, Any]]:
