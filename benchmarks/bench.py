@@ -45,6 +45,9 @@ class BenchConfig:
     """Steps on which the slow backends run."""
     mpe_agents_max: int = 200
     """Largest agent count run with mpe2 (its step is O(N^2) in Python)."""
+    crowd_pairs: tuple[int, ...] = (1000,)
+    """Numbers N of the crowd rows (:class:`CrowdRow`: the densest room the env accepts against
+    the default one); empty: none."""
 
 
 @dataclass(frozen=True)
@@ -164,6 +167,93 @@ def _measure(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
     ))
 
 
+CROWD_MARGIN = 1.025
+"""The crowd's cells are this factor wider than the narrowest the env accepts (2 s_g)."""
+
+
+def crowd_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
+    """The env of the crowd rows: :func:`_env_kwargs` in the densest start geometry the env
+    accepts at its default safety radii, no home jitter and cells of ``CROWD_MARGIN`` x 2 s_g
+    (the tasks scale with the cell). ``EnvConfig`` refuses cell_size - 2 home_jitter <= 2 s_g
+    (episodes must start well inside the safe set), so a room 4x as dense as the default
+    (cells of 1.5 m instead of 3) is refused at these radii."""
+    from aeroground_env.config import EnvConfig
+
+    cell = round(2 * EnvConfig.s_g * CROWD_MARGIN, 3)
+    return {**_env_kwargs(n, model, cfg), "cell_size": cell, "home_jitter": 0.0}
+
+
+@dataclass(frozen=True)
+class CrowdRow:
+    """The shield's cost in the densest room the env accepts against the default room, N pairs,
+    one UAV model, stepped side by side in one process (medians over steps; the default
+    backend, summary infos)."""
+
+    pairs: int
+    model: str
+    backend: str
+    """What the default QP backend stood for."""
+    density: float
+    """Agents per m^2 of the crowd over the default room's (cell area ratio)."""
+    whole_us_per_agent: float
+    """(shielded step - bare step) / agents in the default room, us."""
+    whole_us_per_agent_crowd: float
+    """The same in the crowd, us."""
+    cost_ratio: float
+    """whole_us_per_agent_crowd / whole_us_per_agent: the shield's cost per agent, crowd over
+    default (the speed issue's target: <= 1.5)."""
+    shielded_ms: float
+    shielded_ms_crowd: float
+    step_ratio: float
+    """shielded_ms_crowd / shielded_ms: the shielded step's (env and shield) cost per agent,
+    crowd over default (the same N; target <= 1.5 as well)."""
+    rows_mean_uav: float
+    """The QP's constraint rows per UAV, mean over agents and steps, default room."""
+    rows_mean_uav_crowd: float
+    intervened_share: float
+    """Share of the filtered agents whose action the shield changed, default room."""
+    intervened_share_crowd: float
+
+
+def _measure_crowd(args: tuple[int, str, BenchConfig]) -> dict[str, Any]:
+    """One :class:`CrowdRow`, in its own process: the bare and the shielded env of the default
+    room and of the crowd (:func:`crowd_kwargs`), each step of the four in turn."""
+    import aeroground_env
+    from aeroground_env.config import EnvConfig
+    from shields import CBFShield, ShieldConfig
+    from shields.qp import resolve
+
+    n, model, cfg = args
+    shield = ShieldConfig(infos="summary")
+    rooms = (_env_kwargs(n, model, cfg), crowd_kwargs(n, model, cfg))
+    envs = _Stepper([e for kw in rooms for e in (
+        aeroground_env.parallel_env(**kw), CBFShield(aeroground_env.parallel_env(**kw), shield))])
+    for _ in range(cfg.warmup):
+        for k in range(4):
+            envs.step(k)
+    times: list[list[float]] = [[], [], [], []]
+    rows: list[list[float]] = [[], []]
+    intervened: list[list[float]] = [[], []]
+    for _ in range(cfg.steps):
+        for k in range(4):
+            times[k].append(envs.step(k))
+        for j in (0, 1):
+            summary = envs.envs[2 * j + 1].last_summary
+            rows[j].append(summary.rows_mean_uav)
+            intervened[j].append(summary.n_intervened / max(summary.n_filtered, 1))
+    ms = [1e3 * float(np.median(t)) for t in times]
+    whole = [1e3 * (ms[2 * j + 1] - ms[2 * j]) / (2 * n) for j in (0, 1)]
+    return asdict(CrowdRow(
+        pairs=n, model=model, backend=resolve(shield.backend),
+        density=(EnvConfig.cell_size / rooms[1]["cell_size"]) ** 2,
+        whole_us_per_agent=whole[0], whole_us_per_agent_crowd=whole[1],
+        cost_ratio=whole[1] / whole[0], shielded_ms=ms[1], shielded_ms_crowd=ms[3],
+        step_ratio=ms[3] / ms[1],
+        rows_mean_uav=float(np.mean(rows[0])), rows_mean_uav_crowd=float(np.mean(rows[1])),
+        intervened_share=float(np.mean(intervened[0])),
+        intervened_share_crowd=float(np.mean(intervened[1]))))
+
+
 def _env_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
     """The env of every measured setting: N pairs, the landing signal during the timed steps, an
     episode longer than the bench."""
@@ -171,15 +261,37 @@ def _env_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
                 max_cycles=10 * (cfg.steps + cfg.warmup))
 
 
-class _Steps:
-    """The five envs of a configuration, stepped on the nominal policy's actions: 0 the bare
-    env, 1 the shielded one (``backend="fast"``), 2 the shield with the compiled QP (``fast``
-    without numba), both with summary infos, 3 that one with the full info table, 4 the
-    ``fast`` one with no info table."""
+class _Stepper:
+    """Envs stepped side by side on the nominal policy's actions (one policy: the envs share
+    the config fields it reads), each from its own latest observations."""
+
+    def __init__(self, envs: Sequence[Any]) -> None:
+        from agents import NominalPolicy
+
+        self.envs = tuple(envs)
+        self.policy = NominalPolicy(self.envs[0])
+        self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
+
+    def step(self, k: int) -> float:
+        """Seconds of env k's step on its policy's actions; an episode that ended starts
+        again, untimed."""
+        env = self.envs[k]
+        if not env.agents:
+            self.current[k] = env.reset(seed=k + 1)[0]
+        actions = self.policy.act(self.current[k])
+        t0 = time.perf_counter()
+        self.current[k], *_ = env.step(actions)
+        return time.perf_counter() - t0
+
+
+class _Steps(_Stepper):
+    """The five envs of a configuration: 0 the bare env, 1 the shielded one
+    (``backend="fast"``), 2 the shield with the compiled QP (``fast`` without numba), both with
+    summary infos, 3 that one with the full info table, 4 the ``fast`` one with no info
+    table."""
 
     def __init__(self, n: int, model: str, cfg: BenchConfig) -> None:
         import aeroground_env
-        from agents import NominalPolicy
         from shields import CBFShield, ShieldConfig
         from shields.qp import solve
 
@@ -194,22 +306,9 @@ class _Steps:
         full = CBFShield(aeroground_env.parallel_env(**kwargs), ShieldConfig(backend=backend))
         off = CBFShield(aeroground_env.parallel_env(**kwargs),
                         ShieldConfig(backend="fast", infos="off"))
-        self.envs = (raw, self.shielded, fastest, full, off)
-        self.policy = NominalPolicy(raw)
-        self.current = [env.reset(seed=0)[0] for env in self.envs]  # each env's latest
+        super().__init__((raw, self.shielded, fastest, full, off))
         if self.compiled:  # compile outside the timed steps
             solve(self.shielded.qp_problem(self.policy.act(self.current[1]))[1], "compiled")
-
-    def step(self, k: int) -> float:
-        """Seconds of env k's step on its policy's actions; an episode that ended starts
-        again, untimed."""
-        env = self.envs[k]
-        if not env.agents:
-            self.current[k] = env.reset(seed=k + 1)[0]
-        actions = self.policy.act(self.current[k])
-        t0 = time.perf_counter()
-        self.current[k], *_ = env.step(actions)
-        return time.perf_counter() - t0
 
 
 def _time_qps(envs: _Steps, cfg: BenchConfig) -> dict[str, Any]:
@@ -368,7 +467,11 @@ def _mpe_worker(args: tuple[int, int]) -> dict[str, Any]:
 
 
 def run_bench(config: BenchConfig) -> dict[str, Any]:
-    """Every configuration, each in a fresh process, then the derived ratios."""
+    """Every configuration, each in a fresh process, then the derived ratios. The default QP
+    backend is resolved first, so that every worker's ``auto`` stands for the same one."""
+    from shields.qp import resolve
+
+    auto = resolve("auto")
     ctx = mp.get_context("spawn")
     rows = []
     for n in config.pairs:
@@ -378,6 +481,11 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
             for setting in PEAK_SETTINGS:
                 row[f"peak_mb_{setting}"] = peak_in_fresh_interpreter(n, model, setting, config)
             rows.append(row)
+    crowd = []
+    for n in config.crowd_pairs:
+        for model in config.models:
+            with ctx.Pool(1) as pool:
+                crowd.append(pool.apply(_measure_crowd, ((n, model, config),)))
     mpe = []
     for n in config.pairs:
         agents = 2 * n
@@ -387,11 +495,8 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
             continue
         with ctx.Pool(1) as pool:
             mpe.append(pool.apply(_mpe_worker, ((agents, 3 if agents > 50 else 20),)))
-    from shields.qp import resolve
-
-    auto = resolve("auto")
-    return {"machine": machine(), "config": asdict(config), "rows": rows, "mpe": mpe,
-            "derived": derived(rows, mpe, auto), "auto_backend": auto}
+    return {"machine": machine(), "config": asdict(config), "rows": rows, "crowd": crowd,
+            "mpe": mpe, "derived": derived(rows, mpe, auto, crowd), "auto_backend": auto}
 
 
 def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
@@ -401,10 +506,13 @@ def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
 
 
 def derived(rows: Sequence[dict[str, Any]], mpe: Sequence[dict[str, Any]],
-            auto: str = "fast") -> dict[str, Any]:
+            auto: str = "fast", crowd: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
     """The figures the targets are stated in; ``auto``: what the default backend stands for
-    (the speed issue's figures are the default's)."""
+    (the speed issue's figures are the default's); ``crowd``: :class:`CrowdRow` s."""
     out: dict[str, Any] = {}
+    for c in crowd:
+        out[f"crowd_cost_ratio_{c['model']}_N{c['pairs']}"] = c["cost_ratio"]
+        out[f"crowd_step_ratio_{c['model']}_N{c['pairs']}"] = c["step_ratio"]
     for r in rows:
         if r["pairs"] not in (10, 1000):
             continue
@@ -492,6 +600,10 @@ TARGETS = (
        f"the default backend's QP, us per agent, N = 1000 ({m})") for m in _MODELS),
     *((f"env_ms_{m}_N1000", "<=", 4.0, f"the bare env's step, ms, N = 1000 ({m})")
       for m in _MODELS),
+    *((f"crowd_cost_ratio_{m}_N1000", "<=", 1.5,
+       f"shield per agent, densest room / default, N = 1000 ({m})") for m in _MODELS),
+    *((f"crowd_step_ratio_{m}_N1000", "<=", 1.5,
+       f"shielded step per agent, densest room / default, N = 1000 ({m})") for m in _MODELS),
 )
 
 
@@ -516,6 +628,22 @@ def table(result: dict[str, Any]) -> str:
                 r["peak_mb_env"], r["peak_mb_fast"], r["peak_mb_compiled"])
         lines.append("  ".join(f"{v:>10.1f}" if isinstance(v, float) else f"{v:>10}"
                                for v in vals))
+    if result.get("crowd"):
+        lines.append("")
+        lines.append("the densest room the env accepts (no home jitter, cells of 2 s_g x "
+                     f"{CROWD_MARGIN}) against the default room, default backend:")
+        lines.append("  ".join(f"{h:>12}" for h in (
+            "N", "model", "backend", "density x", "us/ag", "us/ag crowd", "cost x",
+            "step ms", "step crowd", "step x", "rows/UAV", "rows crowd", "interv.",
+            "interv. crowd")))
+        for c in result["crowd"]:
+            vals = (c["pairs"], c["model"], c["backend"], c["density"], c["whole_us_per_agent"],
+                    c["whole_us_per_agent_crowd"], c["cost_ratio"], c["shielded_ms"],
+                    c["shielded_ms_crowd"], c["step_ratio"], c["rows_mean_uav"],
+                    c["rows_mean_uav_crowd"], c["intervened_share"],
+                    c["intervened_share_crowd"])
+            lines.append("  ".join(f"{v:>12.2f}" if isinstance(v, float) else f"{v:>12}"
+                                   for v in vals))
     lines.append("")
     lines.append("mpe2 simple_spread (continuous), same agent count:")
     for m in result["mpe"]:

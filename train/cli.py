@@ -213,6 +213,10 @@ def _add_bench(sub: Any) -> None:
     bench.add_argument("--steps", type=positive_int, default=None,
                        help="timed steps per config of the env/shield table (default 40; "
                        "--quick: 10)")
+    bench.add_argument("--crowd-pairs", type=int_list, default=None,
+                       help="values of N of the crowd rows: the shield's cost per agent in "
+                       "the densest room the env accepts against the default room (default "
+                       "1000 where --pairs has it, else none)")
     bench.add_argument("--vector", action="store_true",
                        help="also the vector-env table and the vector_env-vs-SuperSuit line "
                        "(a few minutes by default, each row's peak memory from a fresh "
@@ -442,8 +446,10 @@ def _bench(args: argparse.Namespace) -> int:
     seconds = cfg.seconds if args.vector_seconds is None else args.vector_seconds
     cfg = dataclasses.replace(cfg, models=args.models, pairs=args.vector_pairs or cfg.pairs,
                               batches=args.vector_batches or cfg.batches, seconds=seconds)
-    if any(p < 1 for p in (*pairs, *cfg.pairs)):
-        raise ValueError(f"--pairs and --vector-pairs must be positive, got {pairs}, {cfg.pairs}")
+    crowd = tuple(n for n in pairs if n == 1000) if args.crowd_pairs is None else args.crowd_pairs
+    if any(p < 1 for p in (*pairs, *cfg.pairs, *crowd)):
+        raise ValueError(f"--pairs, --vector-pairs and --crowd-pairs must be positive, got "
+                         f"{pairs}, {cfg.pairs}, {crowd}")
     if any(b < 1 for b in cfg.batches):
         raise ValueError(f"--vector-batches must be positive, got {cfg.batches}")
     if cfg.seconds <= 0:
@@ -451,7 +457,7 @@ def _bench(args: argparse.Namespace) -> int:
     payload: dict[str, Any] = {}
     texts = []
     if not args.vector_only:
-        payload = run_bench(BenchConfig(pairs=pairs, models=args.models,
+        payload = run_bench(BenchConfig(pairs=pairs, models=args.models, crowd_pairs=crowd,
                                         steps=args.steps or (10 if quick else 40)))
         texts.append(table(payload))
     if args.vector or args.vector_only:

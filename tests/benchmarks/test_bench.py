@@ -9,8 +9,11 @@ from benchmarks.bench import (
     PEAK_SETTINGS,
     BenchConfig,
     _measure,
+    _measure_crowd,
+    crowd_kwargs,
     derived,
     peak_in_fresh_interpreter,
+    table,
 )
 
 
@@ -58,8 +61,6 @@ def test_bench_outside_a_checkout_is_a_one_line_error(monkeypatch, capsys) -> No
 def test_the_speed_issues_figures_are_the_default_backends() -> None:
     """The targets of the speed issue read the column of what "auto" stood for: compiled where
     it did (and measured), fast otherwise; the table says met or NOT met."""
-    from benchmarks.bench import table
-
     rows = [{"model": m, "pairs": n, "agents": 2 * n, "env_ms": 7.5, "shielded_ms": 12.0,
              "whole_shield_us_per_agent": 2.5, "whole_compiled_us_per_agent": c,
              "fast_us_per_agent": 0.5, "compiled_us_per_agent": 0.1, "shield_us_per_agent": 1.0,
@@ -96,3 +97,42 @@ def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert out["pairs"] == 2 and set(out["ms"]) == {"kinematic", "dynamic"}
     assert all(v > 0 for v in out["ms"].values())
+
+
+def test_the_crowd_is_the_densest_room_the_env_accepts() -> None:
+    """The crowd rows' room: the env accepts it, a room within 2.5 % of it at its radii (cells of
+    2 s_g, or the default home jitter) is refused, and it holds the same N in less than
+    half the default room's area; the row gives every figure and the target reads its ratio."""
+    import dataclasses
+
+    import pytest
+
+    import aeroground_env
+    from aeroground_env.config import EnvConfig
+
+    cfg = BenchConfig(pairs=(2,), models=("kinematic",), steps=3, warmup=2, crowd_pairs=(4,))
+    kwargs = crowd_kwargs(4, "kinematic", cfg)
+    crowd = aeroground_env.parallel_env(**kwargs).unwrapped.config
+    for denser in ({"cell_size": 2 * crowd.s_g},
+                   {"home_jitter": EnvConfig.home_jitter}):
+        with pytest.raises(ValueError, match="cell_size"):
+            dataclasses.replace(crowd, **denser)
+    row = _measure_crowd((4, "kinematic", cfg))
+    assert row["density"] == pytest.approx((EnvConfig.cell_size / crowd.cell_size) ** 2)
+    assert row["density"] > 2
+    for key in ("shielded_ms", "shielded_ms_crowd", "rows_mean_uav", "rows_mean_uav_crowd"):
+        assert row[key] > 0, key
+    assert row["cost_ratio"] == pytest.approx(row["whole_us_per_agent_crowd"]
+                                              / row["whole_us_per_agent"])
+    assert row["step_ratio"] == pytest.approx(row["shielded_ms_crowd"] / row["shielded_ms"])
+    row = {**row, "pairs": 1000, "cost_ratio": 1.7, "step_ratio": 1.2}
+    text = table({"rows": [], "crowd": [row], "mpe": [], "derived": derived([], [], "fast", [row]),
+                  "config": {"sample": 24, "slow_steps": 4},
+                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
+                              "scipy": "1"}})
+    assert "densest room / default, N = 1000 (kinematic)" in text
+    line = {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
+    assert line["shield per agent, densest room / default, N = 1000 (kinematic)"].endswith(
+        "1.70  (target <= 1.5: NOT met)")
+    assert line["shielded step per agent, densest room / default, N = 1000 (kinematic)"
+                ].endswith("1.20  (target <= 1.5: met)")
