@@ -222,6 +222,27 @@ class StepForecast:
     plan: UgvPlan | None = None
 
 
+RADIX_AGENTS = 1 << 16
+"""Agent counts up to this sort their rows' owners as ``uint16``, which NumPy's stable sort
+orders by radix (:func:`urgency_order`)."""
+
+
+def urgency_order(agent: Array, h: Array, other: Array, n_agents: int) -> Array:
+    """``np.lexsort((other, h, agent))``, the same permutation, faster: rows (P,) by owner, each
+    owner's by ``h`` and ties by ``other``. Sorts ``h`` and then the owners (a stable radix sort
+    of ``uint16`` s), which is lexsort's order wherever no owner has two rows of equal ``h``;
+    where one has (or NaN, or 0 and -0), or there are more than :data:`RADIX_AGENTS` agents, it
+    is lexsort. -> (P,) indices."""
+    if n_agents > RADIX_AGENTS:
+        return np.lexsort((other, h, agent))
+    order = np.argsort(h)
+    order = order[np.argsort(agent.astype(np.uint16).take(order), kind="stable")]
+    sorted_h, owner = h.take(order), agent.take(order)
+    if np.any((owner[1:] == owner[:-1]) & ~(sorted_h[1:] > sorted_h[:-1])):
+        return np.lexsort((other, h, agent))
+    return order
+
+
 def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
           escape: Array, h: Array, limit: Array,
           step: int | Array) -> tuple[ConstraintData, Array]:
@@ -232,7 +253,7 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     n_agents = len(limit)
     per_agent = np.bincount(agent, minlength=n_agents)
     slots = int(np.minimum(per_agent, limit).max(initial=0))  # the most any agent keeps
-    order = np.lexsort((other, h, agent))
+    order = urgency_order(agent, h, other, n_agents)
     start = np.cumsum(per_agent) - per_agent
     owner = agent[order]
     rank = np.arange(len(order)) - start[owner]

@@ -428,3 +428,27 @@ def test_a_flying_kinematic_neighbours_box_bounds_its_flight_and_ride() -> None:
             alone = moved[: len(flight) - lag]
             assert np.all(alone <= half[0] + 1e-12)
             assert alone.min(axis=1).max() >= half[0] - 1e-12
+
+
+@pytest.mark.parametrize("case", ["distinct", "ties", "nan_and_signed_zero", "many_agents"])
+def test_urgency_order_is_lexsorts_permutation(case: str) -> None:
+    """The rows' order by owner, urgency and neighbour (``constraints.urgency_order``, which
+    sorts urgency and then the owners by radix) is ``np.lexsort``'s to the index: with distinct
+    urgencies, with owners holding equal ones (broken by neighbour), with NaN and -0.0 beside 0,
+    and with more agents than the radix path takes."""
+    from shields.constraints import RADIX_AGENTS, urgency_order
+
+    rng = np.random.default_rng(7)
+    n_agents = RADIX_AGENTS + 5 if case == "many_agents" else 300
+    rows = 5000
+    agent = rng.integers(0, n_agents, rows)
+    other = rng.integers(0, n_agents, rows)
+    h = rng.normal(size=rows)
+    if case == "ties":
+        h = np.round(h, 1)  # every owner with a few rows holds equal urgencies
+    elif case == "nan_and_signed_zero":
+        h[rng.choice(rows, 300, replace=False)] = np.nan
+        h[rng.choice(rows, 300, replace=False)] = 0.0
+        h[rng.choice(rows, 300, replace=False)] = -0.0
+    np.testing.assert_array_equal(urgency_order(agent, h, other, n_agents),
+                                  np.lexsort((other, h, agent)))
