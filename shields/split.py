@@ -143,6 +143,19 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     return np.column_stack([free[:p], free[p:], np.clip(1.0 - walls / limit, 0.0, 1.0)])
 
 
+def least_climb(limits: EscapeLimits, state: WorldState, kappa: float) -> Array:
+    """(P,) the least vertical speed each UAV's landing funnel asks for at rate ``kappa``
+    against a platform moving at ``platform_speed``; -inf for a docked UAV (m/s). One value per
+    UAV (P pairs), gathered by :func:`escape` for its rows."""
+    rel = state.uav_pos - np.column_stack([state.ugv_pose[:, :2],
+                                           np.full(state.n_pairs, limits.platform_height)])
+    fun = landing_funnel(rel, np.zeros((state.n_pairs, 2)), limits.alpha, limits.beta,
+                         limits.gamma)
+    slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
+    climb = -kappa * fun.h + slope * limits.platform_speed
+    return np.where(state.landed, -np.inf, climb)
+
+
 def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array,
            direction: Array) -> tuple[Array, Array]:
     """Two largest speeds (P,) of ``agent`` (P,) at ``x`` (P, d) along ``direction`` (P, d):
@@ -166,14 +179,7 @@ def escape(limits: EscapeLimits, state: WorldState, agent: Array, x: Array,
             lo[uav, 2] = -speed[uav, 0]
         lo[~uav, 2:] = hi[~uav, 2:] = 0.0
         if floor and uav.any():  # the funnel's least climb
-            i = agent[uav] % n
-            rel = state.uav_pos[i] - np.column_stack([state.ugv_pose[i, :2],
-                                                      np.full(len(i), limits.platform_height)])
-            fun = landing_funnel(rel, np.zeros((len(i), 2)), limits.alpha, limits.beta,
-                                 limits.gamma)
-            slope = np.hypot(fun.grad[:, 0], fun.grad[:, 1])
-            climb = -kappa * fun.h + slope * limits.platform_speed
-            climb = np.where(state.landed[i], -np.inf, climb)
+            climb = least_climb(limits, state, kappa).take(agent[uav])
             lo[uav, 2] = np.minimum(np.maximum(lo[uav, 2], climb), hi[uav, 2])
         out.append(row_sum(np.maximum(direction * hi, direction * lo)))
     return out[0], out[1]
