@@ -46,8 +46,8 @@ class BenchConfig:
     mpe_agents_max: int = 200
     """Largest agent count run with mpe2 (its step is O(N^2) in Python)."""
     crowd_pairs: tuple[int, ...] = (1000,)
-    """Numbers N of the crowd rows (:class:`CrowdRow`: the densest room the env accepts against
-    the default one); empty: none."""
+    """Numbers N of the crowd rows (:class:`CrowdRow`: a room near the densest the env accepts,
+    :func:`crowd_kwargs`, against the default one); empty: none."""
 
 
 @dataclass(frozen=True)
@@ -172,11 +172,12 @@ CROWD_MARGIN = 1.025
 
 
 def crowd_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
-    """The env of the crowd rows: :func:`_env_kwargs` in the densest start geometry the env
-    accepts at its default safety radii, no home jitter and cells of ``CROWD_MARGIN`` x 2 s_g
-    (the tasks scale with the cell). ``EnvConfig`` refuses cell_size - 2 home_jitter <= 2 s_g
-    (episodes must start well inside the safe set), so a room 4x as dense as the default
-    (cells of 1.5 m instead of 3) is refused at these radii."""
+    """The env of the crowd rows: :func:`_env_kwargs` near the densest start geometry the env
+    accepts at its default safety radii: no home jitter and cells of ``CROWD_MARGIN`` x 2 s_g,
+    2.05 m, 2.14x the default density (the tasks scale with the cell). ``EnvConfig`` refuses
+    cell_size - 2 home_jitter <= 2 s_g (episodes must start well inside the safe set): the
+    limit is 2.25x the default density, and a room 4x as dense (cells of 1.5 m instead of 3) is
+    refused at these radii."""
     from aeroground_env.config import EnvConfig
 
     cell = round(2 * EnvConfig.s_g * CROWD_MARGIN, 3)
@@ -185,7 +186,7 @@ def crowd_kwargs(n: int, model: str, cfg: BenchConfig) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class CrowdRow:
-    """The shield's cost in the densest room the env accepts against the default room, N pairs,
+    """The shield's cost in the crowd (:func:`crowd_kwargs`) against the default room, N pairs,
     one UAV model, stepped side by side in one process (medians over steps; the default
     backend, summary infos)."""
 
@@ -601,9 +602,9 @@ TARGETS = (
     *((f"env_ms_{m}_N1000", "<=", 4.0, f"the bare env's step, ms, N = 1000 ({m})")
       for m in _MODELS),
     *((f"crowd_cost_ratio_{m}_N1000", "<=", 1.5,
-       f"shield per agent, densest room / default, N = 1000 ({m})") for m in _MODELS),
+       f"shield per agent, crowd (2.14x dense) / default, N = 1000 ({m})") for m in _MODELS),
     *((f"crowd_step_ratio_{m}_N1000", "<=", 1.5,
-       f"shielded step per agent, densest room / default, N = 1000 ({m})") for m in _MODELS),
+       f"shielded step per agent, crowd / default, N = 1000 ({m})") for m in _MODELS),
 )
 
 
@@ -630,8 +631,9 @@ def table(result: dict[str, Any]) -> str:
                                for v in vals))
     if result.get("crowd"):
         lines.append("")
-        lines.append("the densest room the env accepts (no home jitter, cells of 2 s_g x "
-                     f"{CROWD_MARGIN}) against the default room, default backend:")
+        lines.append("the crowd (no home jitter, cells of 2 s_g x "
+                     f"{CROWD_MARGIN}, 2.5 % above the narrowest the env accepts) against the "
+                     "default room, default backend:")
         lines.append("  ".join(f"{h:>12}" for h in (
             "N", "model", "backend", "density x", "us/ag", "us/ag crowd", "cost x",
             "step ms", "step crowd", "step x", "rows/UAV", "rows crowd", "interv.",

@@ -226,14 +226,18 @@ RADIX_AGENTS = 1 << 16
 """Agent counts up to this sort their rows' owners as ``uint16``, which NumPy's stable sort
 orders by radix (:func:`urgency_order`)."""
 
+RADIX_ROWS = 1024
+"""Fewer rows than this are ordered by ``np.lexsort`` itself, which is faster there."""
+
 
 def urgency_order(agent: Array, h: Array, other: Array, n_agents: int) -> Array:
-    """``np.lexsort((other, h, agent))``, the same permutation, faster: rows (P,) by owner, each
-    owner's by ``h`` and ties by ``other``. Sorts ``h`` and then the owners (a stable radix sort
-    of ``uint16`` s), which is lexsort's order wherever no owner has two rows of equal ``h``;
-    where one has (or NaN, or 0 and -0), or there are more than :data:`RADIX_AGENTS` agents, it
-    is lexsort. -> (P,) indices."""
-    if n_agents > RADIX_AGENTS:
+    """``np.lexsort((other, h, agent))``, the same permutation, faster on many rows: rows (P,)
+    by owner ``agent`` (integers in [0, n_agents), as :func:`pack` has them), each owner's by
+    ``h`` and ties by ``other``. Sorts ``h`` and then the owners (a stable radix sort of
+    ``uint16`` s), which is lexsort's order wherever no owner has two rows of equal ``h``; where
+    one has (or NaN, or 0 and -0), below :data:`RADIX_ROWS` rows or above :data:`RADIX_AGENTS`
+    agents, it is lexsort. -> (P,) indices."""
+    if n_agents > RADIX_AGENTS or len(h) < RADIX_ROWS:
         return np.lexsort((other, h, agent))
     order = np.argsort(h)
     order = order[np.argsort(agent.astype(np.uint16).take(order), kind="stable")]

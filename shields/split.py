@@ -144,9 +144,9 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
 
 
 def least_climb(limits: EscapeLimits, state: WorldState, kappa: float) -> Array:
-    """(P,) the least vertical speed each UAV's landing funnel asks for at rate ``kappa``
+    """(N,) the least vertical speed each UAV's landing funnel asks for at rate ``kappa``
     against a platform moving at ``platform_speed``; -inf for a docked UAV (m/s). One value per
-    UAV (P pairs), gathered by :func:`escape` for its rows."""
+    UAV (N pairs), gathered by :func:`escape` for its rows."""
     rel = state.uav_pos - np.column_stack([state.ugv_pose[:, :2],
                                            np.full(state.n_pairs, limits.platform_height)])
     fun = landing_funnel(rel, np.zeros((state.n_pairs, 2)), limits.alpha, limits.beta,

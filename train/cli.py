@@ -194,6 +194,11 @@ def _add_stress(sub: Any) -> None:
     stress.set_defaults(func=_stress)
 
 
+def _int_list_or_none(text: str) -> tuple[int, ...]:
+    """``int_list``, or ``none`` for the empty list."""
+    return () if text.strip().lower() == "none" else int_list(text)
+
+
 def _add_bench(sub: Any) -> None:
     """The ``bench`` command."""
     bench = sub.add_parser("bench", help="speed of the env and the shield vs N, vs mpe2, and of "
@@ -213,10 +218,11 @@ def _add_bench(sub: Any) -> None:
     bench.add_argument("--steps", type=positive_int, default=None,
                        help="timed steps per config of the env/shield table (default 40; "
                        "--quick: 10)")
-    bench.add_argument("--crowd-pairs", type=int_list, default=None,
-                       help="values of N of the crowd rows: the shield's cost per agent in "
-                       "the densest room the env accepts against the default room (default "
-                       "1000 where --pairs has it, else none)")
+    bench.add_argument("--crowd-pairs", type=_int_list_or_none, default=None,
+                       help="values of N of the crowd rows, or 'none': the shield's cost per "
+                       "agent in a room 2.14x the default density (no home jitter, cells 2.5%% "
+                       "above the narrowest the env accepts) against the default room "
+                       "(default 1000 where --pairs has it, else none)")
     bench.add_argument("--vector", action="store_true",
                        help="also the vector-env table and the vector_env-vs-SuperSuit line "
                        "(a few minutes by default, each row's peak memory from a fresh "
@@ -446,7 +452,8 @@ def _bench(args: argparse.Namespace) -> int:
     seconds = cfg.seconds if args.vector_seconds is None else args.vector_seconds
     cfg = dataclasses.replace(cfg, models=args.models, pairs=args.vector_pairs or cfg.pairs,
                               batches=args.vector_batches or cfg.batches, seconds=seconds)
-    crowd = tuple(n for n in pairs if n == 1000) if args.crowd_pairs is None else args.crowd_pairs
+    crowd = tuple(dict.fromkeys(  # each N once
+        (n for n in pairs if n == 1000) if args.crowd_pairs is None else args.crowd_pairs))
     if any(p < 1 for p in (*pairs, *cfg.pairs, *crowd)):
         raise ValueError(f"--pairs, --vector-pairs and --crowd-pairs must be positive, got "
                          f"{pairs}, {cfg.pairs}, {crowd}")

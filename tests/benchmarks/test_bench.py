@@ -99,10 +99,11 @@ def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
     assert all(v > 0 for v in out["ms"].values())
 
 
-def test_the_crowd_is_the_densest_room_the_env_accepts() -> None:
-    """The crowd rows' room: the env accepts it, a room within 2.5 % of it at its radii (cells of
-    2 s_g, or the default home jitter) is refused, and it holds the same N in less than
-    half the default room's area; the row gives every figure and the target reads its ratio."""
+def test_the_crowd_is_near_the_densest_room_the_env_accepts() -> None:
+    """The crowd rows' room: the env accepts it, and refuses cells of 2 s_g (2.5 % narrower,
+    the limit) and the default home jitter at its radii; it holds the same N in less than half
+    the default room's area; the row gives every figure and the target reads its ratio; and
+    ``--crowd-pairs none`` asks for no crowd rows."""
     import dataclasses
 
     import pytest
@@ -130,9 +131,12 @@ def test_the_crowd_is_the_densest_room_the_env_accepts() -> None:
                   "config": {"sample": 24, "slow_steps": 4},
                   "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
                               "scipy": "1"}})
-    assert "densest room / default, N = 1000 (kinematic)" in text
     line = {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
-    assert line["shield per agent, densest room / default, N = 1000 (kinematic)"].endswith(
+    assert line["shield per agent, crowd (2.14x dense) / default, N = 1000 (kinematic)"].endswith(
         "1.70  (target <= 1.5: NOT met)")
-    assert line["shielded step per agent, densest room / default, N = 1000 (kinematic)"
+    assert line["shielded step per agent, crowd / default, N = 1000 (kinematic)"
                 ].endswith("1.20  (target <= 1.5: met)")
+    import train.cli
+
+    args = train.cli.build_parser().parse_args(["bench", "--crowd-pairs", "none"])
+    assert args.crowd_pairs == ()

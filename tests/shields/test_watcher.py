@@ -430,25 +430,63 @@ def test_a_flying_kinematic_neighbours_box_bounds_its_flight_and_ride() -> None:
             assert alone.min(axis=1).max() >= half[0] - 1e-12
 
 
-@pytest.mark.parametrize("case", ["distinct", "ties", "nan_and_signed_zero", "many_agents"])
-def test_urgency_order_is_lexsorts_permutation(case: str) -> None:
+URGENCY_CASES = {  # case: (agents, rows, whether the radix path answers)
+    "distinct": (300, 5000, True), "ties_across_owners": (300, 5000, True),
+    "largest_radix_agents": (1 << 16, 5000, True), "ties_within_owners": (300, 5000, False),
+    "nan_and_signed_zero": (300, 5000, False), "too_many_agents": ((1 << 16) + 1, 5000, False),
+    "no_rows": (300, 0, False), "one_row": (300, 1, False), "few_rows": (300, 1023, False)}
+
+
+@pytest.mark.parametrize("case", sorted(URGENCY_CASES))
+def test_urgency_order_is_lexsorts_permutation(case: str, monkeypatch) -> None:
     """The rows' order by owner, urgency and neighbour (``constraints.urgency_order``, which
     sorts urgency and then the owners by radix) is ``np.lexsort``'s to the index: with distinct
-    urgencies, with owners holding equal ones (broken by neighbour), with NaN and -0.0 beside 0,
-    and with more agents than the radix path takes."""
-    from shields.constraints import RADIX_AGENTS, urgency_order
+    urgencies, with equal ones on different owners (a shared row's two agents), the largest
+    owner the radix path takes, and where lexsort answers (owners holding equal urgencies, NaN
+    and -0.0 beside 0, more agents than the radix path takes, fewer rows than it is worth);
+    the radix cases are answered without lexsort."""
+    from shields.constraints import RADIX_ROWS, urgency_order
 
+    n_agents, rows, radix = URGENCY_CASES[case]
     rng = np.random.default_rng(7)
-    n_agents = RADIX_AGENTS + 5 if case == "many_agents" else 300
-    rows = 5000
     agent = rng.integers(0, n_agents, rows)
     other = rng.integers(0, n_agents, rows)
     h = rng.normal(size=rows)
-    if case == "ties":
-        h = np.round(h, 1)  # every owner with a few rows holds equal urgencies
+    if case == "ties_across_owners":
+        h[1::2] = h[::2]
+        agent[1::2] = (agent[::2] + 1) % n_agents
+    elif case == "largest_radix_agents":
+        agent[:10] = n_agents - 1
+    elif case == "ties_within_owners":
+        h = np.round(h, 1)
     elif case == "nan_and_signed_zero":
         h[rng.choice(rows, 300, replace=False)] = np.nan
         h[rng.choice(rows, 300, replace=False)] = 0.0
         h[rng.choice(rows, 300, replace=False)] = -0.0
-    np.testing.assert_array_equal(urgency_order(agent, h, other, n_agents),
-                                  np.lexsort((other, h, agent)))
+    assert (rows >= RADIX_ROWS) == (case not in ("no_rows", "one_row", "few_rows"))
+    expected = np.lexsort((other, h, agent))
+    if radix:
+        monkeypatch.setattr(np, "lexsort", lambda *a: pytest.fail("lexsort was called"))
+    np.testing.assert_array_equal(urgency_order(agent, h, other, n_agents), expected)
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_least_climb_is_each_uavs_own_funnel(make_state, model: str) -> None:
+    """The funnel's least climb that escape speeds gather per row (``split.least_climb``) is,
+    for every UAV, the climb of its own funnel against its own platform at the walls' rate
+    (-inf once docked), evaluated on that UAV alone."""
+    from shields import split
+    from shields.barriers import landing_funnel
+
+    cfg = EnvConfig(n_pairs=12, uav_model=model)
+    ws = make_state(cfg, np.random.default_rng(5), spread=0.3)
+    ws = dataclasses.replace(ws, landed=np.arange(12) % 4 == 0)
+    limits = Watcher(cfg).escape_limits
+    climb = split.least_climb(limits, ws, limits.kappa)
+    assert climb.shape == (12,)
+    for i in range(12):
+        rel = ws.uav_pos[i] - np.array([*ws.ugv_pose[i, :2], limits.platform_height])
+        fun = landing_funnel(rel[None], np.zeros((1, 2)), limits.alpha, limits.beta,
+                             limits.gamma)
+        own = -limits.kappa * fun.h[0] + np.hypot(*fun.grad[0, :2]) * limits.platform_speed
+        assert climb[i] == (-np.inf if ws.landed[i] else pytest.approx(own, abs=1e-12)), i
