@@ -22,7 +22,9 @@ its agent (:mod:`aeroground_env.infos`, a docked UAV's from its row of the step'
 dicts built when the step returns; a subclass adds its keys through :meth:`BatchedVecEnv.
 _extend_infos` (the shield's, :class:`shields.vec.ShieldedVecEnv`). On a copy's last step every
 slot also gets ``final_info``, ``terminal_observation`` and, when the time limit cut it,
-``TimeLimit.truncated``.
+``TimeLimit.truncated``. With ``infos="none"`` the agents' dicts are empty (those keys stay):
+readers take the step's arrays (:attr:`BatchedVecEnv.last_outcome`), and the step saves
+building B * 2N dicts (two fifths of an unshielded step at N = 3, B = 1024; docs/speed.md).
 
 This env is the world's face; it builds no shield (the env package imports nothing above it):
 ``aeroground_env.vector_env(..., shield=ShieldConfig())`` asks the shield for its vector env.
@@ -113,6 +115,10 @@ class StepOutcome:
     collisions: Array
 
 
+INFO_LEVELS: tuple[str, ...] = ("env", "none")
+"""The bare batched env's ``infos``: the env's info dict per slot, or empty dicts."""
+
+
 class BatchedVecEnv(CopySlotsVecEnv):
     """SB3 ``VecEnv`` of B AeroGround copies stepped as one world (module docstring).
 
@@ -124,11 +130,18 @@ class BatchedVecEnv(CopySlotsVecEnv):
     landing_window : (low, high) s: each episode's signal time drawn uniformly from it by the
         copy's own generator (reseeded with the copy's seed), as
         :class:`train.training_env.RandomLandingTime`; None: ``config.landing_time``.
+    infos : ``"env"``, every slot's info dict is its agent's env info; ``"none"``, empty dicts
+        (the copy keys at an episode's end stay), the step's arrays in :attr:`last_outcome`.
     """
 
     def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None,
-                 landing_window: tuple[float, float] | None = None) -> None:
+                 landing_window: tuple[float, float] | None = None, infos: str = "env") -> None:
         num_envs = self.check_copies(num_envs)
+        if infos not in INFO_LEVELS:
+            raise ValueError(f"infos must be one of {INFO_LEVELS}, got {infos!r}")
+        self.infos = infos
+        self.last_outcome: StepOutcome | None = None
+        """The last step's arrays behind the infos (world numbering); None before one."""
         if landing_window is not None and not 0.0 <= landing_window[0] <= landing_window[1]:
             raise ValueError(f"landing_window needs 0 <= low <= high, got {landing_window}")
         self.world = World(config, num_envs)
@@ -252,6 +265,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         outcome = StepOutcome(EnvInfoArrays(counts, error, env_clipped, landed, landed_at),
                               new_contacts, ended, last, policy.clipped, self._return.copy(),
                               self._collisions.copy())
+        self.last_outcome = outcome
         infos = self._slot_infos(outcome, acting, term, trunc)
         self._acting = still
         if len(ending):
@@ -305,7 +319,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
     def _builds_infos(self) -> bool:
         """Whether each agent's info dict is built (False: empty dicts; readers take the
         arrays)."""
-        return True
+        return self.infos != "none"
 
     # ---------------------------------------------------------------------------------------------
     def _episode_options(self, copy: int, options: dict[str, Any] | None) -> tuple[float, bool]:

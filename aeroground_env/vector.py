@@ -285,7 +285,7 @@ def _make_copy(env_kwargs: dict[str, Any]) -> ParallelEnv:
 
 
 def vector_env(num_envs: int, *, shield: Any = None, seed: int | None = None,
-               **env_kwargs: Any) -> VecEnv:
+               infos: str | None = None, **env_kwargs: Any) -> VecEnv:
     """SB3 vector env of ``num_envs`` AeroGround copies, one slot per (copy, agent).
 
     Parameters
@@ -294,6 +294,9 @@ def vector_env(num_envs: int, *, shield: Any = None, seed: int | None = None,
     shield : None, the plain env; a ``shields.ShieldConfig``: every copy shielded, by the
         builder the shield names (``vector_env_entry_point``: :func:`shields.vec.vector_env`).
     seed : copy i is reset with ``seed + i`` at the first ``reset()`` (None: a random base).
+    infos : the plain batched env's info dicts (:data:`aeroground_env.batched.INFO_LEVELS`):
+        ``"env"`` (None: the default), each agent's env info; ``"none"``, empty dicts, the step's
+        arrays in ``last_outcome``. A shield's come from its ``ShieldConfig.infos``.
     env_kwargs : EnvConfig fields and/or ``config=EnvConfig(...)`` (and ``render_mode``), as for
         :func:`aeroground_env.parallel_env`; bad ones raise the env's own error.
 
@@ -304,11 +307,17 @@ def vector_env(num_envs: int, *, shield: Any = None, seed: int | None = None,
     ``AeroGroundVecEnv(env_fn, num_envs, seed)``.
     """
     if shield is not None:
+        if infos is not None:
+            raise ValueError(f"infos={infos!r} is the plain env's: a shielded vector env's infos "
+                             f"are its ShieldConfig.infos ({shield.infos!r})")
         return _shielded_builder(shield)(num_envs, shield=shield, seed=seed, **env_kwargs)
     if env_kwargs.get("render_mode") is None:
         from aeroground_env.batched import BatchedVecEnv
 
         config = AeroGroundEnv(**{k: v for k, v in env_kwargs.items()
                                   if k != "render_mode"}).config
-        return BatchedVecEnv(config, num_envs, seed=seed)
+        return BatchedVecEnv(config, num_envs, seed=seed, infos=infos or "env")
+    if infos not in (None, "env"):
+        raise ValueError(f"infos={infos!r} needs the batched env, which has no render_mode "
+                         f"(got render_mode={env_kwargs['render_mode']!r})")
     return AeroGroundVecEnv(partial(_make_copy, dict(env_kwargs)), num_envs, seed=seed)

@@ -69,6 +69,46 @@ def test_vector_env_is_the_bare_batched_world_without_a_shield() -> None:
         aeroground_env.vector_env(2, shield="on", n_pairs=2)
 
 
+def test_infos_none_steps_alike_with_empty_dicts_and_the_arrays_behind_them() -> None:
+    """``vector_env(B, infos="none")``: the same observations, rewards and dones as the default;
+    each slot's dict is empty but for the keys of its copy's end (``final_info``,
+    ``terminal_observation``, ``TimeLimit.truncated``, as the default has them), and the step's
+    arrays (``last_outcome``) rebuild the default's env infos exactly."""
+    from aeroground_env.infos import env_infos
+
+    kwargs = dict(n_pairs=3, uav_model="kinematic", landing_time=0.5, max_cycles=60, seed=3)
+    full, bare = aeroground_env.vector_env(2, **kwargs), aeroground_env.vector_env(
+        2, infos="none", **kwargs)
+    assert bare.last_outcome is None
+    rng = np.random.default_rng(1)
+    full.reset(), bare.reset()
+    ends = 0
+    for t in range(130):
+        actions = rng.uniform(-1.0, 1.0, (full.num_envs, 3)).astype(np.float32)
+        obs, rewards, dones, infos = full.step(actions)
+        obs_b, rewards_b, dones_b, infos_b = bare.step(actions)
+        np.testing.assert_array_equal(obs, obs_b, err_msg=f"step {t}")
+        np.testing.assert_array_equal(rewards, rewards_b, err_msg=f"step {t}")
+        np.testing.assert_array_equal(dones, dones_b, err_msg=f"step {t}")
+        rebuilt = env_infos(bare.last_outcome.arrays, bare._slot_agent)
+        for slot, (info, info_b) in enumerate(zip(infos, infos_b, strict=True)):
+            end_keys = {"final_info", "terminal_observation", "TimeLimit.truncated"}
+            assert set(info_b) == set(info) & end_keys, f"step {t} slot {slot}"
+            same({k: info[k] for k in ENV_INFO_KEYS}, rebuilt[slot], f"step {t} slot {slot}")
+            if "terminal_observation" in info_b:
+                same(info_b["terminal_observation"], info["terminal_observation"], f"{t} {slot}")
+        ends += int(dones.any())
+    assert ends >= 2  # both copies' time limits came, with their end keys
+    with pytest.raises(ValueError, match="infos must be one of"):
+        aeroground_env.vector_env(2, infos="summary", n_pairs=2)
+    from shields import ShieldConfig
+
+    with pytest.raises(ValueError, match=r"ShieldConfig\.infos"):
+        aeroground_env.vector_env(2, infos="none", shield=ShieldConfig(), n_pairs=2)
+    with pytest.raises(ValueError, match="render_mode"):
+        aeroground_env.vector_env(2, infos="none", render_mode="rgb_array", n_pairs=2)
+
+
 def test_bad_actions_name_the_slot() -> None:
     _, batched, _ = _pair("kinematic")
     batched.reset()

@@ -140,3 +140,15 @@ def test_the_crowd_is_near_the_densest_room_the_env_accepts() -> None:
 
     args = train.cli.build_parser().parse_args(["bench", "--crowd-pairs", "none"])
     assert args.crowd_pairs == ()
+
+
+def test_vector_infos_script_times_every_setting(capsys) -> None:
+    import json
+
+    from benchmarks import vector_infos
+
+    vector_infos.main(["2", "1"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert {(r["model"], r["setting"]) for r in rows} == {
+        (m, s) for m in ("kinematic", "dynamic") for s, _ in vector_infos.settings()}
+    assert all(r["ms"] > 0 and r["agent_steps_per_s"] > 0 for r in rows)
