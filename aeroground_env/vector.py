@@ -309,7 +309,7 @@ def vector_env(num_envs: int, *, shield: Any = None, seed: int | None = None,
     if shield is not None:
         if infos is not None:
             raise ValueError(f"infos={infos!r} is the plain env's: a shielded vector env's infos "
-                             f"are its ShieldConfig.infos ({shield.infos!r})")
+                             f"are its ShieldConfig.infos ({getattr(shield, 'infos', None)!r})")
         return _shielded_builder(shield)(num_envs, shield=shield, seed=seed, **env_kwargs)
     if env_kwargs.get("render_mode") is None:
         from aeroground_env.batched import BatchedVecEnv

@@ -105,6 +105,8 @@ def test_infos_none_steps_alike_with_empty_dicts_and_the_arrays_behind_them() ->
 
     with pytest.raises(ValueError, match=r"ShieldConfig\.infos"):
         aeroground_env.vector_env(2, infos="none", shield=ShieldConfig(), n_pairs=2)
+    with pytest.raises(ValueError, match=r"ShieldConfig\.infos \(None\)"):  # not a config at all
+        aeroground_env.vector_env(2, infos="none", shield="on", n_pairs=2)
     with pytest.raises(ValueError, match="render_mode"):
         aeroground_env.vector_env(2, infos="none", render_mode="rgb_array", n_pairs=2)
 
