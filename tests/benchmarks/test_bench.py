@@ -58,6 +58,15 @@ def test_bench_outside_a_checkout_is_a_one_line_error(monkeypatch, capsys) -> No
     assert "source checkout" in capsys.readouterr().err
 
 
+def _target_lines(figures: dict, **result: object) -> dict[str, str]:
+    """The target lines of ``table`` for derived ``figures`` (and ``result`` keys), by label."""
+    text = table({"rows": [], "mpe": [], "derived": figures,
+                  "config": {"sample": 24, "slow_steps": 4},
+                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
+                              "scipy": "1"}, **result})
+    return {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
+
+
 def test_the_speed_issues_figures_are_the_default_backends() -> None:
     """The targets of the speed issue read the column of what "auto" stood for: compiled where
     it did (and measured), fast otherwise; the table says met or NOT met."""
@@ -76,11 +85,7 @@ def test_the_speed_issues_figures_are_the_default_backends() -> None:
     assert fast["qp_default_us_per_agent_kinematic_N1000"] == 0.5
     rows[1]["whole_compiled_us_per_agent"] = math.nan  # compiled not measured: fast's
     assert derived(rows, [], "compiled")["whole_default_us_per_agent_kinematic_N1000"] == 2.5
-    text = table({"rows": [], "mpe": [], "derived": compiled, "auto_backend": "compiled",
-                  "config": {"sample": 24, "slow_steps": 4},
-                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
-                              "scipy": "1"}})
-    line = {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
+    line = _target_lines(compiled, auto_backend="compiled")
     assert line["whole shield, default backend, us per agent, N = 1000 (dynamic)"].endswith(
         "0.90  (target <= 1: met)")
     assert line["the bare env's step, ms, N = 1000 (kinematic)"].endswith(
@@ -127,11 +132,7 @@ def test_the_crowd_is_near_the_densest_room_the_env_accepts() -> None:
                                               / row["whole_us_per_agent"])
     assert row["step_ratio"] == pytest.approx(row["shielded_ms_crowd"] / row["shielded_ms"])
     row = {**row, "pairs": 1000, "cost_ratio": 1.7, "step_ratio": 1.2}
-    text = table({"rows": [], "crowd": [row], "mpe": [], "derived": derived([], [], "fast", [row]),
-                  "config": {"sample": 24, "slow_steps": 4},
-                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2",
-                              "scipy": "1"}})
-    line = {ln.split("  ")[1]: ln for ln in text.splitlines() if ln.startswith("  ")}
+    line = _target_lines(derived([], [], "fast", [row]), crowd=[row])
     assert line["shield per agent, crowd (2.14x dense) / default, N = 1000 (kinematic)"].endswith(
         "1.70  (target <= 1.5: NOT met)")
     assert line["shielded step per agent, crowd / default, N = 1000 (kinematic)"
