@@ -104,7 +104,9 @@ class StepOutcome:
     """One step of every copy, for the infos: the env's info arrays (world numbering, the ended
     copies' rows from their last step), ``new_contacts`` (B, 4) events by kind, ``ended`` (B,)
     bool, ``last`` (None: no copy ended), ``policy_clipped`` (2P,) the policy's actions clipped,
-    ``returns`` and ``collisions`` (B,) the episode sums so far (this step included)."""
+    ``returns`` and ``collisions`` (B,) the episode sums so far (this step included);
+    ``acting`` (2P,) the agents that acted (in ``env.agents`` when the step began) and
+    ``terminated`` / ``truncated`` (2P,) the env's flags of the step (meaningful where acting)."""
 
     arrays: EnvInfoArrays
     new_contacts: Array
@@ -113,6 +115,9 @@ class StepOutcome:
     policy_clipped: Array
     returns: Array
     collisions: Array
+    acting: Array
+    terminated: Array
+    truncated: Array
 
 
 INFO_LEVELS: tuple[str, ...] = ("env", "none")
@@ -142,6 +147,9 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self.infos = infos
         self.last_outcome: StepOutcome | None = None
         """The last step's arrays behind the infos (world numbering); None before one."""
+        self.reset_arrays: EnvInfoArrays | None = None
+        """The env info arrays of the last reset's sensing (world numbering; the rows of the
+        copies reset then, :attr:`reset_infos`' source); None before the first reset."""
         if landing_window is not None and not 0.0 <= landing_window[0] <= landing_window[1]:
             raise ValueError(f"landing_window needs 0 <= low <= high, got {landing_window}")
         self.world = World(config, num_envs)
@@ -264,7 +272,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         self._after_step(last)
         outcome = StepOutcome(EnvInfoArrays(counts, error, env_clipped, landed, landed_at),
                               new_contacts, ended, last, policy.clipped, self._return.copy(),
-                              self._collisions.copy())
+                              self._collisions.copy(), acting.copy(), term, trunc)
         self.last_outcome = outcome
         infos = self._slot_infos(outcome, acting, term, trunc)
         self._acting = still
@@ -362,6 +370,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
         no = np.zeros(len(self._acting), dtype=bool)
         arrays = EnvInfoArrays(counts, error, no, self.world.landed.copy(),
                                self.world.landed_at.copy())
+        self.reset_arrays = arrays
         infos = self._agent_infos(arrays, None)
         m, agents = self.slots_per_copy, self._slot_agent_list
         for c in copies.tolist():
