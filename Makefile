@@ -45,9 +45,10 @@ test: install-all
 	$(PY) -m pytest -q
 	$(MAKE) --no-print-directory test-benchmarl
 
-## the BenchMARL engine's tests, in .venv-benchmarl at requirements/benchmarl-lock.txt
+## the BenchMARL engine's tests and the batched TorchRL env on its torchrl, in .venv-benchmarl
+## (requirements/benchmarl-lock.txt)
 test-benchmarl: install-benchmarl
-	$(BM_VENV)/bin/python -m pytest -q tests/train/test_benchmarl.py
+	$(BM_VENV)/bin/python -m pytest -q tests/train/test_benchmarl.py tests/train/test_torchrl_vec.py
 
 ## the test suite at the newest versions pyproject.toml allows (a fresh .venv-latest): drift
 ## in the registry shows up here first; torch stays the CPU build

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from train.ppo_config import TrainConfig, TrainingEnvFields
+from train.ppo_config import VEC_BACKENDS, TrainConfig, TrainingEnvFields
 
 ALGORITHMS: tuple[str, ...] = ("mappo", "ippo", "masac")
 """BenchMARL algorithms ``--algorithm`` accepts (continuous actions: the env's)."""
@@ -23,16 +23,23 @@ class BenchmarlConfig(TrainingEnvFields):
     ``dataclasses.replace``).
 
     The env fields are :class:`train.ppo_config.TrainingEnvFields` (TrainConfig's defaults and
-    validation): the same training env (:func:`train.training_env.make_env`) seen through
-    :class:`shields.FlatInfos` and TorchRL's ``PettingZooWrapper``, one group per agent kind.
+    validation): the same training env (:func:`train.training_env.make_env`), ``n_envs`` copies
+    of it, one TorchRL group per agent kind (:mod:`train.benchmarl_engine`).
     """
 
     algorithm: str = "mappo"
     """BenchMARL algorithm: 'mappo' (centralised critic), 'ippo' or 'masac' (off-policy)."""
     frames: int = 100_000
     """Env steps to train for (each gives 2N agent-steps), rounded up to whole batches."""
-    frames_per_batch: int = 2_000
-    """Env steps collected per iteration (on-policy algorithms; masac: per collection)."""
+    n_envs: int = TrainConfig.n_envs
+    """Env copies collected from together (a batch is frames_per_batch / n_envs steps of each)."""
+    vec_backend: str = TrainConfig.vec_backend
+    """How the copies are stepped: 'batched' (one array world, ``train.torchrl_vec``, one call
+    a step) or 'per_copy' (one ``FlatInfos`` env in TorchRL's ``PettingZooWrapper`` per copy,
+    in BenchMARL's ``SerialEnv``)."""
+    frames_per_batch: int = 4_096
+    """Env steps collected per iteration, over all copies (on-policy algorithms; masac: per
+    collection); a multiple of n_envs."""
     minibatch_size: int = 400
     """Minibatch size, env steps (on-policy: per PPO epoch pass; masac: train batch)."""
     minibatch_iters: int = 10
@@ -55,11 +62,18 @@ class BenchmarlConfig(TrainingEnvFields):
             raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got "
                              f"{self.algorithm!r}")
         self.train_config()  # validates the env fields with TrainConfig's rules
-        for name in ("frames", "frames_per_batch", "minibatch_size", "minibatch_iters",
-                     "torch_threads"):
+        for name in ("frames", "n_envs", "frames_per_batch", "minibatch_size",
+                     "minibatch_iters", "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.vec_backend not in VEC_BACKENDS:
+            raise ValueError(f"vec_backend must be one of {', '.join(VEC_BACKENDS)}, got "
+                             f"{self.vec_backend!r}")
+        if self.frames_per_batch % self.n_envs:
+            raise ValueError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                             f"n_envs ({self.n_envs}): a batch is the same number of steps of "
+                             "every copy")
         if self.minibatch_size > self.frames_per_batch:
             raise ValueError(f"minibatch_size ({self.minibatch_size}) must be <= "
                              f"frames_per_batch ({self.frames_per_batch})")

@@ -1,9 +1,14 @@
 """``aeroground train --engine benchmarl``: MARL baselines (MAPPO, IPPO, MASAC) through BenchMARL.
 
 The env is the SB3 path's training env (:func:`train.training_env.make_env`: the shield on,
-the same rewards and landing-time draws) seen through :class:`shields.FlatInfos` and TorchRL's
-``PettingZooWrapper``: one group per agent kind (``uav``, ``ugv``), ``use_mask=True`` (docked
-UAVs leave ``env.agents``) and ``done_on_any=False`` (the episode goes on without them).
+the same rewards and landing-time draws), ``n_envs`` copies of it, one TorchRL group per agent
+kind (``uav``, ``ugv``) with a mask (docked UAVs leave ``env.agents``) and the episode going on
+without them. ``vec_backend="batched"`` (the default): the copies are one array world,
+:class:`train.torchrl_vec.TorchRLVecEnv` (batch size ``[n_envs]``, one call a step);
+``"per_copy"``: each copy is :class:`shields.FlatInfos` in TorchRL's ``PettingZooWrapper``
+(``use_mask=True``, ``done_on_any=False``), ``n_envs`` of them in BenchMARL's ``SerialEnv``.
+The two give the same observations, rewards, dones, masks and the batched env's info entries
+(tests/train/test_torchrl_vec.py); copy i is seeded ``seed + i`` in both.
 
 BenchMARL averages every ``(group, "info")`` entry over all agents, TorchRL's ``mask`` ignored:
 docked UAVs' zeros would pull the means down and ``landing_time`` / ``shield_speed_cap`` (NaN
@@ -22,12 +27,14 @@ Needs the ``benchmarl`` extra (``pip install 'aeroground[benchmarl]'``), whose t
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -45,10 +52,11 @@ from torchrl.envs.transforms import RenameTransform, Transform
 from aeroground_env.collisions import KINDS
 from shields import FlatInfos
 from train.benchmarl_config import BenchmarlConfig
+from train.torchrl_vec import training_torchrl_env
 from train.training_env import make_env
 
 __all__ = ["CONFIG_FILE", "GROUPS", "METRICS_KEY", "POLICY_FILE", "AeroGroundTask",
-           "AeroGroundTaskClass", "BenchmarlResult", "make_torchrl_env", "train"]
+           "AeroGroundTaskClass", "BenchmarlResult", "env_fun", "make_torchrl_env", "train"]
 
 GROUPS: tuple[str, ...] = ("uav", "ugv")
 """TorchRL / BenchMARL groups: one per agent kind (the agent id's prefix)."""
@@ -63,12 +71,26 @@ _ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}
 
 def make_torchrl_env(config: BenchmarlConfig, seed: int | None = None,
                      device: Any = "cpu") -> PettingZooWrapper:
-    """One training env as TorchRL sees it (module docstring)."""
+    """One training env as TorchRL's ``PettingZooWrapper`` sees it (module docstring), reset
+    with ``seed`` first: a copy of the ``per_copy`` backend."""
     env = FlatInfos(make_env(config.train_config(), infos="full"))
     names = env.possible_agents
     group_map = {g: [a for a in names if a.startswith(g + "_")] for g in GROUPS}
     return PettingZooWrapper(env=env, group_map=group_map, seed=seed, use_mask=True,
                              done_on_any=False, device=device)
+
+
+def env_fun(config: BenchmarlConfig, num_envs: int, seed: int | None,
+            device: Any = "cpu") -> Callable[[], EnvBase]:
+    """What BenchMARL builds its env from (``TaskClass.get_env_fun``): ``batched``, one
+    :class:`~train.torchrl_vec.TorchRLVecEnv` of ``num_envs`` copies, copy i seeded
+    ``seed + i``; ``per_copy``, one :func:`make_torchrl_env` per call, the k-th call's seeded
+    ``seed + k`` (BenchMARL calls it ``num_envs`` times for its ``SerialEnv``)."""
+    if config.vec_backend == "batched":
+        return partial(training_torchrl_env, config.train_config(), num_envs, seed, device)
+    calls = itertools.count()
+    return lambda: make_torchrl_env(config, None if seed is None else seed + next(calls),
+                                    device)
 
 
 class AeroGroundTaskClass(TaskClass):
@@ -81,8 +103,7 @@ class AeroGroundTaskClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device: Any) -> Callable[[], EnvBase]:
-        config = self.run_config  # num_envs: BenchMARL wraps the env in a SerialEnv
-        return lambda: make_torchrl_env(config, seed, device)
+        return env_fun(self.run_config, num_envs, seed, device)
 
     def supports_continuous_actions(self) -> bool:
         return True
@@ -109,7 +130,7 @@ class AeroGroundTaskClass(TaskClass):
         return None
 
     def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec
+        return env.full_action_spec_unbatched
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
@@ -144,8 +165,9 @@ class AeroGroundTaskClass(TaskClass):
 
 
 def _group_entries(env: EnvBase, key: str) -> Composite:
-    """The env's observation spec with each group's ``key`` entry only."""
-    spec = env.observation_spec.clone()
+    """The env's observation spec of one copy (no batch dimension, as BenchMARL's models take
+    it) with each group's ``key`` entry only."""
+    spec = env.full_observation_spec_unbatched.clone()
     for group in GROUPS:
         for name in list(spec[group].keys()):
             if name != key:
@@ -207,11 +229,11 @@ def experiment_config(config: BenchmarlConfig, folder: Path) -> ExperimentConfig
     ec.max_n_iters = None
     ec.lr, ec.gamma = config.learning_rate, config.gamma
     ec.on_policy_collected_frames_per_batch = config.frames_per_batch
-    ec.on_policy_n_envs_per_worker = 1
+    ec.on_policy_n_envs_per_worker = config.n_envs
     ec.on_policy_minibatch_size = config.minibatch_size
     ec.on_policy_n_minibatch_iters = config.minibatch_iters
     ec.off_policy_collected_frames_per_batch = config.frames_per_batch
-    ec.off_policy_n_envs_per_worker = 1
+    ec.off_policy_n_envs_per_worker = config.n_envs
     ec.off_policy_train_batch_size = config.minibatch_size
     ec.off_policy_n_optimizer_steps = config.minibatch_iters
     ec.off_policy_memory_size = max(config.frames, config.frames_per_batch)

@@ -47,8 +47,9 @@ def _nominal(env: TransformedEnv, n: int):
 
     def act(td):
         for group, dim in (("uav", 3), ("ugv", 2)):
-            obs = td[group, "observation"].numpy()
-            td[group, "action"] = torch.as_tensor(nominal.act_matrix(obs)[:, :dim])
+            obs = td[group, "observation"]  # (copies, n, D)
+            actions = nominal.act_matrix(obs.reshape(-1, obs.shape[-1]).numpy())[:, :dim]
+            td[group, "action"] = torch.as_tensor(actions).reshape(*obs.shape[:-1], dim)
         return td
 
     return act
@@ -93,11 +94,13 @@ def test_log_info_counts_the_agents_that_acted() -> None:
     assert "collection/uav/info/shield_speed_cap" not in logged  # no cap: not logged as NaN
 
 
-@pytest.mark.parametrize("algorithm", ["mappo", "masac"])
-def test_train_writes_a_policy_that_compare_loads(algorithm: str, tmp_path: Path) -> None:
-    config = BenchmarlConfig(algorithm=algorithm, pairs=2, frames=400, frames_per_batch=200,
-                             minibatch_size=100, minibatch_iters=2, max_cycles=50,
-                             progress_bar=False, out=str(tmp_path))
+@pytest.mark.parametrize(("algorithm", "backend"), [("mappo", "batched"), ("masac", "per_copy")])
+def test_train_writes_a_policy_that_compare_loads(algorithm: str, backend: str,
+                                                  tmp_path: Path) -> None:
+    config = BenchmarlConfig(algorithm=algorithm, pairs=2, frames=400, n_envs=2,
+                             vec_backend=backend, frames_per_batch=200, minibatch_size=100,
+                             minibatch_iters=2, max_cycles=50, progress_bar=False,
+                             out=str(tmp_path))
     result = train(config)
     assert (result.iterations, result.frames, result.agent_steps) == (2, 400, 1600)
     saved = json.loads((tmp_path / "benchmarl_result.json").read_text())
@@ -124,7 +127,8 @@ def test_cli_trains_ippo_and_compare_runs_it(tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "ippo"
     assert main(["train", "--engine", "benchmarl", "--algorithm", "ippo", "--pairs", "2",
-                 "--timesteps", "800", "--frames-per-batch", "200", "--batch-size", "400",
+                 "--timesteps", "800", "--n-envs", "4", "--frames-per-batch", "200",
+                 "--batch-size", "400",
                  "--n-epochs", "1", "--max-cycles", "50", "--progress-bar", "off",
                  "--out", str(out), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -15,7 +15,10 @@ from train.cli import build_parser, main
     ("algorithm", "qmix", "algorithm must be one of mappo, ippo, masac"),
     ("frames", 0, "frames must be an integer >= 1"),
     ("frames_per_batch", 1.5, "frames_per_batch must be an integer >= 1"),
-    ("minibatch_size", 5000, r"minibatch_size \(5000\) must be <= frames_per_batch \(2000\)"),
+    ("minibatch_size", 5000, r"minibatch_size \(5000\) must be <= frames_per_batch \(4096\)"),
+    ("n_envs", 0, "n_envs must be an integer >= 1"),
+    ("vec_backend", "serial", "vec_backend must be one of batched, per_copy"),
+    ("frames_per_batch", 1000, r"frames_per_batch \(1000\) must be a multiple of n_envs \(64\)"),
     ("gamma", 1.5, r"gamma must be in \(0, 1\]"),
     ("pairs", 0, "pairs"),
 ])
@@ -25,7 +28,7 @@ def test_bad_values_are_refused_by_name(field: str, value: object, message: str)
 
 
 def test_round_trip_and_iterations() -> None:
-    config = BenchmarlConfig(frames=4100, frames_per_batch=1000, minibatch_size=500)
+    config = BenchmarlConfig(frames=4100, n_envs=10, frames_per_batch=1000, minibatch_size=500)
     assert config.iterations == 5
     assert BenchmarlConfig.from_dict(config.as_dict()) == config
     assert config.train_config().pairs == config.pairs
@@ -38,9 +41,11 @@ def test_train_options_map_to_the_engine() -> None:
     args = build_parser().parse_args(
         ["train", "--engine", "benchmarl", "--algorithm", "ippo", "--pairs", "2",
          "--timesteps", "10000", "--batch-size", "400", "--n-epochs", "3",
-         "--frames-per-batch", "500", "--uav-model", "dynamic", "--torch-threads", "2"])
+         "--frames-per-batch", "500", "--n-envs", "5", "--vec-backend", "per_copy",
+         "--uav-model", "dynamic", "--torch-threads", "2"])
     config = config_from_args(args)
     assert (config.algorithm, config.pairs, config.uav_model) == ("ippo", 2, "dynamic")
+    assert (config.n_envs, config.vec_backend, config.frames_per_batch) == (5, "per_copy", 500)
     assert (config.frames, config.minibatch_size, config.minibatch_iters) == (2500, 100, 3)
     assert config.out == BenchmarlConfig.out  # not the SB3 default folder
     assert config.torch_threads == 2
