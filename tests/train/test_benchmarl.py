@@ -141,3 +141,14 @@ def test_cli_trains_ippo_and_compare_runs_it(tmp_path: Path,
                  "--out", str(tmp_path / "cmp")]) == 0
     table = (tmp_path / "cmp" / "compare.md").read_text()  # the SB3 policy beside it
     assert f"benchmarl:{out}, shield on" in table and "| ppo, shield on" in table
+
+
+def test_speed_benchmark_trains_both_backends_on_one_budget() -> None:
+    from benchmarks.benchmarl_speed import BACKENDS, measure
+
+    out = measure(pairs=2, n_envs=2, agent_steps=500, steps_per_batch=16)
+    steps = {out[b]["agent_steps"] for b in BACKENDS}
+    # 500 agent-steps of 4 agents: 125 env steps, 4 whole batches of 16 steps of 2 copies
+    assert steps == {4 * 32 * 4}
+    assert out["ratio"] == pytest.approx(out["batched"]["agent_steps_per_s"]
+                                         / out["per_copy"]["agent_steps_per_s"], rel=0.01)
