@@ -48,6 +48,10 @@ class BenchmarlConfig(TrainingEnvFields):
     """Adam learning rate."""
     gamma: float = 0.99
     """Discount factor."""
+    normalize_reward: bool = TrainConfig.normalize_reward
+    """Scale the rewards by the running standard deviation of the discounted return, as the
+    SB3 path's VecNormalize does (``train.return_scaling``); BenchMARL has no scaling of its
+    own, and at the training env's reward weights its PPO diverges without it."""
     seed: int = 0
     """Seed of BenchMARL (torch) and of the env."""
     out: str = "runs/benchmarl"
@@ -67,6 +71,8 @@ class BenchmarlConfig(TrainingEnvFields):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not isinstance(self.normalize_reward, bool):
+            raise ValueError(f"normalize_reward must be a bool, got {self.normalize_reward!r}")
         if self.vec_backend not in VEC_BACKENDS:
             raise ValueError(f"vec_backend must be one of {', '.join(VEC_BACKENDS)}, got "
                              f"{self.vec_backend!r}")

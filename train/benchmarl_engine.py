@@ -52,11 +52,13 @@ from torchrl.envs.transforms import RenameTransform, Transform
 from aeroground_env.collisions import KINDS
 from shields import FlatInfos
 from train.benchmarl_config import BenchmarlConfig
+from train.return_scaling import ReturnScaler
 from train.torchrl_vec import training_torchrl_env
 from train.training_env import make_env
 
 __all__ = ["CONFIG_FILE", "GROUPS", "METRICS_KEY", "POLICY_FILE", "AeroGroundTask",
-           "AeroGroundTaskClass", "BenchmarlResult", "env_fun", "make_torchrl_env", "train"]
+           "AeroGroundTaskClass", "BenchmarlResult", "ReturnScaling", "env_fun", "make_torchrl_env",
+           "train"]
 
 GROUPS: tuple[str, ...] = ("uav", "ugv")
 """TorchRL / BenchMARL groups: one per agent kind (the agent id's prefix)."""
@@ -137,8 +139,12 @@ class AeroGroundTaskClass(TaskClass):
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         keys = [(g, "info") for g in GROUPS]
-        return [RenameTransform(in_keys=keys, out_keys=[(g, METRICS_KEY) for g in GROUPS],
-                                create_copy=False)]
+        out: list[Transform] = [RenameTransform(in_keys=keys,
+                                                out_keys=[(g, METRICS_KEY) for g in GROUPS],
+                                                create_copy=False)]
+        if self.run_config.normalize_reward:
+            out.append(ReturnScaling(self.run_config.gamma))
+        return out
 
     @staticmethod
     def env_name() -> str:
@@ -162,6 +168,32 @@ class AeroGroundTaskClass(TaskClass):
                 out["collection/landings"] = float(infos.get("landed")[acted].sum())
         out["collection/collisions"] = collisions
         return out
+
+
+class ReturnScaling(Transform):
+    """Both groups' rewards scaled as SB3's VecNormalize scales the SB3 path's
+    (:class:`train.return_scaling.ReturnScaler`: one running return variance over every agent
+    of every copy, the returns ended where an agent is done)."""
+
+    def __init__(self, gamma: float) -> None:
+        keys = [(g, "reward") for g in GROUPS]
+        super().__init__(in_keys=keys, out_keys=keys)
+        self.scaler = ReturnScaler(gamma)
+
+    def _step(self, tensordict: TensorDictBase,
+              next_tensordict: TensorDictBase) -> TensorDictBase:
+        rewards = [next_tensordict.get((g, "reward")) for g in GROUPS]  # (..., n, 1) each
+        dones = torch.cat([next_tensordict.get((g, "done")) for g in GROUPS], dim=-2)
+        scaled = self.scaler(torch.cat(rewards, dim=-2).numpy(), dones.numpy())
+        parts = torch.as_tensor(scaled, dtype=rewards[0].dtype).split(
+            [r.shape[-2] for r in rewards], dim=-2)
+        for group, part in zip(GROUPS, parts, strict=True):
+            next_tensordict.set((group, "reward"), part)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase,
+               tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
 
 
 def _group_entries(env: EnvBase, key: str) -> Composite:

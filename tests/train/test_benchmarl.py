@@ -152,3 +152,39 @@ def test_speed_benchmark_trains_both_backends_on_one_budget() -> None:
     assert steps == {4 * 32 * 4}
     assert out["ratio"] == pytest.approx(out["batched"]["agent_steps_per_s"]
                                          / out["per_copy"]["agent_steps_per_s"], rel=0.01)
+
+
+def test_rewards_are_scaled_as_the_sb3_path_scales_them() -> None:
+    """ReturnScaling gives the ReturnScaler's rewards (VecNormalize's, test_return_scaling) of
+    both groups, one stream, through episode ends; normalize_reward=False leaves it out."""
+    from torchrl.envs import TransformedEnv
+
+    from train.benchmarl_engine import ReturnScaling
+    from train.return_scaling import ReturnScaler
+    from train.torchrl_vec import training_torchrl_env
+
+    config = BenchmarlConfig(pairs=2, n_envs=2, frames_per_batch=64, minibatch_size=32,
+                             max_cycles=25)
+    raw = training_torchrl_env(config.train_config(), 2, seed=0)
+    scaled = TransformedEnv(training_torchrl_env(config.train_config(), 2, seed=0),
+                            ReturnScaling(0.9))
+    scaler = ReturnScaler(0.9)
+    td_raw, td_scaled = raw.reset(), scaled.reset()
+    act = _nominal(raw, 2)
+    ends = 0
+    for _ in range(60):
+        act(td_raw)
+        for group in GROUPS:
+            td_scaled[group, "action"] = td_raw[group, "action"].clone()
+        out_raw, td_raw = raw.step_and_maybe_reset(td_raw)
+        out_scaled, td_scaled = scaled.step_and_maybe_reset(td_scaled)
+        rewards = torch.cat([out_raw["next", g, "reward"] for g in GROUPS], dim=-2)
+        dones = torch.cat([out_raw["next", g, "done"] for g in GROUPS], dim=-2)
+        expected = scaler(rewards.numpy(), dones.numpy())
+        got = torch.cat([out_scaled["next", g, "reward"] for g in GROUPS], dim=-2)
+        np.testing.assert_allclose(got.numpy(), expected, rtol=1e-6)
+        ends += int(out_raw["next", "done"].sum())
+    assert ends >= 2  # the returns went through episode ends (max_cycles 25)
+    task = AeroGroundTask.PAIRS.get_task(config={"benchmarl_config": {
+        **config.as_dict(), "normalize_reward": False}})
+    assert not any(isinstance(t, ReturnScaling) for t in task.get_env_transforms(raw))

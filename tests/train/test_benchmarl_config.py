@@ -17,6 +17,7 @@ from train.cli import build_parser, main
     ("frames_per_batch", 1.5, "frames_per_batch must be an integer >= 1"),
     ("minibatch_size", 5000, r"minibatch_size \(5000\) must be <= frames_per_batch \(4096\)"),
     ("n_envs", 0, "n_envs must be an integer >= 1"),
+    ("normalize_reward", "yes", "normalize_reward must be a bool"),
     ("vec_backend", "serial", "vec_backend must be one of batched, per_copy"),
     ("frames_per_batch", 1000, r"frames_per_batch \(1000\) must be a multiple of n_envs \(64\)"),
     ("gamma", 1.5, r"gamma must be in \(0, 1\]"),
