@@ -66,6 +66,7 @@ from agents.rllib_policy import (
     residual_command,
     silence_known_ray_noise,
 )
+from train.return_scaling import ReturnScaler
 from train.rllib_config import RLlibConfig, add_arguments, config_from_args
 from train.rllib_metrics import PREFIX, WINDOW, Totals, callback_class, metric_count
 from train.training_env import make_env
@@ -77,6 +78,7 @@ __all__ = [
     "RLlibConfig",
     "RLlibResult",
     "ResidualNominal",
+    "ScaledRewards",
     "add_arguments",
     "algorithm_config",
     "config_from_args",
@@ -120,6 +122,25 @@ class ResidualNominal(BaseParallelWrapper):
         return (self._obs, *rest)  # type: ignore[return-value]
 
 
+class ScaledRewards(BaseParallelWrapper):
+    """Every agent's reward scaled by the running return std, as SB3's VecNormalize scales the
+    SB3 path's (:class:`train.return_scaling.ReturnScaler`, one stream per env copy over its
+    possible agents; an agent not in the step's dicts ends its return)."""
+
+    def __init__(self, env: Any, gamma: float) -> None:
+        super().__init__(env)
+        self.scaler = ReturnScaler(gamma)
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        names = self.env.possible_agents
+        r = np.array([rewards.get(a, 0.0) for a in names])
+        ended = np.array([a not in rewards or terminated[a] or truncated[a] for a in names])
+        scaled = self.scaler(r, ended)
+        out = {a: float(v) for a, v in zip(names, scaled.tolist(), strict=True) if a in rewards}
+        return obs, out, terminated, truncated, infos
+
+
 class DistinctSeeds(BaseParallelWrapper):
     """Add ``offset`` to the first reset's seed, so that env copies of different env runners
     start from different seeds.
@@ -152,7 +173,7 @@ ENV_ID = "aeroground_shielded"
 
 def make_rllib_env(env_config: Mapping[str, Any]) -> Any:
     """One env copy of an env runner:
-    ``ParallelPettingZooEnv([DistinctSeeds]([ResidualNominal](make_env(...))))``.
+    ``ParallelPettingZooEnv([DistinctSeeds]([ScaledRewards]([ResidualNominal](make_env(...)))))``.
 
     ``env_config["config"]`` is the :class:`RLlibConfig` (RLlib's env creator signature; its
     ``worker_index``, when RLlib's ``EnvContext`` gives one, places the copy's seeds).
@@ -163,6 +184,8 @@ def make_rllib_env(env_config: Mapping[str, Any]) -> Any:
     env = make_env(config.train_config())
     if config.residual is not None:
         env = ResidualNominal(env, config.residual)
+    if config.normalize_reward:
+        env = ScaledRewards(env, config.gamma)
     offset = seed_offset(getattr(env_config, "worker_index", 0), config.envs_per_runner)
     return ParallelPettingZooEnv(DistinctSeeds(env, offset) if offset else env)
 

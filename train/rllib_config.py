@@ -35,6 +35,10 @@ class RLlibConfig(TrainingEnvFields):
     """Adam learning rate of both modules."""
     gamma: float = 0.99
     """Discount factor."""
+    normalize_reward: bool = TrainConfig.normalize_reward
+    """Scale each env copy's rewards by the running standard deviation of the discounted
+    return, as the SB3 path's VecNormalize does (``train.rllib.ScaledRewards``); RLlib's PPO
+    has none of its own."""
     gae_lambda: float = 0.95
     """GAE lambda."""
     clip_param: float = 0.2
@@ -77,6 +81,8 @@ class RLlibConfig(TrainingEnvFields):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if not isinstance(self.normalize_reward, bool):
+            raise ValueError(f"normalize_reward must be a bool, got {self.normalize_reward!r}")
         if self.minibatch_size > self.train_batch_size:
             raise ValueError(f"minibatch_size ({self.minibatch_size}) must be <= "
                              f"train_batch_size ({self.train_batch_size})")

@@ -234,3 +234,38 @@ def test_the_rllib_env_copy_resets_from_its_offset_seed() -> None:
         np.testing.assert_array_equal(obs[agent], value)
     other, _ = plain.reset(seed=SEED)
     assert any(not np.array_equal(other[a], obs[a]) for a in obs)
+
+
+def test_rewards_are_scaled_as_the_sb3_path_scales_them() -> None:
+    """ScaledRewards gives the ReturnScaler's rewards (VecNormalize's, test_return_scaling) over
+    the copy's possible agents, through a docking (the docked UAV leaves the dicts) and the
+    episode's end; make_rllib_env adds it unless normalize_reward is off."""
+    from train.return_scaling import ReturnScaler
+    from train.rllib import ScaledRewards, make_rllib_env
+    from train.training_env import make_env
+
+    config = RLlibConfig(pairs=PAIRS, uav_model="kinematic", landing_time=0.5,
+                         landing_time_jitter=0.0, max_cycles=80, stop_when_landed=False)
+    raw, scaled = make_env(config.train_config()), ScaledRewards(
+        make_env(config.train_config()), 0.9)
+    scaler, nominal = ReturnScaler(0.9), NominalPolicy(raw)
+    obs, _ = raw.reset(seed=SEED)
+    scaled.reset(seed=SEED)
+    names, docked_mid = raw.possible_agents, False
+    while raw.agents:
+        actions = nominal.act(obs)
+        obs, rewards, term, trunc, _ = raw.step(actions)
+        _, got, *_ = scaled.step(actions)
+        r = np.array([rewards.get(a, 0.0) for a in names])
+        ended = np.array([a not in rewards or term[a] or trunc[a] for a in names])
+        expected = dict(zip(names, scaler(r, ended).tolist(), strict=True))
+        assert set(got) == set(rewards)
+        for agent, value in got.items():
+            assert value == pytest.approx(expected[agent], rel=1e-12)
+        docked_mid |= 0 < len(raw.agents) < len(names)
+    assert docked_mid  # a UAV docked and left the dicts while the others went on
+    assert isinstance(make_rllib_env({"config": config}).par_env, ScaledRewards)
+    off = RLlibConfig(pairs=PAIRS, uav_model="kinematic", normalize_reward=False)
+    assert not isinstance(make_rllib_env({"config": off}).par_env, ScaledRewards)
+    with pytest.raises(ValueError, match="normalize_reward must be a bool"):
+        RLlibConfig(normalize_reward="on")
