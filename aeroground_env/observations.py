@@ -47,7 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
-from aeroground_env.pairs import NearestList
+from aeroground_env.pairs import NearestList, squared_distances
 from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
@@ -256,21 +256,31 @@ class ObservationInputs:
 
 
 def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int,
-                       kept: NearestList | None = None) -> Array:
+                       kept: NearestList | None = None, copy_pairs: int | None = None) -> Array:
     """Indices (2N, k) of each agent's k nearest others (itself and its partner excluded), nearest
     first, -1 where fewer exist. ``tree`` is built over ``tree_points`` (2N, 3) or, in a view of
     several copies of a batched world, (2N, 4) (:attr:`WorldState.tree_points`): bodies of other
     copies are never neighbours. ``kept``: a list of candidates kept over steps that gives the
-    tree's answer from fewer queries (:class:`~aeroground_env.pairs.NearestList`)."""
+    tree's answer from fewer queries (:class:`~aeroground_env.pairs.NearestList`).
+    ``copy_pairs``: the pairs n of a copy (the view's pairs in whole copies, in order); where a
+    copy's 2n agents are no more than the k + 2 the tree is asked for, every agent's answer is
+    its copy's agents by distance (the tree's, but for the order among exactly equal
+    distances, which it leaves unspecified), without the tree."""
     n = len(tree_points)
     if k == 0:
         return np.zeros((n, 0), dtype=np.intp)
     want = min(k + 2, n)
-    dist, idx = (tree.query(tree_points, k=want) if kept is None
-                 else kept.query(tree, tree_points, want))
-    idx, dist = idx.reshape(n, want), dist.reshape(n, want)
+    if copy_pairs is not None and 2 * copy_pairs <= want:
+        idx = _copy_mates_by_distance(tree_points[:, :3], copy_pairs)
+        dist = None
+    else:
+        dist, idx = (tree.query(tree_points, k=want) if kept is None
+                     else kept.query(tree, tree_points, want))
+        idx, dist = idx.reshape(n, want), dist.reshape(n, want)
     rows = np.arange(n)[:, None]
-    keep = (idx != rows) & (idx != partner[:, None]) & (idx < n) & (dist < COPY_SPACING / 2)
+    keep = (idx != rows) & (idx != partner[:, None]) & (idx < n)
+    if dist is not None:
+        keep &= dist < COPY_SPACING / 2
     # the kept ones in their order (nearest first), then -1: each kept entry goes to its rank
     # among the kept of its row (a stable sort of short rows, without the sort's per-row cost)
     rank = np.cumsum(keep, axis=1) - 1
@@ -278,6 +288,20 @@ def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int
     out = np.full((n, k), -1, dtype=idx.dtype)
     out[np.nonzero(put)[0], rank[put]] = idx[put]
     return out
+
+
+def _copy_mates_by_distance(points: Array, copy_pairs: int) -> Array:
+    """Every agent's (2Q,) copy-mates, itself included, nearest first (2Q, 2n): the view's pairs
+    are whole copies of ``copy_pairs`` pairs in order (UAV rows, then UGV rows). Squared
+    distances summed coordinate by coordinate as the k-d tree sums them."""
+    q = len(points) // 2
+    if q % copy_pairs:
+        raise ValueError(f"a view of {q} pairs is not whole copies of {copy_pairs} pairs")
+    copy = (np.arange(2 * q) % q) // copy_pairs
+    mates = (copy[:, None] * copy_pairs
+             + np.concatenate([np.arange(copy_pairs), q + np.arange(copy_pairs)])[None, :])
+    order = np.argsort(squared_distances(points, mates), axis=1, kind="stable")
+    return np.take_along_axis(mates, order, axis=1)
 
 
 def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:

@@ -157,7 +157,7 @@ class NearestList:
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:
             del self._kept[next(iter(self._kept))]
-        squared = _squared_distances(points, kept.candidates)
+        squared = squared_distances(points, kept.candidates)
         order = np.argsort(squared, axis=1, kind="stable")
         squared = np.take_along_axis(squared, order, axis=1)
         kept.candidates = np.take_along_axis(kept.candidates, order, axis=1)  # nearly sorted next
@@ -181,7 +181,7 @@ def _bound(dist: Array, c: int, n: int) -> Array:
     return np.full(len(dist), np.inf) if c == n else dist[:, -1].copy()
 
 
-def _squared_distances(points: Array, candidates: Array) -> Array:
+def squared_distances(points: Array, candidates: Array) -> Array:
     """|points[candidates[i, j]] - points[i]|^2 (P, c), summed coordinate by coordinate as the
     k-d tree sums them (so that the square roots are its distances, bit for bit)."""
     rel = points.take(candidates, axis=0) - points[:, None, :]

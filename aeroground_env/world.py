@@ -468,7 +468,7 @@ class World:
             progress=np.tile(progress, 2) if several else float(progress[0]),
         )
         neighbours = observations.nearest_neighbours(ws.body_tree, ws.tree_points, partner,
-                                                     cfg.n_neighbors, self._nearest)
+                                                     cfg.n_neighbors, self._nearest, cfg.n_pairs)
         error = np.linalg.norm(setpoint_pos - control_pos, axis=1)
         error[:q][ws.landed] = 0.0
         return observations.build_observations(inp, neighbours), error

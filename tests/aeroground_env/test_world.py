@@ -227,3 +227,34 @@ def test_nearest_neighbours_match_a_brute_force_ranking(n: int, k: int) -> None:
                   and d[i, j] < COPY_SPACING / 2]
         want[i, :min(k, len(others))] = others[:k]
     assert got.shape == (n, k) and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize(("pairs", "copies"), [(1, 1), (2, 3), (3, 1), (3, 5), (4, 2)])
+@pytest.mark.parametrize("k", [1, 4, 6])
+def test_nearest_neighbours_of_small_copies_are_the_trees(pairs: int, copies: int,
+                                                          k: int) -> None:
+    """copy_pairs: where a copy's 2n agents fit in the k + 2 asked of the tree, its copy-mates
+    by distance give the tree's answer; elsewhere the tree answers (the same call)."""
+    from aeroground_env.observations import COPY_SPACING, nearest_neighbours
+
+    rng = np.random.default_rng(pairs * 100 + copies * 10 + k)
+    q = pairs * copies
+    copy = np.arange(q) // pairs
+    lift = np.concatenate([copy, copy]) * COPY_SPACING
+    points = np.column_stack([rng.uniform(0.0, 6.0, (2 * q, 3)), lift])
+    if copies == 1:
+        points = points[:, :3]
+    partner = np.concatenate([np.arange(q) + q, np.arange(q)])
+    tree = cKDTree(points)
+    expected = nearest_neighbours(tree, points, partner, k)
+    got = nearest_neighbours(tree, points, partner, k, copy_pairs=pairs)
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_nearest_neighbours_refuse_a_view_that_is_not_whole_copies() -> None:
+    from aeroground_env.observations import nearest_neighbours
+
+    points = np.random.default_rng(0).uniform(0.0, 6.0, (8, 3))  # 4 pairs
+    partner = np.concatenate([np.arange(4) + 4, np.arange(4)])
+    with pytest.raises(ValueError, match="not whole copies of 3 pairs"):
+        nearest_neighbours(cKDTree(points), points, partner, 6, copy_pairs=3)
