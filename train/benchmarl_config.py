@@ -52,6 +52,10 @@ class BenchmarlConfig(TrainingEnvFields):
     """Scale the rewards by the running standard deviation of the discounted return, as the
     SB3 path's VecNormalize does (``train.return_scaling``); BenchMARL has no scaling of its
     own, and at the training env's reward weights its PPO diverges without it."""
+    normalize_advantage: bool = True
+    """Standardize each minibatch's advantages in MAPPO's / IPPO's loss, as SB3's PPO does
+    (BenchMARL builds TorchRL's ``ClipPPOLoss`` without it; the engine turns it on): with the
+    reward scaling, the policy's step no longer depends on the rewards' size. MASAC: unused."""
     seed: int = 0
     """Seed of BenchMARL (torch) and of the env."""
     out: str = "runs/benchmarl"
@@ -71,8 +75,9 @@ class BenchmarlConfig(TrainingEnvFields):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        if not isinstance(self.normalize_reward, bool):
-            raise ValueError(f"normalize_reward must be a bool, got {self.normalize_reward!r}")
+        for name in ("normalize_reward", "normalize_advantage"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.vec_backend not in VEC_BACKENDS:
             raise ValueError(f"vec_backend must be one of {', '.join(VEC_BACKENDS)}, got "
                              f"{self.vec_backend!r}")

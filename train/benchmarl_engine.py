@@ -293,6 +293,9 @@ def train(config: BenchmarlConfig) -> BenchmarlResult:
         task=task, algorithm_config=_ALGORITHMS[config.algorithm].get_from_yaml(),
         model_config=MlpConfig.get_from_yaml(), critic_model_config=MlpConfig.get_from_yaml(),
         seed=config.seed, config=experiment_config(config, out))
+    for loss in experiment.losses.values():  # ClipPPOLoss (MAPPO, IPPO); MASAC's has none
+        if hasattr(loss, "normalize_advantage"):
+            loss.normalize_advantage = config.normalize_advantage
     t0 = time.perf_counter()
     if config.progress_bar:
         experiment.run()

@@ -272,7 +272,13 @@ def algorithm_config(config: RLlibConfig) -> Any:
     process's own code, so a failure is a bug to see (with its traceback), and RLlib's restart
     (Ray's ``max_restarts > 0``) made Ray's core worker log an error-level line on every start
     ("constructor arguments in the object store and max_restarts > 0"). On a cluster, where a
-    node may go away, RLlib's restarts stay on."""
+    node may go away, RLlib's restarts stay on.
+
+    On a local Ray the driver waits for its env runners' samples however long they take: with
+    RLlib's 60 s ``sample_timeout_s`` a machine whose cores other work holds (Ray runs its
+    workers niced) dropped whole iterations' samples, and the run stopped with no env steps
+    sampled. On a cluster RLlib's timeout stays (a runner on a lost node must not hang the
+    run)."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
@@ -283,7 +289,8 @@ def algorithm_config(config: RLlibConfig) -> Any:
         .environment(env=ENV_ID, env_config={"config": config})
         .framework("torch")
         .env_runners(num_env_runners=config.env_runners,
-                     num_envs_per_env_runner=config.envs_per_runner, num_cpus_per_env_runner=1)
+                     num_envs_per_env_runner=config.envs_per_runner, num_cpus_per_env_runner=1,
+                     **({"sample_timeout_s": None} if config.address is None else {}))
         .learners(num_learners=0)
         .multi_agent(policies=set(MODULE_IDS), policy_mapping_fn=module_of)
         .rl_module(
@@ -403,7 +410,8 @@ def _train(config: RLlibConfig, state: Any) -> RLlibResult:
                 _advance(bar, history, totals)
                 if stats.env_steps == 0:  # RLlib restarts failed env runners and goes on
                     raise RuntimeError(f"iteration {i} sampled no env steps: the env runners "
-                                       "failed (their errors are in the Ray logs)")
+                                       "failed (their errors are in the Ray logs) or, on a "
+                                       "cluster, timed out (RLlib's sample_timeout_s)")
                 if writer is not None:
                     step = sum(h.env_steps for h in history)  # goes on across a resume
                     for key, value in stats.scalars.items():

@@ -127,6 +127,15 @@ def test_env_runners_restart_on_a_cluster_only() -> None:
     assert algorithm_config(RLlibConfig(address="auto")).restart_failed_env_runners is True
 
 
+def test_a_local_run_waits_for_its_env_runners_samples() -> None:
+    """No sample timeout on a local Ray (RLlib's 60 s dropped whole iterations' samples on a
+    loaded machine and the run stopped); RLlib's own on a cluster."""
+    from train.rllib import algorithm_config
+
+    assert algorithm_config(RLlibConfig()).sample_timeout_s is None
+    assert algorithm_config(RLlibConfig(address="auto")).sample_timeout_s == 60.0
+
+
 def test_bad_values_are_refused() -> None:
     import argparse
 
