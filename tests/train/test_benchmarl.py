@@ -188,3 +188,22 @@ def test_rewards_are_scaled_as_the_sb3_path_scales_them() -> None:
     task = AeroGroundTask.PAIRS.get_task(config={"benchmarl_config": {
         **config.as_dict(), "normalize_reward": False}})
     assert not any(isinstance(t, ReturnScaling) for t in task.get_env_transforms(raw))
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_ppo_losses_standardize_advantages_as_configured(normalize: bool, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from benchmarl.experiment import Experiment
+
+    seen: list[bool] = []
+    run = Experiment.run
+
+    def recording_run(self: Experiment) -> None:
+        seen.extend(loss.normalize_advantage for loss in self.losses.values())
+        run(self)
+
+    monkeypatch.setattr(Experiment, "run", recording_run)
+    train(BenchmarlConfig(pairs=2, frames=64, n_envs=2, frames_per_batch=64, minibatch_size=32,
+                          minibatch_iters=1, max_cycles=30, progress_bar=False,
+                          normalize_advantage=normalize, out=str(tmp_path)))
+    assert seen == [normalize, normalize]  # the uav and ugv groups' ClipPPOLoss
