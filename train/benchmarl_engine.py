@@ -10,6 +10,11 @@ without them. ``vec_backend="batched"`` (the default): the copies are one array 
 The two give the same observations, rewards, dones, masks and the batched env's info entries
 (tests/train/test_torchrl_vec.py); copy i is seeded ``seed + i`` in both.
 
+As on the SB3 path, the rewards are scaled by the running return std (:class:`ReturnScaling`,
+``normalize_reward``) and MAPPO's / IPPO's losses standardize their advantages
+(``normalize_advantage``): BenchMARL does neither, and at the training env's reward weights its
+MAPPO diverged to NaN actions (docs/clients.md).
+
 BenchMARL averages every ``(group, "info")`` entry over all agents, TorchRL's ``mask`` ignored:
 docked UAVs' zeros would pull the means down and ``landing_time`` / ``shield_speed_cap`` (NaN
 where there is none) would log as NaN. So :class:`AeroGroundTaskClass` moves the per-agent infos
