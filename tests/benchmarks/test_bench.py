@@ -104,6 +104,18 @@ def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
     assert all(v > 0 for v in out["ms"].values())
 
 
+def test_vector_step_script_times_a_batched_world_of_a_checkout(capsys) -> None:
+    import json
+    from pathlib import Path
+
+    from benchmarks import vector_step
+
+    vector_step.main([str(Path(vector_step.__file__).resolve().parents[1]), "dynamic", "3", "2"])
+    out = json.loads(capsys.readouterr().out)
+    assert (out["model"], out["copies"], out["pairs"]) == ("dynamic", 3, 2)
+    assert out["ms"] > 0 and out["agent_steps_per_s"] > 0
+
+
 def test_the_crowd_is_near_the_densest_room_the_env_accepts() -> None:
     """The crowd rows' room: the env accepts it, and refuses cells of 2 s_g (2.5 % narrower,
     the limit) and the default home jitter at its radii; it holds the same N in less than half
