@@ -37,6 +37,7 @@ import json
 import logging
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import partial
@@ -302,13 +303,18 @@ def train(config: BenchmarlConfig) -> BenchmarlResult:
         if hasattr(loss, "normalize_advantage"):
             loss.normalize_advantage = config.normalize_advantage
     t0 = time.perf_counter()
-    if config.progress_bar:
-        experiment.run()
-    else:
-        from unittest import mock  # BenchMARL's bar has no switch: silence it
-
-        with mock.patch("benchmarl.experiment.experiment.tqdm", _NoBar):
+    with warnings.catch_warnings():
+        # one advantage statistic over the group's agents, as SB3 pools its slots: what
+        # TorchRL's warning about the agents' dimension asks to choose
+        warnings.filterwarnings("ignore", message="You requested advantage normalization",
+                                category=UserWarning)
+        if config.progress_bar:
             experiment.run()
+        else:
+            from unittest import mock  # BenchMARL's bar has no switch: silence it
+
+            with mock.patch("benchmarl.experiment.experiment.tqdm", _NoBar):
+                experiment.run()
     wall = time.perf_counter() - t0
     policy_dir = out / "policy"
     policy_dir.mkdir(exist_ok=True)
