@@ -27,7 +27,8 @@ batched env); this env reports the copy's last step and keeps the new episode's 
 observation for the ``reset`` TorchRL's collectors call next on the done copies (``"_reset"``).
 A full ``reset()`` resets every copy; a partial one of copies that are not done is refused
 (the world cannot reset a single running copy). ``set_seed(s)``: copy i starts from ``s + i``
-at the next full reset, as a ``SerialEnv`` of wrappers seeded ``s`` does.
+at the next full reset (as the engine's ``per_copy`` wrappers are seeded; TorchRL's own
+``SerialEnv`` chain of seeds is another sequence).
 
 Needs torchrl (the ``torchrl`` extra, or BenchMARL's own torchrl in ``.venv-benchmarl``).
 """
