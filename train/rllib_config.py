@@ -107,6 +107,8 @@ class RLlibConfig(TrainingEnvFields):
         """Inverse of :meth:`as_dict` (unknown keys are an error)."""
         values = dict(data)
         values["net_arch"] = tuple(values.get("net_arch", cls.net_arch))
+        # a run saved before the field existed trained on unscaled rewards: resume it so
+        values.setdefault("normalize_reward", False)
         return cls(**values)
 
 

@@ -278,3 +278,7 @@ def test_rewards_are_scaled_as_the_sb3_path_scales_them() -> None:
     assert not isinstance(make_rllib_env({"config": off}).par_env, ScaledRewards)
     with pytest.raises(ValueError, match="normalize_reward must be a bool"):
         RLlibConfig(normalize_reward="on")
+    saved = RLlibConfig().as_dict()
+    assert RLlibConfig.from_dict(saved).normalize_reward is True
+    del saved["normalize_reward"]  # a run saved before the scaling: resumed unscaled, as it ran
+    assert RLlibConfig.from_dict(saved).normalize_reward is False
