@@ -9,7 +9,8 @@ away and descends only as it comes over the platform, to ``gamma`` above it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -34,6 +35,44 @@ class NominalGains:
     """Height kept above the funnel surface while approaching, m (vanishes over the platform)."""
     clearance_radius: float = 0.3
     """Horizontal distance over which the clearance shrinks to 0 at the platform centre, m."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            low_ok = value >= 0.0 if f.name == "clearance" else value > 0.0
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or not low_ok:
+                rule = ">= 0" if f.name == "clearance" else "> 0"
+                raise ValueError(f"NominalGains.{f.name} must be a finite number {rule}, "
+                                 f"got {value!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> NominalGains:
+        """Gains from ``"name=value:name=value"`` (the others at their defaults; ``""``: all
+        defaults), e.g. ``"clearance=0.4:clearance_radius=0.8"``. Raises ValueError naming an
+        unknown field or a bad value."""
+        names = {f.name for f in fields(cls)}
+        values: dict[str, float] = {}
+        for item in filter(None, text.split(":")):
+            name, sep, number = item.partition("=")
+            if not sep or name not in names:
+                raise ValueError(f"nominal gains {text!r}: expected name=value items joined by "
+                                 f"':', name one of {sorted(names)}; got {item!r}")
+            if name in values:
+                raise ValueError(f"nominal gains {text!r}: {name} given twice")
+            try:
+                values[name] = float(number)
+            except ValueError:
+                raise ValueError(f"nominal gains {text!r}: {name} must be a number, "
+                                 f"got {number!r}") from None
+        return cls(**values)
+
+    def spec(self) -> str:
+        """The ``name=value:...`` text of the gains that differ from the defaults (the inverse
+        of :meth:`parse`; ``""`` for the defaults)."""
+        default = NominalGains()
+        return ":".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields(self)
+                        if getattr(self, f.name) != getattr(default, f.name))
 
 
 class NominalPolicy(MatrixPolicy):

@@ -6,11 +6,14 @@ from pathlib import Path
 
 from agents.base import Policy
 from agents.baselines import AdversarialPolicy, RandomPolicy
-from agents.nominal import NominalPolicy
+from agents.nominal import NominalGains, NominalPolicy
 
 BUILTIN: tuple[str, ...] = ("nominal", "random", "adversarial", "ppo")
 RLLIB_PREFIX = "rllib:"
 """``rllib:PATH``: an RLlib checkpoint directory (``aeroground train --engine rllib``)."""
+NOMINAL_PREFIX = "nominal:"
+"""``nominal:NAME=VALUE:...``: the nominal controller with other gains
+(:meth:`agents.nominal.NominalGains.parse`, e.g. ``nominal:clearance=0.4``)."""
 BENCHMARL_PREFIX = "benchmarl:"
 """``benchmarl:PATH``: a BenchMARL policy directory (``aeroground train --engine benchmarl``)."""
 SHIPPED_CHECKPOINTS: dict[str, Path] = {
@@ -30,8 +33,9 @@ def shipped_checkpoint(env: object) -> Path:
 
 
 def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
-    """``nominal``, ``random``, ``adversarial``, ``ppo`` (the shipped checkpoint of the env's UAV
-    model, :func:`shipped_checkpoint`), the path of a
+    """``nominal``, ``nominal:NAME=VALUE:...`` (other gains, :data:`NOMINAL_PREFIX`), ``random``,
+    ``adversarial``, ``ppo`` (the shipped checkpoint of the env's UAV model,
+    :func:`shipped_checkpoint`), the path of a
     PPO checkpoint ``.zip`` saved by ``aeroground train``, ``rllib:PATH``, a checkpoint
     directory of ``aeroground train --engine rllib`` (:class:`agents.rllib_policy.RLlibPolicy`),
     or ``benchmarl:PATH``, the output of ``aeroground train --engine benchmarl``
@@ -41,6 +45,8 @@ def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
     """
     if spec == "nominal":
         return NominalPolicy(env)
+    if spec.startswith(NOMINAL_PREFIX):
+        return NominalPolicy(env, NominalGains.parse(spec[len(NOMINAL_PREFIX):]))
     if spec == "random":
         return RandomPolicy(env, seed=seed)
     if spec == "adversarial":
@@ -60,5 +66,5 @@ def make_policy(spec: str, env: object, seed: int | None = None) -> Policy:
         from agents.benchmarl_policy import BenchmarlPolicy
 
         return BenchmarlPolicy.load(spec[len(BENCHMARL_PREFIX):], env)
-    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN}, a checkpoint path (.zip), "
-                     f"{RLLIB_PREFIX}PATH or {BENCHMARL_PREFIX}PATH")
+    raise ValueError(f"unknown policy {spec!r}: use one of {BUILTIN}, {NOMINAL_PREFIX}GAINS, "
+                     f"a checkpoint path (.zip), {RLLIB_PREFIX}PATH or {BENCHMARL_PREFIX}PATH")

@@ -61,19 +61,26 @@ def word_list(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 
 def policy_list(text: str) -> tuple[str, ...]:
-    """Built-in policy names, PPO checkpoint paths (``.zip``), RLlib checkpoint directories
-    (``rllib:PATH``) or BenchMARL policy directories (``benchmarl:PATH``), checked before
-    anything runs."""
-    from agents.registry import BENCHMARL_PREFIX, BUILTIN, RLLIB_PREFIX
+    """Built-in policy names, the nominal controller with other gains (``nominal:GAINS``), PPO
+    checkpoint paths (``.zip``), RLlib checkpoint directories (``rllib:PATH``) or BenchMARL
+    policy directories (``benchmarl:PATH``), checked before anything runs."""
+    from agents.nominal import NominalGains
+    from agents.registry import BENCHMARL_PREFIX, BUILTIN, NOMINAL_PREFIX, RLLIB_PREFIX
 
     values = tuple(text.split(","))
-    prefixed = [v for v in values for p in (RLLIB_PREFIX, BENCHMARL_PREFIX)
+    for v in values:
+        if v.startswith(NOMINAL_PREFIX):
+            try:
+                NominalGains.parse(v[len(NOMINAL_PREFIX):])
+            except ValueError as e:
+                raise argparse.ArgumentTypeError(str(e)) from None
+    prefixed = [v for v in values for p in (RLLIB_PREFIX, BENCHMARL_PREFIX, NOMINAL_PREFIX)
                 if v.startswith(p) and len(v) > len(p)]
     bad = [v for v in values if v not in BUILTIN and not v.endswith(".zip") and v not in prefixed]
     if bad:
         raise argparse.ArgumentTypeError(
-            f"{bad}: use {BUILTIN}, checkpoint paths (.zip), {RLLIB_PREFIX}DIR or "
-            f"{BENCHMARL_PREFIX}DIR")
+            f"{bad}: use {BUILTIN}, {NOMINAL_PREFIX}NAME=VALUE:..., checkpoint paths (.zip), "
+            f"{RLLIB_PREFIX}DIR or {BENCHMARL_PREFIX}DIR")
     return values
 
 
@@ -118,7 +125,8 @@ def _add_run(sub: Any) -> None:
     run.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     run.add_argument("--episodes", type=positive_int, default=1, help="episodes (seeds S..)")
     run.add_argument("--policy", default="nominal",
-                     help="nominal | random | adversarial | ppo | path to a PPO .zip")
+                     help="nominal | nominal:NAME=VALUE:... (other gains) | random | "
+                     "adversarial | ppo | path to a PPO .zip | rllib:DIR | benchmarl:DIR")
     run.add_argument("--shield", type=on_off, default=True, help="on | off (default on)")
     run.add_argument("--record", metavar="FILE", help="write an animation (.gif or .mp4)")
     run.add_argument("--record-every", type=positive_int, default=2,

@@ -9,9 +9,10 @@ import pytest
 
 import aeroground_env
 from aeroground_env.observations import LAYOUT
-from agents import AdversarialPolicy, NominalPolicy, Policy, RandomPolicy
+from agents import AdversarialPolicy, NominalGains, NominalPolicy, Policy, RandomPolicy
 from agents.registry import (
     BUILTIN,
+    NOMINAL_PREFIX,
     RLLIB_PREFIX,
     SHIPPED_CHECKPOINT,
     SHIPPED_CHECKPOINTS,
@@ -67,6 +68,37 @@ def test_nominal_tracks_the_setpoint_and_needs_an_aeroground_env() -> None:
     assert np.all(np.sign(u[0]) == np.sign([0.1, -0.2, 0.05]))
     with pytest.raises(TypeError, match="AeroGround"):
         NominalPolicy(SimpleNamespace(unwrapped=SimpleNamespace(config={"n_pairs": 2})))
+
+
+def test_nominal_gains_parse_from_text_and_refuse_bad_values_by_name() -> None:
+    gains = NominalGains.parse("clearance=0.4:clearance_radius=0.8")
+    assert gains == NominalGains(clearance=0.4, clearance_radius=0.8)
+    assert NominalGains.parse(gains.spec()) == gains and NominalGains.parse("") == NominalGains()
+    assert NominalGains().spec() == "" and NominalGains(clearance=0.0).clearance == 0.0
+    for text, match in [("k_land=1", "name one of"), ("clearance", "name one of"),
+                        ("clearance=a", "clearance must be a number"),
+                        ("k_uav=1:k_uav=2", "k_uav given twice"),
+                        ("k_land_z=0", r"k_land_z must be a finite number > 0"),
+                        ("clearance=-0.1", r"clearance must be a finite number >= 0"),
+                        ("clearance_radius=inf", "clearance_radius must be a finite number")]:
+        with pytest.raises(ValueError, match=match):
+            NominalGains.parse(text)
+    with pytest.raises(ValueError, match="k_ugv"):
+        NominalGains(k_ugv=float("nan"))
+
+
+def test_nominal_gains_change_the_landing_approach_only() -> None:
+    env = _env()
+    obs = _matrix(2)
+    obs[:, LAYOUT.setpoint_rel] = [0.1, -0.2, 0.05]
+    obs[1, LAYOUT.landing_signal] = 1.0
+    obs[1, LAYOUT.partner_rel_pos] = [0.5, 0.0, -1.0]  # platform 0.5 m away, 1 m below
+    base = NominalPolicy(env).act_matrix(obs)
+    other = make_policy(f"{NOMINAL_PREFIX}clearance=0.4:k_land_z=2", env).act_matrix(obs)
+    np.testing.assert_array_equal(other[0], base[0])  # the task, before the signal: the same
+    assert other[1, 2] > base[1, 2] and other[1, 0] == base[1, 0]  # higher clearance, same xy
+    with pytest.raises(ValueError, match="name one of"):
+        make_policy(f"{NOMINAL_PREFIX}gain=2", env)
 
 
 def test_random_policy_is_seeded_by_reset() -> None:

@@ -77,6 +77,9 @@ def test_cli_table_output(capsys) -> None:
         (["run", "--landing-time", "-3"], "landing_time"),
         (["run", "--record", "movie.avi", "--max-cycles", "2"], ".gif or .mp4"),
         (["compare", "--policies", "nominal,genius"], "--policies"),
+        (["compare", "--policies", "nominal,nominal:k_land_z=0"], "k_land_z must be a finite"),
+        (["run", "--policy", "nominal:gain=2"], "name one of"),
+        (["train", "--pretrain-gains", "clearance=x"], "pretrain_gains must be NAME=VALUE"),
         (["fly"], "invalid choice"),
     ],
 )
