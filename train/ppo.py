@@ -312,10 +312,12 @@ def _model(config: TrainConfig, state: Any, out: Path,
                    else _restore_model(state, out, raw, tensorboard))
     warm = None if state is None else state.progress.get("pretrain")
     if state is None and config.pretrain_steps:
+        from agents.nominal import NominalGains
         from train.pretrain import clone
 
         warm = clone(model, venv, config.env_config(), config.pretrain_steps,
-                     config.pretrain_epochs, seed=config.seed).as_dict()
+                     config.pretrain_epochs, seed=config.seed,
+                     gains=NominalGains.parse(config.pretrain_gains)).as_dict()
     if not config.tensorboard:
         # SB3's default logger would make an empty tempdir/SB3-<date> folder on every run
         model.set_logger(Logger(folder=None, output_formats=[]))

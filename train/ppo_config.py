@@ -114,6 +114,9 @@ class TrainConfig(TrainingEnvFields):
     a behaviour-cloning warm start of the actor (:mod:`train.pretrain`); 0: PPO from scratch."""
     pretrain_epochs: int = 30
     """Passes of the warm start's regression over its demonstrations."""
+    pretrain_gains: str = ""
+    """The gains of the controller the warm start imitates, ``NAME=VALUE:...``
+    (:meth:`agents.nominal.NominalGains.parse`; ``""``: the paper's controller, the defaults)."""
     normalize_reward: bool = True
     """Scale rewards by a running estimate of the return's standard deviation (VecNormalize)."""
     checkpoint_every: int = 1_000_000
@@ -186,6 +189,18 @@ def _is_float(low: float, high: float = math.inf, open_low: bool = False) -> Cal
     return check
 
 
+def _parses_as_gains(v: Any) -> bool:
+    from agents.nominal import NominalGains
+
+    if not isinstance(v, str):
+        return False
+    try:
+        NominalGains.parse(v)
+    except ValueError:
+        return False
+    return True
+
+
 _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("pairs", _is_int(1), "an integer >= 1"),
     ("uav_model", lambda v: v in UAV_MODELS, f"one of {UAV_MODELS}"),
@@ -211,6 +226,8 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
      "a non-empty tuple of integers >= 1"),
     ("pretrain_steps", _is_int(0), "an integer >= 0"),
     ("pretrain_epochs", _is_int(1), "an integer >= 1"),
+    ("pretrain_gains", _parses_as_gains,
+     "NAME=VALUE items of agents.nominal.NominalGains joined by ':' (e.g. clearance=0.4)"),
     ("normalize_reward", lambda v: isinstance(v, bool), "True or False"),
     ("landing_time", _is_float(0.0), "a finite number >= 0"),
     ("landing_time_jitter", _is_float(0.0), "a finite number >= 0"),

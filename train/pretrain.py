@@ -1,11 +1,12 @@
 """Behaviour-cloning warm start: the PPO actor imitates the paper's nominal controller before PPO.
 
 ``aeroground train --pretrain-steps K`` first rolls the nominal controller
-(:class:`agents.NominalPolicy`) through the training vector env (shield and all) for K vector
-steps, then fits the PPO actor's mean action to the controller's actions on those observations
-(mean squared error, normalized observations as PPO sees them), and only then starts PPO. The
-critic is not pretrained (PPO fits it from the first rollout on). What the warm start did is
-recorded in the training result (:class:`CloneReport`).
+(:class:`agents.NominalPolicy`, with ``--pretrain-gains``' gains: the paper's by default)
+through the training vector env (shield and all) for K vector steps, then fits the PPO actor's
+mean action to the controller's actions on those observations (mean squared error, normalized
+observations as PPO sees them), and only then starts PPO. The critic is not pretrained (PPO
+fits it from the first rollout on). What the warm start did is recorded in the training
+result (:class:`CloneReport`).
 
 Why: PPO from scratch with one shared network learns the landing slowly and tracks its tasks
 coarsely (the shipped from-scratch checkpoint: 86 % landed at N = 3, 0.41 m tracking error); the
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from aeroground_env.config import EnvConfig
+from agents.nominal import NominalGains, NominalPolicy
 
 Array = np.ndarray
 
@@ -44,14 +46,14 @@ class CloneReport:
         return asdict(self)
 
 
-def demonstrations(venv: Any, config: EnvConfig, steps: int) -> tuple[Array, Array]:
-    """Roll the nominal controller of ``config`` through ``venv`` (a ``VecNormalize`` over the
-    training vector env, in training mode: its observation statistics are updated as PPO's
-    would be) for ``steps`` vector steps. -> raw observations (S, D) and the controller's
-    normalized actions (S, 3) of every acting slot (finished agents' zero rows left out)."""
-    from agents.nominal import NominalPolicy
-
-    policy = NominalPolicy(SimpleNamespace(unwrapped=SimpleNamespace(config=config)))
+def demonstrations(venv: Any, config: EnvConfig, steps: int,
+                   gains: NominalGains | None = None) -> tuple[Array, Array]:
+    """Roll the nominal controller of ``config`` (with ``gains``; None: the defaults) through
+    ``venv`` (a ``VecNormalize`` over the training vector env, in training mode: its observation
+    statistics are updated as PPO's would be) for ``steps`` vector steps. -> raw observations
+    (S, D) and the controller's normalized actions (S, 3) of every acting slot (finished agents'
+    zero rows left out)."""
+    policy = NominalPolicy(SimpleNamespace(unwrapped=SimpleNamespace(config=config)), gains)
     venv.reset()
     obs_rows, act_rows = [], []
     for _ in range(steps):
@@ -65,14 +67,16 @@ def demonstrations(venv: Any, config: EnvConfig, steps: int) -> tuple[Array, Arr
 
 
 def clone(model: Any, venv: Any, config: EnvConfig, steps: int, epochs: int,
-          batch_size: int = 4096, learning_rate: float = 1e-3, seed: int = 0) -> CloneReport:
-    """Fit ``model``'s (SB3 PPO) actor mean to the nominal controller's actions on ``steps``
-    vector steps of demonstrations from ``venv`` (module docstring; ``config`` the env's).
+          batch_size: int = 4096, learning_rate: float = 1e-3, seed: int = 0,
+          gains: NominalGains | None = None) -> CloneReport:
+    """Fit ``model``'s (SB3 PPO) actor mean to the nominal controller's actions (``gains``;
+    None: the defaults) on ``steps`` vector steps of demonstrations from ``venv`` (module
+    docstring; ``config`` the env's).
     ``epochs`` passes over the samples in shuffled minibatches of ``batch_size``."""
     import torch
 
     started = time.perf_counter()
-    raw, target = demonstrations(venv, config, steps)
+    raw, target = demonstrations(venv, config, steps, gains)
     obs = venv.normalize_obs(raw)  # the final statistics, as PPO's first rollout will see them
     policy = model.policy
     optimizer = torch.optim.Adam(

@@ -12,6 +12,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
+from agents.nominal import NominalGains
 from shields.vec import ShieldedVecEnv
 from train.ppo import train
 from train.ppo_config import TrainConfig
@@ -50,6 +51,18 @@ def test_warm_start_fits_the_actor_to_the_nominal_controller() -> None:
     assert after < 0.3 * before and report.mse < 0.3 * before
     for key, value in value_before.items():  # the critic and the noise are PPO's to learn
         assert value.equal(model.policy.state_dict()[key]), key
+
+
+def test_the_warm_start_imitates_the_controller_of_the_gains_it_is_given() -> None:
+    config = TrainConfig(pairs=2, n_envs=2, max_cycles=40, landing_time=0.5)
+    venv, _ = _model(config)
+    _, base = demonstrations(venv, config.env_config(), 30)
+    _, other = demonstrations(venv, config.env_config(), 30, NominalGains(k_land_z=3.0))
+    # the same rollout until a landing UAV's action differs (the vertical gain), then apart
+    assert base.shape[1] == other.shape[1] == 3 and not np.array_equal(base[:len(other)],
+                                                                       other[:len(base)])
+    with pytest.raises(ValueError, match="pretrain_gains must be NAME=VALUE items"):
+        dataclasses.replace(config, pretrain_gains="k_land_z=-1")
 
 
 def test_training_with_a_warm_start_records_it_and_writes_the_curve(tmp_path) -> None:
