@@ -51,6 +51,10 @@ class EnvInfoArrays:
     landed_at: Array
 
 
+_NO_CONTACT: dict[str, int] = {"AA": 0, "AG": 0, "GG": 0, "wall": 0}
+"""The collision counts of an agent that touched nothing (copied into each info dict)."""
+
+
 def env_infos(arrays: EnvInfoArrays, agents: Sequence[int] | Array) -> list[dict[str, Any]]:
     """The env's info dict of each of ``agents`` (K,) (world rows), built now: a new dict per
     agent (callers may write into them), values Python ``int``, ``float``, ``bool`` or None."""
@@ -58,8 +62,10 @@ def env_infos(arrays: EnvInfoArrays, agents: Sequence[int] | Array) -> list[dict
     pairs = rows % len(arrays.landed)
     times = np.where(np.isnan(arrays.landed_at[pairs]), None, arrays.landed_at[pairs]).tolist()
     # literals are 5x faster than dict(zip()); most agents touch nothing: their collision
-    # counts are written as constants, the others' below (KINDS order)
-    infos = [{"collisions": {"AA": 0, "AG": 0, "GG": 0, "wall": 0}, "cost": 0.0,
+    # counts are copies of the zeros (a copy of a small dict is cheaper than its literal), the
+    # others' are written below (KINDS order)
+    untouched = _NO_CONTACT.copy
+    infos = [{"collisions": untouched(), "cost": 0.0,
               "clipped": clipped, "tracking_error": error, "landed": landed,
               "landing_time": time}
              for clipped, error, landed, time in zip(
