@@ -93,6 +93,15 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, message, capsys) -> None:
     assert message in err and "Traceback" not in err and len(err.splitlines()) == 1
 
 
+def test_policy_lists_take_the_nominal_controller_with_other_gains() -> None:
+    from train.cli import policy_list
+
+    spec = "nominal:clearance=0.45:clearance_radius=1.0"
+    assert policy_list(f"nominal,{spec},ppo") == ("nominal", spec, "ppo")
+    with pytest.raises(Exception, match="nominal:NAME=VALUE"):
+        policy_list("nominal:")
+
+
 def test_compare_produces_every_row(tmp_path, capsys) -> None:
     code = main(["compare", "--pairs", "2", "--episodes", "2", "--policies", "nominal,random",
                  "--uav-model", "kinematic", "--landing-time", "3", "--max-cycles", "240",
