@@ -136,6 +136,7 @@ class TrainConfig(TrainingEnvFields):
             value = getattr(self, name)
             if not ok(value):
                 raise ValueError(f"{name} must be {rule}, got {value!r}")
+        _check_gains(self.pretrain_gains)
         if self.pairs in self.more_pairs:
             raise ValueError(f"more_pairs {self.more_pairs!r} repeats pairs ({self.pairs}): "
                              "list each crowd size once")
@@ -189,16 +190,18 @@ def _is_float(low: float, high: float = math.inf, open_low: bool = False) -> Cal
     return check
 
 
-def _parses_as_gains(v: Any) -> bool:
+def _check_gains(v: Any) -> None:
+    """``pretrain_gains``: text that :meth:`agents.nominal.NominalGains.parse` takes (the error
+    says which item is wrong)."""
     from agents.nominal import NominalGains
 
+    rule = "NAME=VALUE items of agents.nominal.NominalGains joined by ':' (e.g. clearance=0.4)"
     if not isinstance(v, str):
-        return False
+        raise ValueError(f"pretrain_gains must be {rule}, got {v!r}")
     try:
         NominalGains.parse(v)
-    except ValueError:
-        return False
-    return True
+    except ValueError as e:
+        raise ValueError(f"pretrain_gains must be {rule}: {e}") from None
 
 
 _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
@@ -226,8 +229,6 @@ _RULES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
      "a non-empty tuple of integers >= 1"),
     ("pretrain_steps", _is_int(0), "an integer >= 0"),
     ("pretrain_epochs", _is_int(1), "an integer >= 1"),
-    ("pretrain_gains", _parses_as_gains,
-     "NAME=VALUE items of agents.nominal.NominalGains joined by ':' (e.g. clearance=0.4)"),
     ("normalize_reward", lambda v: isinstance(v, bool), "True or False"),
     ("landing_time", _is_float(0.0), "a finite number >= 0"),
     ("landing_time_jitter", _is_float(0.0), "a finite number >= 0"),

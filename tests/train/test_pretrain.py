@@ -61,8 +61,10 @@ def test_the_warm_start_imitates_the_controller_of_the_gains_it_is_given() -> No
     # the same rollout until a landing UAV's action differs (the vertical gain), then apart
     assert base.shape[1] == other.shape[1] == 3 and not np.array_equal(base[:len(other)],
                                                                        other[:len(base)])
-    with pytest.raises(ValueError, match="pretrain_gains must be NAME=VALUE items"):
+    with pytest.raises(ValueError, match=r"pretrain_gains must be NAME=VALUE items.*k_land_z"):
         dataclasses.replace(config, pretrain_gains="k_land_z=-1")
+    with pytest.raises(ValueError, match="pretrain_gains must be NAME=VALUE items"):
+        dataclasses.replace(config, pretrain_gains=0.4)
 
 
 def test_training_with_a_warm_start_records_it_and_writes_the_curve(tmp_path) -> None:
