@@ -38,13 +38,12 @@ class NominalGains:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            low_ok = value >= 0.0 if f.name == "clearance" else value > 0.0
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value) or not low_ok:
-                rule = ">= 0" if f.name == "clearance" else "> 0"
-                raise ValueError(f"NominalGains.{f.name} must be a finite number {rule}, "
-                                 f"got {value!r}")
+            value, may_be_zero = getattr(self, f.name), f.name == "clearance"
+            number = not isinstance(value, bool) and isinstance(value, int | float)
+            if not (number and math.isfinite(value) and (value >= 0 if may_be_zero
+                                                         else value > 0)):
+                raise ValueError(f"NominalGains.{f.name} must be a finite number "
+                                 f"{'>= 0' if may_be_zero else '> 0'}, got {value!r}")
 
     @classmethod
     def parse(cls, text: str) -> NominalGains:

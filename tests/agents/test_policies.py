@@ -85,6 +85,8 @@ def test_nominal_gains_parse_from_text_and_refuse_bad_values_by_name() -> None:
             NominalGains.parse(text)
     with pytest.raises(ValueError, match="k_ugv"):
         NominalGains(k_ugv=float("nan"))
+    with pytest.raises(ValueError, match="clearance must be a finite number"):
+        NominalGains(clearance="0.4")  # type: ignore[arg-type]
 
 
 def test_nominal_gains_change_the_landing_approach_only() -> None:
