@@ -118,6 +118,11 @@ def judge(policy: dict[int, dict[str, str]], nominal: dict[int, dict[str, str]],
                          f"nominal's {sorted(nominal)}")
     ours = np.stack([_column(policy, seeds, k) for k, _ in BARS])  # (3, S)
     base = np.stack([_column(nominal, seeds, k) for k, _ in BARS])
+    bad = ~(np.isfinite(base) & (base > 0))
+    if bad.any():  # a ratio to it would be NaN or inf, and every candidate silently refused
+        f, s = np.argwhere(bad)[0]
+        raise ValueError(f"the nominal's {BARS[f][0]} at N = {n_pairs}, seed {seeds[s]}, is "
+                         f"{base[f, s]} (not every UAV landed?): no ratio to judge by")
     bars = np.array([bar for _, bar in BARS])[:, None]
     ratios = ours.mean(axis=1) / base.mean(axis=1)
     margins = 1.0 - ratios / bars[:, 0]

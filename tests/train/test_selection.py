@@ -77,6 +77,9 @@ def test_refusals_name_the_file_or_the_policy(tmp_path: Path) -> None:
     short = _write(tmp_path / "b.csv", 3, {"nominal": NOMINAL, "a": good[:3]})
     with pytest.raises(ValueError, match="a at N = 3: seeds"):
         candidates([short])
+    unlanded = [(float("nan"), 0.01, 0.05), *NOMINAL[1:]]
+    with pytest.raises(ValueError, match=r"nominal's time_to_land at N = 3, seed 0, is nan"):
+        candidates([_write(tmp_path / "e.csv", 3, {"nominal": unlanded, "a": good})])
     n3 = _write(tmp_path / "c.csv", 3, {"nominal": NOMINAL, "a": good, "b": good})
     n10 = _write(tmp_path / "d.csv", 10, {"nominal": NOMINAL, "a": good})
     with pytest.raises(ValueError, match=r"N = 10\) has no episodes of \['b'\]"):
