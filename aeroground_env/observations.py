@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
 from aeroground_env.pairs import NearestList, squared_distances
+from aeroground_env.rowwise import row_take
 from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
@@ -301,7 +302,7 @@ def _copy_mates_by_distance(points: Array, copy_pairs: int) -> Array:
     mates = (copy[:, None] * copy_pairs
              + np.concatenate([np.arange(copy_pairs), q + np.arange(copy_pairs)])[None, :])
     order = np.argsort(squared_distances(points, mates), axis=1, kind="stable")
-    return np.take_along_axis(mates, order, axis=1)
+    return row_take(mates, order)
 
 
 def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from aeroground_env.rowwise import row_take
+
 Array = np.ndarray
 
 _TOL = 1e-9
@@ -159,8 +161,8 @@ class NearestList:
             del self._kept[next(iter(self._kept))]
         squared = squared_distances(points, kept.candidates)
         order = np.argsort(squared, axis=1, kind="stable")
-        squared = np.take_along_axis(squared, order, axis=1)
-        kept.candidates = np.take_along_axis(kept.candidates, order, axis=1)  # nearly sorted next
+        squared = row_take(squared, order)
+        kept.candidates = row_take(kept.candidates, order)  # nearly sorted next
         dist = np.sqrt(squared[:, :k])
         reach = kept.bound - 2.0 * (kept.travelled - kept.odometer)
         stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
@@ -184,8 +186,13 @@ def _bound(dist: Array, c: int, n: int) -> Array:
 def squared_distances(points: Array, candidates: Array) -> Array:
     """|points[candidates[i, j]] - points[i]|^2 (P, c), summed coordinate by coordinate as the
     k-d tree sums them (so that the square roots are its distances, bit for bit)."""
-    rel = points.take(candidates, axis=0) - points[:, None, :]
-    out = rel[..., 0] * rel[..., 0]
-    for d in range(1, points.shape[1]):
-        out += rel[..., d] * rel[..., d]
+    # a coordinate at a time, one (P, c) gather each: 1.5-7x faster than one (P, c, d) gather
+    # at P = 2000, c = 12 (the same operations in the same order)
+    out = np.zeros(candidates.shape, dtype=points.dtype)
+    for column in points.T:
+        x = np.ascontiguousarray(column)
+        rel = x.take(candidates)
+        rel -= x[:, None]
+        rel *= rel
+        out += rel
     return out

@@ -1,4 +1,5 @@
-"""Reductions of short rows: x (M, C) -> (M,), for the hot paths' per-agent blocks.
+"""Reductions of short rows: x (M, C) -> (M,), for the hot paths' per-agent blocks (and
+:func:`row_take`, a gather within rows).
 
 NumPy's own reductions along a short last axis (``x.min(axis=1)``, ``mask.any(axis=1)``,
 ``mask.sum(axis=1)``) cost 20-40 us for M = 1000 rows of C <= 11 entries (NumPy 2.4, this
@@ -12,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NARROW", "row_all", "row_any", "row_count", "row_max", "row_min", "row_sum"]
+__all__ = ["NARROW", "row_all", "row_any", "row_count", "row_max", "row_min", "row_sum",
+           "row_take"]
 
 Array = np.ndarray
 
@@ -61,6 +63,17 @@ def row_sum(x: Array) -> Array:
     for k in range(2, c):
         np.add(out, x[:, k], out=out)
     return out
+
+
+def row_take(x: Array, order: Array) -> Array:
+    """x (M, C), order (M, K) integers in [0, C) -> (M, K): ``out[i, j] = x[i, order[i, j]]``,
+    ``np.take_along_axis(x, order, axis=1)`` as one flat ``take`` (3x faster at M = 2000 rows
+    of 12: NumPy's version builds an index array per axis)."""
+    m, c = x.shape
+    if order.shape[0] != m:
+        raise ValueError(f"row_take: {order.shape[0]} rows of order for {m} rows of x")
+    flat = order + (np.arange(m, dtype=np.intp) * c)[:, None]
+    return x.take(flat)
 
 
 def _reduce(op: np.ufunc, x: Array, initial: float | None) -> Array:

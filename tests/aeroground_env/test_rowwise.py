@@ -11,6 +11,7 @@ from aeroground_env.rowwise import (
     row_max,
     row_min,
     row_sum,
+    row_take,
 )
 
 
@@ -53,3 +54,18 @@ def test_row_count_of_broadcast_and_strided_masks():
 def test_empty_rows_without_initial_are_refused_like_numpy():
     with pytest.raises(ValueError):
         row_min(np.zeros((4, 0)))
+
+
+@pytest.mark.parametrize(("width", "taken"), [(1, 1), (6, 4), (12, 12), (12, 3), (5, 9)])
+def test_row_take_is_take_along_axis(width, taken):
+    rng = np.random.default_rng(width * 100 + taken)
+    base = rng.normal(size=(30, width))
+    order = rng.integers(0, width, size=(30, taken))
+    for x in _layouts(base):
+        rows = order[: len(x)]
+        np.testing.assert_array_equal(row_take(x, rows), np.take_along_axis(x, rows, axis=1))
+    ints = rng.integers(-5, 5, size=(30, width))
+    np.testing.assert_array_equal(row_take(ints, order), np.take_along_axis(ints, order, axis=1))
+    assert row_take(ints, order).dtype == ints.dtype
+    with pytest.raises(ValueError, match="rows of order"):
+        row_take(base, order[:-1])
