@@ -46,9 +46,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from aeroground_env import kernels
 from aeroground_env.config import EnvConfig
-from aeroground_env.pairs import NearestList, squared_distances
-from aeroground_env.rowwise import row_take
+from aeroground_env.pairs import NearestList, sort_by_distance
 from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
@@ -301,12 +301,19 @@ def _copy_mates_by_distance(points: Array, copy_pairs: int) -> Array:
     copy = (np.arange(2 * q) % q) // copy_pairs
     mates = (copy[:, None] * copy_pairs
              + np.concatenate([np.arange(copy_pairs), q + np.arange(copy_pairs)])[None, :])
-    order = np.argsort(squared_distances(points, mates), axis=1, kind="stable")
-    return row_take(mates, order)
+    return sort_by_distance(points, mates)[1]
 
 
 def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
-    """Assemble the observation matrix (2N, 31 + 8K) float32 laid out as :data:`LAYOUT`."""
+    """Assemble the observation matrix (2N, 31 + 8K) float32 laid out as :data:`LAYOUT`.
+    Large sets take the compiled kernel where :mod:`aeroground_env.kernels` chose it (the same
+    values)."""
+    compiled = kernels.compiled_for(len(inp.is_uav))
+    if compiled is not None:
+        try:
+            return compiled.observations(inp, neighbours)
+        except Exception as err:  # a kernel failure must not become a wrong answer
+            kernels.disable(err)
     n, k, at = len(inp.is_uav), neighbours.shape[1], LAYOUT
     obs = np.zeros((n, at.dim(k)), dtype=np.float32)
     obs[:, at.is_uav] = inp.is_uav

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from aeroground_env import kernels
 from aeroground_env.rowwise import row_take
 
 Array = np.ndarray
@@ -159,10 +160,7 @@ class NearestList:
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:
             del self._kept[next(iter(self._kept))]
-        squared = squared_distances(points, kept.candidates)
-        order = np.argsort(squared, axis=1, kind="stable")
-        squared = row_take(squared, order)
-        kept.candidates = row_take(kept.candidates, order)  # nearly sorted next
+        squared, kept.candidates = sort_by_distance(points, kept.candidates)  # nearly sorted next
         dist = np.sqrt(squared[:, :k])
         reach = kept.bound - 2.0 * (kept.travelled - kept.odometer)
         stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
@@ -181,6 +179,22 @@ def _bound(dist: Array, c: int, n: int) -> Array:
     """How far (P,) every point not among the c nearest of each point was: the c-th distance,
     or infinity where the c nearest are all n points."""
     return np.full(len(dist), np.inf) if c == n else dist[:, -1].copy()
+
+
+def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
+    """Each point's candidates by distance: the squared distances (P, c) of ``points`` (P, d)
+    to their ``candidates`` (P, c) (indices into ``points``), ascending, and the candidates in
+    that order (a stable sort: equal distances keep their order; NaN last). Large sets take the
+    compiled kernel where :mod:`aeroground_env.kernels` chose it (the same values)."""
+    compiled = kernels.compiled_for(len(points))
+    if compiled is not None:
+        try:
+            return compiled.sort_by_distance(points, candidates)
+        except Exception as err:  # a kernel failure must not become a wrong answer
+            kernels.disable(err)
+    squared = squared_distances(points, candidates)
+    order = np.argsort(squared, axis=1, kind="stable")
+    return row_take(squared, order), row_take(candidates, order)
 
 
 def squared_distances(points: Array, candidates: Array) -> Array:

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -68,22 +66,15 @@ def test_with_numba_auto_takes_the_cached_kernel_or_compiles_it_aside(
 
 
 @pytest.mark.skipif(not HAS_NUMBA, reason="numba not installed")
-def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(tmp_path) -> None:
+def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
+        background_cache) -> None:
     """A fresh numba cache: the first process takes fast and starts the compilation; once it
     is done, the next process loads the kernel (no compilation) and takes compiled."""
-    env = {k: v for k, v in os.environ.items() if k != qp.AUTO_ENV}
-    probe = ("import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
-             "c._started and c._started[0].wait(timeout=300)")
-    elsewhere = tmp_path / "elsewhere"  # the background compilation runs from the package's tree
-    elsewhere.mkdir()
-    env["PYTHONPATH"] = str(ROOT)
-    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
-    first = subprocess.run([sys.executable, "-c", probe], cwd=elsewhere, env=env, text=True,
-                           capture_output=True, timeout=400)
-    assert first.stdout.split() == ["fast"], first.stderr
-    assert any((tmp_path / "cache").iterdir())  # the background compilation wrote the cache
-    check = ("import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
-             "print(sum(c._solve_batch._cache_misses.values()), len(c._started))")
-    second = subprocess.run([sys.executable, "-c", check], cwd=ROOT, env=env, text=True,
-                            capture_output=True, timeout=120)
-    assert second.stdout.split() == ["compiled", "0", "0"], second.stderr
+    first, second = background_cache(
+        qp.AUTO_ENV,
+        "import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
+        "c._started and c._started[0].wait(timeout=300)",
+        "import shields.qp as qp, shields.qp.compiled as c; print(qp.resolve('auto')); "
+        "print(sum(c._solve_batch._cache_misses.values()), len(c._started))")
+    assert first == ["fast"]
+    assert second == ["compiled", "0", "0"]

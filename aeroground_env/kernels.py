@@ -1,0 +1,76 @@
+"""Which implementation the env's hot loops take: NumPy (the reference) or numba's compiled
+kernels (:mod:`aeroground_env.compiled`), which give the same values bit for bit.
+
+A world of at least :data:`MIN_ROWS` agent rows (a large env, or a batched world's copies
+together) asks :func:`compiled_for`; smaller ones always take NumPy (the kernels would save
+microseconds there, and numba's import costs about 0.3 s). What the compiled kernels stand for
+is decided once per process, at the first large world:
+
+- ``$AEROGROUND_ENV_KERNELS`` when set (``"numpy"`` or ``"compiled"``);
+- the kernels, where numba is installed and they load from numba's on-disk cache (well under a
+  second, never a compilation);
+- else NumPy, and where numba is installed a background process compiles the kernels into the
+  cache (``python -m aeroground_env.compiled``), so that later processes take them and no step
+  ever waits for the compiler.
+
+The decision is written into ``$AEROGROUND_ENV_KERNELS``, so that worker processes started
+afterwards take the same. A kernel that raises is answered by NumPy with a ``RuntimeWarning``
+(and not tried again in the process): a failure is never a wrong answer.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import warnings
+from types import ModuleType
+
+__all__ = ["KERNELS_ENV", "MIN_ROWS", "compiled_for", "disable"]
+
+KERNELS_ENV = "AEROGROUND_ENV_KERNELS"
+"""Environment variable that fixes the choice ("numpy" or "compiled")."""
+
+MIN_ROWS = 256
+"""The fewest agent rows (2 N pairs times the copies) for which the compiled kernels are used."""
+
+_decided: list[ModuleType | None] = []
+"""The compiled kernels' module in this process, or None (NumPy), once decided."""
+
+
+def compiled_for(rows: int) -> ModuleType | None:
+    """The compiled kernels' module for a world of ``rows`` agent rows, or None: NumPy."""
+    if rows < MIN_ROWS:
+        return None
+    if not _decided:
+        _decided.append(_decide())
+        os.environ[KERNELS_ENV] = "numpy" if _decided[0] is None else "compiled"
+    return _decided[0]
+
+
+def disable(err: BaseException) -> None:
+    """After a kernel raised ``err``: NumPy for the rest of the process, with a warning."""
+    warnings.warn(f"the env's compiled kernels raised {err!r}; NumPy answers from now on",
+                  RuntimeWarning, stacklevel=3)
+    _decided[:] = [None]
+
+
+def _decide() -> ModuleType | None:
+    chosen = os.environ.get(KERNELS_ENV)
+    if chosen is not None and chosen not in ("numpy", "compiled"):
+        raise ValueError(f"${KERNELS_ENV} must be 'numpy' or 'compiled', got {chosen!r}")
+    if chosen == "numpy":
+        return None
+    if importlib.util.find_spec("numba") is None:
+        if chosen == "compiled":
+            raise ValueError(f"${KERNELS_ENV}=compiled needs numba: "
+                             "pip install 'aeroground[speed]'")
+        return None
+    try:
+        compiled = importlib.import_module("aeroground_env.compiled")
+    except ImportError:  # numba there but broken
+        return None
+    if chosen == "compiled" or compiled.load_cached():
+        return compiled
+    compiled.compile_in_background()
+    return None

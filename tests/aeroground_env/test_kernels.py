@@ -1,0 +1,205 @@
+"""The env's compiled kernels give NumPy's values bit for bit, and the choice between them
+(``aeroground_env.kernels``) never stalls a step or turns a failure into a wrong answer."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import aeroground_env
+from aeroground_env import kernels, observations, pairs
+from aeroground_env.observations import ObservationInputs
+
+ROOT = Path(__file__).resolve().parents[2]
+HAS_NUMBA = importlib.util.find_spec("numba") is not None
+needs_numba = pytest.mark.skipif(not HAS_NUMBA, reason="numba not installed")
+
+
+@pytest.fixture
+def undecided(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A process that has not decided yet, with no $AEROGROUND_ENV_KERNELS."""
+    monkeypatch.setattr(kernels, "_decided", [])
+    monkeypatch.delenv(kernels.KERNELS_ENV, raising=False)
+
+
+def _use(monkeypatch: pytest.MonkeyPatch, which: str) -> None:
+    """Every world, however small, takes ``which`` ("numpy" or "compiled")."""
+    monkeypatch.setattr(kernels, "MIN_ROWS", 0)
+    if which == "numpy":
+        monkeypatch.setattr(kernels, "_decided", [None])
+    else:
+        from aeroground_env import compiled
+
+        monkeypatch.setattr(kernels, "_decided", [compiled])
+
+
+def _inputs(rng: np.random.Generator, n: int, scalars: bool) -> ObservationInputs:
+    def f(*shape):
+        x = rng.normal(size=shape) * rng.choice([1e-9, 1.0, 1e6], size=shape)
+        x[rng.random(shape) < 0.05] = -0.0
+        return x
+
+    return ObservationInputs(
+        is_uav=rng.random(n) < 0.5, control_pos=f(n, 3), control_vel=f(n, 3),
+        heading=f(n, 2), body_pos=f(n, 3), body_vel=f(n, 3), setpoint_pos=f(n, 3),
+        setpoint_vel=f(n, 3), partner=rng.permutation(n), docked=rng.random(n) < 0.3,
+        box_dist=f(n, 5),
+        landing_signal=bool(rng.random() < 0.5) if scalars else rng.random(n) < 0.5,
+        progress=float(rng.random()) if scalars else rng.random(n),
+    )
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    return x.view(np.uint32 if x.dtype == np.float32 else np.uint64)
+
+
+@needs_numba
+@pytest.mark.parametrize("empty", ["none", "some", "all"])
+@pytest.mark.parametrize(("n", "k", "scalars"), [(1, 0, True), (7, 1, False), (300, 4, True),
+                                                  (64, 6, False)])
+def test_observations_kernel_is_numpy_bit_for_bit(monkeypatch, n, k, scalars, empty) -> None:
+    rng = np.random.default_rng(n * 10 + k)
+    inp = _inputs(rng, n, scalars)
+    neighbours = rng.integers(0, n, size=(n, k))
+    if empty == "some" and k:
+        neighbours[rng.random((n, k)) < 0.3] = -1
+    elif empty == "all":
+        neighbours[:] = -1
+    _use(monkeypatch, "numpy")
+    want = observations.build_observations(inp, neighbours)
+    _use(monkeypatch, "compiled")
+    got = observations.build_observations(inp, neighbours)
+    assert got.dtype == np.float32 and got.shape == want.shape
+    np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+@needs_numba
+@pytest.mark.parametrize(("p", "c", "d"), [(1, 1, 3), (40, 12, 3), (500, 6, 4), (9, 9, 2)])
+def test_sort_kernel_is_numpy_bit_for_bit(monkeypatch, p, c, d) -> None:
+    rng = np.random.default_rng(p + c + d)
+    points = rng.normal(size=(p, d)) * 10
+    points[rng.random((p, d)) < 0.1] = 0.0
+    candidates = rng.integers(0, p, size=(p, c))
+    if c > 2:
+        candidates[:, 2] = candidates[:, 1]  # equal distances keep their order
+        points[rng.integers(0, p)] = np.nan  # NaN last, as NumPy sorts it
+    _use(monkeypatch, "numpy")
+    want = pairs.sort_by_distance(points, candidates)
+    _use(monkeypatch, "compiled")
+    got = pairs.sort_by_distance(points, candidates)
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype
+        np.testing.assert_array_equal(_bits(g) if g.dtype.kind == "f" else g,
+                                      _bits(w) if w.dtype.kind == "f" else w)
+
+
+def _rollout(make, steps: int) -> list[np.ndarray]:
+    env = make()
+    obs = env.reset() if hasattr(env, "num_envs") else env.reset(seed=3)[0]
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(steps):
+        if isinstance(obs, dict):
+            obs, *_ = env.step({a: rng.uniform(-1, 1, env.action_space(a).shape)
+                                for a in env.agents})
+            out.append(np.stack(list(obs.values())))
+        else:
+            obs, *_ = env.step(rng.uniform(-1, 1, (env.num_envs, 3)).astype(np.float32))
+            out.append(np.array(obs))
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("make", [
+    lambda: aeroground_env.parallel_env(n_pairs=12, landing_time=1.0),  # the k-nearest list
+    lambda: aeroground_env.parallel_env(n_pairs=6, uav_model="dynamic", landing_time=1.0),
+    lambda: aeroground_env.vector_env(16, seed=1, n_pairs=3, infos="none"),  # copy-mates
+    lambda: aeroground_env.vector_env(8, seed=1, n_pairs=5, infos="none"),
+], ids=["env", "env-dynamic", "batched-small-copies", "batched"])
+def test_episodes_are_the_same_with_either(monkeypatch, make) -> None:
+    _use(monkeypatch, "numpy")
+    want = _rollout(make, 25)
+    _use(monkeypatch, "compiled")
+    got = _rollout(make, 25)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(_bits(g), _bits(w))
+
+
+def test_small_worlds_take_numpy_without_deciding(undecided) -> None:
+    assert kernels.compiled_for(kernels.MIN_ROWS - 1) is None
+    assert kernels._decided == [] and kernels.KERNELS_ENV not in os.environ
+
+
+def test_the_environment_variable_fixes_the_choice(undecided, monkeypatch) -> None:
+    monkeypatch.setenv(kernels.KERNELS_ENV, "numpy")
+    assert kernels.compiled_for(10**6) is None
+    monkeypatch.setattr(kernels, "_decided", [])
+    monkeypatch.setenv(kernels.KERNELS_ENV, "numba")
+    with pytest.raises(ValueError, match="AEROGROUND_ENV_KERNELS must be 'numpy' or 'compiled'"):
+        kernels.compiled_for(10**6)
+
+
+def test_without_numba_it_is_numpy(undecided, monkeypatch) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "numba" else real(name, *a))
+    assert kernels.compiled_for(10**6) is None
+    assert os.environ[kernels.KERNELS_ENV] == "numpy"  # what worker processes inherit
+    monkeypatch.setattr(kernels, "_decided", [])
+    monkeypatch.setenv(kernels.KERNELS_ENV, "compiled")
+    with pytest.raises(ValueError, match="needs numba"):
+        kernels.compiled_for(10**6)
+
+
+@needs_numba
+@pytest.mark.parametrize("cached", [True, False])
+def test_with_numba_it_takes_the_cached_kernels_or_compiles_them_aside(
+        undecided, monkeypatch, cached: bool) -> None:
+    from aeroground_env import compiled
+
+    started = []
+    monkeypatch.setattr(compiled, "load_cached", lambda: cached)
+    monkeypatch.setattr(compiled, "compile_in_background", lambda: started.append(1))
+    assert kernels.compiled_for(10**6) is (compiled if cached else None)
+    assert started == ([] if cached else [1])
+    assert os.environ[kernels.KERNELS_ENV] == ("compiled" if cached else "numpy")
+
+
+@needs_numba
+def test_a_kernel_that_raises_is_answered_by_numpy(monkeypatch) -> None:
+    from aeroground_env import compiled
+
+    rng = np.random.default_rng(5)
+    inp, neighbours = _inputs(rng, 20, True), rng.integers(0, 20, size=(20, 3))
+    _use(monkeypatch, "numpy")
+    want = observations.build_observations(inp, neighbours)
+    _use(monkeypatch, "compiled")
+
+    def broken(*args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(compiled, "observations", broken)
+    with pytest.warns(RuntimeWarning, match="compiled kernels raised RuntimeError"):
+        got = observations.build_observations(inp, neighbours)
+    np.testing.assert_array_equal(_bits(got), _bits(want))
+    assert kernels._decided == [None]  # NumPy from then on
+
+
+@needs_numba
+def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
+        background_cache) -> None:
+    """A fresh numba cache: the first process takes NumPy and starts the compilation; once it
+    is done, the next process loads the kernels (no compilation) and takes them."""
+    first, second = background_cache(
+        kernels.KERNELS_ENV,
+        "import aeroground_env.kernels as k, aeroground_env.compiled as c; "
+        "print(k.compiled_for(10**6) is None); c._started and c._started[0].wait(timeout=300)",
+        "import aeroground_env.kernels as k, aeroground_env.compiled as c; "
+        "print(k.compiled_for(10**6) is c); "
+        "print(sum(sum(f._cache_misses.values()) for f in c._kernels()), len(c._started))")
+    assert first == ["True"]
+    assert second == ["True", "0", "0"]
