@@ -4,10 +4,15 @@
   the rows instead of some twenty strided NumPy writes;
 - :func:`sort_by_distance`: each point's candidates by their squared distance, what
   :func:`aeroground_env.pairs.sort_by_distance` gives (a stable sort; the squares summed
-  coordinate by coordinate, as the k-d tree sums them).
+  coordinate by coordinate, as the k-d tree sums them);
+- :func:`quadrotor_substeps`: the sub-steps of
+  :func:`aeroground_env.dynamics.step_quadrotor`, their arithmetic in three kernels per
+  sub-step; the cosines, sines, ``hypot``, ``arcsin`` and ``arctan2`` between them stay
+  NumPy's own calls (NumPy's SIMD versions of the last three round differently from the C
+  library's that numba would call).
 
-Only exact operations: copies, differences, products, sums in NumPy's order and float32
-rounding of float64 values, so every output bit is the reference's
+Only exact operations: copies, +, -, *, /, sqrt, comparisons, each in NumPy's order, and
+float32 rounding of float64 values, so every output bit is the reference's
 (``tests/aeroground_env/test_kernels.py`` holds them to it, ``np.array_equal`` on the bits).
 Which one runs is :mod:`aeroground_env.kernels`' decision. Compiling takes a few seconds; numba
 keeps the machine code (``cache=True``) and :func:`load_cached` loads it without ever
@@ -16,6 +21,7 @@ compiling. ``python -m aeroground_env.compiled`` compiles them into the cache.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -23,10 +29,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from aeroground_env.config import QuadrotorParams
 from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 
-__all__ = ["compile_in_background", "load_cached", "observations", "sort_by_distance"]
+__all__ = ["compile_in_background", "load_cached", "observations", "quadrotor_substeps",
+           "sort_by_distance"]
 
 Array = np.ndarray
 
@@ -55,6 +63,32 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     order = np.array(candidates, dtype=np.intp)
     _sort_by_distance(_ro(points), order, squared)
     return squared, order
+
+
+def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: Array,
+                       params: QuadrotorParams, h: float) -> None:
+    """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors, in place: pos, vel,
+    att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
+    :func:`aeroground_env.dynamics.step_quadrotor`'s loop."""
+    m, g = params.mass, params.gravity
+    consts = np.array([m, g, m * params.k_vel, m * g, 0.1 * m * g, float(np.tan(params.max_tilt)),
+                       params.max_thrust * m * g, params.att_freq**2, 2.0 * params.att_freq,
+                       *params.inertia, h])
+    u = _ro(u_cmd)
+    n = len(pos)
+    fx, fy, fz = np.empty(n), np.empty(n), np.empty(n)
+    thrust, arg, ty, tx = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for _ in range(params.n_substeps):
+        # NumPy's calls on the reference's layouts: cos, sin (3, N) of att.T (their .T, the
+        # kernels' (N, 3), is C-contiguous), the yaw's arctan2 on their rows
+        cos, sin = np.cos(att.T), np.sin(att.T)
+        _force(vel, u, consts, fx, fy, fz)
+        horizontal = np.hypot(fx, fy)
+        _thrust(fx, fy, fz, horizontal, cos.T, sin.T, consts, thrust, arg, ty, tx)
+        phi_des = np.arcsin(arg)
+        th_des = np.arctan2(ty, tx)
+        yaw = np.arctan2(sin[2], cos[2])
+        _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
 
 
 def _per_row(value: bool | float | Array, n: int) -> Array:
@@ -147,26 +181,105 @@ def _sort_by_distance(points, order, squared):  # pragma: no cover - compiled
             order[i, t] = j
 
 
+_M, _G, _MK, _MG, _FZ_MIN, _TAN_TILT, _T_MAX, _W2, _W1, _IX, _IY, _IZ, _H = range(13)
+"""The quadrotor kernels' constants (``consts``), each the same float the reference computes."""
+
+
+@_jit
+def _force(vel, u, c, fx, fy, fz):  # pragma: no cover - compiled
+    """The desired force before its limits: m k_vel (u - v), its z part lifted by the weight."""
+    for i in range(len(vel)):
+        fx[i] = c[_MK] * (u[i, 0] - vel[i, 0])
+        fy[i] = c[_MK] * (u[i, 1] - vel[i, 1])
+        fz[i] = _maximum(c[_MK] * (u[i, 2] - vel[i, 2]) + c[_MG], c[_FZ_MIN])
+
+
+@_jit
+def _thrust(fx, fy, fz, horizontal, cos, sin, c, thrust, arg, ty, tx):  # pragma: no cover
+    """The tilt and thrust limits, the thrust along the body z axis and the arguments of the
+    desired roll's arcsin and pitch's arctan2."""
+    for i in range(len(fx)):
+        cf, ct, cp = cos[i, 0], cos[i, 1], cos[i, 2]
+        sf, st, sp = sin[i, 0], sin[i, 1], sin[i, 2]
+        tilt = _minimum(1.0, fz[i] * c[_TAN_TILT] / _maximum(horizontal[i], 1e-12))
+        x, y, z = fx[i] * tilt, fy[i] * tilt, fz[i]
+        norm = math.sqrt(x * x + y * y + z * z)
+        cap = _minimum(1.0, c[_T_MAX] / norm)
+        x, y, z = x * cap, y * cap, z * cap
+        norm = norm * cap
+        bz0, bz1, bz2 = cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf
+        thrust[i] = _minimum(_maximum(x * bz0 + y * bz1 + z * bz2, 0.0), c[_T_MAX])
+        arg[i] = _minimum(_maximum((sp * x - cp * y) / norm, -1.0), 1.0)
+        ty[i] = cp * x + sp * y
+        tx[i] = z
+
+
+@_jit
+def _integrate(pos, vel, att, rate, cos, sin, phi_des, th_des, yaw, thrust,
+               c):  # pragma: no cover - compiled
+    """The attitude loop, the rigid body's accelerations and one semi-implicit Euler step."""
+    ix, iy, iz, h, w2, w1 = c[_IX], c[_IY], c[_IZ], c[_H], c[_W2], c[_W1]
+    for i in range(len(pos)):
+        cf, ct, cp = cos[i, 0], cos[i, 1], cos[i, 2]
+        sf, st, sp = sin[i, 0], sin[i, 1], sin[i, 2]
+        a0 = w2 * (phi_des[i] - att[i, 0]) - w1 * rate[i, 0]
+        a1 = w2 * (th_des[i] - att[i, 1]) - w1 * rate[i, 1]
+        a2 = w2 * -yaw[i] - w1 * rate[i, 2]
+        wa0, wa1, wa2 = a0 - st * a2, cf * a1 + sf * ct * a2, -sf * a1 + cf * ct * a2
+        iwa0, iwa1, iwa2 = ix * wa0, iy * wa1, iz * wa2
+        t0, t1, t2 = iwa0, cf * iwa1 - sf * iwa2, -st * iwa0 + sf * ct * iwa1 + cf * ct * iwa2
+        tt = st / ct
+        y0 = t0 / ix
+        y1 = (sf * tt * t0 + cf * t1 + sf / ct * t2) / iy
+        y2 = (cf * tt * t0 - sf * t1 + cf / ct * t2) / iz
+        acc_att = (y0 + sf * tt * y1 + cf * tt * y2, cf * y1 - sf * y2, (sf * y1 + cf * y2) / ct)
+        t = thrust[i] / c[_M]
+        bz = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)
+        for d in range(3):
+            acc = t * bz[d] - c[_G] if d == 2 else t * bz[d]
+            vel[i, d] = vel[i, d] + h * acc
+            pos[i, d] = pos[i, d] + h * vel[i, d]
+            rate[i, d] = rate[i, d] + h * acc_att[d]
+            att[i, d] = att[i, d] + h * rate[i, d]
+
+
+@numba.njit(inline="always")
+def _maximum(a, b):  # pragma: no cover - compiled
+    """``np.maximum``: NaN from either side."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _minimum(a, b):  # pragma: no cover - compiled
+    """``np.minimum``: NaN from either side."""
+    return a if (a <= b or a != a) else b
+
+
 @numba.njit(inline="always")
 def _after(a, b):  # pragma: no cover - compiled
     """a sorts after b in NumPy's order (NaN last)."""
     return a > b or (a != a and b == b)
 
 
-def _warm_args() -> tuple[tuple, tuple]:
-    """Arguments of the two kernels for one row: their only signatures (inputs read-only,
-    as the wrappers pass them)."""
+def _warm_args() -> tuple[tuple, ...]:
+    """Arguments of the kernels (:func:`_kernels` order) for one row: their only signatures
+    (inputs read-only, as the wrappers pass them)."""
     f2, rows, one = np.zeros((1, 3)), np.zeros((1, 1), dtype=np.intp), np.zeros(1)
     obs = (np.zeros((1, LAYOUT.dim(1)), dtype=np.float32), _AT, _NB_AT,
            *(_ro(x, x.dtype.type) for x in (np.zeros(1, dtype=bool), one, f2, f2,
                                             np.zeros((1, 2)), f2, f2, np.zeros(1, dtype=np.intp),
                                             f2, f2, np.zeros(1, dtype=bool), np.zeros((1, 5)),
                                             one, rows)))
-    return obs, (_ro(f2), rows.copy(), np.zeros((1, 1)))
+    trig, consts = np.ones((1, 3)), np.ones(13)
+    return (obs, (_ro(f2), rows.copy(), np.zeros((1, 1))),
+            (f2.copy(), _ro(f2), consts, one.copy(), one.copy(), one.copy()),
+            (one, one, one, one, trig, trig, consts, one.copy(), one.copy(), one.copy(),
+             one.copy()),
+            (f2.copy(), f2.copy(), f2.copy(), f2.copy(), trig, trig, one, one, one, one, consts))
 
 
 def _kernels() -> tuple:
-    return (_observations, _sort_by_distance)
+    return (_observations, _sort_by_distance, _force, _thrust, _integrate)
 
 
 _broken: list[bool] = []

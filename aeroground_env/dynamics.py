@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env import kernels
 from aeroground_env.config import QuadrotorParams
 
 Array = np.ndarray
@@ -242,11 +243,22 @@ def step_quadrotor(state: QuadState, u_cmd: Array, params: QuadrotorParams, dt: 
     """Advance N quadrotors by one env step under the velocity command ``u_cmd`` (N, 3).
 
     The command is held for ``dt``; the controller and the rigid body run ``params.n_substeps``
-    semi-implicit Euler sub-steps.
+    semi-implicit Euler sub-steps (many quadrotors: compiled where :mod:`aeroground_env.kernels`
+    chose it, the same values).
     """
     h = dt / params.n_substeps
     pos, vel, att, rate = (np.array(a, dtype=float) for a in
                            (state.pos, state.vel, state.att, state.att_rate))
+    compiled = kernels.compiled_for(len(pos))
+    if compiled is not None:  # the same sub-steps, bit for bit
+        try:
+            compiled.quadrotor_substeps(pos, vel, att, rate, u_cmd, params, h)
+        except Exception as err:  # a kernel failure must not become a wrong answer
+            kernels.disable(err)
+            pos, vel, att, rate = (np.array(a, dtype=float) for a in
+                                   (state.pos, state.vel, state.att, state.att_rate))
+        else:
+            return QuadState(pos, vel, att, rate)
     for _ in range(params.n_substeps):
         acc, att_acc = _substep_accelerations(att, rate, vel, u_cmd, params)
         vel += h * acc

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import aeroground_env
-from aeroground_env import kernels, observations, pairs
+from aeroground_env import dynamics, kernels, observations, pairs
+from aeroground_env.config import QuadrotorParams
 from aeroground_env.observations import ObservationInputs
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,6 +58,16 @@ def _bits(x: np.ndarray) -> np.ndarray:
     return x.view(np.uint32 if x.dtype == np.float32 else np.uint64)
 
 
+def _same(got: np.ndarray, want: np.ndarray, name: str = "") -> None:
+    """Bit for bit, but for a NaN's sign and payload (which IEEE leaves open; a non-finite
+    state stops the world anyway): NaN at the same places, every other bit equal."""
+    assert got.dtype == want.dtype and got.shape == want.shape, name
+    nan = np.isnan(want)
+    np.testing.assert_array_equal(np.isnan(got), nan, err_msg=name)
+    np.testing.assert_array_equal(_bits(np.where(nan, 0, got)), _bits(np.where(nan, 0, want)),
+                                  err_msg=name)
+
+
 @needs_numba
 @pytest.mark.parametrize("empty", ["none", "some", "all"])
 @pytest.mark.parametrize(("n", "k", "scalars"), [(1, 0, True), (7, 1, False), (300, 4, True),
@@ -97,6 +108,32 @@ def test_sort_kernel_is_numpy_bit_for_bit(monkeypatch, p, c, d) -> None:
                                       _bits(w) if w.dtype.kind == "f" else w)
 
 
+@needs_numba
+@pytest.mark.parametrize("case", ["random", "limits", "non-finite"])
+def test_quadrotor_kernels_are_numpy_bit_for_bit(monkeypatch, case) -> None:
+    rng = np.random.default_rng(len(case))
+    n = 400
+    state = dynamics.QuadState(rng.normal(size=(n, 3)) * 5, rng.normal(size=(n, 3)),
+                               rng.normal(size=(n, 3)) * 0.4, rng.normal(size=(n, 3)))
+    command = rng.uniform(-3, 3, (n, 3))
+    params = QuadrotorParams()
+    if case == "limits":  # at rest on the command (no horizontal force), a full-thrust dive
+        command[: n // 4] = state.vel[: n // 4]  # and climb, tilts near the limit
+        command[n // 4: n // 2] = [[0.0, 0.0, -50.0], [40.0, 40.0, 60.0]] * (n // 8)
+        state.att[n // 2:, :2] = rng.choice([-1.4, 1.4], size=(n - n // 2, 2))
+        params = QuadrotorParams(max_tilt=1.2, n_substeps=3)
+    elif case == "non-finite":
+        state.vel[::17, 1] = np.nan
+        state.att[::23, 0] = np.inf
+    _use(monkeypatch, "numpy")
+    with np.errstate(all="ignore"):
+        want = dynamics.step_quadrotor(state, command, params, 0.1)
+        _use(monkeypatch, "compiled")
+        got = dynamics.step_quadrotor(state, command, params, 0.1)
+    for name in ("pos", "vel", "att", "att_rate"):
+        _same(getattr(got, name), getattr(want, name), name)
+
+
 def _rollout(make, steps: int) -> list[np.ndarray]:
     env = make()
     obs = env.reset() if hasattr(env, "num_envs") else env.reset(seed=3)[0]
@@ -127,6 +164,10 @@ def test_episodes_are_the_same_with_either(monkeypatch, make) -> None:
     got = _rollout(make, 25)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(_bits(g), _bits(w))
+    from aeroground_env import compiled
+
+    # one signature each, the one load_cached loads: another would be compiled in a step
+    assert all(len(k.signatures) <= 1 for k in compiled._kernels())
 
 
 def test_small_worlds_take_numpy_without_deciding(undecided) -> None:
