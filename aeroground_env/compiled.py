@@ -5,6 +5,8 @@
 - :func:`sort_by_distance`: each point's candidates by their squared distance, what
   :func:`aeroground_env.pairs.sort_by_distance` gives (a stable sort; the squares summed
   coordinate by coordinate, as the k-d tree sums them);
+- :func:`uav_loop`: :func:`aeroground_env.tasks.uav_setpoint`'s Hermite loop after its
+  ``np.mod`` (which stays NumPy's);
 - :func:`quadrotor_substeps`: the sub-steps of
   :func:`aeroground_env.dynamics.step_quadrotor`, their arithmetic in three kernels per
   sub-step; the cosines, sines, ``hypot``, ``arcsin`` and ``arctan2`` between them stay
@@ -34,7 +36,7 @@ from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 
 __all__ = ["compile_in_background", "load_cached", "observations", "quadrotor_substeps",
-           "sort_by_distance"]
+           "sort_by_distance", "uav_loop"]
 
 Array = np.ndarray
 
@@ -89,6 +91,14 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
         th_des = np.arctan2(ty, tx)
         yaw = np.arctan2(sin[2], cos[2])
         _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
+
+
+def uav_loop(tau: Array, knots: Array, waypoints: Array, tangents: Array) -> tuple[Array, Array]:
+    """Position and velocity (N, 3) on each UAV's loop at its loop time ``tau`` (N,):
+    knots (N, W + 1), waypoints and tangents (N, W, 3) of :class:`aeroground_env.tasks.Tasks`."""
+    pos, vel = np.empty((len(tau), 3)), np.empty((len(tau), 3))
+    _uav_loop(_ro(tau), _ro(knots), _ro(waypoints), _ro(tangents), pos, vel)
+    return pos, vel
 
 
 def _per_row(value: bool | float | Array, n: int) -> Array:
@@ -179,6 +189,30 @@ def _sort_by_distance(points, order, squared):  # pragma: no cover - compiled
                 t -= 1
             squared[i, t] = total
             order[i, t] = j
+
+
+@_jit
+def _uav_loop(tau, knots, waypoints, tangents, pos, vel):  # pragma: no cover - compiled
+    n, w = knots.shape[0], knots.shape[1] - 1
+    for i in range(n):
+        t = tau[i]
+        seg = 0  # the knots passed, at most w - 1
+        for j in range(1, w + 1):
+            if t >= knots[i, j]:
+                seg += 1
+        seg = min(seg, w - 1)
+        nxt = (seg + 1) % w
+        duration = knots[i, seg + 1] - knots[i, seg]
+        s = (t - knots[i, seg]) / duration
+        s2, s3 = s * s, s * s * s
+        h0, h1, h2, h3 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d0, d1 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1
+        d2, d3 = -6 * s2 + 6 * s, 3 * s2 - 2 * s
+        for d in range(3):
+            p0, p1 = waypoints[i, seg, d], waypoints[i, nxt, d]
+            m0, m1 = tangents[i, seg, d] * duration, tangents[i, nxt, d] * duration
+            pos[i, d] = h0 * p0 + h1 * m0 + h2 * p1 + h3 * m1
+            vel[i, d] = (d0 * p0 + d1 * m0 + d2 * p1 + d3 * m1) / duration
 
 
 _M, _G, _MK, _MG, _FZ_MIN, _TAN_TILT, _T_MAX, _W2, _W1, _IX, _IY, _IZ, _H = range(13)
@@ -275,11 +309,13 @@ def _warm_args() -> tuple[tuple, ...]:
             (f2.copy(), _ro(f2), consts, one.copy(), one.copy(), one.copy()),
             (one, one, one, one, trig, trig, consts, one.copy(), one.copy(), one.copy(),
              one.copy()),
-            (f2.copy(), f2.copy(), f2.copy(), f2.copy(), trig, trig, one, one, one, one, consts))
+            (f2.copy(), f2.copy(), f2.copy(), f2.copy(), trig, trig, one, one, one, one, consts),
+            (_ro(one), _ro(np.ones((1, 3))), _ro(np.zeros((1, 2, 3))), _ro(np.zeros((1, 2, 3))),
+             f2.copy(), f2.copy()))
 
 
 def _kernels() -> tuple:
-    return (_observations, _sort_by_distance, _force, _thrust, _integrate)
+    return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop)
 
 
 _broken: list[bool] = []

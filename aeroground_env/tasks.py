@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env import kernels
 from aeroground_env.config import EnvConfig
 
 Array = np.ndarray
@@ -162,6 +163,12 @@ def uav_setpoint(tasks: Tasks, t: float) -> tuple[Array, Array]:
     knots = tasks.uav_knots
     n, w = knots.shape[0], knots.shape[1] - 1
     tau = np.mod(t, knots[:, -1])
+    compiled = kernels.compiled_for(n)
+    if compiled is not None:  # the same loop, bit for bit
+        try:
+            return compiled.uav_loop(tau, knots, tasks.uav_waypoints, tasks.uav_tangents)
+        except Exception as err:  # a kernel failure must not become a wrong answer
+            kernels.disable(err)
     seg = np.clip(np.sum(tau[:, None] >= knots[:, 1:], axis=1), 0, w - 1)
     rows = np.arange(n)
     duration = knots[rows, seg + 1] - knots[rows, seg]

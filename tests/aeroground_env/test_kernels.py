@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import aeroground_env
-from aeroground_env import dynamics, kernels, observations, pairs
-from aeroground_env.config import QuadrotorParams
+from aeroground_env import dynamics, kernels, observations, pairs, tasks
+from aeroground_env.config import EnvConfig, QuadrotorParams
 from aeroground_env.observations import ObservationInputs
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -132,6 +132,22 @@ def test_quadrotor_kernels_are_numpy_bit_for_bit(monkeypatch, case) -> None:
         got = dynamics.step_quadrotor(state, command, params, 0.1)
     for name in ("pos", "vel", "att", "att_rate"):
         _same(getattr(got, name), getattr(want, name), name)
+
+
+@needs_numba
+def test_uav_loop_kernel_is_numpy_bit_for_bit(monkeypatch) -> None:
+    rng = np.random.default_rng(8)
+    loops = tasks.make_tasks(EnvConfig(n_pairs=300), rng)
+    period = loops.uav_knots[:, -1]
+    times = [0.0, 3.7, float(period.max()) * 2.5, rng.uniform(0, 100, 300),
+             loops.uav_knots[:, 2].copy(), period.copy()]  # on a knot, at the period
+    for t in times:
+        _use(monkeypatch, "numpy")
+        want = tasks.uav_setpoint(loops, t)
+        _use(monkeypatch, "compiled")
+        got = tasks.uav_setpoint(loops, t)
+        for g, w in zip(got, want, strict=True):
+            _same(g, w)
 
 
 def _rollout(make, steps: int) -> list[np.ndarray]:
