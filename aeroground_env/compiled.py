@@ -5,6 +5,8 @@
 - :func:`sort_by_distance`: each point's candidates by their squared distance, what
   :func:`aeroground_env.pairs.sort_by_distance` gives (a stable sort; the squares summed
   coordinate by coordinate, as the k-d tree sums them);
+- :func:`neighbour_slots`: :func:`aeroground_env.observations.nearest_neighbours`' choice of
+  each agent's K neighbours among the nearest it was given;
 - :func:`uav_loop`: :func:`aeroground_env.tasks.uav_setpoint`'s Hermite loop after its
   ``np.mod`` (which stays NumPy's);
 - :func:`quadrotor_substeps`: the sub-steps of
@@ -35,8 +37,15 @@ from aeroground_env.config import QuadrotorParams
 from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 
-__all__ = ["compile_in_background", "load_cached", "observations", "quadrotor_substeps",
-           "sort_by_distance", "uav_loop"]
+__all__ = [
+    "compile_in_background",
+    "load_cached",
+    "neighbour_slots",
+    "observations",
+    "quadrotor_substeps",
+    "sort_by_distance",
+    "uav_loop",
+]
 
 Array = np.ndarray
 
@@ -91,6 +100,18 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
         th_des = np.arctan2(ty, tx)
         yaw = np.arctan2(sin[2], cos[2])
         _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
+
+
+def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
+                    limit: float) -> Array:
+    """The first ``k`` of each row of ``idx`` (n, c) that are not the row itself, its
+    ``partner`` (n,), an index >= n, or (where ``dist`` (n, c) is given) at ``limit`` or
+    farther; -1 where fewer: (n, k) intp."""
+    out = np.empty((len(idx), k), dtype=np.intp)
+    given = dist is not None
+    _neighbour_slots(_ro(idx, np.intp), _ro(dist if given else np.zeros((1, 1))), given,
+                     _ro(partner, np.intp), float(limit), out)
+    return out
 
 
 def uav_loop(tau: Array, knots: Array, waypoints: Array, tangents: Array) -> tuple[Array, Array]:
@@ -189,6 +210,22 @@ def _sort_by_distance(points, order, squared):  # pragma: no cover - compiled
                 t -= 1
             squared[i, t] = total
             order[i, t] = j
+
+
+@_jit
+def _neighbour_slots(idx, dist, given, partner, limit, out):  # pragma: no cover - compiled
+    n, c = idx.shape
+    k = out.shape[1]
+    for i in range(n):
+        r = 0
+        for s in range(c):
+            j = idx[i, s]
+            if r < k and j != i and j != partner[i] and j < n and (
+                    not given or dist[i, s] < limit):
+                out[i, r] = j
+                r += 1
+        for s in range(r, k):
+            out[i, s] = -1
 
 
 @_jit
@@ -311,11 +348,14 @@ def _warm_args() -> tuple[tuple, ...]:
              one.copy()),
             (f2.copy(), f2.copy(), f2.copy(), f2.copy(), trig, trig, one, one, one, one, consts),
             (_ro(one), _ro(np.ones((1, 3))), _ro(np.zeros((1, 2, 3))), _ro(np.zeros((1, 2, 3))),
-             f2.copy(), f2.copy()))
+             f2.copy(), f2.copy()),
+            (_ro(rows), _ro(np.zeros((1, 1))), True, _ro(np.zeros(1, dtype=np.intp)), 1.0,
+             rows.copy()))
 
 
 def _kernels() -> tuple:
-    return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop)
+    return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop,
+            _neighbour_slots)
 
 
 _broken: list[bool] = []

@@ -278,6 +278,12 @@ def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int
         dist, idx = (tree.query(tree_points, k=want) if kept is None
                      else kept.query(tree, tree_points, want))
         idx, dist = idx.reshape(n, want), dist.reshape(n, want)
+    compiled = kernels.compiled_for(n)
+    if compiled is not None:  # the same slots
+        try:
+            return compiled.neighbour_slots(idx, dist, partner, k, COPY_SPACING / 2)
+        except Exception as err:  # a kernel failure must not become a wrong answer
+            kernels.disable(err)
     rows = np.arange(n)[:, None]
     keep = (idx != rows) & (idx != partner[:, None]) & (idx < n)
     if dist is not None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import aeroground_env
 from aeroground_env import dynamics, kernels, observations, pairs, tasks
@@ -148,6 +149,29 @@ def test_uav_loop_kernel_is_numpy_bit_for_bit(monkeypatch) -> None:
         got = tasks.uav_setpoint(loops, t)
         for g, w in zip(got, want, strict=True):
             _same(g, w)
+
+
+@needs_numba
+@pytest.mark.parametrize("copy_pairs", [None, 1, 2])
+@pytest.mark.parametrize("k", [0, 1, 4, 7])
+def test_neighbour_slots_are_numpy_slots(monkeypatch, k, copy_pairs) -> None:
+    rng = np.random.default_rng(k)
+    q = 40
+    points = rng.normal(size=(2 * q, 3)) * 3
+    if copy_pairs is None:  # two copies far apart: no neighbour across (the distance limit)
+        copy = np.tile(np.arange(q) // (q // 2), 2)
+        points = np.column_stack([points, copy * observations.COPY_SPACING])
+    tree = cKDTree(points)
+    partner = np.concatenate([np.arange(q) + q, np.arange(q)])
+    answers = []
+    for which in ("numpy", "compiled"):
+        _use(monkeypatch, which)
+        kept = pairs.NearestList()
+        answers.append([observations.nearest_neighbours(tree, points, partner, k, kept,
+                                                        copy_pairs) for _ in range(2)])
+    for got, want in zip(*answers[::-1], strict=True):
+        assert got.dtype == want.dtype
+        np.testing.assert_array_equal(got, want)
 
 
 def _rollout(make, steps: int) -> list[np.ndarray]:
