@@ -20,6 +20,7 @@ arrays; a copy's episode is reset on its own (:meth:`World.reset`) with its own 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from numbers import Real
 from typing import Any
@@ -28,9 +29,9 @@ import numpy as np
 
 from aeroground_env import dynamics, observations, tasks
 from aeroground_env.actions import ActionBatch
-from aeroground_env.collisions import KINDS, Contacts, detect_contacts
+from aeroground_env.collisions import KINDS, Contacts, candidate_radius, detect_contacts
 from aeroground_env.config import EnvConfig
-from aeroground_env.pairs import NearestList
+from aeroground_env.pairs import NearestList, PairList
 from aeroground_env.rewards import compute_rewards
 from aeroground_env.state import WorldState
 
@@ -122,6 +123,10 @@ class World:
         self._at_wall = np.zeros(2 * p, dtype=bool)
         self._snapshot: WorldState | None = None
         self._nearest = NearestList()  # the observations' neighbours, kept over steps
+        # the contacts' candidate pairs, kept over steps (exact whatever the motion; built
+        # again after about three steps of the fastest body)
+        self._contact_list = PairList(
+            skin=6.0 * max(math.sqrt(3.0) * config.v_max, config.v_ugv_max) * config.dt)
 
     # ---------------------------------------------------------------------------------------------
     # episodes
@@ -218,7 +223,8 @@ class World:
         q = len(points) // 2
         agents = np.arange(2 * q) if copies is None else np.concatenate([rows, rows
                                                                          + self.n_total])
-        contacts = detect_contacts(tree, points, ws.landed, cfg)
+        contacts = detect_contacts(tree, points, ws.landed, cfg, self._contact_list.within(
+            tree, ws.tree_points, candidate_radius(cfg)))
         keys = _pair_keys(agents[contacts.pairs], 2 * self.n_total)
         onset = ~np.isin(keys, self._contact_keys)
         at_wall = contacts.counts[:, 3] > 0
