@@ -12,8 +12,9 @@
 - :func:`quadrotor_substeps`: the sub-steps of
   :func:`aeroground_env.dynamics.step_quadrotor`, their arithmetic in three kernels per
   sub-step; the cosines, sines, ``hypot``, ``arcsin`` and ``arctan2`` between them stay
-  NumPy's own calls (NumPy's SIMD versions of the last three round differently from the C
-  library's that numba would call).
+  NumPy's own calls, on the reference's array layouts (NumPy may round them differently from
+  the C library that numba calls: on an AVX-512 machine, NumPy 2.4's ``hypot``, ``arcsin``,
+  ``arctan2`` and ``tan`` differ from it in 1-8 % of random arguments).
 
 Only exact operations: copies, +, -, *, /, sqrt, comparisons, each in NumPy's order, and
 float32 rounding of float64 values, so every output bit is the reference's

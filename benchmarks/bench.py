@@ -469,10 +469,13 @@ def _mpe_worker(args: tuple[int, int]) -> dict[str, Any]:
 
 def run_bench(config: BenchConfig) -> dict[str, Any]:
     """Every configuration, each in a fresh process, then the derived ratios. The default QP
-    backend is resolved first, so that every worker's ``auto`` stands for the same one."""
+    backend and the env's kernels (:mod:`aeroground_env.kernels`) are decided first, so that
+    every worker takes the same."""
+    from aeroground_env import kernels
     from shields.qp import resolve
 
     auto = resolve("auto")
+    env_kernels = "numpy" if kernels.compiled_for(kernels.MIN_ROWS) is None else "compiled"
     ctx = mp.get_context("spawn")
     rows = []
     for n in config.pairs:
@@ -497,7 +500,8 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         with ctx.Pool(1) as pool:
             mpe.append(pool.apply(_mpe_worker, ((agents, 3 if agents > 50 else 20),)))
     return {"machine": machine(), "config": asdict(config), "rows": rows, "crowd": crowd,
-            "mpe": mpe, "derived": derived(rows, mpe, auto, crowd), "auto_backend": auto}
+            "mpe": mpe, "derived": derived(rows, mpe, auto, crowd), "auto_backend": auto,
+            "env_kernels": env_kernels}
 
 
 def growth_exponent(pairs: Sequence[int], values: Sequence[float]) -> float:
@@ -610,6 +614,8 @@ TARGETS = (
 
 def table(result: dict[str, Any]) -> str:
     """Plain-text report: per-configuration figures, mpe2, derived targets."""
+    from aeroground_env.kernels import MIN_ROWS
+
     head = ("N", "model", "env ms", "shielded ms", "Watcher ms", "fast ms", "fast us/ag",
             "p99", "compiled us/ag", "shield us/ag", "whole us/ag", "whole compiled",
             "whole full", "whole off", "summary infos", "clarabel us/ag",
@@ -667,6 +673,9 @@ def table(result: dict[str, Any]) -> str:
     if "auto_backend" in result:
         lines.append(f"the default QP backend 'auto' stands for '{result['auto_backend']}' here "
                      f"(the columns name theirs)")
+    if "env_kernels" in result:
+        lines.append(f"the env's kernels (worlds of >= {MIN_ROWS} agents): "
+                     f"{result['env_kernels']} here (aeroground_env.kernels)")
     m = result["machine"]
     lines.append(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
                  f"NumPy {m['numpy']}, SciPy {m['scipy']}")

@@ -90,6 +90,10 @@ def test_the_speed_issues_figures_are_the_default_backends() -> None:
         "0.90  (target <= 1: met)")
     assert line["the bare env's step, ms, N = 1000 (kinematic)"].endswith(
         "7.50  (target <= 4: NOT met)")
+    text = table({"rows": [], "mpe": [], "derived": {}, "config": {"sample": 24, "slow_steps": 4},
+                  "machine": {"cpu": "x", "cores": 2, "python": "3", "numpy": "2", "scipy": "1"},
+                  "env_kernels": "numpy"})
+    assert "the env's kernels (worlds of >= 256 agents): numpy here" in text
 
 
 def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
