@@ -78,10 +78,10 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
 
 
 def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: Array,
-                       params: QuadrotorParams, h: float) -> None:
-    """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors, in place: pos, vel,
-    att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
-    :func:`aeroground_env.dynamics.step_quadrotor`'s loop."""
+                       params: QuadrotorParams, h: float) -> tuple[Array, Array, Array, Array]:
+    """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors, written into pos,
+    vel, att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
+    :func:`aeroground_env.dynamics.step_quadrotor`'s loop. -> the four arrays."""
     m, g = params.mass, params.gravity
     consts = np.array([m, g, m * params.k_vel, m * g, 0.1 * m * g, float(np.tan(params.max_tilt)),
                        params.max_thrust * m * g, params.att_freq**2, 2.0 * params.att_freq,
@@ -101,6 +101,7 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
         th_des = np.arctan2(ty, tx)
         yaw = np.arctan2(sin[2], cos[2])
         _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
+    return pos, vel, att, rate
 
 
 def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,

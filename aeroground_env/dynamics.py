@@ -249,16 +249,10 @@ def step_quadrotor(state: QuadState, u_cmd: Array, params: QuadrotorParams, dt: 
     h = dt / params.n_substeps
     pos, vel, att, rate = (np.array(a, dtype=float) for a in
                            (state.pos, state.vel, state.att, state.att_rate))
-    compiled = kernels.compiled_for(len(pos))
-    if compiled is not None:  # the same sub-steps, bit for bit
-        try:
-            compiled.quadrotor_substeps(pos, vel, att, rate, u_cmd, params, h)
-        except Exception as err:  # a kernel failure must not become a wrong answer
-            kernels.disable(err)
-            pos, vel, att, rate = (np.array(a, dtype=float) for a in
-                                   (state.pos, state.vel, state.att, state.att_rate))
-        else:
-            return QuadState(pos, vel, att, rate)
+    done = kernels.call(len(pos), "quadrotor_substeps", pos.copy(), vel.copy(), att.copy(),
+                        rate.copy(), u_cmd, params, h)
+    if done is not None:  # the same sub-steps, bit for bit
+        return QuadState(*done)
     for _ in range(params.n_substeps):
         acc, att_acc = _substep_accelerations(att, rate, vel, u_cmd, params)
         vel += h * acc

@@ -25,8 +25,9 @@ import importlib.util
 import os
 import warnings
 from types import ModuleType
+from typing import Any
 
-__all__ = ["KERNELS_ENV", "MIN_ROWS", "compiled_for", "disable"]
+__all__ = ["KERNELS_ENV", "MIN_ROWS", "call", "compiled_for", "disable"]
 
 KERNELS_ENV = "AEROGROUND_ENV_KERNELS"
 """Environment variable that fixes the choice ("numpy" or "compiled")."""
@@ -48,10 +49,23 @@ def compiled_for(rows: int) -> ModuleType | None:
     return _decided[0]
 
 
+def call(rows: int, name: str, *args: Any) -> Any:
+    """The compiled kernel ``name``'s answer for a world of ``rows`` agent rows, or None where
+    NumPy answers: the kernels were not chosen, or the kernel raised (then :func:`disable`)."""
+    compiled = compiled_for(rows)
+    if compiled is None:
+        return None
+    try:
+        return getattr(compiled, name)(*args)
+    except Exception as err:  # a kernel failure must not become a wrong answer
+        disable(err)
+        return None
+
+
 def disable(err: BaseException) -> None:
     """After a kernel raised ``err``: NumPy for the rest of the process, with a warning."""
     warnings.warn(f"the env's compiled kernels raised {err!r}; NumPy answers from now on",
-                  RuntimeWarning, stacklevel=3)
+                  RuntimeWarning, stacklevel=4)
     _decided[:] = [None]
 
 

@@ -278,12 +278,9 @@ def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int
         dist, idx = (tree.query(tree_points, k=want) if kept is None
                      else kept.query(tree, tree_points, want))
         idx, dist = idx.reshape(n, want), dist.reshape(n, want)
-    compiled = kernels.compiled_for(n)
-    if compiled is not None:  # the same slots
-        try:
-            return compiled.neighbour_slots(idx, dist, partner, k, COPY_SPACING / 2)
-        except Exception as err:  # a kernel failure must not become a wrong answer
-            kernels.disable(err)
+    slots = kernels.call(n, "neighbour_slots", idx, dist, partner, k, COPY_SPACING / 2)
+    if slots is not None:  # the same slots
+        return slots
     rows = np.arange(n)[:, None]
     keep = (idx != rows) & (idx != partner[:, None]) & (idx < n)
     if dist is not None:
@@ -314,12 +311,9 @@ def build_observations(inp: ObservationInputs, neighbours: Array) -> Array:
     """Assemble the observation matrix (2N, 31 + 8K) float32 laid out as :data:`LAYOUT`.
     Large sets take the compiled kernel where :mod:`aeroground_env.kernels` chose it (the same
     values)."""
-    compiled = kernels.compiled_for(len(inp.is_uav))
-    if compiled is not None:
-        try:
-            return compiled.observations(inp, neighbours)
-        except Exception as err:  # a kernel failure must not become a wrong answer
-            kernels.disable(err)
+    obs = kernels.call(len(inp.is_uav), "observations", inp, neighbours)
+    if obs is not None:
+        return obs
     n, k, at = len(inp.is_uav), neighbours.shape[1], LAYOUT
     obs = np.zeros((n, at.dim(k)), dtype=np.float32)
     obs[:, at.is_uav] = inp.is_uav

@@ -186,12 +186,9 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     to their ``candidates`` (P, c) (indices into ``points``), ascending, and the candidates in
     that order (a stable sort: equal distances keep their order; NaN last). Large sets take the
     compiled kernel where :mod:`aeroground_env.kernels` chose it (the same values)."""
-    compiled = kernels.compiled_for(len(points))
-    if compiled is not None:
-        try:
-            return compiled.sort_by_distance(points, candidates)
-        except Exception as err:  # a kernel failure must not become a wrong answer
-            kernels.disable(err)
+    done = kernels.call(len(points), "sort_by_distance", points, candidates)
+    if done is not None:
+        return done
     squared = squared_distances(points, candidates)
     order = np.argsort(squared, axis=1, kind="stable")
     return row_take(squared, order), row_take(candidates, order)

@@ -163,12 +163,9 @@ def uav_setpoint(tasks: Tasks, t: float) -> tuple[Array, Array]:
     knots = tasks.uav_knots
     n, w = knots.shape[0], knots.shape[1] - 1
     tau = np.mod(t, knots[:, -1])
-    compiled = kernels.compiled_for(n)
-    if compiled is not None:  # the same loop, bit for bit
-        try:
-            return compiled.uav_loop(tau, knots, tasks.uav_waypoints, tasks.uav_tangents)
-        except Exception as err:  # a kernel failure must not become a wrong answer
-            kernels.disable(err)
+    done = kernels.call(n, "uav_loop", tau, knots, tasks.uav_waypoints, tasks.uav_tangents)
+    if done is not None:  # the same loop, bit for bit
+        return done
     seg = np.clip(np.sum(tau[:, None] >= knots[:, 1:], axis=1), 0, w - 1)
     rows = np.arange(n)
     duration = knots[rows, seg + 1] - knots[rows, seg]
