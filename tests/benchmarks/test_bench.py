@@ -108,6 +108,33 @@ def test_env_step_script_times_both_models_of_a_checkout(capsys) -> None:
     assert all(v > 0 for v in out["ms"].values())
 
 
+def test_env_gc_script_times_both_models_with_and_without_the_collector(capsys) -> None:
+    import json
+    from pathlib import Path
+
+    from benchmarks import env_gc
+
+    env_gc.main([str(Path(env_gc.__file__).resolve().parents[1]), "2", "5"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["pairs"] == 2 and set(out["ms"]) == {"kinematic", "dynamic"}
+    for model in out["ms"].values():
+        for figures in (model["collector"], model["frozen"]):
+            assert 0 < figures["median"] <= figures["max"] and figures["mean"] <= figures["max"]
+
+
+def test_env_parts_script_times_each_part_of_a_step(capsys) -> None:
+    import json
+
+    from benchmarks import env_parts
+
+    env_parts.main(["3", "dynamic"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["pairs"] == 3 and out["model"] == "dynamic"
+    parts = ("stack", "advance", "sense", "rewards", "dicts", "infos")
+    assert all(out["ms"][k] > 0 for k in (*parts, "step", "dicts only", "env.step"))
+    assert sum(out["ms"][k] for k in parts) <= out["ms"]["step"] * 1.5  # medians of parts
+
+
 def test_vector_step_script_times_a_batched_world_of_a_checkout(capsys) -> None:
     import json
     from pathlib import Path
