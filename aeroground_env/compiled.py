@@ -39,6 +39,7 @@ from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 
 __all__ = [
+    "Decline",
     "compile_in_background",
     "load_cached",
     "neighbour_slots",
@@ -53,10 +54,36 @@ Array = np.ndarray
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
+class Decline(Exception):
+    """Inputs a kernel does not take as they are (shapes NumPy would broadcast, indices it would
+    wrap or refuse, dtypes it would keep): :func:`aeroground_env.kernels.call` lets NumPy answer
+    this call, and the kernels stay chosen."""
+
+
+def _require(ok: bool) -> None:
+    if not ok:
+        raise Decline
+
+
+def _rows_of(n: int, x: Array | float | bool, *tail: int) -> bool:
+    """Whether ``x`` has the shape (n, *tail) exactly (no broadcasting)."""
+    return np.shape(x) == (n, *tail)
+
+
 def observations(inp: ObservationInputs, neighbours: Array) -> Array:
     """:func:`aeroground_env.observations.build_observations`: the matrix (2N, 31 + 8K)
     float32 of ``inp`` and ``neighbours`` (2N, K) (-1: an empty slot)."""
-    n, k, at = len(inp.is_uav), neighbours.shape[1], LAYOUT
+    n = len(inp.is_uav)
+    _require(neighbours.ndim == 2 and len(neighbours) == n
+             and all(_rows_of(n, getattr(inp, f), 3) for f in (
+                 "control_pos", "control_vel", "setpoint_pos", "setpoint_vel", "body_pos",
+                 "body_vel"))
+             and _rows_of(n, inp.heading, 2) and _rows_of(n, inp.box_dist, 5)
+             and all(_rows_of(n, getattr(inp, f)) for f in ("is_uav", "partner", "docked"))
+             and all(np.ndim(getattr(inp, f)) == 0 or _rows_of(n, getattr(inp, f))
+                     for f in ("landing_signal", "progress"))
+             and _indices_below(inp.partner, n) and _indices_below(neighbours, n, empty=True))
+    k, at = neighbours.shape[1], LAYOUT
     obs = np.empty((n, at.dim(k)), dtype=np.float32)
     _observations(obs, _AT, _NB_AT, _ro(inp.is_uav, bool), _ro(_per_row(inp.landing_signal, n)),
                   *(_ro(x) for x in (inp.control_pos, inp.control_vel, inp.heading,
@@ -71,8 +98,11 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     """:func:`aeroground_env.pairs.sort_by_distance`: the squared distances (P, c) of each of
     ``points`` (P, d) to its ``candidates`` (P, c), ascending, and the candidates in that
     order."""
+    _require(points.ndim == 2 and points.dtype == np.float64 and candidates.ndim == 2
+             and len(candidates) == len(points) and candidates.dtype == np.intp
+             and _indices_below(candidates, len(points)))
     squared = np.empty(candidates.shape)
-    order = np.array(candidates, dtype=np.intp)
+    order = np.array(candidates, dtype=np.intp, order="C")
     _sort_by_distance(_ro(points), order, squared)
     return squared, order
 
@@ -82,12 +112,13 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
     """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors, written into pos,
     vel, att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
     :func:`aeroground_env.dynamics.step_quadrotor`'s loop. -> the four arrays."""
+    n = len(pos)
+    _require(all(_rows_of(n, x, 3) for x in (pos, vel, att, rate, u_cmd)))
     m, g = params.mass, params.gravity
     consts = np.array([m, g, m * params.k_vel, m * g, 0.1 * m * g, float(np.tan(params.max_tilt)),
                        params.max_thrust * m * g, params.att_freq**2, 2.0 * params.att_freq,
                        *params.inertia, h])
     u = _ro(u_cmd)
-    n = len(pos)
     fx, fy, fz = np.empty(n), np.empty(n), np.empty(n)
     thrust, arg, ty, tx = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for _ in range(params.n_substeps):
@@ -109,8 +140,11 @@ def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
     """The first ``k`` of each row of ``idx`` (n, c) that are not the row itself, its
     ``partner`` (n,), an index >= n, or (where ``dist`` (n, c) is given) at ``limit`` or
     farther; -1 where fewer: (n, k) intp."""
-    out = np.empty((len(idx), k), dtype=np.intp)
+    n = len(idx)
     given = dist is not None
+    _require(idx.ndim == 2 and _rows_of(n, partner)
+             and (not given or np.shape(dist) == idx.shape))
+    out = np.empty((n, k), dtype=np.intp)
     _neighbour_slots(_ro(idx, np.intp), _ro(dist if given else np.zeros((1, 1))), given,
                      _ro(partner, np.intp), float(limit), out)
     return out
@@ -119,9 +153,26 @@ def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
 def uav_loop(tau: Array, knots: Array, waypoints: Array, tangents: Array) -> tuple[Array, Array]:
     """Position and velocity (N, 3) on each UAV's loop at its loop time ``tau`` (N,):
     knots (N, W + 1), waypoints and tangents (N, W, 3) of :class:`aeroground_env.tasks.Tasks`."""
-    pos, vel = np.empty((len(tau), 3)), np.empty((len(tau), 3))
+    n = len(knots)
+    _require(knots.ndim == 2 and knots.shape[1] >= 2 and _rows_of(n, tau)
+             and _rows_of(n, waypoints, knots.shape[1] - 1, 3)
+             and _rows_of(n, tangents, knots.shape[1] - 1, 3)
+             and all(np.asarray(x).dtype == np.float64 for x in (tau, knots, waypoints,
+                                                                 tangents)))
+    pos, vel = np.empty((n, 3)), np.empty((n, 3))
     _uav_loop(_ro(tau), _ro(knots), _ro(waypoints), _ro(tangents), pos, vel)
     return pos, vel
+
+
+def _indices_below(idx: Array, n: int, empty: bool = False) -> bool:
+    """Whether every entry of the integer array ``idx`` is in [0, n) (``empty``: or -1 and
+    below, an empty slot), as the kernels index without bounds checks."""
+    idx = np.asarray(idx)
+    if idx.dtype.kind not in "iu":
+        return False
+    if idx.size == 0:
+        return True
+    return bool(idx.max() < n and (empty or idx.min() >= 0))
 
 
 def _per_row(value: bool | float | Array, n: int) -> Array:
@@ -318,14 +369,14 @@ def _integrate(pos, vel, att, rate, cos, sin, phi_des, th_des, yaw, thrust,
 
 @numba.njit(inline="always")
 def _maximum(a, b):  # pragma: no cover - compiled
-    """``np.maximum``: NaN from either side."""
-    return a if (a >= b or a != a) else b
+    """``np.maximum``: NaN from either side, the second on a tie (-0.0 against 0.0)."""
+    return a if (a > b or a != a) else b
 
 
 @numba.njit(inline="always")
 def _minimum(a, b):  # pragma: no cover - compiled
-    """``np.minimum``: NaN from either side."""
-    return a if (a <= b or a != a) else b
+    """``np.minimum``: NaN from either side, the second on a tie (-0.0 against 0.0)."""
+    return a if (a < b or a != a) else b
 
 
 @numba.njit(inline="always")
@@ -351,7 +402,7 @@ def _warm_args() -> tuple[tuple, ...]:
             (f2.copy(), f2.copy(), f2.copy(), f2.copy(), trig, trig, one, one, one, one, consts),
             (_ro(one), _ro(np.ones((1, 3))), _ro(np.zeros((1, 2, 3))), _ro(np.zeros((1, 2, 3))),
              f2.copy(), f2.copy()),
-            (_ro(rows), _ro(np.zeros((1, 1))), True, _ro(np.zeros(1, dtype=np.intp)), 1.0,
+            (_ro(rows, np.intp), _ro(np.zeros((1, 1))), True, _ro(np.zeros(1), np.intp), 1.0,
              rows.copy()))
 
 

@@ -249,7 +249,7 @@ def step_quadrotor(state: QuadState, u_cmd: Array, params: QuadrotorParams, dt: 
     h = dt / params.n_substeps
     pos, vel, att, rate = (np.array(a, dtype=float) for a in
                            (state.pos, state.vel, state.att, state.att_rate))
-    done = kernels.call(len(pos), "quadrotor_substeps", pos.copy(), vel.copy(), att.copy(),
+    done = kernels.call(2 * len(pos), "quadrotor_substeps", pos.copy(), vel.copy(), att.copy(),
                         rate.copy(), u_cmd, params, h)
     if done is not None:  # the same sub-steps, bit for bit
         return QuadState(*done)

@@ -15,7 +15,9 @@ is decided once per process, at the first large world:
 
 The decision is written into ``$AEROGROUND_ENV_KERNELS``, so that worker processes started
 afterwards take the same. A kernel that raises is answered by NumPy with a ``RuntimeWarning``
-(and not tried again in the process): a failure is never a wrong answer.
+(and not tried again in the process): a failure is never a wrong answer. Inputs a kernel does
+not take as they are (shapes NumPy would broadcast, indices it would wrap or refuse, dtypes it
+would keep: :class:`aeroground_env.compiled.Decline`) are NumPy's, call by call.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ KERNELS_ENV = "AEROGROUND_ENV_KERNELS"
 """Environment variable that fixes the choice ("numpy" or "compiled")."""
 
 MIN_ROWS = 256
-"""The fewest agent rows (2 N pairs times the copies) for which the compiled kernels are used."""
+"""The fewest agent rows (2 N pairs times the copies, two per pair also where a kernel works on
+the UAVs alone) for which the compiled kernels are used."""
 
 _decided: list[ModuleType | None] = []
 """The compiled kernels' module in this process, or None (NumPy), once decided."""
@@ -57,6 +60,8 @@ def call(rows: int, name: str, *args: Any) -> Any:
         return None
     try:
         return getattr(compiled, name)(*args)
+    except compiled.Decline:  # inputs the kernel does not take as they are: NumPy's call
+        return None
     except Exception as err:  # a kernel failure must not become a wrong answer
         disable(err)
         return None
@@ -67,10 +72,11 @@ def disable(err: BaseException) -> None:
     warnings.warn(f"the env's compiled kernels raised {err!r}; NumPy answers from now on",
                   RuntimeWarning, stacklevel=4)
     _decided[:] = [None]
+    os.environ[KERNELS_ENV] = "numpy"  # and in the workers started from here
 
 
 def _decide() -> ModuleType | None:
-    chosen = os.environ.get(KERNELS_ENV)
+    chosen = os.environ.get(KERNELS_ENV) or None  # set but empty: as if unset
     if chosen is not None and chosen not in ("numpy", "compiled"):
         raise ValueError(f"${KERNELS_ENV} must be 'numpy' or 'compiled', got {chosen!r}")
     if chosen == "numpy":
@@ -82,7 +88,10 @@ def _decide() -> ModuleType | None:
         return None
     try:
         compiled = importlib.import_module("aeroground_env.compiled")
-    except ImportError:  # numba there but broken
+    except ImportError as err:  # numba there but broken
+        if chosen == "compiled":
+            raise ValueError(f"${KERNELS_ENV}=compiled, but the kernels do not import: "
+                             f"{err}") from err
         return None
     if chosen == "compiled" or compiled.load_cached():
         return compiled

@@ -163,7 +163,8 @@ def uav_setpoint(tasks: Tasks, t: float) -> tuple[Array, Array]:
     knots = tasks.uav_knots
     n, w = knots.shape[0], knots.shape[1] - 1
     tau = np.mod(t, knots[:, -1])
-    done = kernels.call(n, "uav_loop", tau, knots, tasks.uav_waypoints, tasks.uav_tangents)
+    done = kernels.call(2 * n, "uav_loop", tau, knots, tasks.uav_waypoints,
+                        tasks.uav_tangents)  # a world of 2 N agent rows
     if done is not None:  # the same loop, bit for bit
         return done
     seg = np.clip(np.sum(tau[:, None] >= knots[:, 1:], axis=1), 0, w - 1)

@@ -174,6 +174,64 @@ def test_neighbour_slots_are_numpy_slots(monkeypatch, k, copy_pairs) -> None:
         np.testing.assert_array_equal(got, want)
 
 
+@needs_numba
+def test_the_kernels_max_and_min_are_numpys_on_ties_and_nan() -> None:
+    from aeroground_env import compiled
+
+    values = [-0.0, 0.0, 1.0, -1.0, np.inf, -np.inf, np.nan]
+    for a in values:
+        for b in values:
+            for mine, theirs in ((compiled._maximum, np.maximum), (compiled._minimum, np.minimum)):
+                got, want = mine(a, b), float(theirs(np.array([a] * 20), np.array([b] * 20))[0])
+                assert _bits(np.array([got if not np.isnan(got) else 0.0]))[0] == _bits(
+                    np.array([want if not np.isnan(want) else 0.0]))[0], (mine, a, b)
+                assert np.isnan(got) == np.isnan(want)
+
+
+@needs_numba
+def test_inputs_the_kernels_do_not_take_are_numpys(monkeypatch) -> None:
+    """Shapes NumPy broadcasts, indices it refuses, layouts and dtypes it keeps: NumPy answers
+    the call (or raises what it raises) and the kernels stay chosen, with no new signature."""
+    from aeroground_env import compiled
+
+    _use(monkeypatch, "compiled")
+    for kernel, args in zip(compiled._kernels(), compiled._warm_args(), strict=True):
+        kernel(*args)  # each kernel's one signature, loaded or compiled now
+    signatures = [len(k.signatures) for k in compiled._kernels()]
+    assert signatures == [1] * len(signatures)
+    rng = np.random.default_rng(11)
+    n = 12
+    state = dynamics.QuadState(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)),
+                               rng.normal(size=(n, 3)) * 0.3, rng.normal(size=(n, 3)))
+    params = QuadrotorParams()
+    answers = {}
+    for which in ("compiled", "numpy"):
+        _use(monkeypatch, which)
+        inp = _inputs(np.random.default_rng(3), n, True)
+        broadcast = ObservationInputs(**{**vars(inp), "progress": np.array([0.5]),
+                                         "landing_signal": np.array([True])})
+        points = np.random.default_rng(4).normal(size=(n, 3))
+        cand = np.random.default_rng(5).integers(0, n, size=(n, 4))
+        answers[which] = [
+            dynamics.step_quadrotor(state, np.ones((1, 3)), params, 0.1).pos,
+            observations.build_observations(broadcast, np.zeros((n, 2), dtype=np.intp)),
+            pairs.sort_by_distance(points.astype(np.float32), cand)[0],
+            pairs.sort_by_distance(points, cand.astype(np.int32))[1],
+            pairs.sort_by_distance(points, np.asfortranarray(cand))[1],
+        ]
+        with pytest.raises(IndexError):  # a neighbour that is not there
+            observations.build_observations(inp, np.full((n, 2), n, dtype=np.intp))
+    for got, want in zip(answers["compiled"], answers["numpy"], strict=True):
+        if got.dtype.kind == "f":
+            _same(got, want)
+        else:
+            assert got.dtype == want.dtype
+            np.testing.assert_array_equal(got, want)
+    _use(monkeypatch, "compiled")
+    assert kernels._decided == [compiled]
+    assert [len(k.signatures) for k in compiled._kernels()] == signatures
+
+
 def _rollout(make, steps: int) -> list[np.ndarray]:
     env = make()
     obs = env.reset() if hasattr(env, "num_envs") else env.reset(seed=3)[0]
@@ -217,6 +275,10 @@ def test_small_worlds_take_numpy_without_deciding(undecided) -> None:
 
 def test_the_environment_variable_fixes_the_choice(undecided, monkeypatch) -> None:
     monkeypatch.setenv(kernels.KERNELS_ENV, "numpy")
+    assert kernels.compiled_for(10**6) is None
+    monkeypatch.setattr(kernels, "_decided", [])
+    monkeypatch.setenv(kernels.KERNELS_ENV, "")  # set but empty: as if unset
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None)
     assert kernels.compiled_for(10**6) is None
     monkeypatch.setattr(kernels, "_decided", [])
     monkeypatch.setenv(kernels.KERNELS_ENV, "numba")
@@ -267,7 +329,8 @@ def test_a_kernel_that_raises_is_answered_by_numpy(monkeypatch) -> None:
     with pytest.warns(RuntimeWarning, match="compiled kernels raised RuntimeError"):
         got = observations.build_observations(inp, neighbours)
     np.testing.assert_array_equal(_bits(got), _bits(want))
-    assert kernels._decided == [None]  # NumPy from then on
+    assert kernels._decided == [None]  # NumPy from then on, in the workers started too
+    assert os.environ[kernels.KERNELS_ENV] == "numpy"
 
 
 @needs_numba
@@ -279,8 +342,16 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         kernels.KERNELS_ENV,
         "import aeroground_env.kernels as k, aeroground_env.compiled as c; "
         "print(k.compiled_for(10**6) is None); c._started and c._started[0].wait(timeout=300)",
-        "import aeroground_env.kernels as k, aeroground_env.compiled as c; "
+        "import aeroground_env as e, aeroground_env.kernels as k, aeroground_env.compiled as c; "
         "print(k.compiled_for(10**6) is c); "
-        "print(sum(sum(f._cache_misses.values()) for f in c._kernels()), len(c._started))")
+        # the steps of a large env and of a batched world of small copies, both models: every
+        # kernel with the signature the cache holds, none compiled again
+        "[(x.reset(seed=0), x.step({a: x.action_space(a).sample() for a in x.agents})) for x in "
+        "(e.parallel_env(n_pairs=150, uav_model=m) for m in ('kinematic', 'dynamic'))]; "
+        "v = e.vector_env(64, seed=0, n_pairs=3, uav_model='dynamic', infos='none'); "
+        "v.reset(); v.step(v.action_space.sample()[None].repeat(v.num_envs, 0)); "
+        "print(sum(sum(f._cache_misses.values()) for f in c._kernels()), len(c._started), "
+        "[len(f.signatures) for f in c._kernels()])")
     assert first == ["True"]
-    assert second == ["True", "0", "0"]
+    assert second[:3] == ["True", "0", "0"], second
+    assert "".join(second[3:]) == str([1] * 7).replace(" ", "")
