@@ -113,7 +113,9 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
     vel, att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
     :func:`aeroground_env.dynamics.step_quadrotor`'s loop. -> the four arrays."""
     n = len(pos)
-    _require(all(_rows_of(n, x, 3) for x in (pos, vel, att, rate, u_cmd)))
+    _require(all(_rows_of(n, x, 3) for x in (pos, vel, att, rate, u_cmd))
+             and all(x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable
+                     for x in (pos, vel, att, rate)))
     m, g = params.mass, params.gravity
     consts = np.array([m, g, m * params.k_vel, m * g, 0.1 * m * g, float(np.tan(params.max_tilt)),
                        params.max_thrust * m * g, params.att_freq**2, 2.0 * params.att_freq,
