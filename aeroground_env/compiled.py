@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
-from pathlib import Path
 
 import numba
 import numpy as np
 
+from aeroground_env import kernels
 from aeroground_env.config import QuadrotorParams
+from aeroground_env.dynamics import QuadState
 from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 
@@ -107,15 +107,15 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     return squared, order
 
 
-def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: Array,
-                       params: QuadrotorParams, h: float) -> tuple[Array, Array, Array, Array]:
-    """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors, written into pos,
-    vel, att, rate (N, 3) C-contiguous float64 (the state), u_cmd (N, 3) the velocity command;
-    :func:`aeroground_env.dynamics.step_quadrotor`'s loop. -> the four arrays."""
+def quadrotor_substeps(state: QuadState, u_cmd: Array, params: QuadrotorParams,
+                       h: float) -> QuadState:
+    """``params.n_substeps`` sub-steps of length ``h`` of N quadrotors from ``state`` under the
+    velocity command u_cmd (N, 3): :func:`aeroground_env.dynamics.step_quadrotor`'s loop, on
+    C-contiguous float64 copies of the state."""
+    pos, vel, att, rate = (np.array(a, dtype=np.float64, order="C") for a in
+                           (state.pos, state.vel, state.att, state.att_rate))
     n = len(pos)
-    _require(all(_rows_of(n, x, 3) for x in (pos, vel, att, rate, u_cmd))
-             and all(x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable
-                     for x in (pos, vel, att, rate)))
+    _require(all(_rows_of(n, x, 3) for x in (pos, vel, att, rate, u_cmd)))
     m, g = params.mass, params.gravity
     consts = np.array([m, g, m * params.k_vel, m * g, 0.1 * m * g, float(np.tan(params.max_tilt)),
                        params.max_thrust * m * g, params.att_freq**2, 2.0 * params.att_freq,
@@ -134,7 +134,7 @@ def quadrotor_substeps(pos: Array, vel: Array, att: Array, rate: Array, u_cmd: A
         th_des = np.arctan2(ty, tx)
         yaw = np.arctan2(sin[2], cos[2])
         _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
-    return pos, vel, att, rate
+    return QuadState(pos, vel, att, rate)
 
 
 def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
@@ -413,43 +413,20 @@ def _kernels() -> tuple:
             _neighbour_slots)
 
 
-_broken: list[bool] = []
-
-
 def load_cached() -> bool:
-    """Make the kernels ready from numba's on-disk cache, never compiling: True when both are
-    (compiled or loaded in this process before, or loaded now), False when either would have
-    to be compiled (no cache, a stale one, a cache numba cannot read)."""
-    if _broken:
-        return False
-    try:
-        for kernel, args in zip(_kernels(), _warm_args(), strict=True):
-            sig = tuple(numba.typeof(a) for a in args)
-            if sig in kernel.overloads:
-                continue
-            if kernel._cache.load_overload(sig, kernel.targetctx) is None:
-                return False
-            kernel.compile(sig)  # found in the cache: loaded, not compiled
-            if sig not in kernel.overloads:
-                return False
-    except Exception:  # numba's cache internals moved: as if there were no cache
-        _broken.append(True)
-        return False
-    return True
+    """Make the kernels ready from numba's on-disk cache, never compiling
+    (:func:`aeroground_env.kernels.load_cached`)."""
+    return kernels.load_cached(zip(_kernels(), _warm_args(), strict=True))
 
 
 _started: list[subprocess.Popen] = []
+"""The background compilation of this process, once started."""
 
 
 def compile_in_background() -> None:
     """Start, once per process, a detached ``python -m aeroground_env.compiled`` that compiles
-    the kernels into numba's cache for later processes (a failure leaves the cache empty)."""
-    if _started:
-        return
-    _started.append(subprocess.Popen(
-        [sys.executable, "-m", "aeroground_env.compiled"],
-        cwd=Path(__file__).resolve().parents[1], stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+    the kernels into numba's cache for later processes."""
+    kernels.start_compiling("aeroground_env.compiled", _started)
 
 
 if __name__ == "__main__":  # python -m aeroground_env.compiled: compile into the cache

@@ -247,12 +247,11 @@ def step_quadrotor(state: QuadState, u_cmd: Array, params: QuadrotorParams, dt: 
     chose it, the same values).
     """
     h = dt / params.n_substeps
+    done = kernels.call(2 * len(state.pos), "quadrotor_substeps", state, u_cmd, params, h)
+    if done is not None:  # the same sub-steps, bit for bit
+        return done
     pos, vel, att, rate = (np.array(a, dtype=float) for a in
                            (state.pos, state.vel, state.att, state.att_rate))
-    done = kernels.call(2 * len(pos), "quadrotor_substeps", pos.copy(), vel.copy(), att.copy(),
-                        rate.copy(), u_cmd, params, h)
-    if done is not None:  # the same sub-steps, bit for bit
-        return QuadState(*done)
     for _ in range(params.n_substeps):
         acc, att_acc = _substep_accelerations(att, rate, vel, u_cmd, params)
         vel += h * acc

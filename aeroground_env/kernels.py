@@ -25,11 +25,16 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import os
+import subprocess
+import sys
 import warnings
+from collections.abc import Iterable
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["KERNELS_ENV", "MIN_ROWS", "call", "compiled_for", "disable"]
+__all__ = ["KERNELS_ENV", "MIN_ROWS", "call", "compiled_for", "disable", "load_cached",
+           "start_compiling"]
 
 KERNELS_ENV = "AEROGROUND_ENV_KERNELS"
 """Environment variable that fixes the choice ("numpy" or "compiled")."""
@@ -97,3 +102,38 @@ def _decide() -> ModuleType | None:
         return compiled
     compiled.compile_in_background()
     return None
+
+
+def load_cached(kernels: Iterable[tuple[Any, tuple]]) -> bool:
+    """Make numba ``kernels`` (each a dispatcher and the arguments of its one signature) ready
+    from numba's on-disk cache, never compiling: True when every one is (compiled or loaded in
+    this process before, or loaded now), False when one would have to be compiled (no cache, a
+    stale one, a cache numba cannot read). Shared by these kernels and the QP's
+    (:mod:`shields.qp.compiled`)."""
+    import numba
+
+    try:
+        for kernel, args in kernels:
+            sig = tuple(numba.typeof(a) for a in args)
+            if sig in kernel.overloads:
+                continue
+            if kernel._cache.load_overload(sig, kernel.targetctx) is None:
+                return False
+            kernel.compile(sig)  # found in the cache: loaded, not compiled
+            if sig not in kernel.overloads:
+                return False
+    except Exception:  # numba's cache internals moved: as if there were no cache
+        return False
+    return True
+
+
+def start_compiling(module: str, started: list[subprocess.Popen]) -> None:
+    """Start, once per ``started`` list, a detached ``python -m module`` that compiles its
+    kernels into numba's cache for later processes (its output discarded: a failure only leaves
+    the cache empty), from the package's own tree whatever the caller's path."""
+    if started:
+        return
+    started.append(subprocess.Popen(
+        [sys.executable, "-m", module], cwd=Path(__file__).resolve().parents[1],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True))

@@ -36,12 +36,11 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from aeroground_env import kernels
 from shields.qp import DEFAULT_SLACK_WEIGHT, NEEDS_NUMBA, QPProblem, QPSolution, Status
 from shields.qp import fast as _fast
 from shields.qp._common import ACTIVE_TOL, check_slack_weight, fallback_controls
@@ -119,19 +118,9 @@ def _warm_args() -> tuple:
 def load_cached() -> bool:
     """Make the kernel ready from numba's on-disk cache, never compiling it: True when it is
     ready (compiled or loaded in this process before, or loaded now), False when it would have
-    to be compiled (no cache, a stale one, a cache numba cannot read, a kernel that failed)."""
-    if _broken:
-        return False
-    try:
-        sig = tuple(numba.typeof(a) for a in _warm_args())
-        if sig in _solve_batch.overloads:
-            return True
-        if _solve_batch._cache.load_overload(sig, _solve_batch.targetctx) is None:
-            return False
-        _solve_batch.compile(sig)  # found in the cache: loaded, not compiled
-    except Exception:  # numba's cache internals moved: as if there were no cache
-        return False
-    return sig in _solve_batch.overloads
+    to be compiled (no cache, a stale one, a cache numba cannot read, a kernel that failed;
+    :func:`aeroground_env.kernels.load_cached`)."""
+    return not _broken and kernels.load_cached([(_solve_batch, _warm_args())])
 
 
 _started: list[subprocess.Popen] = []
@@ -140,14 +129,9 @@ _started: list[subprocess.Popen] = []
 
 def compile_in_background() -> None:
     """Start, once per process, a detached ``python -m shields.qp.compiled`` that compiles the
-    kernel into numba's cache for later processes (its output is discarded; a failure only
-    leaves the cache empty)."""
-    if _started:
-        return
-    _started.append(subprocess.Popen(
-        [sys.executable, "-m", "shields.qp.compiled"], cwd=Path(__file__).resolve().parents[2],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        start_new_session=True))  # from this module's own tree, whatever the caller's path
+    kernel into numba's cache for later processes
+    (:func:`aeroground_env.kernels.start_compiling`)."""
+    kernels.start_compiling("shields.qp.compiled", _started)
 
 
 @_jit
