@@ -32,8 +32,9 @@ def _steps(env, policy, steps: int) -> dict[str, float]:
         obs, *_ = env.step(actions)
         if t >= 10:
             times.append(1e3 * (time.perf_counter() - t0))
-    return {"median": round(float(np.median(times)), 2), "mean": round(float(np.mean(times)), 2),
-            "max": round(float(np.max(times)), 1)}
+    # one rounding for all three, so that median <= max and mean <= max hold as printed
+    return {k: round(float(f(times)), 2) for k, f in
+            (("median", np.median), ("mean", np.mean), ("max", np.max))}
 
 
 def main(argv: list[str]) -> None:

@@ -78,7 +78,7 @@ def main(argv: list[str]) -> None:
         else:
             obs, *_ = env.step(actions)
             floor["env.step"].append(time.perf_counter() - t0)
-    med = {k: round(1e3 * float(np.median(v)), 3) for k, v in {**parts, **floor}.items()}
+    med = {k: round(1e3 * float(np.median(v)), 4) for k, v in {**parts, **floor}.items()}
     print(json.dumps({"pairs": n, "model": model, "ms": med}))
 
 
