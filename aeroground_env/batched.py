@@ -261,9 +261,11 @@ class BatchedVecEnv(CopySlotsVecEnv):
             new_contacts[ending] = last.sensed.new_contacts
         rewards = np.where(acting, self._shape_rewards(rewards), 0.0)
         slot_rewards = rewards[self._slot_agent].reshape(self.n_copies, -1)
+        # summed in slot order, as TeamTelemetry sums a step: accumulate is sequential (a
+        # Python loop over the 2N columns took 3.5 ms at N = 1000); the zeros it is added to
+        # make a sum of -0.0s +0.0, as the loop from zeros did
         step_return = np.zeros(self.n_copies)
-        for k in range(slot_rewards.shape[1]):  # in slot order, as TeamTelemetry sums a step
-            step_return += slot_rewards[:, k]
+        step_return += np.add.accumulate(slot_rewards, axis=1)[:, -1]
         self._return += step_return
         self._collisions += new_contacts.sum(axis=1)
         landed, landed_at = world.landed.copy(), world.landed_at.copy()

@@ -111,6 +111,36 @@ def test_infos_none_steps_alike_with_empty_dicts_and_the_arrays_behind_them() ->
         aeroground_env.vector_env(2, infos="none", render_mode="rgb_array", n_pairs=2)
 
 
+def test_episode_returns_sum_each_step_in_slot_order_to_the_bit() -> None:
+    """``last_outcome.returns`` (what the shield's ``episode`` info reports) is each copy's
+    running sum of its slots' rewards, a step's summed left to right from 0 as
+    ``TeamTelemetry`` sums ``rewards.values()``: float addition is not associative, and NumPy's
+    own sum of 8 or more terms (here 10 slots a copy) is pairwise."""
+
+    class Rewards(BatchedVecEnv):  # the float64 rewards (2P,) of each step, world numbering
+        def _shape_rewards(self, rewards):
+            self.seen = np.where(self._acting, rewards, 0.0)
+            return rewards
+
+    n, b = 5, 3
+    venv = Rewards(EnvConfig(n_pairs=n, uav_model="kinematic", landing_time=0.5, max_cycles=40),
+                   b, seed=7, infos="none")
+    venv.reset()
+    rng = np.random.default_rng(2)
+    p, m = n * b, 2 * n
+    slots = [[c * n + k for k in range(n)] + [p + c * n + k for k in range(n)] for c in range(b)]
+    expected, ends = [0.0] * b, 0
+    for t in range(90):
+        _, _, dones, _ = venv.step(rng.uniform(-1, 1, (venv.num_envs, 3)).astype(np.float32))
+        seen = venv.seen.tolist()
+        for c in range(b):
+            expected[c] += sum(seen[a] for a in slots[c])
+            assert venv.last_outcome.returns[c] == expected[c], (t, c)
+            if dones[c * m]:
+                expected[c], ends = 0.0, ends + 1
+    assert ends >= 3
+
+
 def test_bad_actions_name_the_slot() -> None:
     _, batched, _ = _pair("kinematic")
     batched.reset()
