@@ -382,8 +382,11 @@ class BatchedVecEnv(CopySlotsVecEnv):
                     trunc: Array) -> list[dict[str, Any]]:
         """The infos (B * M,) of a step (module docstring)."""
         m = self.slots_per_copy
-        agent_infos = self._agent_infos(outcome.arrays, outcome)
-        infos = [agent_infos[a] for a in self._slot_agent_list]
+        if self._builds_infos():
+            agent_infos = self._agent_infos(outcome.arrays, outcome)
+            infos = [agent_infos[a] for a in self._slot_agent_list]
+        else:  # empty dicts, in no particular order
+            infos = [{} for _ in range(self.num_envs)]
         copy_keys = self._copy_keys(outcome)
         if copy_keys is not None:
             for c, keys in enumerate(copy_keys):
