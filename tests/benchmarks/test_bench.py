@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from benchmarks.bench import (
     PEAK_SETTINGS,
     BenchConfig,
@@ -196,3 +198,27 @@ def test_vector_infos_script_times_every_setting(capsys) -> None:
     assert {(r["model"], r["setting"]) for r in rows} == {
         (m, s) for m in ("kinematic", "dynamic") for s, _ in vector_infos.settings()}
     assert all(r["ms"] > 0 and r["agent_steps_per_s"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize("copies", [None, 2], ids=["pettingzoo", "batched"])
+def test_shield_parts_script_times_the_shields_parts_within_its_step(capsys, copies) -> None:
+    import json
+
+    from benchmarks import shield_parts
+
+    shield_parts.main(["3", "dynamic", *([] if copies is None else [str(copies)])])
+    out = json.loads(capsys.readouterr().out)
+    assert out["pairs"] == 3 and out["copies"] == copies
+    ms = out["ms"]
+    top = ("ShieldStep.filter_actions", "ShieldStep.select", "ShieldStep.report")
+    assert all(ms[k] > 0 for k in ("step", "World.advance", "World.sense", *top,
+                                   "quadrotor_pair_rows", "Watcher.select_data"))
+    assert "first_order_pair_rows" not in ms  # the quadrotor's rows only
+    assert out["shield_ms"] == pytest.approx(sum(ms.get(k, 0.0) for k in (
+        *top, "ShieldStep.extend_infos")), abs=1e-3)
+    # a part within a part, every step: so are their medians
+    assert ms["Watcher.select_data"] <= ms["ShieldStep.select"]
+    assert ms["ShieldStep.filter_actions"] <= ms["step"]
+    import shields.watcher
+
+    assert not hasattr(shields.watcher.Watcher.select_data, "__wrapped__")  # undone
