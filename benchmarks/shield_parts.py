@@ -132,6 +132,7 @@ def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]]
             venv.step(acts[len(times["step"]) % 4])
             times["step"].append(time.perf_counter() - t0)
 
+    labels = ["step", *(path for _, _, path in PARTS)]
     per_step: dict[str, list[float]] = defaultdict(list)  # each part's seconds per step
     enabled = gc.isenabled()
     gc.disable()
@@ -139,14 +140,14 @@ def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]]
         for t in range(50):
             before = {k: len(v) for k, v in times.items()}
             step()
-            if t >= 10:
-                for k, v in times.items():
-                    per_step[k].append(sum(v[before.get(k, 0):]))
+            if t >= 10:  # every part every step (0: not called), so that medians align
+                for k in labels:
+                    per_step[k].append(sum(times[k][before.get(k, 0):]))
     finally:
         if enabled:
             gc.enable()
-    order = ["step", *(path for _, _, path in PARTS)]  # the parts this model calls
-    return {k: round(1e3 * float(np.median(per_step[k])), 3) for k in order if any(per_step[k])}
+    return {k: round(1e3 * float(np.median(per_step[k])), 3) for k in labels
+            if any(per_step[k])}  # the parts this model calls
 
 
 if __name__ == "__main__":

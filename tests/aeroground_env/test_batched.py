@@ -4,6 +4,7 @@ through dockings, time limits and auto-resets. The shielded one: tests/shields/t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from functools import partial
 from typing import Any
@@ -135,7 +136,9 @@ def test_episode_returns_sum_each_step_in_slot_order_to_the_bit() -> None:
         seen = venv.seen.tolist()
         for c in range(b):
             expected[c] += sum(seen[a] for a in slots[c])
-            assert venv.last_outcome.returns[c] == expected[c], (t, c)
+            got = float(venv.last_outcome.returns[c])
+            assert (got, math.copysign(1.0, got)) == (expected[c], math.copysign(
+                1.0, expected[c])), (t, c)  # the sign of a zero too
             if dones[c * m]:
                 expected[c], ends = 0.0, ends + 1
     assert ends >= 3

@@ -202,11 +202,24 @@ def test_vector_infos_script_times_every_setting(capsys) -> None:
 
 @pytest.mark.parametrize("copies", [None, 2], ids=["pettingzoo", "batched"])
 def test_shield_parts_script_times_the_shields_parts_within_its_step(capsys, copies) -> None:
+    import importlib
     import json
 
     from benchmarks import shield_parts
 
+    def originals() -> list:  # what each part's owner holds under its name
+        out = []
+        for _, module, path in shield_parts.PARTS:
+            owner = importlib.import_module(module)
+            if "." in path:
+                owner = getattr(owner, path.split(".")[0])
+            name = path.rsplit(".", 1)[-1]
+            out.append(owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name))
+        return out
+
+    before = originals()
     shield_parts.main(["3", "dynamic", *([] if copies is None else [str(copies)])])
+    assert all(a is b for a, b in zip(originals(), before, strict=True))  # every part put back
     out = json.loads(capsys.readouterr().out)
     assert out["pairs"] == 3 and out["copies"] == copies
     ms = out["ms"]
@@ -216,9 +229,7 @@ def test_shield_parts_script_times_the_shields_parts_within_its_step(capsys, cop
     assert "first_order_pair_rows" not in ms  # the quadrotor's rows only
     assert out["shield_ms"] == pytest.approx(sum(ms.get(k, 0.0) for k in (
         *top, "ShieldStep.extend_infos")), abs=1e-3)
-    # a part within a part, every step: so are their medians
+    # a part within a part, every step: so are their medians (no copy ends in these 50 steps,
+    # where the batched face selects the ended copies' last states outside ShieldStep.select)
     assert ms["Watcher.select_data"] <= ms["ShieldStep.select"]
     assert ms["ShieldStep.filter_actions"] <= ms["step"]
-    import shields.watcher
-
-    assert not hasattr(shields.watcher.Watcher.select_data, "__wrapped__")  # undone
