@@ -54,6 +54,34 @@ def test_every_policy_acts_for_the_agents_it_is_given(policy) -> None:
     assert p.act({}) == {}
 
 
+def test_the_matrix_policies_dicts_convert_exactly_and_name_a_bad_observation() -> None:
+    """``MatrixPolicy.act`` converts the observation dict in one go and hands out rows of one
+    float32 copy: the same values as converting agent by agent, actions that do not alias the
+    policy's matrix or each other, and a bad observation named by its agent."""
+    from agents.base import split_actions, stack_observations
+
+    env = _env(n_pairs=3)
+    obs, _ = env.reset(seed=0)
+    names, matrix = stack_observations(obs)
+    assert names == list(obs) and matrix.dtype == np.float64
+    np.testing.assert_array_equal(matrix, np.stack([np.asarray(obs[a], dtype=float)
+                                                    for a in names]))
+    raw = np.random.default_rng(0).uniform(-1, 1, (len(names), 3))
+    actions = split_actions(names, matrix, raw)
+    for k, name in enumerate(names):
+        width = 3 if name.startswith("uav") else 2
+        assert actions[name].dtype == np.float32 and actions[name].shape == (width,)
+        np.testing.assert_array_equal(actions[name], raw[k, :width].astype(np.float32))
+    actions[names[0]][:] = 7.0  # one agent's array is its own: not the matrix, not the others'
+    assert raw[0, 0] != 7.0 and not (actions[names[1]] == 7.0).any()
+    with pytest.raises(ValueError, match=r"observation of 'ugv_1' has shape \(3,\)"):
+        stack_observations({**obs, "ugv_1": np.zeros(3)})
+    with pytest.raises(ValueError, match="observation of 'uav_2' is not numeric"):
+        stack_observations({**obs, "uav_2": "far"})
+    nominal = NominalPolicy(env)
+    nominal.act({**obs, "uav_0": obs["uav_0"].tolist()})  # a list converts like the arrays
+
+
 def test_nominal_lands_every_uav_under_the_shield() -> None:
     env = _env(uav_model="kinematic", landing_time=1.0, max_cycles=400)
     metrics = run_episode(env, NominalPolicy(env), seed=0)
