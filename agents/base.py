@@ -73,7 +73,7 @@ def stack_observations(observations: Mapping[str, Array]) -> tuple[list[str], Ar
 
 
 def split_actions(names: list[str], obs: Array, actions: Array) -> dict[str, Array]:
-    """Per-agent float32 actions from an (n, 3) matrix: UAVs (``is_uav`` slot 1) keep 3
+    """Per-agent float32 actions from an (n, 3) matrix: UAVs (``is_uav``, slot 0) keep 3
     components, UGVs the first 2. Each agent's action is its row of one new float32 copy of
     ``actions`` (the agents' arrays share it, never the policy's matrix)."""
     rows = np.array(actions, dtype=np.float32)
