@@ -14,8 +14,12 @@ is decided once per process, at the first large world:
   ever waits for the compiler.
 
 The decision is written into ``$AEROGROUND_ENV_KERNELS``, so that worker processes started
-afterwards take the same. A kernel that raises is answered by NumPy with a ``RuntimeWarning``
-(and not tried again in the process): a failure is never a wrong answer. Inputs a kernel does
+afterwards take the same. Other packages' compiled hot loops (the shield's rows,
+:mod:`shields.compiled`) are *companions* of these kernels: a world takes a companion's kernels
+where it takes the env's and the companion's load from numba's cache (else NumPy for the rest
+of the process, and the companion's own background compilation). A kernel that raises is
+answered by NumPy with a ``RuntimeWarning`` (and not tried again in the process): a failure is
+never a wrong answer. Inputs a kernel does
 not take as they are (shapes NumPy would broadcast, indices it would wrap or refuse, dtypes it
 would keep: :class:`aeroground_env.compiled.Decline`) are NumPy's, call by call.
 """
@@ -33,8 +37,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["KERNELS_ENV", "MIN_ROWS", "call", "compiled_for", "disable", "load_cached",
-           "start_compiling"]
+__all__ = ["KERNELS_ENV", "MIN_ROWS", "call", "companion_for", "compiled_for", "disable",
+           "load_cached", "start_compiling"]
 
 KERNELS_ENV = "AEROGROUND_ENV_KERNELS"
 """Environment variable that fixes the choice ("numpy" or "compiled")."""
@@ -45,6 +49,8 @@ the UAVs alone) for which the compiled kernels are used."""
 
 _decided: list[ModuleType | None] = []
 """The compiled kernels' module in this process, or None (NumPy), once decided."""
+_companions: dict[str, ModuleType | None] = {}
+"""Each companion module's decision in this process (module name -> module, or None: NumPy)."""
 
 
 def compiled_for(rows: int) -> ModuleType | None:
@@ -57,14 +63,37 @@ def compiled_for(rows: int) -> ModuleType | None:
     return _decided[0]
 
 
-def call(rows: int, name: str, *args: Any) -> Any:
-    """The compiled kernel ``name``'s answer for a world of ``rows`` agent rows, or None where
-    NumPy answers: the kernels were not chosen, or the kernel raised (then :func:`disable`)."""
-    compiled = compiled_for(rows)
+def companion_for(module: str, rows: int) -> ModuleType | None:
+    """The companion ``module`` (the name of a module of numba kernels with ``Decline``,
+    ``load_cached()`` and ``compile_in_background()``, as :mod:`aeroground_env.compiled`) for a
+    world of ``rows`` agent rows, or None: NumPy. Decided once per process, at the first world
+    that takes the env's kernels: the companion where its kernels load from numba's cache
+    (never a compilation in a step, whatever ``$AEROGROUND_ENV_KERNELS`` says), else NumPy and
+    a background compilation into the cache for later processes."""
+    if compiled_for(rows) is None:
+        return None
+    if module not in _companions:
+        try:
+            companion: ModuleType | None = importlib.import_module(module)
+        except ImportError:  # numba there for the env's kernels, the companion's broken
+            companion = None
+        if companion is not None and not companion.load_cached():
+            companion.compile_in_background()
+            companion = None
+        _companions[module] = companion
+    return _companions[module]
+
+
+def call(rows: int, name: str, *args: Any, module: str | None = None, **kwargs: Any) -> Any:
+    """The compiled kernel ``name``'s answer (called with ``args`` and ``kwargs``) for a world
+    of ``rows`` agent rows, or None where NumPy answers: the kernels were not chosen, or the
+    kernel raised (then :func:`disable`). ``module``: a companion's kernel
+    (:func:`companion_for`), else the env's."""
+    compiled = compiled_for(rows) if module is None else companion_for(module, rows)
     if compiled is None:
         return None
     try:
-        return getattr(compiled, name)(*args)
+        return getattr(compiled, name)(*args, **kwargs)
     except compiled.Decline:  # inputs the kernel does not take as they are: NumPy's call
         return None
     except Exception as err:  # a kernel failure must not become a wrong answer

@@ -1,7 +1,7 @@
 """Where the shielded step goes: a timer around each of the shield's parts, on the PettingZoo
 shield or on the batched world.
 
-    python benchmarks/shield_parts.py [N] [MODEL] [B]
+    python benchmarks/shield_parts.py [N] [MODEL] [B] [--rows-ab]
 
 N pairs (default 1000), MODEL (default kinematic). Without B: ``CBFShield(parallel_env(...))``
 at summary infos, the nominal policy's actions, the landing signal at 2 s. With B: the batched
@@ -11,7 +11,10 @@ passes would land in whichever part allocates). Each part is timed by wrapping i
 (:data:`PARTS`; a part inside another is counted in both), the step as a whole too. Prints one
 JSON line: the median ms per step of each part (a part called twice a step, e.g. the QP of
 each agent kind, is summed per step), and the shield's four parts' sum, per step and per
-agent (us).
+agent (us). ``--rows-ab``: the steps alternate between the shield's compiled pair rows
+(:mod:`shields.compiled`, where the env's kernels run) and NumPy's, which give the same bits, so
+both see the same episode: the figures of each side by side (``"numpy"``, ``"compiled"``) and
+the ratio of their shields' sums.
 """
 
 from __future__ import annotations
@@ -88,22 +91,50 @@ def timed_parts(times: dict[str, list[float]]) -> Iterator[None]:
 
 
 def main(argv: list[str]) -> None:
+    ab = "--rows-ab" in argv
+    argv = [a for a in argv if a != "--rows-ab"]
     n = int(argv[0]) if argv else 1000
     model = argv[1] if len(argv) > 1 else "kinematic"
     copies = int(argv[2]) if len(argv) > 2 else None
     times: dict[str, list[float]] = defaultdict(list)
     with timed_parts(times):
-        ms = _run(n, model, copies, times)
-    shield = sum(ms.get(path, 0.0) for group, _, path in PARTS if group == "shield")
-    print(json.dumps({"pairs": n, "model": model, "copies": copies, "ms": ms,
-                      "shield_ms": round(shield, 3),
-                      "shield_us_per_agent": round(1e3 * shield / (2 * n * (copies or 1)), 3)}))
+        runs = _run(n, model, copies, times, ROWS if ab else (None,))
+    out: dict[str, Any] = {"pairs": n, "model": model, "copies": copies}
+    for rows, ms in runs.items():
+        shield = sum(ms.get(path, 0.0) for group, _, path in PARTS if group == "shield")
+        figures = {"ms": ms, "shield_ms": round(shield, 3),
+                   "shield_us_per_agent": round(1e3 * shield / (2 * n * (copies or 1)), 3)}
+        out.update(figures if rows is None else {rows: figures})
+    if ab:
+        out["shield_ratio"] = round(out["numpy"]["shield_ms"] / out["compiled"]["shield_ms"], 3)
+    print(json.dumps(out))
 
 
-def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]]
-         ) -> dict[str, float]:
-    """50 steps of the env :func:`main` describes, the parts timed into ``times``: the median
-    ms per step of each part that was called."""
+ROWS = ("numpy", "compiled")
+"""The two sides of ``--rows-ab``: the shield's pair rows from NumPy or its compiled kernels."""
+
+
+def _use_rows(rows: str | None) -> None:
+    """The shield's pair rows from ``rows`` ("numpy", "compiled"; None: as the process
+    decided), by setting the companion's decision (:mod:`aeroground_env.kernels`)."""
+    from aeroground_env import kernels
+
+    if rows is None:
+        return
+    if rows == "compiled":
+        if kernels.compiled_for(10**6) is None:
+            raise SystemExit("--rows-ab needs the env's compiled kernels (numba's cache)")
+        module = importlib.import_module("shields.compiled")
+        kernels._companions["shields.compiled"] = module
+    else:
+        kernels._companions["shields.compiled"] = None
+
+
+def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]],
+         modes: tuple[str | None, ...]) -> dict[str | None, dict[str, float]]:
+    """50 steps (per mode) of the env :func:`main` describes, the parts timed into ``times``:
+    for each of the ``modes`` (:func:`_use_rows`, taken in turn step by step), the median ms per
+    step of each part that was called."""
     import aeroground_env
     from agents import NominalPolicy
     from shields import CBFShield, ShieldConfig
@@ -133,21 +164,25 @@ def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]]
             times["step"].append(time.perf_counter() - t0)
 
     labels = ["step", *(path for _, _, path in PARTS)]
-    per_step: dict[str, list[float]] = defaultdict(list)  # each part's seconds per step
+    # each mode's seconds per step of each part
+    per_step: dict[str | None, dict[str, list[float]]] = {m: defaultdict(list) for m in modes}
     enabled = gc.isenabled()
     gc.disable()
     try:
-        for t in range(50):
+        for t in range(50 * len(modes)):
+            mode = modes[t % len(modes)]
+            _use_rows(mode)
             before = {k: len(v) for k, v in times.items()}
             step()
-            if t >= 10:  # every part every step (0: not called), so that medians align
+            if t >= 10 * len(modes):  # every part every step (0: not called): medians align
                 for k in labels:
-                    per_step[k].append(sum(times[k][before.get(k, 0):]))
+                    per_step[mode][k].append(sum(times[k][before.get(k, 0):]))
     finally:
         if enabled:
             gc.enable()
-    return {k: round(1e3 * float(np.median(per_step[k])), 3) for k in labels
-            if any(per_step[k])}  # the parts this model calls
+    return {mode: {k: round(1e3 * float(np.median(parts[k])), 3) for k in labels
+                   if any(parts[k])}  # the parts this model calls
+            for mode, parts in per_step.items()}
 
 
 if __name__ == "__main__":

@@ -105,6 +105,12 @@ def platform_speed_caps(rel: Array, *, convexity: ConvexityTable, xi: ClassK, al
     return np.where(budget > 0.0, speed, 0.0)
 
 
+def climb_acceleration(quad: QuadrotorParams) -> float:
+    """a_v, m/s^2: the share of the quadrotor's vertical acceleration its funnel speed row may
+    use (:func:`funnel_speed_rows`)."""
+    return ACCELERATION_SHARE * quad.gravity * min(quad.max_thrust - 1.0, 0.9)
+
+
 def funnel_speed_rows(rel: Array, w: Array, own_vel: Array, h: Array, h_dot: Array, *,
                       convexity: ConvexityTable, rate: float, quad: QuadrotorParams,
                       top_speed: float) -> tuple[Array, Array, Array]:
@@ -122,7 +128,7 @@ def funnel_speed_rows(rel: Array, w: Array, own_vel: Array, h: Array, h_dot: Arr
     (P, 3), h, h_dot (P,) of the funnel row -> grad (P, 3), b (P,), real (P,)."""
     k_vel = quad.k_vel
     convex = convexity(np.hypot(rel[:, 0], rel[:, 1]))
-    a_v = ACCELERATION_SHARE * quad.gravity * min(quad.max_thrust - 1.0, 0.9)
+    a_v = climb_acceleration(quad)
     real = convex * top_speed**2 > a_v
     m = np.where(real, convex, 1.0)
     # V^2(h): what the climb a_v and the row's own rate^2 h can serve, M |w|^2 <= a_v +

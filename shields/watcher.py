@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env import kernels
 from aeroground_env.config import EnvConfig
 from aeroground_env.pairs import PairList
 from aeroground_env.rowwise import row_count, row_min
@@ -74,6 +75,7 @@ from shields.constraints import (
     RowBlock,
     StepForecast,
 )
+from shields.qp import resolve
 from shields.rows import (
     PairSlots,
     first_order_pair_rows,
@@ -487,8 +489,11 @@ class Watcher:
                                              second_order, slots * spread)
         if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
             return out
-        pairs = self._pairs(agents, own, data, age, age_margin, forecast)
         cfg = self.env_config
+        if not robust and self._compiled_rows(agents, own, own_vel, data, age, forecast, out,
+                                              funnel_columns):
+            return out
+        pairs = self._pairs(agents, own, data, age, age_margin, forecast)
         if second_order:
             hv, grad, bv = quadrotor_pair_rows(
                 pairs, own_vel, out, funnel_columns, cfg=cfg, rate=self.rate, gamma=self.gamma,
@@ -504,6 +509,24 @@ class Watcher:
         write_pair_rows(pairs, hv, grad, bv, out, funnel_columns, spread=spread,
                         true_margin=true_margin, landing_margin=self.config.landing_margin)
         return out
+
+    def _compiled_rows(self, agents: Array, own: Array, own_vel: Array, data: ConstraintData,
+                       age: Array, forecast: StepForecast | None, out: RowBlock,
+                       funnel: slice) -> bool:
+        """The pair rows of a block written by the compiled kernels
+        (:func:`shields.compiled.pair_rows`, NumPy's bits) where they take them: data of age 0
+        (the rows of a late link's age-robust mode, :meth:`age_robust`, are NumPy's at any
+        age) and the linear class-K function, in a world the env's kernels run
+        (:func:`aeroground_env.kernels.companion_for`), or of any size where the shield's QP
+        is the compiled one (numba is loaded then). False: NumPy's turn (nothing written)."""
+        if self.config.class_k is not None or age.take(agents).any():
+            return False
+        rows = len(data.count)
+        if resolve(self.config.backend) == "compiled":  # numba is loaded: small worlds too
+            rows = max(rows, kernels.MIN_ROWS)
+        done = kernels.call(rows, "pair_rows", self, agents, own, own_vel, data, forecast, out,
+                            funnel, module="shields.compiled")
+        return done is not None
 
     def _box_rows(self, agents: Array, overflow: Array, own: Array, own_vel: Array,
                   is_uav: bool, second_order: bool, pair_columns: int) -> tuple[RowBlock, slice]:

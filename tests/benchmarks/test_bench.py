@@ -3,6 +3,7 @@ timings: only their presence and signs are checked here; speed lives in the benc
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import pytest
@@ -233,3 +234,23 @@ def test_shield_parts_script_times_the_shields_parts_within_its_step(capsys, cop
     # where the batched face selects the ended copies' last states outside ShieldStep.select)
     assert ms["Watcher.select_data"] <= ms["ShieldStep.select"]
     assert ms["ShieldStep.filter_actions"] <= ms["step"]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
+def test_shield_parts_rows_ab_times_both_rows_on_one_episode(capsys, monkeypatch) -> None:
+    """``--rows-ab``: the steps alternate between NumPy's pair rows and the compiled ones."""
+    import json
+
+    from aeroground_env import compiled, kernels
+    from benchmarks import shield_parts
+
+    monkeypatch.setattr(kernels, "MIN_ROWS", 0)  # every world takes the env's kernels
+    monkeypatch.setattr(kernels, "_decided", [compiled])
+    monkeypatch.setattr(kernels, "_companions", {})
+    shield_parts.main(["3", "kinematic", "--rows-ab"])
+    out = json.loads(capsys.readouterr().out)
+    numpy_ms, compiled_ms = out["numpy"]["ms"], out["compiled"]["ms"]
+    assert numpy_ms["first_order_pair_rows"] > 0 and "first_order_pair_rows" not in compiled_ms
+    assert numpy_ms["Watcher.uav_rows"] > 0 and compiled_ms["Watcher.uav_rows"] > 0
+    assert out["shield_ratio"] == pytest.approx(
+        out["numpy"]["shield_ms"] / out["compiled"]["shield_ms"], abs=2e-3)

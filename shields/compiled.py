@@ -1,0 +1,474 @@
+"""The shield's hot loops compiled with numba: the same values as the NumPy reference, bit for bit.
+
+- :func:`pair_rows`: the pair rows of a block from its agents' data slots, on data of age 0
+  with the linear class-K function (the ideal link's rows, and a late link's without the
+  age-robust margin): what ``Watcher._pairs``, :func:`shields.rows.first_order_pair_rows` or
+  :func:`shields.rows.quadrotor_pair_rows`, and :func:`shields.rows.write_pair_rows` write into
+  the block, in one pass over the occupied slots instead of sixty to a hundred NumPy calls over
+  them. Two kernels: the first-order rows (kinematic UAVs, UGVs: the sphere rows, the shared
+  rows' split, the landing funnel's four chord rows) and the quadrotor's second-order rows
+  (the split of a shared row's drive, the funnel's curvature and its speed row). The funnel's
+  ``exp`` and the ``hypot`` of its convexity lookup stay NumPy's (computed before the kernels,
+  for the funnel slots only), as NumPy may round them differently from the C library numba
+  calls.
+
+Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
+``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
+``x0 + x1``, both from +0.0; ``np.clip``, ``np.maximum`` and ``np.minimum`` keep NaN and take
+the second operand on a tie. :func:`einsum_order_holds` checks the summation order on this
+machine's NumPy once per process; where it does not hold, every call is NumPy's
+(:class:`Decline`). ``tests/shields/test_compiled_rows.py`` holds the kernels to the
+reference's bits. They are companions of the env's kernels
+(:func:`aeroground_env.kernels.companion_for`): taken where those are and their machine code
+loads from numba's cache, else compiled in the background (``python -m shields.compiled``)
+for later processes.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+from aeroground_env import kernels
+from aeroground_env.compiled import Decline, _indices_below, _maximum, _minimum, _ro
+from shields.constraints import (
+    AA,
+    AGC,
+    AGO,
+    GG,
+    RELAX_FUNNEL,
+    RELAX_UNSHARED,
+    ConstraintData,
+    RowBlock,
+    StepForecast,
+)
+from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, climb_acceleration
+from shields.split import CLOSING_SLOW
+
+if TYPE_CHECKING:
+    from shields.watcher import Watcher
+
+__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "load_cached", "pair_rows"]
+
+Array = np.ndarray
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+_K_KAPPA, _K_DT, _K_ALPHA, _K_BETA_ALPHA, _K_TWO_BETA_ALPHA, _K_GAMMA, _K_LO, _K_HI = range(8)
+_K_LANDING, _K_SHARED_MODE, _K_RATE_SQUARED, _K_RATE_RATE, _K_TWO_RATE = range(8, 13)
+_K_FOUR_RATE, _K_MINUS_FOUR_RATE, _K_KVEL, _K_TWO_KVEL, _K_FOUR_BETA_ALPHA2 = range(13, 18)
+_K_CLIMB, _K_TOP_SQUARED, _K_MIN_SQUARED, _K_CLIMB_PER_RAMP, _K_RAMP, _K_CLOSING = range(18, 24)
+_K_RATE, _N_CONSTS = 24, 25
+"""Where the kernels read their scalars in their constants (float64, :func:`_constants`):
+each product of two Python floats is taken as the reference's expression takes it."""
+
+_order: list[bool] = []
+"""Whether :func:`einsum_order_holds` on this machine, once checked."""
+
+
+def einsum_order_holds() -> bool:
+    """Whether NumPy's ``np.einsum("pd,pd->p")`` sums as the kernels do (module docstring), on
+    random products with signed zeros and a wide range of magnitudes; checked once per process."""
+    if not _order:
+        rng = np.random.default_rng(0)
+        ok = True
+        for d in (2, 3):
+            x, y = (rng.normal(size=(4096, d)) * rng.choice([1e-9, 1.0, 1e6], size=(4096, d))
+                    for _ in range(2))
+            x[rng.random(x.shape) < 0.1] = -0.0
+            got = np.einsum("pd,pd->p", x, y)
+            p = x * y
+            want = (p[:, 0] + p[:, 2]) + p[:, 1] if d == 3 else p[:, 0] + p[:, 1]
+            ok &= bool(np.array_equal((want + 0.0).view(np.uint64), got.view(np.uint64)))
+        _order.append(ok)
+    return _order[0]
+
+
+def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data: ConstraintData,
+              forecast: StepForecast | None, out: RowBlock, funnel: slice) -> RowBlock:
+    """Write the pair rows of a block into ``out`` (its box rows already there), as
+    ``watcher._block`` does on data of age 0 with the linear class-K function: ``agents`` (M,),
+    their points ``own`` and velocities ``own_vel`` (M, d), their ``data``, the step's
+    ``forecast`` (or None), ``funnel`` the block's funnel columns. First-order rows (kinematic
+    UAVs, UGVs) or, for the quadrotor's UAVs (``watcher.dynamic`` and d = 3), its
+    second-order rows. -> ``out``. Raises :class:`Decline` for inputs it does not take as they
+    are (then nothing is written)."""
+    m, d = np.shape(own)[0], np.shape(own)[-1]
+    _require(einsum_order_holds() and np.ndim(own) == 2 and d in (2, 3)
+             and np.shape(own_vel) == (m, d) and np.shape(agents) == (m,)
+             and np.shape(out.A)[:1] == (m,) and np.shape(out.A)[2:] == (d,) and all(
+                 x.flags.c_contiguous and x.shape == out.b.shape
+                 for x in (out.b, out.h, out.h_true, out.kind, out.other, out.relax))
+             and out.A.flags.c_contiguous and out.A.dtype == np.float64
+             and out.kind.dtype == np.int8 and out.other.dtype == np.int64
+             and all(x.dtype == np.float64 for x in (out.b, out.h, out.h_true, out.relax)))
+    kind, count = data.kind, data.count
+    n2, slots = np.shape(kind)
+    _require(kind.dtype == np.int8 and np.shape(count) == (n2,)
+             and np.shape(data.other) == (n2, slots) and np.shape(data.shared) == (n2, slots)
+             and all(np.shape(x) == (n2, slots, 3) for x in (data.point, data.vel, data.escape))
+             and _indices_below(agents, n2))
+    cfg = watcher.env_config
+    e = np.zeros(m)
+    curve = np.zeros(m)
+    if d == 3 and slots and m:  # the funnel's NumPy part, on the reference's layouts
+        at = np.flatnonzero(kind[agents, 0] == AGC)
+        rel = own[at] - data.point[agents[at], 0]
+        e[at] = np.exp(-cfg.alpha * (rel[:, 0] ** 2 + rel[:, 1] ** 2))
+        curve[at] = watcher.convexity(np.hypot(rel[:, 0], rel[:, 1]))
+    if forecast is None:
+        platform = docked = nominal = np.zeros((1, 3))
+    else:
+        platform, docked, nominal = forecast.platform, forecast.docked, forecast.nominal
+        _require(len(platform) > 0 and all(np.shape(x) == (len(platform), 3)
+                                           for x in (platform, docked, nominal)))
+    args = (_ro(agents, np.intp), _ro(own), _ro(count, np.intp), _ro(kind, np.int8),
+            _ro(data.other, np.int64), _ro(data.point), _ro(data.vel), _ro(data.shared, bool),
+            _ro(data.escape), _ro(platform), _ro(docked), _ro(nominal), forecast is not None,
+            _ro(e), _ro(curve), _ro(watcher.radius), _ro(watcher.true_radius),
+            _ro(_constants(watcher)), funnel.start, funnel.stop, out.A, out.b, out.h,
+            out.h_true, out.kind, out.other, out.relax)
+    if watcher.dynamic and d == 3:
+        ok = _quadrotor_rows(*args, _ro(own_vel))
+    else:
+        ok = _first_order_rows(*args)
+    _require(ok)
+    return out
+
+
+def _constants(watcher: Watcher) -> Array:
+    """The kernels' scalars (:data:`_N_CONSTS`), from the watcher's configs."""
+    cfg, config, quad = watcher.env_config, watcher.config, watcher.env_config.quad
+    rate, alpha, beta, dt = watcher.rate, cfg.alpha, cfg.beta, cfg.dt
+    c = np.zeros(_N_CONSTS)
+    c[[_K_KAPPA, _K_DT, _K_ALPHA, _K_GAMMA, _K_LANDING]] = (config.kappa, dt, alpha,
+                                                            watcher.gamma, config.landing_margin)
+    c[_K_BETA_ALPHA] = beta * alpha  # as ``beta * alpha * l`` groups it
+    c[_K_TWO_BETA_ALPHA] = 2.0 * beta * alpha
+    c[_K_FOUR_BETA_ALPHA2] = 4.0 * beta * alpha**2
+    c[_K_LO], c[_K_HI] = -cfg.v_max * dt, cfg.v_max * dt
+    c[_K_SHARED_MODE] = 1.0 if config.pairwise == "shared" else 0.0
+    c[_K_RATE], c[_K_RATE_SQUARED], c[_K_RATE_RATE] = rate, rate**2, rate * rate
+    c[_K_TWO_RATE] = 2.0 * rate
+    c[_K_FOUR_RATE], c[_K_MINUS_FOUR_RATE] = 4.0 * rate, -4.0 * rate
+    c[_K_KVEL], c[_K_TWO_KVEL] = quad.k_vel, 2.0 * quad.k_vel
+    climb = climb_acceleration(quad)
+    c[_K_CLIMB], c[_K_TOP_SQUARED] = climb, watcher.funnel_top_speed**2
+    c[_K_MIN_SQUARED], c[_K_CLIMB_PER_RAMP] = FUNNEL_SPEED_MIN**2, climb / FUNNEL_SPEED_RAMP
+    c[_K_RAMP], c[_K_CLOSING] = FUNNEL_SPEED_RAMP, CLOSING_SLOW
+    return c
+
+
+def _require(ok: bool) -> None:
+    if not ok:
+        raise Decline
+
+
+@numba.njit(inline="always")
+def _clip(x, lo, hi):  # pragma: no cover - compiled
+    """``np.clip``: ``np.minimum(np.maximum(x, lo), hi)`` element by element."""
+    return _minimum(_maximum(x, lo), hi)
+
+
+@numba.njit(inline="always")
+def _dot(x0, x1, x2, y0, y1, y2, d):  # pragma: no cover - compiled
+    """``np.einsum("pd,pd->p")`` of one row of d (2 or 3) entries, in its order."""
+    if d == 3:
+        return ((x0 * y0 + x2 * y2) + x1 * y1) + 0.0
+    return (x0 * y0 + x1 * y1) + 0.0
+
+
+@numba.njit(inline="always")
+def _blend(budget, mine, theirs, cornered):  # pragma: no cover - compiled
+    """:func:`shields.split._blend` of one row."""
+    even = 0.5 * (budget + theirs - mine)
+    half = 0.5 * budget
+    recip = half + _maximum(0.0, -mine - half) - _maximum(0.0, -theirs - half)
+    return cornered * even + (1.0 - cornered) * recip
+
+
+@numba.njit(inline="always")
+def _valid(agents, count, kind, other, nominal, forecast, d, fun_stop,
+           cols):  # pragma: no cover - compiled
+    """Whether the kernels take the data: slot counts within the data and the block, kinds a
+    pair row has, a funnel (d = 3) in the first slot only, no empty slot within a count."""
+    slots = kind.shape[1]
+    for m in range(len(agents)):
+        a = agents[m]
+        cnt = count[a]
+        if cnt < 0 or cnt > slots or fun_stop + cnt > cols:
+            return False
+        for col in range(cnt):
+            k = kind[a, col]
+            if not (k in (AA, AGO, GG) or (k == AGC and col == 0 and d == 3)):
+                return False
+            if other[a, col] < 0 or (forecast and k == AGC and a >= len(nominal)):
+                return False
+    return True
+
+
+# The kernels' loops read and write arrays in their own bodies and call helpers of scalars only:
+# a helper taking arrays costs numba reference counts per call, several times the arithmetic.
+
+@_jit
+def _first_order_rows(agents, own, count, kind, other, point, vel, shared, escape, platform,
+                      docked, nominal, forecast, e_fun, curve, radius, true_radius, c,
+                      fun_start, fun_stop, A, b, h, h_true, kind_out, other_out,
+                      relax_out):  # pragma: no cover - compiled
+    """The first-order rows of :func:`pair_rows`; False (nothing written) for data it does
+    not take (:func:`_valid`)."""
+    d = own.shape[1]
+    if not _valid(agents, count, kind, other, nominal, forecast, d, fun_stop, A.shape[1]):
+        return False
+    kappa, dt, n = c[_K_KAPPA], c[_K_DT], len(platform)
+    shared_mode = c[_K_SHARED_MODE] != 0.0
+    fc = (c[_K_KAPPA], c[_K_DT], c[_K_ALPHA], c[_K_BETA_ALPHA], c[_K_TWO_BETA_ALPHA],
+          c[_K_GAMMA], c[_K_LO], c[_K_HI])
+    for m in range(len(agents)):
+        a = agents[m]
+        for col in range(count[a]):
+            k, who, sh = kind[a, col], other[a, col], shared[a, col]
+            # Watcher._pairs: the agent's point minus the other's, the other's velocity (this
+            # step's motion where the forecast knows it: platforms, docked UAVs)
+            r0, r1 = own[m, 0] - point[a, col, 0], own[m, 1] - point[a, col, 1]
+            v0, v1 = vel[a, col, 0], vel[a, col, 1]
+            r2 = own[m, 2] - point[a, col, 2] if d == 3 else 0.0
+            v2 = vel[a, col, 2] if d == 3 else 0.0
+            if forecast and (k in (AGO, AGC) or (k == AA and not sh)):
+                q = who % n
+                moved = platform if k != AA else docked
+                v0, v1 = moved[q, 0] / dt, moved[q, 1] / dt
+                v2 = moved[q, 2] / dt if d == 3 else 0.0
+            at = fun_stop + col
+            other_out[m, at] = who
+            kind_out[m, at] = k
+            if k == AGC:  # shields.funnel.funnel_rows: the main row, the chords where convex
+                nx = nominal[a, 0] if forecast else 0.0
+                ny = nominal[a, 1] if forecast else 0.0
+                (hf, g0, g1, base, sx0, sx1, sy0, sy1, tx0, tx1, ty0, ty1) = _funnel(
+                    r0, r1, r2, v0, v1, e_fun[m], curve[m], nx, ny, forecast, fc)
+                A[m, at, 0], A[m, at, 1], A[m, at, 2] = g0 - sx0, g1 - sy0, 1.0
+                b[m, at] = base + tx0 + ty0
+                h[m, at] = hf
+                h_true[m, at] = hf + c[_K_LANDING]
+                relax_out[m, at] = RELAX_FUNNEL
+                if curve[m] > 0.0:  # pieces (x, y) = (0, 1), (1, 0), (1, 1)
+                    for row in range(1, 4):
+                        to = fun_start + row - 1
+                        upper_x, upper_y = row >= 2, row % 2 == 1
+                        A[m, to, 0] = g0 - (sx1 if upper_x else sx0)
+                        A[m, to, 1] = g1 - (sy1 if upper_y else sy0)
+                        A[m, to, 2] = 1.0
+                        b[m, to] = base + (tx1 if upper_x else tx0) + (ty1 if upper_y else ty0)
+                        h[m, to] = np.inf
+                        h_true[m, to] = np.inf
+                        kind_out[m, to] = AGC
+                        other_out[m, to] = who
+                continue
+            square = _dot(r0, r1, r2, r0, r1, r2, d)
+            rad = radius[k]
+            hv = square - rad * rad
+            budget = kappa * hv
+            split = sh and shared_mode
+            if split:  # split.part of the budget, as barriers.pairwise_rows takes it
+                dist = np.sqrt(square)
+                bv = _clip(_blend(budget, 2.0 * dist * escape[a, col, 0],
+                                  2.0 * dist * escape[a, col, 1], escape[a, col, 2]),
+                           _minimum(budget, 0.0), _maximum(budget, 0.0))
+            else:
+                bv = budget + -2.0 * _dot(r0, r1, r2, v0, v1, v2, d)
+            A[m, at, 0], A[m, at, 1] = 2.0 * r0, 2.0 * r1
+            if d == 3:
+                A[m, at, 2] = 2.0 * r2
+            b[m, at] = bv
+            h[m, at] = hv
+            h_true[m, at] = hv + (rad * rad - true_radius[k] * true_radius[k])
+            relax_out[m, at] = 1.0 if split else RELAX_UNSHARED
+    return True
+
+
+@numba.njit(inline="always")
+def _funnel(r0, r1, r2, v0, v1, e, curve, nx, ny, forecast, fc):  # pragma: no cover - compiled
+    """:func:`shields.funnel.funnel_rows` of one UAV: h, the gradient's (g0, g1), the paper's
+    b, and per axis the chord pieces' slopes and terms (lower, upper)."""
+    kappa, dt, alpha, beta_alpha, two_beta_alpha, gamma, lo_end, hi_end = fc
+    l = r0 * r0 + r1 * r1
+    hf = r2 - beta_alpha * l * e - gamma
+    kf = two_beta_alpha * (alpha * l - 1.0) * e
+    base = kappa * hf + -kf * (r0 * v0 + r1 * v1)
+    half = 0.5 * curve
+    sx0, sx1, tx0, tx1 = _chords(v0, nx, forecast, half, dt, lo_end, hi_end)
+    sy0, sy1, ty0, ty1 = _chords(v1, ny, forecast, half, dt, lo_end, hi_end)
+    return hf, kf * r0, kf * r1, base, sx0, sx1, sy0, sy1, tx0, tx1, ty0, ty1
+
+
+@numba.njit(inline="always")
+def _chords(v, nominal, forecast, half, dt, lo_end, hi_end):  # pragma: no cover - compiled
+    """One axis's chord pieces of :func:`shields.funnel.funnel_rows`: (slope of the lower
+    piece, of the upper, term of the lower, of the upper)."""
+    delta = v * dt
+    lo, hi = lo_end - delta, hi_end - delta
+    brk = _clip(nominal * dt - delta if forecast else 0.0, lo, hi)
+    low, high = lo + brk, brk + hi
+    return (half * low, half * high, half * (low * delta + lo * brk) / dt,
+            half * (high * delta + brk * hi) / dt)
+
+
+@_jit
+def _quadrotor_rows(agents, own, count, kind, other, point, vel, shared, escape, platform,
+                    docked, nominal, forecast, e_fun, curve, radius, true_radius, c, fun_start,
+                    fun_stop, A, b, h, h_true, kind_out, other_out, relax_out,
+                    own_vel):  # pragma: no cover - compiled
+    """The quadrotor's second-order rows of :func:`pair_rows`
+    (:func:`shields.rows.quadrotor_pair_rows` on the ideal link, its funnel speed row
+    included); False (nothing written) for data it does not take (:func:`_valid`)."""
+    if not _valid(agents, count, kind, other, nominal, forecast, 3, fun_stop, A.shape[1]):
+        return False
+    dt, n = c[_K_DT], len(platform)
+    rate_sq, rate_rate, two_rate = c[_K_RATE_SQUARED], c[_K_RATE_RATE], c[_K_TWO_RATE]
+    k_vel, alpha = c[_K_KVEL], c[_K_ALPHA]
+    shared_mode = c[_K_SHARED_MODE] != 0.0
+    speed_row = (c[_K_TOP_SQUARED], c[_K_CLIMB], c[_K_RAMP], c[_K_MIN_SQUARED], rate_rate,
+                 c[_K_CLIMB_PER_RAMP], c[_K_RATE], k_vel)
+    for m in range(len(agents)):
+        a = agents[m]
+        u0, u1, u2 = own_vel[m, 0], own_vel[m, 1], own_vel[m, 2]  # the agent's own velocity
+        for col in range(count[a]):
+            k, who, sh = kind[a, col], other[a, col], shared[a, col]
+            r0, r1 = own[m, 0] - point[a, col, 0], own[m, 1] - point[a, col, 1]
+            r2 = own[m, 2] - point[a, col, 2]
+            v0, v1, v2 = vel[a, col, 0], vel[a, col, 1], vel[a, col, 2]
+            if forecast and (k in (AGO, AGC) or (k == AA and not sh)):
+                q = who % n
+                moved = platform if k != AA else docked
+                v0, v1, v2 = moved[q, 0] / dt, moved[q, 1] / dt, moved[q, 2] / dt
+            funnel = k == AGC
+            square = _dot(r0, r1, r2, r0, r1, r2, 3)
+            rad = radius[k]
+            hv = square - rad * rad
+            g0, g1, g2 = 2.0 * r0, 2.0 * r1, 2.0 * r2
+            w0, w1, w2 = u0 - v0, u1 - v1, u2 - v2
+            curvature = 2.0 * _dot(w0, w1, w2, w0, w1, w2, 3)
+            if funnel:  # barriers.landing_funnel and -barriers.funnel_curvature
+                e = e_fun[m]
+                l = r0 * r0 + r1 * r1
+                hv = r2 - c[_K_BETA_ALPHA] * l * e - c[_K_GAMMA]
+                kf = c[_K_TWO_BETA_ALPHA] * (alpha * l - 1.0) * e
+                g0, g1, g2 = kf * r0, kf * r1, 1.0
+                f = c[_K_TWO_BETA_ALPHA] * (1.0 - alpha * l) * e
+                radial = _dot(r0, r1, 0.0, w0, w1, 0.0, 2)
+                curvature = -(f * _dot(w0, w1, 0.0, w0, w1, 0.0, 2)
+                              - c[_K_FOUR_BETA_ALPHA2] * (2.0 - alpha * l) * e * (radial * radial))
+            if k == AGO or funnel or (k == AA and not sh):  # no credit against a platform
+                curvature = _minimum(curvature, 0.0)
+            h_dot = _dot(g0, g1, g2, w0, w1, w2, 3)
+            level = hv if funnel else _maximum(hv, _minimum(0.0, -curvature / rate_sq))
+            drive = curvature + two_rate * h_dot + rate_sq * level
+            split = sh and shared_mode
+            transfer = 0.0
+            if split:  # split.hocbf_part
+                dist = np.sqrt(square)
+                near = _maximum(dist, 1e-12)
+                own_dot = _dot(r0, r1, r2, u0, u1, u2, 3)
+                other_dot = _dot(r0, r1, r2, v0, v1, v2, 3)
+                reach0 = escape[a, col, 0] - own_dot / near
+                reach1 = escape[a, col, 1] + other_dot / near
+                closing = -h_dot / _maximum(2.0 * dist, 1e-12)
+                fast = _clip((closing - c[_K_CLOSING]) / c[_K_CLOSING], 0.0, 1.0)
+                q = _blend(drive, c[_K_TWO_KVEL] * dist * reach0,
+                           c[_K_TWO_KVEL] * dist * reach1, _maximum(escape[a, col, 2], fast))
+                own_term = c[_K_FOUR_RATE] * own_dot
+                rest = drive - own_term - c[_K_MINUS_FOUR_RATE] * other_dot
+                lo = own_term + _minimum(rest, 0.0)
+                transfer = _clip(q, lo, lo + np.abs(rest)) - 0.5 * drive
+            share = 0.5 if split else 1.0  # barriers.hocbf_offset
+            bv = -_dot(g0, g1, g2, u0, u1, u2, 3) + (
+                share * (curvature + two_rate * h_dot + rate_rate * level) + transfer) / k_vel
+            at = fun_stop + col
+            A[m, at, 0], A[m, at, 1], A[m, at, 2] = g0, g1, g2
+            b[m, at] = bv
+            h[m, at] = hv
+            other_out[m, at] = who
+            kind_out[m, at] = k
+            if not funnel:
+                h_true[m, at] = hv + (rad * rad - true_radius[k] * true_radius[k])
+                relax_out[m, at] = 1.0 if split else RELAX_UNSHARED
+                continue
+            h_true[m, at] = hv + c[_K_LANDING]
+            relax_out[m, at] = RELAX_FUNNEL
+            real, s0, s1, bs = _speed_row(w0, w1, u0, u1, u2, hv, h_dot, curve[m], speed_row)
+            if real:  # elsewhere the padding is what the reference writes
+                A[m, fun_start, 0], A[m, fun_start, 1], A[m, fun_start, 2] = s0, s1, 0.0
+                b[m, fun_start] = bs
+                h[m, fun_start] = np.inf
+                h_true[m, fun_start] = np.inf
+                kind_out[m, fun_start] = AGC
+                other_out[m, fun_start] = who
+    return True
+
+
+@numba.njit(inline="always")
+def _speed_row(w0, w1, u0, u1, u2, hv, h_dot, convex, sc):  # pragma: no cover - compiled
+    """:func:`shields.funnel.funnel_speed_rows` of one UAV: (real, the row's gradient's
+    (g0, g1), its b)."""
+    top_squared, climb, ramp_height, min_squared, rate_rate, climb_per_ramp, rate, k_vel = sc
+    if not convex * top_squared > climb:
+        return False, 0.0, 0.0, 0.0
+    ramp = _clip(hv / ramp_height, 0.0, 1.0)
+    limit = min_squared + (climb * ramp + rate_rate * _maximum(hv, 0.0)) / convex
+    slope = ((climb_per_ramp if (hv > 0.0 and hv < ramp_height) else 0.0)
+             + (rate_rate if hv > 0.0 else 0.0)) / convex
+    s = limit - _dot(w0, w1, 0.0, w0, w1, 0.0, 2)
+    g0, g1 = -2.0 * w0, -2.0 * w1
+    # -einsum(grad, own_vel) with grad = (g0, g1, 0): its zero's product too
+    bs = -_dot(g0, g1, 0.0, u0, u1, u2, 3) + (slope * h_dot + rate * s) / k_vel
+    return True, g0, g1, bs
+
+
+def _warm_args() -> tuple:
+    """The arguments of :func:`_first_order_rows` for one row: its only signature (the
+    quadrotor's kernel takes its agents' velocities after them)."""
+    f3, one = np.zeros((1, 1, 3)), np.zeros(1)
+    return (_ro(np.zeros(1, dtype=np.intp), np.intp), _ro(np.zeros((1, 3))),
+            _ro(np.zeros(1, dtype=np.intp), np.intp), _ro(np.zeros((1, 1), dtype=np.int8),
+                                                          np.int8),
+            _ro(np.zeros((1, 1), dtype=np.int64), np.int64), _ro(f3), _ro(f3),
+            _ro(np.zeros((1, 1), dtype=bool), bool), _ro(f3), _ro(np.zeros((1, 3))),
+            _ro(np.zeros((1, 3))), _ro(np.zeros((1, 3))), True, _ro(one), _ro(one),
+            _ro(np.zeros(6)), _ro(np.zeros(6)), _ro(np.zeros(_N_CONSTS)), 0, 0,
+            np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
+            np.zeros((1, 1), dtype=np.int8), np.zeros((1, 1), dtype=np.int64),
+            np.zeros((1, 1)))
+
+
+def _kernels() -> tuple:
+    return _first_order_rows, _quadrotor_rows
+
+
+def _all_warm_args() -> tuple[tuple, ...]:
+    args = _warm_args()
+    return args, (*args, _ro(np.zeros((1, 3))))
+
+
+def load_cached() -> bool:
+    """Make the kernels ready from numba's on-disk cache, never compiling
+    (:func:`aeroground_env.kernels.load_cached`)."""
+    return kernels.load_cached(zip(_kernels(), _all_warm_args(), strict=True))
+
+
+_started: list[subprocess.Popen] = []
+"""The background compilation of this process, once started."""
+
+
+def compile_in_background() -> None:
+    """Start, once per process, a detached ``python -m shields.compiled`` that compiles the
+    kernels into numba's cache for later processes."""
+    kernels.start_compiling("shields.compiled", _started)
+
+
+if __name__ == "__main__":  # python -m shields.compiled: compile into the cache
+    for _kernel, _args in zip(_kernels(), _all_warm_args(), strict=True):
+        _kernel(*_args)

@@ -1,0 +1,362 @@
+"""The shield's compiled pair rows (``shields.compiled``) give NumPy's bits, decline what they do
+not take, and are chosen as a companion of the env's kernels (never compiled in a step)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+import zlib
+
+import numpy as np
+import pytest
+
+import aeroground_env
+from aeroground_env import EnvConfig, kernels
+from shields import CBFShield, ShieldConfig
+from shields.constraints import AA, AGC, AGO, GG, PAD, ConstraintData, StepForecast
+from shields.link import LinkConfig
+from shields.watcher import Watcher
+from tests.shields.conftest import random_state
+
+needs_numba = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
+                                 reason="numba not installed")
+pytestmark = needs_numba
+MODULE = "shields.compiled"
+FIELDS = ("agents", "A", "b", "h", "h_true", "kind", "other", "overflow", "relax")
+
+
+def _use(monkeypatch: pytest.MonkeyPatch, which: str) -> None:
+    """Every world, however small, takes the env's kernels and ``which`` rows ("numpy" or
+    "compiled")."""
+    from aeroground_env import compiled as env_kernels
+    from shields import compiled
+
+    monkeypatch.setattr(kernels, "MIN_ROWS", 0)
+    monkeypatch.setattr(kernels, "_decided", [env_kernels])
+    monkeypatch.setattr(kernels, "_companions", {MODULE: compiled if which == "compiled"
+                                                 else None})
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x).view(np.uint8)
+
+
+def _same_block(got, want) -> None:
+    for name in FIELDS:
+        g, w = getattr(got, name), getattr(want, name)
+        assert g.dtype == w.dtype and g.shape == w.shape, name
+        np.testing.assert_array_equal(_bits(g), _bits(w), err_msg=name)
+
+
+def _counting(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The kernel's calls that wrote rows, counted."""
+    from shields import compiled
+
+    done, real = [], compiled.pair_rows
+
+    def counted(*args, **kwargs):
+        out = real(*args, **kwargs)
+        done.append(1)
+        return out
+
+    monkeypatch.setattr(compiled, "pair_rows", counted)
+    return done
+
+
+def _forecast(rng: np.random.Generator, n: int, cfg: EnvConfig) -> StepForecast:
+    step = rng.uniform(-1, 1, (n, 3)) * cfg.v_ugv_max * cfg.dt
+    step[:, 2] = 0.0
+    docked = step + rng.uniform(-1, 1, (n, 3)) * 0.01
+    docked[:, 2] = 0.0
+    return StepForecast(step, docked, rng.uniform(-1, 1, (n, 3)) * cfg.v_max)
+
+
+def _blocks(watcher: Watcher, state, data, forecast):
+    """The UAVs' and the UGVs' blocks of the data, as the filter builds them (age 0)."""
+    age = np.zeros(2 * state.n_pairs)
+    rows = watcher.rows(state, data, age, False, forecast)
+    return rows.uav, rows.ugv
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("pairwise", ["shared", "paper"])
+@pytest.mark.parametrize(("spread", "landed"), [(1.0, 0.0), (0.25, 0.3), (0.12, 0.6)])
+def test_rows_are_numpys_bit_for_bit_on_sampled_states(monkeypatch, model, pairwise, spread,
+                                                       landed) -> None:
+    """Sampled snapshots, dense and sparse, some UAVs docked, with and without the step's
+    forecast: every array of both blocks is NumPy's."""
+    rng = np.random.default_rng(zlib.crc32(f"{model}{pairwise}{spread}".encode()))
+    cfg = EnvConfig(n_pairs=40, uav_model=model)
+    watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise, capacity=12))
+    done = _counting(monkeypatch)
+    for _ in range(6):
+        state = random_state(cfg, rng, spread=spread, landed_share=landed)
+        data = watcher.select_data(state)
+        for forecast in (None, _forecast(rng, cfg.n_pairs, cfg)):
+            _use(monkeypatch, "numpy")
+            want = _blocks(watcher, state, data, forecast)
+            _use(monkeypatch, "compiled")
+            got = _blocks(watcher, state, data, forecast)
+            for g, w in zip(got, want, strict=True):
+                _same_block(g, w)
+    assert len(done) >= 6 * 2 * 2 - 2
+
+
+def _random_data(rng: np.random.Generator, n: int, slots: int, uav: bool) -> ConstraintData:
+    """Constraint data of n pairs with odd values: magnitudes from 1e-9 to 1e6, signed zeros,
+    escape speeds of either sign and walls that pin fully, not at all or in part."""
+    n2 = 2 * n
+
+    def f(*shape):
+        x = rng.normal(size=shape) * rng.choice([1e-9, 1.0, 1e3], size=shape)
+        x[rng.random(shape) < 0.1] = -0.0
+        x[rng.random(shape) < 0.05] = 0.0
+        return x
+
+    count = rng.integers(0, slots + 1, n2)
+    kinds = np.array([AA, AGO]) if uav else np.array([GG])
+    kind = np.where(np.arange(slots) < count[:, None], rng.choice(kinds, (n2, slots)), PAD)
+    if uav:  # the own funnel first, for most
+        kind[:, 0] = np.where((count > 0) & (rng.random(n2) < 0.8), AGC, kind[:, 0])
+    kind = kind.astype(np.int8)
+    other = np.where(kind != PAD, rng.integers(0, n2, (n2, slots)), -1).astype(np.int64)
+    escape = f(n2, slots, 3)
+    escape[..., 2] = rng.choice([0.0, 1.0, 0.3, -0.0], (n2, slots))
+    return ConstraintData(kind, other, f(n2, slots, 3), f(n2, slots, 3),
+                          rng.random((n2, slots)) < 0.5, count, rng.integers(0, 3, n2),
+                          np.full(n2, slots), np.zeros(n2, dtype=np.int64), np.full(n2, np.inf),
+                          escape)
+
+
+@pytest.mark.parametrize(("uav", "model"), [(True, "kinematic"), (True, "dynamic"),
+                                           (False, "kinematic")])
+@pytest.mark.parametrize("pairwise", ["shared", "paper"])
+def test_rows_are_numpys_bit_for_bit_on_random_data(monkeypatch, uav, model, pairwise) -> None:
+    """Data no episode makes (tiny and huge distances and speeds, signed zeros, every split
+    weight, everyone at rest, zero distances): the kernels' rows are NumPy's, with and without
+    a forecast."""
+    rng = np.random.default_rng(zlib.crc32(f"{uav}{model}{pairwise}".encode()))
+    n, slots = 60, 7
+    cfg = EnvConfig(n_pairs=n, uav_model=model)
+    watcher = Watcher(cfg, ShieldConfig(pairwise=pairwise))
+    d = 3 if uav else 2
+    agents = np.arange(n) if uav else np.arange(n) + n
+    done = _counting(monkeypatch)
+    for trial in range(4):
+        data = _random_data(rng, n, slots, uav)
+        own, own_vel = (rng.normal(size=(n, d)) * rng.choice([1e-6, 1.0, 1e3], size=(n, d))
+                        for _ in range(2))
+        own[rng.random(own.shape) < 0.05] = -0.0
+        own_vel[rng.random(own.shape) < 0.1] = -0.0
+        if trial == 0:  # at rest, as the others: zero relative velocities (signed zeros)
+            own_vel[:] = 0.0
+            data = dataclasses.replace(data, vel=np.zeros_like(data.vel))
+        if trial == 1:  # some others at the agent's own point: zero distances
+            point = data.point.copy()
+            same = rng.random((n, slots)) < 0.2
+            point[agents[:, None].repeat(slots, 1)[same], np.nonzero(same)[1], :d] = \
+                own[np.nonzero(same)[0]]
+            data = dataclasses.replace(data, point=point)
+        forecast = _forecast(rng, n, cfg) if uav and trial % 2 else None
+        blocks = {}
+        for which in ("numpy", "compiled"):
+            _use(monkeypatch, which)
+            blocks[which] = watcher._block(agents, own, own_vel, data, np.zeros(2 * n), False,
+                                           forecast, is_uav=uav)
+        _same_block(blocks["compiled"], blocks["numpy"])
+    assert len(done) == 4
+
+
+def test_what_the_kernel_does_not_take_is_numpys(monkeypatch) -> None:
+    """A custom class-K function, data older than the step, a funnel slot after the first,
+    a machine whose ``einsum`` sums in another order: NumPy's rows (the kernel writes none)."""
+    from shields import compiled
+
+    rng = np.random.default_rng(3)
+    cfg = EnvConfig(n_pairs=30, uav_model="kinematic")
+    state = random_state(cfg, rng, spread=0.2)
+    done = _counting(monkeypatch)
+
+    def uav_block(watcher, data, age=0):
+        return watcher.uav_rows(state, data, np.full(2 * cfg.n_pairs, age), False, None)
+
+    def both(watcher, data, age=0, taken=False):
+        blocks = {}
+        for which in ("numpy", "compiled"):
+            _use(monkeypatch, which)
+            before = len(done)
+            blocks[which] = uav_block(watcher, data, age)
+            assert (len(done) > before) == (taken and which == "compiled")
+        _same_block(blocks["compiled"], blocks["numpy"])
+        return blocks["numpy"]
+
+    watcher = Watcher(cfg, ShieldConfig())
+    data = watcher.select_data(state)
+    want = both(watcher, data, taken=True)
+    custom = Watcher(cfg, ShieldConfig(class_k=lambda h: 0.5 * h, class_k_slope=0.5))
+    both(custom, custom.select_data(state))
+    both(watcher, data, age=1)
+    moved = data.kind.copy()
+    first = np.flatnonzero((moved[: cfg.n_pairs, 0] == AGC) & (data.count[: cfg.n_pairs] > 1))
+    assert len(first)
+    moved[first[0], [0, 1]] = moved[first[0], [1, 0]]  # the funnel in the second slot
+    both(watcher, dataclasses.replace(data, kind=moved))
+    monkeypatch.setattr(compiled, "_order", [False])
+    _same_block(both(watcher, data), want)
+    assert kernels._companions[MODULE] is compiled  # declined, still chosen
+
+
+def test_einsum_sums_as_the_kernel_does_here() -> None:
+    from shields import compiled
+
+    assert compiled.einsum_order_holds()
+
+
+CROWD = {"landing_time": 1.0, "cell_size": 2.05, "home_jitter": 0.0}
+"""The densest start the env accepts, about (docs/safety.md's crowd campaign)."""
+
+
+def _episode(make, steps: int) -> list[np.ndarray]:
+    env = make()
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    out = []
+    for t in range(steps):
+        if not env.agents:
+            break
+        actions = {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32)
+                   for a in env.agents}
+        if t % 3:  # and mostly neighbours head on: into each other and the walls
+            actions = {a: np.full_like(u, 0.7 if k % 2 else -0.7)
+                       for k, (a, u) in enumerate(actions.items())}
+        obs, *_ = env.step(actions)
+        report = env.last_report
+        out += [np.stack(list(obs.values())), report.result.u_safe, report.h_min]
+    return out
+
+
+@pytest.mark.parametrize("make", [
+    lambda: CBFShield(aeroground_env.parallel_env(n_pairs=12, uav_model="kinematic", **CROWD)),
+    lambda: CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model="dynamic", **CROWD)),
+    lambda: CBFShield(aeroground_env.parallel_env(n_pairs=8, uav_model="kinematic",
+                                                  landing_time=0.5),
+                      ShieldConfig(pairwise="paper")),
+    lambda: CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model="dynamic", **CROWD),
+                      ShieldConfig(link=LinkConfig(latency=2, loss=0.3))),
+    lambda: CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model="kinematic", **CROWD),
+                      ShieldConfig(link=LinkConfig(latency=1, loss=0.2, age_margin=False,
+                                                   unsafe_without_age_margin=True))),
+], ids=["kinematic-crowd", "quadrotor-crowd", "paper", "quadrotor-late", "kinematic-late-bare"])
+def test_shielded_episodes_are_the_same_with_either(monkeypatch, make) -> None:
+    _use(monkeypatch, "numpy")
+    want = _episode(make, 40)
+    done = _counting(monkeypatch)
+    _use(monkeypatch, "compiled")
+    got = _episode(make, 40)
+    assert done and len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(_bits(g), _bits(w))
+    from shields import compiled
+
+    # one signature each, the one load_cached loads: another would be compiled in a step
+    assert [len(k.signatures) for k in compiled._kernels()] in ([1, 0], [1, 1])
+
+
+def test_the_rows_follow_the_env_kernels_and_the_cache(monkeypatch) -> None:
+    """NumPy where the env takes NumPy (the companion is not even imported); where the env
+    takes its kernels, the companion's cached kernel, or NumPy and a background compilation;
+    a companion that does not import is NumPy."""
+    from aeroground_env import compiled as env_kernels
+    from shields import compiled
+
+    monkeypatch.setattr(kernels, "_decided", [None])
+    monkeypatch.setattr(kernels, "_companions", {})
+    assert kernels.companion_for(MODULE, 10**6) is None and kernels._companions == {}
+    monkeypatch.setattr(kernels, "_decided", [env_kernels])
+    assert kernels.companion_for(MODULE, kernels.MIN_ROWS - 1) is None
+    started: list[int] = []
+    monkeypatch.setattr(compiled, "compile_in_background", lambda: started.append(1))
+    for cached in (True, False):
+        started.clear()
+        monkeypatch.setattr(kernels, "_companions", {})
+        monkeypatch.setattr(compiled, "load_cached", lambda cached=cached: cached)
+        assert kernels.companion_for(MODULE, 10**6) is (compiled if cached else None)
+        assert kernels.companion_for(MODULE, 10**6) is (compiled if cached else None)
+        assert started == ([] if cached else [1])  # decided once
+    monkeypatch.setattr(kernels, "_companions", {})
+    monkeypatch.setitem(sys.modules, "shields.no_such_kernels", None)  # import fails
+    assert kernels.companion_for("shields.no_such_kernels", 10**6) is None
+
+
+def test_a_kernel_that_raises_is_answered_by_numpy(monkeypatch) -> None:
+    from shields import compiled
+
+    rng = np.random.default_rng(4)
+    cfg = EnvConfig(n_pairs=20, uav_model="kinematic")
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.3)
+    data = watcher.select_data(state)
+    _use(monkeypatch, "numpy")
+    want = _blocks(watcher, state, data, None)
+    _use(monkeypatch, "compiled")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(compiled, "pair_rows", broken)
+    monkeypatch.delenv(kernels.KERNELS_ENV, raising=False)
+    with pytest.warns(RuntimeWarning, match="compiled kernels raised RuntimeError"):
+        got = _blocks(watcher, state, data, None)
+    for g, w in zip(got, want, strict=True):
+        _same_block(g, w)
+    assert kernels._decided == [None]  # NumPy from then on, the env's kernels too
+
+
+def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
+        background_cache) -> None:
+    """A fresh numba cache: a process that takes the env's kernels takes NumPy's rows and
+    starts their compilation; once it is done, the next process loads the kernels (no
+    compilation) and the shielded steps of both models take them with the signatures the
+    cache holds."""
+    force = f"import os; os.environ[{kernels.KERNELS_ENV!r}] = 'compiled'; "
+    first, second = background_cache(
+        kernels.KERNELS_ENV,
+        force + "import aeroground_env.kernels as k, shields.compiled as c; "
+        f"print(k.companion_for({MODULE!r}, 10**6) is None); "
+        "c._started and c._started[0].wait(timeout=300)",
+        force + "import aeroground_env as e, aeroground_env.kernels as k, shields as s, "
+        "shields.compiled as c; "
+        f"print(k.companion_for({MODULE!r}, 10**6) is c); "
+        "xs = [s.CBFShield(e.parallel_env(n_pairs=150, uav_model=m)) for m in ('kinematic', "
+        "'dynamic')]; "
+        "[(x.reset(seed=0), [x.step({a: x.action_space(a).sample() for a in x.agents}) "
+        "for _ in range(3)]) for x in xs]; "
+        "print(*[(sum(f._cache_misses.values()), sum(f._cache_hits.values()) > 0, "
+        "len(f.signatures)) for f in c._kernels()], len(c._started))")
+    assert first == ["True"]
+    assert "".join(second) == "True(0,True,1)(0,True,1)0", second
+
+
+@pytest.mark.parametrize("backend", ["compiled", "fast"])
+def test_a_small_world_takes_the_kernels_where_its_qp_is_compiled(monkeypatch, backend) -> None:
+    """Below the env kernels' size the rows are compiled only where the shield's QP is (numba
+    is loaded then), and are NumPy's bits either way."""
+    from aeroground_env import compiled as env_kernels
+    from shields import compiled
+
+    rng = np.random.default_rng(6)
+    cfg = EnvConfig(n_pairs=10, uav_model="kinematic")
+    watcher = Watcher(cfg, ShieldConfig(backend=backend))
+    state = random_state(cfg, rng, spread=0.3)
+    data = watcher.select_data(state)
+    _use(monkeypatch, "numpy")
+    want = _blocks(watcher, state, data, None)
+    monkeypatch.setattr(kernels, "MIN_ROWS", 256)
+    monkeypatch.setattr(kernels, "_companions", {MODULE: compiled})
+    monkeypatch.setattr(kernels, "_decided", [env_kernels])
+    done = _counting(monkeypatch)
+    got = _blocks(watcher, state, data, None)
+    assert bool(done) == (backend == "compiled")
+    for g, w in zip(got, want, strict=True):
+        _same_block(g, w)
