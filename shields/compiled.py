@@ -27,6 +27,7 @@ for later processes.
 from __future__ import annotations
 
 import subprocess
+import weakref
 from typing import TYPE_CHECKING
 
 import numba
@@ -129,7 +130,7 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
             _ro(data.other, np.int64), _ro(data.point), _ro(data.vel), _ro(data.shared, bool),
             _ro(data.escape), _ro(platform), _ro(docked), _ro(nominal), forecast is not None,
             _ro(e), _ro(curve), _ro(watcher.radius), _ro(watcher.true_radius),
-            _ro(_constants(watcher)), funnel.start, funnel.stop, out.A, out.b, out.h,
+            _constants(watcher), funnel.start, funnel.stop, out.A, out.b, out.h,
             out.h_true, out.kind, out.other, out.relax)
     if watcher.dynamic and d == 3:
         ok = _quadrotor_rows(*args, _ro(own_vel))
@@ -140,7 +141,18 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
 
 
 def _constants(watcher: Watcher) -> Array:
-    """The kernels' scalars (:data:`_N_CONSTS`), from the watcher's configs."""
+    """The kernels' scalars (:data:`_N_CONSTS`), from the watcher's configs (read-only, made
+    once per watcher: its configs are frozen)."""
+    if watcher not in _CONSTANTS:
+        _CONSTANTS[watcher] = _ro(_make_constants(watcher))
+    return _CONSTANTS[watcher]
+
+
+_CONSTANTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Each live watcher's :func:`_constants`."""
+
+
+def _make_constants(watcher: Watcher) -> Array:
     cfg, config, quad = watcher.env_config, watcher.config, watcher.env_config.quad
     rate, alpha, beta, dt = watcher.rate, cfg.alpha, cfg.beta, cfg.dt
     c = np.zeros(_N_CONSTS)
