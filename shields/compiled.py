@@ -4,13 +4,13 @@
   with the linear class-K function (the ideal link's rows, and a late link's without the
   age-robust margin): what ``Watcher._pairs``, :func:`shields.rows.first_order_pair_rows` or
   :func:`shields.rows.quadrotor_pair_rows`, and :func:`shields.rows.write_pair_rows` write into
-  the block, in one pass over the occupied slots instead of sixty to a hundred NumPy calls over
-  them. Two kernels: the first-order rows (kinematic UAVs, UGVs: the sphere rows, the shared
-  rows' split, the landing funnel's four chord rows) and the quadrotor's second-order rows
-  (the split of a shared row's drive, the funnel's curvature and its speed row). The funnel's
-  ``exp`` and the ``hypot`` of its convexity lookup stay NumPy's (computed before the kernels,
-  for the funnel slots only), as NumPy may round them differently from the C library numba
-  calls.
+  the block, in one pass over the occupied slots instead of some 150 (first order) to 260
+  (quadrotor) NumPy and Python calls over them. Two kernels: the first-order rows (kinematic
+  UAVs, UGVs: the sphere rows, the shared rows' split, the landing funnel's four chord rows)
+  and the quadrotor's second-order rows (the split of a shared row's drive, the funnel's
+  curvature and its speed row). The funnel's ``exp`` and the ``hypot`` of its convexity lookup
+  stay NumPy's (computed before the kernels, for the funnel slots only), as NumPy may round
+  them differently from the C library numba calls.
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
