@@ -11,6 +11,9 @@
   curvature and its speed row). The funnel's ``exp`` and the ``hypot`` of its convexity lookup
   stay NumPy's (computed before the kernels, for the funnel slots only), as NumPy may round
   them differently from the C library numba calls.
+- :func:`pack`: :func:`shields.constraints.pack`, the Watcher's candidate rows into each
+  agent's slots, most urgent first (``np.lexsort``'s permutation: a counting sort by owner and
+  an insertion sort of each owner's few rows), and the scatter into the slots.
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
@@ -52,7 +55,8 @@ from shields.split import CLOSING_SLOW
 if TYPE_CHECKING:
     from shields.watcher import Watcher
 
-__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "load_cached", "pair_rows"]
+__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "load_cached", "pack",
+           "pair_rows"]
 
 Array = np.ndarray
 
@@ -440,6 +444,109 @@ def _speed_row(w0, w1, u0, u1, u2, hv, h_dot, convex, sc):  # pragma: no cover -
     return True, g0, g1, bs
 
 
+def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, vel: Array,
+         escape: Array, h: Array, limit: Array,
+         step: int | Array) -> tuple[ConstraintData, Array]:
+    """:func:`shields.constraints.pack`: candidate rows (P,) into per-agent slots, most urgent
+    first, at most ``limit`` (A,) each, and the indices of the candidates capacity dropped;
+    the same arrays, bit for bit (the order is ``np.lexsort((other, h, agent))``'s). Raises
+    :class:`Decline` for inputs it does not take as they are."""
+    p, n_agents = len(agent), len(limit)
+    _require(all(np.shape(x) == (p,) for x in (agent, other, kind, shared, h))
+             and all(np.shape(x) == (p, 3) for x in (point, vel, escape))
+             and np.ndim(limit) == 1 and np.asarray(limit).dtype.kind in "iu"
+             and _indices_below(agent, n_agents) and np.asarray(other).dtype.kind in "iu"
+             and np.asarray(h).dtype == np.float64 and np.asarray(kind).dtype == np.int8
+             and np.asarray(shared).dtype == bool)
+    per_agent = np.zeros(n_agents, dtype=np.intp)
+    order = np.empty(p, dtype=np.intp)
+    slots = _urgency_order(_ro(agent, np.intp), _ro(h), _ro(other, np.int64),
+                           _ro(limit, np.intp), per_agent, order)
+    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
+    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
+    out_point = np.zeros((n_agents, slots, 3))
+    out_vel = np.zeros((n_agents, slots, 3))
+    out_shared = np.zeros((n_agents, slots), dtype=bool)
+    out_escape = np.zeros((n_agents, slots, 3))
+    count = np.zeros(n_agents, dtype=np.intp)
+    dropped = np.empty(p, dtype=np.intp)
+    n_dropped = _scatter(order, _ro(agent, np.intp), _ro(limit, np.intp), _ro(kind, np.int8),
+                         _ro(other, np.int64), _ro(shared, bool), _ro(point), _ro(vel),
+                         _ro(escape), out_kind, out_other, out_point, out_vel, out_shared,
+                         out_escape, count, dropped)
+    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
+                          per_agent - count, limit, np.full(n_agents, step),
+                          np.full(n_agents, np.inf), out_escape)
+    return data, dropped[:n_dropped]
+
+
+@numba.njit(inline="always")
+def _before(h_a, other_a, h_b, other_b):  # pragma: no cover - compiled
+    """Row a sorts before row b in ``np.lexsort((other, h))``'s order (NaN last; -0.0 and 0.0
+    tie; a tie of both keys keeps the input order)."""
+    if h_a < h_b or (h_b != h_b and h_a == h_a):
+        return True
+    if h_b < h_a or (h_a != h_a and h_b == h_b):
+        return False
+    return other_a < other_b
+
+
+@_jit
+def _urgency_order(agent, h, other, limit, per_agent, order):  # pragma: no cover - compiled
+    """``np.lexsort((other, h, agent))`` into ``order`` (P,), each agent's row count into
+    ``per_agent`` (A,): a stable counting sort by owner, then each owner's rows by (h, other),
+    a stable insertion sort. -> the most slots any agent keeps (``min(per_agent, limit)``)."""
+    n_agents = len(per_agent)
+    for i in range(len(agent)):
+        per_agent[agent[i]] += 1
+    start = np.empty(n_agents + 1, dtype=np.intp)
+    start[0] = 0
+    slots = 0
+    for a in range(n_agents):
+        start[a + 1] = start[a] + per_agent[a]
+        slots = max(slots, min(per_agent[a], limit[a]))
+    fill = start[:n_agents].copy()
+    for i in range(len(agent)):
+        order[fill[agent[i]]] = i
+        fill[agent[i]] += 1
+    for a in range(n_agents):
+        for j in range(start[a] + 1, start[a + 1]):
+            row = order[j]
+            k = j
+            while k > start[a] and _before(h[row], other[row], h[order[k - 1]],
+                                           other[order[k - 1]]):
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = row
+    return slots
+
+
+@_jit
+def _scatter(order, agent, limit, kind, other, shared, point, vel, escape, out_kind,
+             out_other, out_point, out_vel, out_shared, out_escape, count,
+             dropped):  # pragma: no cover - compiled
+    """:func:`shields.constraints.pack`'s slots from the ordered rows: each owner's first
+    ``limit`` rows in turn, the rest into ``dropped`` (in order). -> how many were dropped."""
+    n_dropped = 0
+    for j in range(len(order)):
+        i = order[j]
+        a = agent[i]
+        col = count[a]
+        if col >= limit[a]:
+            dropped[n_dropped] = i
+            n_dropped += 1
+            continue
+        out_kind[a, col] = kind[i]
+        out_other[a, col] = other[i]
+        out_shared[a, col] = shared[i]
+        for d in range(3):
+            out_point[a, col, d] = point[i, d]
+            out_vel[a, col, d] = vel[i, d]
+            out_escape[a, col, d] = escape[i, d]
+        count[a] = col + 1
+    return n_dropped
+
+
 def _warm_args() -> tuple:
     """The arguments of :func:`_first_order_rows` for one row: its only signature (the
     quadrotor's kernel takes its agents' velocities after them)."""
@@ -457,12 +564,21 @@ def _warm_args() -> tuple:
 
 
 def _kernels() -> tuple:
-    return _first_order_rows, _quadrotor_rows
+    return _first_order_rows, _quadrotor_rows, _urgency_order, _scatter
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
     args = _warm_args()
-    return args, (*args, _ro(np.zeros((1, 3))))
+    one = _ro(np.zeros(1, dtype=np.intp), np.intp)
+    f3 = _ro(np.zeros((1, 3)))
+    order = (np.zeros(1, dtype=np.intp), one, one, _ro(np.zeros(1, dtype=np.int8), np.int8),
+             _ro(np.zeros(1, dtype=np.int64), np.int64), _ro(np.zeros(1, dtype=bool), bool),
+             f3, f3, f3, np.zeros((1, 1), dtype=np.int8), np.zeros((1, 1), dtype=np.int64),
+             np.zeros((1, 1, 3)), np.zeros((1, 1, 3)), np.zeros((1, 1), dtype=bool),
+             np.zeros((1, 1, 3)), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp))
+    return (args, (*args, _ro(np.zeros((1, 3)))),
+            (one, _ro(np.zeros(1)), _ro(np.zeros(1, dtype=np.int64), np.int64), one,
+             np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order)
 
 
 def load_cached() -> bool:

@@ -310,8 +310,8 @@ class Watcher:
         else:
             limit = np.bincount(agent, minlength=2 * n)
         stamp = state.step if state.copy_index is None else np.tile(state.step, 2)
-        data, dropped = constraints.pack(agent, other, kind, shared, point, vel, escape, urgency,
-                                         limit, stamp)
+        data, dropped = self._pack(agent, other, kind, shared, point, vel, escape, urgency,
+                                   limit, stamp)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
             cap = self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
@@ -521,12 +521,27 @@ class Watcher:
         is the compiled one (numba is loaded then). False: NumPy's turn (nothing written)."""
         if self.config.class_k is not None or age.take(agents).any():
             return False
-        rows = len(data.count)
-        if resolve(self.config.backend) == "compiled":  # numba is loaded: small worlds too
-            rows = max(rows, kernels.MIN_ROWS)
-        done = kernels.call(rows, "pair_rows", self, agents, own, own_vel, data, forecast, out,
-                            funnel, module="shields.compiled")
+        done = kernels.call(self._kernel_rows(len(data.count)), "pair_rows", self, agents, own,
+                            own_vel, data, forecast, out, funnel, module="shields.compiled")
         return done is not None
+
+    def _kernel_rows(self, rows: int) -> int:
+        """The world size (agent rows) the shield's compiled kernels are asked for
+        (:func:`aeroground_env.kernels.companion_for`): its own, or at least the env kernels'
+        smallest where the shield's QP is the compiled one (numba is loaded then)."""
+        if resolve(self.config.backend) == "compiled":
+            return max(rows, kernels.MIN_ROWS)
+        return rows
+
+    def _pack(self, agent: Array, other: Array, kind: Array, shared: Array, point: Array,
+              vel: Array, escape: Array, urgency: Array, limit: Array,
+              stamp: int | Array) -> tuple[ConstraintData, Array]:
+        """:func:`shields.constraints.pack`, by the compiled kernel where the rows' kernels
+        run (:func:`shields.compiled.pack`, the same arrays)."""
+        args = (agent, other, kind, shared, point, vel, escape, urgency, limit, stamp)
+        done = kernels.call(self._kernel_rows(len(limit)), "pack", *args,
+                            module="shields.compiled")
+        return done if done is not None else constraints.pack(*args)
 
     def _box_rows(self, agents: Array, overflow: Array, own: Array, own_vel: Array,
                   is_uav: bool, second_order: bool, pair_columns: int) -> tuple[RowBlock, slice]:

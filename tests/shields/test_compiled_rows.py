@@ -260,7 +260,8 @@ def test_shielded_episodes_are_the_same_with_either(monkeypatch, make) -> None:
     from shields import compiled
 
     # one signature each, the one load_cached loads: another would be compiled in a step
-    assert [len(k.signatures) for k in compiled._kernels()] in ([1, 0], [1, 1])
+    signatures = [len(k.signatures) for k in compiled._kernels()]
+    assert max(signatures) == 1 and signatures[0] + signatures[1] >= 1, signatures
 
 
 def test_the_rows_follow_the_env_kernels_and_the_cache(monkeypatch) -> None:
@@ -317,8 +318,8 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         background_cache) -> None:
     """A fresh numba cache: a process that takes the env's kernels takes NumPy's rows and
     starts their compilation; once it is done, the next process loads the kernels (no
-    compilation) and the shielded steps of both models take them with the signatures the
-    cache holds."""
+    compilation) and the shielded steps of both models take them (the rows' and the
+    packing's) with the signatures the cache holds."""
     force = f"import os; os.environ[{kernels.KERNELS_ENV!r}] = 'compiled'; "
     first, second = background_cache(
         kernels.KERNELS_ENV,
@@ -335,7 +336,7 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         "print(*[(sum(f._cache_misses.values()), sum(f._cache_hits.values()) > 0, "
         "len(f.signatures)) for f in c._kernels()], len(c._started))")
     assert first == ["True"]
-    assert "".join(second) == "True(0,True,1)(0,True,1)0", second
+    assert "".join(second) == "True" + "(0,True,1)" * 4 + "0", second
 
 
 @pytest.mark.parametrize("backend", ["compiled", "fast"])
@@ -360,3 +361,59 @@ def test_a_small_world_takes_the_kernels_where_its_qp_is_compiled(monkeypatch, b
     assert bool(done) == (backend == "compiled")
     for g, w in zip(got, want, strict=True):
         _same_block(g, w)
+
+
+def _candidates(rng: np.random.Generator, p: int, n_agents: int):
+    """Candidate rows with the orders' hard cases: equal urgencies (and -0.0 against 0.0, NaN,
+    -inf) within an owner, equal neighbours, owners with none."""
+    agent = rng.integers(0, n_agents, p)
+    h = rng.choice([0.0, -0.0, 1.0, np.nan, -np.inf, 2.5, np.inf], p)
+    h = np.where(rng.random(p) < 0.5, rng.normal(size=p), h)
+    other = rng.integers(0, 5, p).astype(np.int64)
+    kind = rng.choice([AA, AGO, GG, AGC], p).astype(np.int8)
+    point, vel, escape = (rng.normal(size=(p, 3)) for _ in range(3))
+    return agent, other, kind, rng.random(p) < 0.5, point, vel, escape, h
+
+
+@pytest.mark.parametrize(("p", "n_agents"), [(0, 4), (1, 1), (40, 3), (3000, 200), (500, 900)])
+def test_pack_is_numpys_bit_for_bit(p, n_agents) -> None:
+    """The slots, counts, overflow and dropped rows of ``constraints.pack`` (lexsort's order),
+    ties and NaN included, tight and loose limits."""
+    from shields import compiled
+    from shields.constraints import pack
+
+    rng = np.random.default_rng(p + n_agents)
+    for trial in range(3):
+        args = _candidates(rng, p, n_agents)
+        limit = rng.integers(0, 4 if trial == 0 else 40, n_agents)
+        step = 7 if trial < 2 else rng.integers(0, 9, n_agents)
+        want, want_dropped = pack(*args, limit, step)
+        got, got_dropped = compiled.pack(*args, limit, step)
+        np.testing.assert_array_equal(got_dropped, want_dropped)
+        assert got_dropped.dtype == want_dropped.dtype
+        for field in dataclasses.fields(ConstraintData):
+            g, w = getattr(got, field.name), getattr(want, field.name)
+            assert g.dtype == w.dtype and g.shape == w.shape, field.name
+            np.testing.assert_array_equal(_bits(g), _bits(w), err_msg=field.name)
+
+
+def test_pack_declines_what_it_does_not_take() -> None:
+    """Owners out of range (NumPy's bincount would widen the data), other dtypes, shapes it
+    would broadcast: Decline (NumPy's pack answers)."""
+    from shields import compiled
+
+    rng = np.random.default_rng(1)
+    agent, other, kind, shared, point, vel, escape, h = _candidates(rng, 30, 5)
+    limit = np.full(5, 3)
+    ok = (agent, other, kind, shared, point, vel, escape, h, limit, 0)
+    compiled.pack(*ok)
+    bad = [
+        (np.where(agent == 0, 5, agent), *ok[1:]),  # an owner beyond the agents
+        (*ok[:7], h.astype(np.float32), *ok[8:]),
+        (*ok[:2], kind.astype(np.int64), *ok[3:]),
+        (*ok[:4], point[:1], *ok[5:]),
+        (*ok[:8], limit.astype(float), ok[9]),
+    ]
+    for args in bad:
+        with pytest.raises(compiled.Decline):
+            compiled.pack(*args)
