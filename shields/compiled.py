@@ -13,7 +13,10 @@
   them differently from the C library numba calls.
 - :func:`pack`: :func:`shields.constraints.pack`, the Watcher's candidate rows into each
   agent's slots, most urgent first (``np.lexsort``'s permutation: a counting sort by owner and
-  an insertion sort of each owner's few rows), and the scatter into the slots.
+  an insertion sort of each owner's few rows), and the scatter into the slots;
+- :func:`escape_speeds`: :func:`shields.split.escape_speeds`, how fast each agent of a shared
+  pair can move apart (its speed box, walls and the funnel's least climb, whose ``exp`` and
+  ``hypot`` stay NumPy's).
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
@@ -50,13 +53,14 @@ from shields.constraints import (
     StepForecast,
 )
 from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, climb_acceleration
-from shields.split import CLOSING_SLOW
+from shields.split import CLOSING_SLOW, CORNER_RATE, EscapeLimits, least_climb
 
 if TYPE_CHECKING:
+    from aeroground_env.state import WorldState
     from shields.watcher import Watcher
 
-__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "load_cached", "pack",
-           "pair_rows"]
+__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "escape_speeds",
+           "load_cached", "pack", "pair_rows"]
 
 Array = np.ndarray
 
@@ -547,6 +551,85 @@ def _scatter(order, agent, limit, kind, other, shared, point, vel, escape, out_k
     return n_dropped
 
 
+def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
+                  own: Array, point: Array) -> Array:
+    """:func:`shields.split.escape_speeds` (P, 3), the same bits: the funnel's least climb
+    (its ``exp`` and ``hypot``) from NumPy, the rest in one pass over the pairs. Raises
+    :class:`Decline` for inputs it does not take as they are."""
+    p, n = len(agent), state.n_pairs
+    _require(einsum_order_holds() and np.shape(other) == (p,) and np.shape(own) == (p, 3)
+             and np.shape(point) == (p, 3) and _indices_below(agent, 2 * n)
+             and _indices_below(other, 2 * n) and np.shape(limits.uav_box.lower) == (3,)
+             and np.shape(limits.ugv_box.lower) == (2,))
+    climb = least_climb(limits, state, limits.kappa)
+    bounds = np.array([*limits.uav_box.lower, *limits.uav_box.upper, *limits.ugv_box.lower,
+                       -np.inf, *limits.ugv_box.upper, np.inf], dtype=float)
+    out = np.empty((p, 3))
+    _escape_speeds(_ro(agent, np.intp), _ro(other, np.intp), _ro(own), _ro(point), _ro(climb),
+                   _ro(bounds), n, float(limits.v_max), float(limits.v_ugv_max),
+                   float(limits.kappa), float(CORNER_RATE), out)
+    return out
+
+
+@numba.njit(inline="always")
+def _axis_escape(x, direction, lower, upper, speed, kappa, z_rule,
+                 climb):  # pragma: no cover - compiled
+    """One axis's part of :func:`shields.split.escape` (``max(direction hi, direction lo)``):
+    ``z_rule`` 0 an axis with walls, 1 a UGV's z (no motion), 2 a UAV's z without the floor,
+    3 a UAV's z with the floor and the funnel's least ``climb``."""
+    hi = _clip(kappa * (upper - x), -speed, speed)
+    lo = _clip(-kappa * (x - lower), -speed, speed)
+    if z_rule == 1:
+        lo = hi = 0.0
+    elif z_rule == 2:
+        lo = -speed
+    elif z_rule == 3:
+        lo = _minimum(_maximum(lo, climb), hi)
+    return _maximum(direction * hi, direction * lo)
+
+
+@numba.njit(inline="always")
+def _escape(uav, x0, x1, x2, d0, d1, d2, climb, kappa, floor, b, v_max,
+            v_ugv_max):  # pragma: no cover - compiled
+    """:func:`shields.split.escape`'s speed of one agent at (x0, x1, x2) along (d0, d1, d2),
+    within its speed box and walls at rate ``kappa`` (``floor``: the floor and the funnel's
+    least ``climb`` too), ``b`` the boxes' bounds (a tuple: UAV lower, upper, UGV lower,
+    upper); the axes summed left to right, as ``rowwise.row_sum``."""
+    speed = v_max if uav else v_ugv_max
+    at = 0 if uav else 6
+    z_rule = (3 if floor else 2) if uav else 1
+    total = _axis_escape(x0, d0, b[at], b[at + 3], speed, kappa, 0, climb)
+    total = total + _axis_escape(x1, d1, b[at + 1], b[at + 4], speed, kappa, 0, climb)
+    return total + _axis_escape(x2, d2, b[at + 2], b[at + 5], speed, kappa, z_rule, climb)
+
+
+@_jit
+def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max, kappa,
+                   corner, out):  # pragma: no cover - compiled
+    """:func:`escape_speeds` into ``out`` (P, 3)."""
+    b = (bounds[0], bounds[1], bounds[2], bounds[3], bounds[4], bounds[5], bounds[6],
+         bounds[7], bounds[8], bounds[9], bounds[10], bounds[11])
+    for i in range(len(agent)):
+        a0, a1, a2 = own[i, 0] - point[i, 0], own[i, 1] - point[i, 1], own[i, 2] - point[i, 2]
+        norm = _maximum(np.sqrt(_dot(a0, a1, a2, a0, a1, a2, 3)), 1e-12)
+        a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm
+        mine, theirs = agent[i], other[i]
+        uav_i, uav_j = mine < n, theirs < n
+        climb_i = climb[mine] if uav_i else 0.0
+        climb_j = climb[theirs] if uav_j else 0.0
+        xi0, xi1, xi2 = own[i, 0], own[i, 1], own[i, 2]
+        xj0, xj1, xj2 = point[i, 0], point[i, 1], point[i, 2]
+        out[i, 0] = _escape(uav_i, xi0, xi1, xi2, a0, a1, a2, climb_i, kappa, True, b, v_max,
+                            v_ugv_max)
+        out[i, 1] = _escape(uav_j, xj0, xj1, xj2, -a0, -a1, -a2, climb_j, kappa, True, b,
+                            v_max, v_ugv_max)
+        walls = _minimum(
+            _escape(uav_i, xi0, xi1, xi2, a0, a1, a2, 0.0, corner, False, b, v_max, v_ugv_max),
+            _escape(uav_j, xj0, xj1, xj2, -a0, -a1, -a2, 0.0, corner, False, b, v_max,
+                    v_ugv_max))
+        out[i, 2] = _clip(1.0 - walls / (v_max if uav_i else v_ugv_max), 0.0, 1.0)
+
+
 def _warm_args() -> tuple:
     """The arguments of :func:`_first_order_rows` for one row: its only signature (the
     quadrotor's kernel takes its agents' velocities after them)."""
@@ -564,7 +647,7 @@ def _warm_args() -> tuple:
 
 
 def _kernels() -> tuple:
-    return _first_order_rows, _quadrotor_rows, _urgency_order, _scatter
+    return _first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -578,7 +661,9 @@ def _all_warm_args() -> tuple[tuple, ...]:
              np.zeros((1, 1, 3)), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp))
     return (args, (*args, _ro(np.zeros((1, 3)))),
             (one, _ro(np.zeros(1)), _ro(np.zeros(1, dtype=np.int64), np.int64), one,
-             np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order)
+             np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order,
+            (one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0,
+             np.zeros((1, 3))))
 
 
 def load_cached() -> bool:

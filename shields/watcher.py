@@ -414,8 +414,11 @@ class Watcher:
         mirrored = ~first & same_kind & (key[found] == key) if len(order) else np.zeros_like(first)
         compute = ~mirrored
         out = np.empty((len(agent), 3))
-        out[compute] = split.escape_speeds(self.escape_limits, state, agent[compute],
-                                           other[compute], own[compute], point[compute])
+        args = (self.escape_limits, state, agent[compute], other[compute], own[compute],
+                point[compute])
+        done = kernels.call(self._kernel_rows(n2), "escape_speeds", *args,
+                            module="shields.compiled")
+        out[compute] = done if done is not None else split.escape_speeds(*args)
         out[mirrored] = out[found[mirrored]][:, [1, 0, 2]]
         return out
 

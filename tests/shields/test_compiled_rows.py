@@ -318,8 +318,8 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         background_cache) -> None:
     """A fresh numba cache: a process that takes the env's kernels takes NumPy's rows and
     starts their compilation; once it is done, the next process loads the kernels (no
-    compilation) and the shielded steps of both models take them (the rows' and the
-    packing's) with the signatures the cache holds."""
+    compilation) and the shielded steps of both models take them (the rows', the packing's,
+    the escape speeds') with the signatures the cache holds."""
     force = f"import os; os.environ[{kernels.KERNELS_ENV!r}] = 'compiled'; "
     first, second = background_cache(
         kernels.KERNELS_ENV,
@@ -336,7 +336,7 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         "print(*[(sum(f._cache_misses.values()), sum(f._cache_hits.values()) > 0, "
         "len(f.signatures)) for f in c._kernels()], len(c._started))")
     assert first == ["True"]
-    assert "".join(second) == "True" + "(0,True,1)" * 4 + "0", second
+    assert "".join(second) == "True" + "(0,True,1)" * 5 + "0", second
 
 
 @pytest.mark.parametrize("backend", ["compiled", "fast"])
@@ -417,3 +417,36 @@ def test_pack_declines_what_it_does_not_take() -> None:
     for args in bad:
         with pytest.raises(compiled.Decline):
             compiled.pack(*args)
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_escape_speeds_are_numpys_bit_for_bit(model) -> None:
+    """``split.escape_speeds`` of shared pairs (UAV-UAV, UGV-UGV) on sampled states, docked
+    UAVs among them, and with points outside the walls, on them, coincident, or with signed
+    zeros."""
+    from shields import compiled, split
+
+    rng = np.random.default_rng(5 if model == "dynamic" else 6)
+    cfg = EnvConfig(n_pairs=30, uav_model=model)
+    watcher = Watcher(cfg, ShieldConfig())
+    n = cfg.n_pairs
+    for trial in range(6):
+        state = random_state(cfg, rng, spread=0.5, landed_share=0.3)
+        p = 400
+        uav = rng.random(p) < 0.5
+        agent = np.where(uav, rng.integers(0, n, p), rng.integers(n, 2 * n, p))
+        other = np.where(uav, rng.integers(0, n, p), rng.integers(n, 2 * n, p))
+        own = np.where(uav[:, None], state.uav_pos[agent % n],
+                       np.column_stack([state.ugv_offset_pos[agent % n], np.zeros(p)]))
+        point = np.where(uav[:, None], state.uav_pos[other % n],
+                         np.column_stack([state.ugv_offset_pos[other % n], np.zeros(p)]))
+        if trial >= 3:  # beyond and on the walls, coincident points, signed zeros
+            scale = rng.choice([1.0, 3.0, -1.0], size=(p, 3))
+            own = own * np.where(rng.random((p, 3)) < 0.2, scale, 1.0)
+            same = rng.random(p) < 0.1
+            point[same] = own[same]
+            own[rng.random((p, 3)) < 0.05] = -0.0
+            own[~uav, 2] = point[~uav, 2] = 0.0
+        want = split.escape_speeds(watcher.escape_limits, state, agent, other, own, point)
+        got = compiled.escape_speeds(watcher.escape_limits, state, agent, other, own, point)
+        np.testing.assert_array_equal(_bits(got), _bits(want))
