@@ -450,3 +450,26 @@ def test_escape_speeds_are_numpys_bit_for_bit(model) -> None:
         want = split.escape_speeds(watcher.escape_limits, state, agent, other, own, point)
         got = compiled.escape_speeds(watcher.escape_limits, state, agent, other, own, point)
         np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> None:
+    """The compiled kernel computes both orders of each shared pair where NumPy computes one
+    and mirrors it: the same bits (``Watcher.escape_speeds``, the pairs a dense selection
+    shares)."""
+    rng = np.random.default_rng(9)
+    cfg = EnvConfig(n_pairs=40, uav_model=model)
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.2, landed_share=0.2)
+    n = cfg.n_pairs
+    agent = rng.integers(0, 2 * n, 600)
+    other = np.where(agent < n, rng.integers(0, n, 600), rng.integers(n, 2 * n, 600))
+    agent, other = np.concatenate([agent, other]), np.concatenate([other, agent])  # both orders
+    points = np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
+                                                             np.zeros(n)])])
+    own, point = points[agent], points[other]
+    out = {}
+    for which in ("numpy", "compiled"):
+        _use(monkeypatch, which)
+        out[which] = watcher.escape_speeds(state, agent, other, own, point)
+    np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
