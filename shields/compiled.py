@@ -1,4 +1,6 @@
-"""The shield's hot loops compiled with numba: the same values as the NumPy reference, bit for bit.
+"""The shield's hot loops compiled with numba: the same values as the NumPy reference, bit for bit
+(but for a NaN's sign and payload, which IEEE leaves open: of a sum of two NaNs the compiled code
+may keep either).
 
 - :func:`pair_rows`: the pair rows of a block from its agents' data slots, on data of age 0
   with the linear class-K function (the ideal link's rows, and a late link's without the
@@ -16,15 +18,20 @@
   an insertion sort of each owner's few rows), and the scatter into the slots;
 - :func:`escape_speeds`: :func:`shields.split.escape_speeds`, how fast each agent of a shared
   pair can move apart (its speed box, walls and the funnel's least climb, whose ``exp`` and
-  ``hypot`` stay NumPy's).
+  ``hypot`` stay NumPy's);
+- :func:`candidate_rows` and :func:`urgency`: the rest of ``Watcher.select_data`` between its
+  candidate pairs and the packing (the pairs within reach that need a row, the funnel rows,
+  their points; the urgency each is packed by).
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
-``x0 + x1``, both from +0.0; ``np.clip``, ``np.maximum`` and ``np.minimum`` keep NaN and take
-the second operand on a tie. :func:`einsum_order_holds` checks the summation order on this
-machine's NumPy once per process; where it does not hold, every call is NumPy's
-(:class:`Decline`). ``tests/shields/test_compiled_rows.py`` holds the kernels to the
-reference's bits. They are companions of the env's kernels
+``x0 + x1``, both from +0.0; ``np.maximum``, ``np.minimum`` and ``np.clip`` with array bounds
+keep NaN and take the second operand on a tie, ``np.clip`` with scalar bounds keeps x on a
+tie. :func:`einsum_order_holds` checks the summation order on this machine's NumPy once per
+process; where it does not hold, every call is NumPy's (:class:`Decline`), and so is every
+input of another dtype or shape than the reference's own (NumPy would compute in it,
+broadcast it or refuse it). ``tests/shields/test_compiled_rows.py``
+holds the kernels to the reference's bits. They are companions of the env's kernels
 (:func:`aeroground_env.kernels.companion_for`): taken where those are and their machine code
 loads from numba's cache, else compiled in the background (``python -m shields.compiled``)
 for later processes.
@@ -44,6 +51,7 @@ from aeroground_env.compiled import Decline, _indices_below, _maximum, _minimum,
 from shields.constraints import (
     AA,
     AGC,
+    AGC_ROWS,
     AGO,
     GG,
     RELAX_FUNNEL,
@@ -59,8 +67,8 @@ if TYPE_CHECKING:
     from aeroground_env.state import WorldState
     from shields.watcher import Watcher
 
-__all__ = ["Decline", "compile_in_background", "einsum_order_holds", "escape_speeds",
-           "load_cached", "pack", "pair_rows"]
+__all__ = ["Decline", "candidate_rows", "compile_in_background", "einsum_order_holds",
+           "escape_speeds", "load_cached", "pack", "pair_rows", "urgency"]
 
 Array = np.ndarray
 
@@ -106,6 +114,7 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
     second-order rows. -> ``out``. Raises :class:`Decline` for inputs it does not take as they
     are (then nothing is written)."""
     m, d = np.shape(own)[0], np.shape(own)[-1]
+    cols = np.shape(out.A)[1] if np.ndim(out.A) == 3 else 0
     _require(einsum_order_holds() and np.ndim(own) == 2 and d in (2, 3)
              and np.shape(own_vel) == (m, d) and np.shape(agents) == (m,)
              and np.shape(out.A)[:1] == (m,) and np.shape(out.A)[2:] == (d,) and all(
@@ -113,27 +122,38 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
                  for x in (out.b, out.h, out.h_true, out.kind, out.other, out.relax))
              and out.A.flags.c_contiguous and out.A.dtype == np.float64
              and out.kind.dtype == np.int8 and out.other.dtype == np.int64
-             and all(x.dtype == np.float64 for x in (out.b, out.h, out.h_true, out.relax)))
+             and all(x.dtype == np.float64 for x in (out.b, out.h, out.h_true, out.relax))
+             # the funnel's extra rows go into its columns: AGC_ROWS - 1 of them (UAVs)
+             and (d == 2 or (funnel.start >= 0 and funnel.stop - funnel.start == AGC_ROWS - 1
+                             and funnel.stop <= cols)))
     kind, count = data.kind, data.count
     n2, slots = np.shape(kind)
     _require(kind.dtype == np.int8 and np.shape(count) == (n2,)
              and np.shape(data.other) == (n2, slots) and np.shape(data.shared) == (n2, slots)
              and all(np.shape(x) == (n2, slots, 3) for x in (data.point, data.vel, data.escape))
-             and _indices_below(agents, n2))
+             and _indices_below(agents, n2) and _exactly(
+                 (count, np.intp), (data.other, np.int64), (data.shared, np.bool_),
+                 (own, np.float64), (own_vel, np.float64), (data.point, np.float64),
+                 (data.vel, np.float64), (data.escape, np.float64)))
     cfg = watcher.env_config
     e = np.zeros(m)
     curve = np.zeros(m)
     if d == 3 and slots and m:  # the funnel's NumPy part, on the reference's layouts
-        at = np.flatnonzero(kind[agents, 0] == AGC)
+        at = np.flatnonzero((kind[agents, 0] == AGC) & (count[agents] > 0))
         rel = own[at] - data.point[agents[at], 0]
         e[at] = np.exp(-cfg.alpha * (rel[:, 0] ** 2 + rel[:, 1] ** 2))
-        curve[at] = watcher.convexity(np.hypot(rel[:, 0], rel[:, 1]))
+        try:  # a point NumPy's lookup refuses (NaN): NumPy's rows say so themselves
+            curve[at] = watcher.convexity(np.hypot(rel[:, 0], rel[:, 1]))
+        except IndexError as err:
+            raise Decline from err
     if forecast is None:
         platform = docked = nominal = np.zeros((1, 3))
     else:
         platform, docked, nominal = forecast.platform, forecast.docked, forecast.nominal
         _require(len(platform) > 0 and all(np.shape(x) == (len(platform), 3)
-                                           for x in (platform, docked, nominal)))
+                                           for x in (platform, docked, nominal))
+                 and _exactly((platform, np.float64), (docked, np.float64),
+                              (nominal, np.float64)))
     args = (_ro(agents, np.intp), _ro(own), _ro(count, np.intp), _ro(kind, np.int8),
             _ro(data.other, np.int64), _ro(data.point), _ro(data.vel), _ro(data.shared, bool),
             _ro(data.escape), _ro(platform), _ro(docked), _ro(nominal), forecast is not None,
@@ -187,10 +207,25 @@ def _require(ok: bool) -> None:
         raise Decline
 
 
+def _exactly(*pairs: tuple[Array, type]) -> bool:
+    """Whether each array has its dtype: the kernels take no other (NumPy would compute in
+    it, or refuse it, where a conversion would not)."""
+    return all(np.asarray(x).dtype == dtype for x, dtype in pairs)
+
+
 @numba.njit(inline="always")
 def _clip(x, lo, hi):  # pragma: no cover - compiled
-    """``np.clip``: ``np.minimum(np.maximum(x, lo), hi)`` element by element."""
+    """``np.clip`` with array bounds: ``np.minimum(np.maximum(x, lo), hi)`` element by
+    element."""
     return _minimum(_maximum(x, lo), hi)
+
+
+@numba.njit(inline="always")
+def _clip_to(x, lo, hi):  # pragma: no cover - compiled
+    """``np.clip`` with scalar bounds, which keeps x on a tie (``np.clip(-0.0, 0.0, 1.0)`` is
+    -0.0) and NaN."""
+    x = lo if x < lo else x
+    return hi if x > hi else x
 
 
 @numba.njit(inline="always")
@@ -397,7 +432,7 @@ def _quadrotor_rows(agents, own, count, kind, other, point, vel, shared, escape,
                 reach0 = escape[a, col, 0] - own_dot / near
                 reach1 = escape[a, col, 1] + other_dot / near
                 closing = -h_dot / _maximum(2.0 * dist, 1e-12)
-                fast = _clip((closing - c[_K_CLOSING]) / c[_K_CLOSING], 0.0, 1.0)
+                fast = _clip_to((closing - c[_K_CLOSING]) / c[_K_CLOSING], 0.0, 1.0)
                 q = _blend(drive, c[_K_TWO_KVEL] * dist * reach0,
                            c[_K_TWO_KVEL] * dist * reach1, _maximum(escape[a, col, 2], fast))
                 own_term = c[_K_FOUR_RATE] * own_dot
@@ -437,7 +472,7 @@ def _speed_row(w0, w1, u0, u1, u2, hv, h_dot, convex, sc):  # pragma: no cover -
     top_squared, climb, ramp_height, min_squared, rate_rate, climb_per_ramp, rate, k_vel = sc
     if not convex * top_squared > climb:
         return False, 0.0, 0.0, 0.0
-    ramp = _clip(hv / ramp_height, 0.0, 1.0)
+    ramp = _clip_to(hv / ramp_height, 0.0, 1.0)
     limit = min_squared + (climb * ramp + rate_rate * _maximum(hv, 0.0)) / convex
     slope = ((climb_per_ramp if (hv > 0.0 and hv < ramp_height) else 0.0)
              + (rate_rate if hv > 0.0 else 0.0)) / convex
@@ -560,7 +595,8 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     _require(einsum_order_holds() and np.shape(other) == (p,) and np.shape(own) == (p, 3)
              and np.shape(point) == (p, 3) and _indices_below(agent, 2 * n)
              and _indices_below(other, 2 * n) and np.shape(limits.uav_box.lower) == (3,)
-             and np.shape(limits.ugv_box.lower) == (2,))
+             and np.shape(limits.ugv_box.lower) == (2,)
+             and _exactly((own, np.float64), (point, np.float64)))
     climb = least_climb(limits, state, limits.kappa)
     bounds = np.array([*limits.uav_box.lower, *limits.uav_box.upper, *limits.ugv_box.lower,
                        -np.inf, *limits.ugv_box.upper, np.inf], dtype=float)
@@ -627,7 +663,120 @@ def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max,
             _escape(uav_i, xi0, xi1, xi2, a0, a1, a2, 0.0, corner, False, b, v_max, v_ugv_max),
             _escape(uav_j, xj0, xj1, xj2, -a0, -a1, -a2, 0.0, corner, False, b, v_max,
                     v_ugv_max))
-        out[i, 2] = _clip(1.0 - walls / (v_max if uav_i else v_ugv_max), 0.0, 1.0)
+        out[i, 2] = _clip_to(1.0 - walls / (v_max if uav_i else v_ugv_max), 0.0, 1.0)
+
+
+def candidate_rows(i: Array, j: Array, landed: Array, point_table: Array, vel_table: Array,
+                   reach: Array | None) -> tuple[Array, ...]:
+    """``Watcher.select_data``'s rows from its candidate pairs (i, j) (P,): each flying UAV's
+    funnel row first, then the pairs a row is kept for, in their order: (agent, other, kind,
+    shared, point, vel, own), the same arrays. ``landed`` (N,); ``point_table``,
+    ``vel_table`` (3N, 3) the UAV centres, platform tops and offset points (the Watcher's
+    ``_Points``); ``reach`` (6,) the activation distance per kind (None: every pair, no
+    pruning). Raises :class:`Decline` for inputs it does not take as they are."""
+    n, p = len(landed), len(i)
+    _require(np.shape(j) == (p,) and np.shape(point_table) == (3 * n, 3)
+             and np.shape(vel_table) == (3 * n, 3) and np.asarray(landed).dtype == bool
+             and _exactly((point_table, np.float64), (vel_table, np.float64))
+             and _indices_below(i, 2 * n) and _indices_below(j, 2 * n)
+             and (reach is None or np.shape(reach) == (6,)))
+    size = p + n
+    agent, other = np.empty(size, dtype=np.intp), np.empty(size, dtype=np.intp)
+    kind, shared = np.empty(size, dtype=np.int8), np.empty(size, dtype=bool)
+    point, vel, own = np.empty((size, 3)), np.empty((size, 3)), np.empty((size, 3))
+    square = np.zeros(6) if reach is None else np.square(reach)
+    m = _candidate_rows(_ro(i, np.intp), _ro(j, np.intp), _ro(landed, bool),
+                        _ro(point_table), _ro(vel_table), _ro(square), reach is not None,
+                        agent, other, kind, shared, point, vel, own)
+    return agent[:m], other[:m], kind[:m], shared[:m], point[:m], vel[:m], own[:m]
+
+
+@_jit
+def _candidate_rows(i, j, landed, point_table, vel_table, square, prune, agent, other, kind,
+                    shared, point, vel, own):  # pragma: no cover - compiled
+    """:func:`candidate_rows` into the buffers (P + N); -> how many rows."""
+    n = len(landed)
+    m = 0
+    for a in range(n):  # the landing funnel of every flying UAV against its own UGV
+        if landed[a]:
+            continue
+        agent[m], other[m], kind[m], shared[m] = a, a + n, AGC, False
+        for d in range(3):
+            point[m, d] = point_table[n + a, d]  # its platform's top
+            vel[m, d] = vel_table[n + a, d]
+            own[m, d] = point_table[a, d]
+        m += 1
+    for c in range(len(i)):
+        x, y = i[c], j[c]
+        if x < n:
+            k = AA if y < n else AGO
+        elif y < n:
+            continue  # UGVs ignore UAVs
+        else:
+            k = GG
+        mine = x if x < n else x + n  # a UGV's own point: its offset point
+        table = 0 if k == AA else (1 if k == AGO else 2)  # centres, platforms, offset points
+        theirs = table * n + y % n
+        if prune:
+            r0 = point_table[mine, 0] - point_table[theirs, 0]
+            r1 = point_table[mine, 1] - point_table[theirs, 1]
+            r2 = point_table[mine, 2] - point_table[theirs, 2]
+            if not _dot(r0, r1, r2, r0, r1, r2, 3) <= square[k]:
+                continue
+        if y == x or (x < n and landed[x % n]) or (k == AGO and y - n == x):
+            continue  # itself; a docked UAV (no filter); its own UGV (the funnel row)
+        agent[m], other[m], kind[m] = x, y, k
+        shared[m] = (not landed[y % n]) if k == AA else k == GG
+        for d in range(3):
+            point[m, d] = point_table[theirs, d]
+            vel[m, d] = vel_table[theirs, d]
+            own[m, d] = point_table[mine, d]
+        m += 1
+    return m
+
+
+def urgency(own: Array, point: Array, kind: Array, shared: Array, escape: Array, *,
+            radius: Array, other_speed: Array, docked_speed: float, kappa: float, rate: float,
+            dynamic: bool, shared_mode: bool) -> Array:
+    """``Watcher._speed_cap`` of the snapshot's rows (not for a lifetime), the funnel's rows at
+    -inf: the urgency they are packed in (P,), the same bits. Raises :class:`Decline` for
+    inputs it does not take as they are."""
+    p = len(kind)
+    _require(einsum_order_holds() and all(np.shape(x) == (p, 3) for x in (own, point, escape))
+             and np.shape(shared) == (p,) and np.asarray(kind).dtype == np.int8
+             and np.shape(radius) == (6,) and np.shape(other_speed) == (6,)
+             and _exactly((own, np.float64), (point, np.float64), (escape, np.float64),
+                          (shared, np.bool_)))
+    out = np.empty(p)
+    _require(_urgency(_ro(own), _ro(point), _ro(kind, np.int8), _ro(shared, bool), _ro(escape),
+                      _ro(radius), _ro(other_speed), float(docked_speed), float(kappa),
+                      float(rate), bool(dynamic), bool(shared_mode), out))
+    return out
+
+
+@_jit
+def _urgency(own, point, kind, shared, escape, radius, other_speed, docked_speed, kappa, rate,
+             dynamic, shared_mode, out):  # pragma: no cover - compiled
+    """:func:`urgency` into ``out`` (P,); False for a kind no row has."""
+    for r in range(len(kind)):
+        k = kind[r]
+        if not (k == AGC or k in (AA, AGO, GG)):
+            return False
+        if k == AGC:
+            out[r] = -np.inf
+            continue
+        r0, r1, r2 = own[r, 0] - point[r, 0], own[r, 1] - point[r, 1], own[r, 2] - point[r, 2]
+        square = _dot(r0, r1, r2, r0, r1, r2, 3)
+        d = _maximum(np.sqrt(square), 1e-9)
+        h = square - radius[k] * radius[k]
+        xi = rate * h if (dynamic and k != GG) else kappa * h
+        if shared[r] and shared_mode:
+            q = _clip(_blend(xi, 2.0 * d * escape[r, 0], 2.0 * d * escape[r, 1], escape[r, 2]),
+                      _minimum(xi, 0.0), _maximum(xi, 0.0))
+        else:
+            q = xi - 2.0 * d * (docked_speed if k == AA else other_speed[k])
+        out[r] = _maximum(0.0, q / (2.0 * d))
+    return True
 
 
 def _warm_args() -> tuple:
@@ -647,7 +796,8 @@ def _warm_args() -> tuple:
 
 
 def _kernels() -> tuple:
-    return _first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds
+    return (_first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds,
+            _candidate_rows, _urgency)
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -663,7 +813,12 @@ def _all_warm_args() -> tuple[tuple, ...]:
             (one, _ro(np.zeros(1)), _ro(np.zeros(1, dtype=np.int64), np.int64), one,
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order,
             (one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0,
-             np.zeros((1, 3))))
+             np.zeros((1, 3))),
+            (one, one, _ro(np.zeros(1, dtype=bool), bool), f3, f3, _ro(np.zeros(6)), True,
+             np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.int8),
+             np.zeros(1, dtype=bool), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))),
+            (f3, f3, _ro(np.zeros(1, dtype=np.int8), np.int8), _ro(np.zeros(1, dtype=bool), bool),
+             f3, _ro(np.zeros(6)), _ro(np.zeros(6)), 1.0, 1.0, 1.0, True, True, np.zeros(1)))
 
 
 def load_cached() -> bool:

@@ -275,34 +275,25 @@ class Watcher:
                   AGO: self.activation_distance(AGO, speeds["ugv"]),
                   GG: self.activation_distance(GG, speeds["offset"])}
         i, j = self._candidates(state, radius, prune)
-        uav_i, uav_j = i < n, j < n
-        kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
-        i, j, kind = _keep(np.flatnonzero(kind != PAD), i, j, kind)  # UGVs ignore UAVs
-        if prune:
-            rel = points.own(i) - points.of(j, kind)[0]
-            reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]])
-            near = np.einsum("pd,pd->p", rel, rel) <= np.square(reach)[kind]
-            i, j, kind = _keep(np.flatnonzero(near), i, j, kind)
-        agent, other = i, j
-        shared = np.where(kind == AA, ~landed[j % n], kind == GG)
-        valid = (other != agent) & ~((agent < n) & landed[agent % n])  # docked: no filter
-        valid &= ~((kind == AGO) & (other - n == agent))  # own UGV: the funnel row, not AGO
-        agent, other, kind, shared = _keep(np.flatnonzero(valid), agent, other, kind, shared)
-        # the landing funnel of every flying UAV against its own UGV, most critical of all
-        flying = np.flatnonzero(~landed)
-        agent = np.concatenate([flying, agent])
-        other = np.concatenate([flying + n, other])
-        kind = np.concatenate([np.full(len(flying), AGC, dtype=np.int8), kind])
-        shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
-        point, vel = points.of(other, kind)
-        own = points.own(agent)
+        reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]]) if prune \
+            else None
+        done = kernels.call(self._kernel_rows(2 * n), "candidate_rows", i, j, landed,
+                            points.point, points.vel, reach, module="shields.compiled")
+        agent, other, kind, shared, point, vel, own = (
+            done if done is not None else self._candidate_rows(points, i, j, landed, reach))
         escape = np.zeros((len(agent), 3))
         if shared.any():
             escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
                                                 own[shared], point[shared])
         # most urgent first: the speed up to which a row holds for any command (the funnel: always)
-        urgency = self._speed_cap(own, point, kind, shared, escape, lifetime=False)
-        urgency[kind == AGC] = -np.inf
+        urgency = None if self.config.class_k is not None else kernels.call(
+            self._kernel_rows(2 * n), "urgency", own, point, kind, shared, escape,
+            module="shields.compiled", radius=self.radius, other_speed=self.other_speed,
+            docked_speed=self.docked_speed, kappa=self.config.kappa, rate=self.rate,
+            dynamic=self.dynamic, shared_mode=self.config.pairwise == "shared")
+        if urgency is None:
+            urgency = self._speed_cap(own, point, kind, shared, escape, lifetime=False)
+            urgency[kind == AGC] = -np.inf
         if prune:
             capacity = self.config.row_capacity
             limit = np.concatenate([np.full(n, capacity - UAV_BOX_ROWS - (AGC_ROWS - 1)),
@@ -323,6 +314,34 @@ class Watcher:
                                                    kind[dropped], shared[dropped],
                                                    point[dropped], vel[dropped])
         return data
+
+    @staticmethod
+    def _candidate_rows(points: _Points, i: Array, j: Array, landed: Array,
+                        reach: Array | None) -> tuple[Array, ...]:
+        """The rows of the candidate pairs (i, j) (P,): each flying UAV's funnel row, then the
+        pairs that need a row (within ``reach`` (6,) of their kind, None: all), in their
+        order: (agent, other, kind, shared, point, vel, own)."""
+        n = len(landed)
+        uav_i, uav_j = i < n, j < n
+        kind = np.where(uav_i, np.where(uav_j, AA, AGO), np.where(uav_j, PAD, GG)).astype(np.int8)
+        i, j, kind = _keep(np.flatnonzero(kind != PAD), i, j, kind)  # UGVs ignore UAVs
+        if reach is not None:
+            rel = points.own(i) - points.of(j, kind)[0]
+            near = np.einsum("pd,pd->p", rel, rel) <= np.square(reach)[kind]
+            i, j, kind = _keep(np.flatnonzero(near), i, j, kind)
+        agent, other = i, j
+        shared = np.where(kind == AA, ~landed[j % n], kind == GG)
+        valid = (other != agent) & ~((agent < n) & landed[agent % n])  # docked: no filter
+        valid &= ~((kind == AGO) & (other - n == agent))  # own UGV: the funnel row, not AGO
+        agent, other, kind, shared = _keep(np.flatnonzero(valid), agent, other, kind, shared)
+        # the landing funnel of every flying UAV against its own UGV, most critical of all
+        flying = np.flatnonzero(~landed)
+        agent = np.concatenate([flying, agent])
+        other = np.concatenate([flying + n, other])
+        kind = np.concatenate([np.full(len(flying), AGC, dtype=np.int8), kind])
+        shared = np.concatenate([np.zeros(len(flying), dtype=bool), shared])
+        point, vel = points.of(other, kind)
+        return agent, other, kind, shared, point, vel, points.own(agent)
 
     def uav_values(self, state: WorldState, data: ConstraintData) -> tuple[Array, Array, Array]:
         """The flying UAVs' barrier values of a fresh selection (``data`` taken at ``state``)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import sys
+import warnings
 import zlib
 
 import numpy as np
@@ -336,7 +337,9 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         "print(*[(sum(f._cache_misses.values()), sum(f._cache_hits.values()) > 0, "
         "len(f.signatures)) for f in c._kernels()], len(c._started))")
     assert first == ["True"]
-    assert "".join(second) == "True" + "(0,True,1)" * 5 + "0", second
+    from shields import compiled
+
+    assert "".join(second) == "True" + "(0,True,1)" * len(compiled._kernels()) + "0", second
 
 
 @pytest.mark.parametrize("backend", ["compiled", "fast"])
@@ -473,3 +476,90 @@ def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> 
         _use(monkeypatch, which)
         out[which] = watcher.escape_speeds(state, agent, other, own, point)
     np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("prune", [True, False])
+def test_the_selection_is_numpys_bit_for_bit(monkeypatch, model, prune) -> None:
+    """``Watcher.select_data`` (its candidate rows, escape speeds, urgency and packing compiled)
+    on sampled states, dense to sparse, docked UAVs among them, a capacity that drops rows:
+    every field of the data is NumPy's."""
+    rng = np.random.default_rng(zlib.crc32(f"{model}{prune}".encode()))
+    cfg = EnvConfig(n_pairs=40 if prune else 12, uav_model=model)
+    done = _counting(monkeypatch)
+    from shields import compiled
+
+    calls = []
+    real = compiled.candidate_rows
+    monkeypatch.setattr(compiled, "candidate_rows",
+                        lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    for capacity in (None, 11):
+        watcher = Watcher(cfg, ShieldConfig(capacity=capacity))
+        for spread, landed in ((1.0, 0.0), (0.2, 0.3), (0.1, 0.6)):
+            state = random_state(cfg, rng, spread=spread, landed_share=landed)
+            out = {}
+            for which in ("numpy", "compiled"):
+                _use(monkeypatch, which)
+                out[which] = watcher.select_data(state, prune=prune)
+            for field in dataclasses.fields(ConstraintData):
+                g, w = getattr(out["compiled"], field.name), getattr(out["numpy"], field.name)
+                assert g.dtype == w.dtype and g.shape == w.shape, field.name
+                np.testing.assert_array_equal(_bits(g), _bits(w), err_msg=field.name)
+    assert len(calls) == 6 and not done
+
+
+def test_the_kernels_decline_inputs_they_would_not_take_exactly(monkeypatch) -> None:
+    """What an independent review sent the kernels: a funnel slice the block does not have,
+    dtypes NumPy would compute in or refuse (float32 points, float counts, integer
+    ``shared``), a kind no row has; each declines (NumPy answers) and the kernels stay
+    chosen. An unused slot's NaN point does not reach the funnel's lookup."""
+    from shields import compiled
+
+    rng = np.random.default_rng(12)
+    cfg = EnvConfig(n_pairs=20, uav_model="kinematic")
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.3)
+    data = watcher.select_data(state)
+    n = cfg.n_pairs
+    agents = np.arange(n)
+    own, own_vel = state.uav_pos, state.uav_vel
+
+    def block():
+        slots = int(data.count[agents].max())
+        return watcher._box_rows(agents, data.overflow[agents], own, own_vel, True, False,
+                                 slots)
+
+    out, funnel = block()
+    compiled.pair_rows(watcher, agents, own, own_vel, data, None, out, funnel)  # takes it
+    bad = [
+        dict(funnel=slice(0, 0)),
+        dict(funnel=slice(funnel.start, funnel.stop + 1)),
+        dict(own=own.astype(np.float32)),
+        dict(data=dataclasses.replace(data, count=data.count.astype(float))),
+        dict(data=dataclasses.replace(data, shared=data.shared.astype(np.int64) * 2)),
+        dict(data=dataclasses.replace(data, vel=data.vel.astype(np.float32))),
+    ]
+    for change in bad:
+        args = dict(watcher=watcher, agents=agents, own=own, own_vel=own_vel, data=data,
+                    forecast=None, out=block()[0], funnel=funnel) | change
+        with pytest.raises(compiled.Decline):
+            compiled.pair_rows(**args)
+    kinds = np.full(3, 9, dtype=np.int8)
+    with pytest.raises(compiled.Decline):
+        compiled.urgency(np.zeros((3, 3)), np.ones((3, 3)), kinds, np.zeros(3, dtype=bool),
+                         np.zeros((3, 3)), radius=watcher.radius,
+                         other_speed=watcher.other_speed, docked_speed=1.0, kappa=1.0,
+                         rate=1.0, dynamic=False, shared_mode=True)
+    # a UAV with no slots in use whose first slot still says AGC, at a NaN point
+    empty = int(np.flatnonzero(data.count[:n] > 0)[0])
+    count, kind, point = data.count.copy(), data.kind.copy(), data.point.copy()
+    count[empty], kind[empty, 0], point[empty, 0] = 0, AGC, np.nan
+    odd = dataclasses.replace(data, count=count, kind=kind, point=point)
+    _use(monkeypatch, "compiled")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no kernel failure, no switch to NumPy
+        got = watcher._block(agents, own, own_vel, odd, np.zeros(2 * n), False, None, True)
+    assert kernels._companions[MODULE] is compiled and kernels._decided[0] is not None
+    _use(monkeypatch, "numpy")
+    _same_block(got, watcher._block(agents, own, own_vel, odd, np.zeros(2 * n), False, None,
+                                    True))
