@@ -40,7 +40,9 @@ the data's slots in :mod:`shields.rows`, the split of shared barriers and the es
 :mod:`shields.split`, the funnel's sampled-data rows in :mod:`shields.funnel`, the rows' forms
 in :mod:`shields.barriers` (``Barrier.rows``, ``pairwise_rows``, ``hocbf_offset``). This
 module selects the data and assembles the rows; it re-exports the names that used to live
-here.
+here. The pair rows and most of the selection also run as numba kernels that give these
+functions' bits (:mod:`shields.compiled`, where numba's cache holds them: ``_compiled_rows``,
+``_pack`` and the calls in :meth:`Watcher.select_data`); the NumPy code here is the reference.
 """
 
 from __future__ import annotations
