@@ -132,7 +132,8 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
              and np.shape(data.other) == (n2, slots) and np.shape(data.shared) == (n2, slots)
              and all(np.shape(x) == (n2, slots, 3) for x in (data.point, data.vel, data.escape))
              and _indices_below(agents, n2) and _exactly(
-                 (count, np.intp), (data.other, np.int64), (data.shared, np.bool_),
+                 (agents, np.intp), (count, np.intp), (data.other, np.int64),
+                 (data.shared, np.bool_),
                  (own, np.float64), (own_vel, np.float64), (data.point, np.float64),
                  (data.vel, np.float64), (data.escape, np.float64)))
     cfg = watcher.env_config
@@ -208,9 +209,14 @@ def _require(ok: bool) -> None:
 
 
 def _exactly(*pairs: tuple[Array, type]) -> bool:
-    """Whether each array has its dtype: the kernels take no other (NumPy would compute in
-    it, or refuse it, where a conversion would not)."""
-    return all(np.asarray(x).dtype == dtype for x, dtype in pairs)
+    """Whether each is an array of its dtype: the kernels take no other (NumPy would compute
+    in it, overflow in it or refuse it, where a conversion would not)."""
+    return all(isinstance(x, np.ndarray) and x.dtype == dtype for x, dtype in pairs)
+
+
+def _vector(x: object) -> int:
+    """The length of ``x`` if it is a 1-D array, else -1 (which no shape check takes)."""
+    return len(x) if isinstance(x, np.ndarray) and x.ndim == 1 else -1
 
 
 @numba.njit(inline="always")
@@ -490,17 +496,19 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     first, at most ``limit`` (A,) each, and the indices of the candidates capacity dropped;
     the same arrays, bit for bit (the order is ``np.lexsort((other, h, agent))``'s). Raises
     :class:`Decline` for inputs it does not take as they are."""
-    p, n_agents = len(agent), len(limit)
-    _require(all(np.shape(x) == (p,) for x in (agent, other, kind, shared, h))
+    p, n_agents = _vector(agent), _vector(limit)
+    _require(p >= 0 and n_agents >= 0
+             and all(np.shape(x) == (p,) for x in (other, kind, shared, h))
              and all(np.shape(x) == (p, 3) for x in (point, vel, escape))
-             and np.ndim(limit) == 1 and np.asarray(limit).dtype.kind in "iu"
-             and _indices_below(agent, n_agents) and np.asarray(other).dtype.kind in "iu"
-             and np.asarray(h).dtype == np.float64 and np.asarray(kind).dtype == np.int8
-             and np.asarray(shared).dtype == bool)
+             and _exactly((agent, np.intp), (other, np.int64), (kind, np.int8),
+                          (shared, np.bool_), (h, np.float64), (limit, np.intp),
+                          (point, np.float64), (vel, np.float64), (escape, np.float64))
+             and _indices_below(agent, n_agents))
     per_agent = np.zeros(n_agents, dtype=np.intp)
     order = np.empty(p, dtype=np.intp)
     slots = _urgency_order(_ro(agent, np.intp), _ro(h), _ro(other, np.int64),
                            _ro(limit, np.intp), per_agent, order)
+    _require(slots >= 0)  # an owner with more rows than the insertion sort is for
     out_kind = np.zeros((n_agents, slots), dtype=np.int8)
     out_other = np.full((n_agents, slots), -1, dtype=np.int64)
     out_point = np.zeros((n_agents, slots, 3))
@@ -519,6 +527,11 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     return data, dropped[:n_dropped]
 
 
+SORT_ROWS = 512
+"""The most rows one owner may have for :func:`pack`'s insertion sort (quadratic in them); an
+owner with more is NumPy's call (the Watcher's have a few dozen at most)."""
+
+
 @numba.njit(inline="always")
 def _before(h_a, other_a, h_b, other_b):  # pragma: no cover - compiled
     """Row a sorts before row b in ``np.lexsort((other, h))``'s order (NaN last; -0.0 and 0.0
@@ -534,10 +547,14 @@ def _before(h_a, other_a, h_b, other_b):  # pragma: no cover - compiled
 def _urgency_order(agent, h, other, limit, per_agent, order):  # pragma: no cover - compiled
     """``np.lexsort((other, h, agent))`` into ``order`` (P,), each agent's row count into
     ``per_agent`` (A,): a stable counting sort by owner, then each owner's rows by (h, other),
-    a stable insertion sort. -> the most slots any agent keeps (``min(per_agent, limit)``)."""
+    a stable insertion sort. -> the most slots any agent keeps (``min(per_agent, limit)``), or
+    -1 (nothing sorted) where an owner has more than :data:`SORT_ROWS` rows."""
     n_agents = len(per_agent)
     for i in range(len(agent)):
         per_agent[agent[i]] += 1
+    for a in range(n_agents):
+        if per_agent[a] > SORT_ROWS:
+            return -1
     start = np.empty(n_agents + 1, dtype=np.intp)
     start[0] = 0
     slots = 0
@@ -591,12 +608,17 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     """:func:`shields.split.escape_speeds` (P, 3), the same bits: the funnel's least climb
     (its ``exp`` and ``hypot``) from NumPy, the rest in one pass over the pairs. Raises
     :class:`Decline` for inputs it does not take as they are."""
-    p, n = len(agent), state.n_pairs
-    _require(einsum_order_holds() and np.shape(other) == (p,) and np.shape(own) == (p, 3)
-             and np.shape(point) == (p, 3) and _indices_below(agent, 2 * n)
-             and _indices_below(other, 2 * n) and np.shape(limits.uav_box.lower) == (3,)
-             and np.shape(limits.ugv_box.lower) == (2,)
-             and _exactly((own, np.float64), (point, np.float64)))
+    p, n = _vector(agent), state.n_pairs
+    _require(einsum_order_holds() and p >= 0 and np.shape(other) == (p,)
+             and np.shape(own) == (p, 3) and np.shape(point) == (p, 3)
+             and _exactly((agent, np.intp), (other, np.intp), (own, np.float64),
+                          (point, np.float64))
+             # einsum sums a Fortran-ordered difference in another order
+             and own.flags.c_contiguous and point.flags.c_contiguous
+             and _indices_below(agent, 2 * n) and _indices_below(other, 2 * n)
+             and np.shape(limits.uav_box.lower) == (3,) and np.shape(limits.ugv_box.lower) == (2,)
+             # np.clip's bounds (the speed box) tie with a zero only at a zero speed
+             and limits.v_max > 0.0 and limits.v_ugv_max > 0.0)
     climb = least_climb(limits, state, limits.kappa)
     bounds = np.array([*limits.uav_box.lower, *limits.uav_box.upper, *limits.ugv_box.lower,
                        -np.inf, *limits.ugv_box.upper, np.inf], dtype=float)
@@ -674,12 +696,13 @@ def candidate_rows(i: Array, j: Array, landed: Array, point_table: Array, vel_ta
     ``vel_table`` (3N, 3) the UAV centres, platform tops and offset points (the Watcher's
     ``_Points``); ``reach`` (6,) the activation distance per kind (None: every pair, no
     pruning). Raises :class:`Decline` for inputs it does not take as they are."""
-    n, p = len(landed), len(i)
-    _require(np.shape(j) == (p,) and np.shape(point_table) == (3 * n, 3)
-             and np.shape(vel_table) == (3 * n, 3) and np.asarray(landed).dtype == bool
-             and _exactly((point_table, np.float64), (vel_table, np.float64))
+    n, p = _vector(landed), _vector(i)
+    _require(n >= 0 and p >= 0 and np.shape(j) == (p,) and np.shape(point_table) == (3 * n, 3)
+             and np.shape(vel_table) == (3 * n, 3)
+             and _exactly((i, np.intp), (j, np.intp), (landed, np.bool_),
+                          (point_table, np.float64), (vel_table, np.float64))
              and _indices_below(i, 2 * n) and _indices_below(j, 2 * n)
-             and (reach is None or np.shape(reach) == (6,)))
+             and (reach is None or (np.shape(reach) == (6,) and _exactly((reach, np.float64)))))
     size = p + n
     agent, other = np.empty(size, dtype=np.intp), np.empty(size, dtype=np.intp)
     kind, shared = np.empty(size, dtype=np.int8), np.empty(size, dtype=bool)
@@ -741,12 +764,16 @@ def urgency(own: Array, point: Array, kind: Array, shared: Array, escape: Array,
     """``Watcher._speed_cap`` of the snapshot's rows (not for a lifetime), the funnel's rows at
     -inf: the urgency they are packed in (P,), the same bits. Raises :class:`Decline` for
     inputs it does not take as they are."""
-    p = len(kind)
-    _require(einsum_order_holds() and all(np.shape(x) == (p, 3) for x in (own, point, escape))
-             and np.shape(shared) == (p,) and np.asarray(kind).dtype == np.int8
-             and np.shape(radius) == (6,) and np.shape(other_speed) == (6,)
+    p = _vector(kind)
+    _require(einsum_order_holds() and p >= 0
+             and all(np.shape(x) == (p, 3) for x in (own, point, escape))
+             and np.shape(shared) == (p,) and np.shape(radius) == (6,)
+             and np.shape(other_speed) == (6,)
              and _exactly((own, np.float64), (point, np.float64), (escape, np.float64),
-                          (shared, np.bool_)))
+                          (shared, np.bool_), (kind, np.int8), (radius, np.float64),
+                          (other_speed, np.float64))
+             # einsum sums a Fortran-ordered difference in another order
+             and own.flags.c_contiguous and point.flags.c_contiguous)
     out = np.empty(p)
     _require(_urgency(_ro(own), _ro(point), _ro(kind, np.int8), _ro(shared, bool), _ro(escape),
                       _ro(radius), _ro(other_speed), float(docked_speed), float(kappa),

@@ -423,14 +423,10 @@ class Watcher:
         """(P, 3) escape speeds of the pairs (agent, other) at the snapshot: see
         :func:`shields.split.escape_speeds`. Each unordered pair is computed once: where both
         orders are rows (a shared barrier's two agents), the reversed one reads the same speeds
-        with the two agents' swapped (bit for bit what it would compute itself). The compiled
-        kernel (:func:`shields.compiled.escape_speeds`), where it runs, computes every row:
-        cheaper there than finding the pairs."""
+        with the two agents' swapped (what it would compute itself, but for a zero's sign at
+        zero distance). The compiled kernel (:func:`shields.compiled.escape_speeds`) computes
+        the rows where it runs."""
         n2 = 2 * state.n_pairs
-        done = kernels.call(self._kernel_rows(n2), "escape_speeds", self.escape_limits, state,
-                            agent, other, own, point, module="shields.compiled")
-        if done is not None:
-            return done
         first = agent < other
         key = np.minimum(agent, other) * n2 + np.maximum(agent, other)
         mine = np.flatnonzero(first)
@@ -441,8 +437,11 @@ class Watcher:
         mirrored = ~first & same_kind & (key[found] == key) if len(order) else np.zeros_like(first)
         compute = ~mirrored
         out = np.empty((len(agent), 3))
-        out[compute] = split.escape_speeds(self.escape_limits, state, agent[compute],
-                                           other[compute], own[compute], point[compute])
+        args = (self.escape_limits, state, agent[compute], other[compute], own[compute],
+                point[compute])
+        done = kernels.call(self._kernel_rows(n2), "escape_speeds", *args,
+                            module="shields.compiled")
+        out[compute] = done if done is not None else split.escape_speeds(*args)
         out[mirrored] = out[found[mirrored]][:, [1, 0, 2]]
         return out
 

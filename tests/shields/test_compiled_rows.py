@@ -457,9 +457,9 @@ def test_escape_speeds_are_numpys_bit_for_bit(model) -> None:
 
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> None:
-    """The compiled kernel computes both orders of each shared pair where NumPy computes one
-    and mirrors it: the same bits (``Watcher.escape_speeds``, the pairs a dense selection
-    shares)."""
+    """``Watcher.escape_speeds`` computes one order of each shared pair and mirrors it, with
+    the compiled kernel as with NumPy: the same bits, two UAVs at one point among them (where
+    computing both orders would give the other order's zeros another sign)."""
     rng = np.random.default_rng(9)
     cfg = EnvConfig(n_pairs=40, uav_model=model)
     watcher = Watcher(cfg, ShieldConfig())
@@ -467,9 +467,11 @@ def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> 
     n = cfg.n_pairs
     agent = rng.integers(0, 2 * n, 600)
     other = np.where(agent < n, rng.integers(0, n, 600), rng.integers(n, 2 * n, 600))
+    agent, other = np.append(agent, 0), np.append(other, 1)  # two UAVs at one point
     agent, other = np.concatenate([agent, other]), np.concatenate([other, agent])  # both orders
     points = np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
                                                              np.zeros(n)])])
+    points[1] = points[0]
     own, point = points[agent], points[other]
     out = {}
     for which in ("numpy", "compiled"):
@@ -563,3 +565,62 @@ def test_the_kernels_decline_inputs_they_would_not_take_exactly(monkeypatch) -> 
     _use(monkeypatch, "numpy")
     _same_block(got, watcher._block(agents, own, own_vel, odd, np.zeros(2 * n), False, None,
                                     True))
+
+
+def test_the_selection_kernels_decline_what_they_would_not_take_exactly() -> None:
+    """What a second independent review sent the selection's kernels: Fortran-ordered points
+    (``einsum`` sums them in another order), small or unsigned integer indices (NumPy
+    overflows or refuses them), lists, (P, 1) shapes, a zero speed limit, a float32 radius,
+    one owner with more rows than the insertion sort is for: each declines."""
+    from shields import compiled, split
+
+    rng = np.random.default_rng(13)
+    cfg = EnvConfig(n_pairs=20, uav_model="dynamic")
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.3)
+    n, p = cfg.n_pairs, 30
+    agent = rng.integers(0, n, p)
+    other = (agent + 1) % n
+    own, point = state.uav_pos[agent], state.uav_pos[other]
+    limits = watcher.escape_limits
+    compiled.escape_speeds(limits, state, agent, other, own, point)  # takes it
+    escape_cases = [
+        (agent, other, np.asfortranarray(own), point),
+        (agent.astype(np.int8), other, own, point),
+        (agent.astype(np.uint64), other, own, point),
+        (agent[:, None], other, own, point),
+        (list(agent), other, own, point),
+    ]
+    for args in escape_cases:
+        with pytest.raises(compiled.Decline):
+            compiled.escape_speeds(limits, state, *args)
+    with pytest.raises(compiled.Decline):
+        compiled.escape_speeds(dataclasses.replace(limits, v_max=0.0), state, agent, other,
+                               own, point)
+    kind = np.full(p, AA, dtype=np.int8)
+    shared = np.ones(p, dtype=bool)
+    escape = split.escape_speeds(limits, state, agent, other, own, point)
+    keywords = dict(radius=watcher.radius, other_speed=watcher.other_speed,
+                    docked_speed=1.0, kappa=1.0, rate=1.0, dynamic=True, shared_mode=True)
+    compiled.urgency(own, point, kind, shared, escape, **keywords)  # takes it
+    for args, change in (((np.asfortranarray(own), point, kind), {}),
+                         ((own, point, kind[:, None]), {}),
+                         ((own, point, kind), {"radius": watcher.radius.astype(np.float32)})):
+        with pytest.raises(compiled.Decline):
+            compiled.urgency(*args, shared, escape, **(keywords | change))
+    i, j = rng.integers(0, 2 * n, p), rng.integers(0, 2 * n, p)
+    table = np.zeros((3 * n, 3))
+    landed = np.zeros(n, dtype=bool)
+    compiled.candidate_rows(i, j, landed, table, table, None)  # takes it
+    for args in ((i.astype(np.int8), j), (i.astype(np.uint16), j), (i[:, None], j),
+                 (list(i), j)):
+        with pytest.raises(compiled.Decline):
+            compiled.candidate_rows(*args, landed, table, table, None)
+    cand = _candidates(rng, 600, 4)
+    limit = np.full(4, 3)
+    compiled.pack(*cand, limit, 0)  # takes it
+    crowd = (np.zeros(600, dtype=np.intp), *cand[1:])  # 600 rows for one owner
+    for args in (((cand[0].astype(np.int8), *cand[1:]), limit),
+                 (cand, limit.astype(np.uint64)), (crowd, limit)):
+        with pytest.raises(compiled.Decline):
+            compiled.pack(*args[0], args[1], 0)
