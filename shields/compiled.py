@@ -697,8 +697,8 @@ def candidate_rows(i: Array, j: Array, landed: Array, point_table: Array, vel_ta
     ``_Points``); ``reach`` (6,) the activation distance per kind (None: every pair, no
     pruning). Raises :class:`Decline` for inputs it does not take as they are."""
     n, p = _vector(landed), _vector(i)
-    _require(n >= 0 and p >= 0 and np.shape(j) == (p,) and np.shape(point_table) == (3 * n, 3)
-             and np.shape(vel_table) == (3 * n, 3)
+    _require(einsum_order_holds() and n >= 0 and p >= 0 and np.shape(j) == (p,)
+             and np.shape(point_table) == (3 * n, 3) and np.shape(vel_table) == (3 * n, 3)
              and _exactly((i, np.intp), (j, np.intp), (landed, np.bool_),
                           (point_table, np.float64), (vel_table, np.float64))
              and _indices_below(i, 2 * n) and _indices_below(j, 2 * n)
