@@ -113,9 +113,10 @@ def pair_rows(watcher: Watcher, agents: Array, own: Array, own_vel: Array, data:
     UAVs, UGVs) or, for the quadrotor's UAVs (``watcher.dynamic`` and d = 3), its
     second-order rows. -> ``out``. Raises :class:`Decline` for inputs it does not take as they
     are (then nothing is written)."""
-    m, d = np.shape(own)[0], np.shape(own)[-1]
-    cols = np.shape(out.A)[1] if np.ndim(out.A) == 3 else 0
-    _require(einsum_order_holds() and np.ndim(own) == 2 and d in (2, 3)
+    _require(np.ndim(own) == 2 and np.ndim(out.A) == 3 and np.ndim(data.kind) == 2
+             and isinstance(funnel.start, int) and isinstance(funnel.stop, int))
+    (m, d), cols = np.shape(own), np.shape(out.A)[1]
+    _require(einsum_order_holds() and d in (2, 3)
              and np.shape(own_vel) == (m, d) and np.shape(agents) == (m,)
              and np.shape(out.A)[:1] == (m,) and np.shape(out.A)[2:] == (d,) and all(
                  x.flags.c_contiguous and x.shape == out.b.shape
