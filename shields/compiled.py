@@ -59,6 +59,8 @@ from shields.constraints import (
     ConstraintData,
     RowBlock,
     StepForecast,
+    empty_slots,
+    packed_data,
 )
 from shields.funnel import FUNNEL_SPEED_MIN, FUNNEL_SPEED_RAMP, climb_acceleration
 from shields.split import CLOSING_SLOW, CORNER_RATE, EscapeLimits, least_climb
@@ -510,22 +512,14 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     slots = _urgency_order(_ro(agent, np.intp), _ro(h), _ro(other, np.int64),
                            _ro(limit, np.intp), per_agent, order)
     _require(slots >= 0)  # an owner with more rows than the insertion sort is for
-    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
-    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
-    out_point = np.zeros((n_agents, slots, 3))
-    out_vel = np.zeros((n_agents, slots, 3))
-    out_shared = np.zeros((n_agents, slots), dtype=bool)
-    out_escape = np.zeros((n_agents, slots, 3))
+    out = empty_slots(n_agents, slots)
     count = np.zeros(n_agents, dtype=np.intp)
     dropped = np.empty(p, dtype=np.intp)
     n_dropped = _scatter(order, _ro(agent, np.intp), _ro(limit, np.intp), _ro(kind, np.int8),
                          _ro(other, np.int64), _ro(shared, bool), _ro(point), _ro(vel),
-                         _ro(escape), out_kind, out_other, out_point, out_vel, out_shared,
-                         out_escape, count, dropped)
-    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
-                          per_agent - count, limit, np.full(n_agents, step),
-                          np.full(n_agents, np.inf), out_escape)
-    return data, dropped[:n_dropped]
+                         _ro(escape), out["kind"], out["other"], out["point"], out["vel"],
+                         out["shared"], out["escape"], count, dropped)
+    return packed_data(out, count, per_agent, limit, step), dropped[:n_dropped]
 
 
 SORT_ROWS = 512

@@ -263,25 +263,37 @@ def pack(agent: Array, other: Array, kind: Array, shared: Array, point: Array, v
     rank = np.arange(len(order)) - start[owner]
     kept = rank < limit[owner]
     sel, owner, col = order[kept], owner[kept], rank[kept]
+    out = empty_slots(n_agents, slots)
+    at = owner * slots + col  # flat (owner, col): one index is the faster scatter
     # a shared row takes half of the pair's barrier; where capacity dropped the neighbour's half,
     # the neighbour's speed cap keeps that half (Watcher._speed_cap)
-    shared_kept = shared[sel]
-    out_kind = np.zeros((n_agents, slots), dtype=np.int8)
-    out_other = np.full((n_agents, slots), -1, dtype=np.int64)
-    out_point = np.zeros((n_agents, slots, 3))
-    out_vel = np.zeros((n_agents, slots, 3))
-    out_shared = np.zeros((n_agents, slots), dtype=bool)
-    out_escape = np.zeros((n_agents, slots, 3))
-    at = owner * slots + col  # flat (owner, col): one index is the faster scatter
-    for out, value in ((out_kind, kind.take(sel)), (out_other, other.take(sel)),
-                       (out_shared, shared_kept), (out_point, point.take(sel, axis=0)),
-                       (out_vel, vel.take(sel, axis=0)), (out_escape, escape.take(sel, axis=0))):
-        out.reshape(-1, *out.shape[2:])[at] = value
+    for name, value in (("kind", kind.take(sel)), ("other", other.take(sel)),
+                        ("shared", shared[sel]), ("point", point.take(sel, axis=0)),
+                        ("vel", vel.take(sel, axis=0)), ("escape", escape.take(sel, axis=0))):
+        out[name].reshape(-1, *out[name].shape[2:])[at] = value
     count = np.bincount(owner, minlength=n_agents)
-    data = ConstraintData(out_kind, out_other, out_point, out_vel, out_shared, count,
-                          per_agent - count, limit, np.full(n_agents, step),
-                          np.full(n_agents, np.inf), out_escape)
-    return data, order[~kept]
+    return packed_data(out, count, per_agent, limit, step), order[~kept]
+
+
+def empty_slots(n_agents: int, slots: int) -> dict[str, Array]:
+    """The slot arrays of :class:`ConstraintData` (kind, other, point, vel, shared, escape) for
+    ``n_agents`` x ``slots`` empty slots (PAD, -1, zeros), for :func:`pack` to fill."""
+    return {"kind": np.zeros((n_agents, slots), dtype=np.int8),
+            "other": np.full((n_agents, slots), -1, dtype=np.int64),
+            "point": np.zeros((n_agents, slots, 3)), "vel": np.zeros((n_agents, slots, 3)),
+            "shared": np.zeros((n_agents, slots), dtype=bool),
+            "escape": np.zeros((n_agents, slots, 3))}
+
+
+def packed_data(slots: dict[str, Array], count: Array, per_agent: Array, limit: Array,
+                step: int | Array) -> ConstraintData:
+    """The :class:`ConstraintData` of filled :func:`empty_slots`: ``count`` (A,) rows kept of
+    each agent's ``per_agent`` (the rest overflow), its ``limit``, taken at ``step``, no speed
+    cap yet."""
+    n_agents = len(count)
+    return ConstraintData(slots["kind"], slots["other"], slots["point"], slots["vel"],
+                          slots["shared"], count, per_agent - count, limit,
+                          np.full(n_agents, step), np.full(n_agents, np.inf), slots["escape"])
 
 
 def with_yield_rows(data: ConstraintData, agent: Array, other: Array, kind: Array,
