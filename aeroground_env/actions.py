@@ -44,6 +44,7 @@ def stack_actions(
     live: Sequence[str],
     index: Mapping[str, int],
     n_pairs: int,
+    live_rows: Array | None = None,
 ) -> ActionBatch:
     """Check and stack a parallel-env action dict.
 
@@ -52,11 +53,13 @@ def stack_actions(
     actions : agent name -> array-like action.
     live : the agents that must act this step (``env.agents``).
     index : agent name -> row in ``possible_agents``.
+    live_rows : ``[index[a] for a in live]`` (len(live),) if the caller knows it
+        (``env.agent_rows``): spares the lookups of a dict whose keys are ``live`` in order.
     """
     if not isinstance(actions, Mapping):
         raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
     names = list(actions)
-    groups = _live_groups(actions, names, index, n_pairs) if names == list(live) else None
+    groups = _live_groups(names, index, n_pairs, live_rows) if names == list(live) else None
     if groups is None:
         groups = _checked_groups(actions, live, index, n_pairs)
     raw = np.zeros((2 * n_pairs, 3))
@@ -93,12 +96,15 @@ def _checked_groups(actions: Mapping[str, Any], live: Sequence[str], index: Mapp
     return groups
 
 
-def _live_groups(actions: Mapping[str, Any], names: list[str], index: Mapping[str, int],
-                 n_pairs: int) -> list[Group] | None:
+def _live_groups(names: list[str], index: Mapping[str, int], n_pairs: int,
+                 live_rows: Array | None) -> list[Group] | None:
     """The groups of a dict whose keys are the live agents in their order (``names``): every
     name is known and none is missing. None unless its UAVs come first (``possible_agents``
     order), which the general path then sorts out."""
-    rows = np.fromiter(map(index.__getitem__, names), dtype=np.intp, count=len(names))
+    if live_rows is not None and len(live_rows) == len(names):
+        rows = live_rows
+    else:
+        rows = np.fromiter(map(index.__getitem__, names), dtype=np.intp, count=len(names))
     uav = rows < n_pairs
     k = int(np.count_nonzero(uav))
     if not uav[:k].all():  # then the rest are all UGVs

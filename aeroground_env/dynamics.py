@@ -274,14 +274,26 @@ def wrap_angle(angle: Array) -> Array:
     return np.pi - np.remainder(np.pi - angle, 2.0 * np.pi)
 
 
-def offset_point(pose: Array, offset: float) -> Array:
-    """``eq:NID``: rho_o = (x, y) + o (cos theta, sin theta). pose (N, 3) -> (N, 2)."""
-    return pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+def headings(theta: Array) -> Array:
+    """(cos theta, sin theta) (N, 2) of headings theta (N,), rad: what :func:`offset_point`,
+    :func:`nid_inverse` and :func:`step_ugv` take as ``heading`` where it is known."""
+    return np.stack([np.cos(theta), np.sin(theta)], -1)
 
 
-def nid_inverse(u: Array, theta: Array, offset: float) -> tuple[Array, Array]:
-    """``eq:NID_inv``: offset-point velocity u (N, 2) -> body (v, omega), each (N,)."""
-    c, s = np.cos(theta), np.sin(theta)
+def offset_point(pose: Array, offset: float, heading: Array | None = None) -> Array:
+    """``eq:NID``: rho_o = (x, y) + o (cos theta, sin theta). pose (N, 3) -> (N, 2);
+    ``heading``: ``headings(pose[:, 2])`` (N, 2) if already computed (the same values)."""
+    return pose[:, :2] + offset * (headings(pose[:, 2]) if heading is None else heading)
+
+
+def nid_inverse(u: Array, theta: Array, offset: float,
+                heading: Array | None = None) -> tuple[Array, Array]:
+    """``eq:NID_inv``: offset-point velocity u (N, 2) -> body (v, omega), each (N,);
+    ``heading``: ``headings(theta)`` (N, 2) if already computed (the same values)."""
+    if heading is None:
+        c, s = np.cos(theta), np.sin(theta)
+    else:
+        c, s = heading[:, 0], heading[:, 1]
     return c * u[:, 0] + s * u[:, 1], (-s * u[:, 0] + c * u[:, 1]) / offset
 
 
@@ -298,8 +310,9 @@ def body_velocity(r1: Array, r2: Array, half_track: float) -> tuple[Array, Array
 @dataclass(frozen=True)
 class UgvStep:
     """Result of :func:`step_ugv`: pose (N, 3), body (v, omega) (N,) at the end of the step, wheel
-    speeds (R1, R2) (N,) at the end of the step, and ``saturated`` (N,) bool when any sub-step had
-    to scale the wheel speeds down."""
+    speeds (R1, R2) (N,) at the end of the step, ``saturated`` (N,) bool when any sub-step had
+    to scale the wheel speeds down, and ``heading`` (N, 2) the end pose's (cos theta, sin theta)
+    (:func:`headings`)."""
 
     pose: Array
     v: Array
@@ -307,6 +320,7 @@ class UgvStep:
     r1: Array
     r2: Array
     saturated: Array
+    heading: Array
 
 
 @dataclass(frozen=True, eq=False)
@@ -328,11 +342,11 @@ class UgvPlan:
 
 def _saturated_command(
     u: Array, theta: Array, offset: float, half_track: float, wheel_speed_max: float,
-    omega_max: float,
+    omega_max: float, heading: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """``eq:NID_inv`` then the uniform scale s in (0, 1] that brings both wheels within
     ``wheel_speed_max`` and the yaw rate within ``omega_max``. -> (s v, s omega, s)."""
-    v, omega = nid_inverse(u, theta, offset)
+    v, omega = nid_inverse(u, theta, offset, heading)
     r1, r2 = wheel_speeds(v, omega, half_track)
     peak = np.maximum(np.abs(r1), np.abs(r2))
     scale = np.minimum(1.0, np.minimum(wheel_speed_max / np.maximum(peak, 1e-12),
@@ -350,6 +364,7 @@ def step_ugv(
     omega_max: float,
     dt: float,
     n_substeps: int,
+    heading: Array | None = None,
 ) -> UgvStep:
     """Drive N unicycles for ``dt`` with the offset-point velocity command u (N, 2), world frame.
 
@@ -362,11 +377,12 @@ def step_ugv(
     and sigma = s |u|, ``tan(delta/2)`` decays as ``exp(-sigma t / o)``. Without saturation (the
     default configuration never saturates inside the action box) the offset point moves exactly:
     rho_o += u dt. Commands too slow to saturate at any heading take that closed form for the
-    whole step at once; the others take the sub-steps.
+    whole step at once; the others take the sub-steps. ``heading``: ``headings(pose[:, 2])``
+    (N, 2) if already computed (the same values; the result carries its end pose's).
     """
     limits = dict(offset=offset, half_track=half_track, wheel_speed_max=wheel_speed_max,
                   omega_max=omega_max)
-    rho = offset_point(pose, offset)
+    rho = offset_point(pose, offset, heading)
     theta = pose[:, 2].astype(float)
     speed = np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1])
     heading_u = np.arctan2(u[:, 1], u[:, 0])
@@ -386,10 +402,11 @@ def step_ugv(
             rho[sub], theta[sub], u[sub], speed[sub], heading_u[sub], dt / n_substeps,
             n_substeps, limits)
     theta = wrap_angle(theta)
-    centre = rho - offset * np.stack([np.cos(theta), np.sin(theta)], -1)
-    v, omega, _ = _saturated_command(u, theta, **limits)
+    end = headings(theta)
+    centre = rho - offset * end
+    v, omega, _ = _saturated_command(u, theta, **limits, heading=end)
     r1, r2 = wheel_speeds(v, omega, half_track)
-    return UgvStep(np.column_stack([centre, theta]), v, omega, r1, r2, saturated)
+    return UgvStep(np.column_stack([centre, theta]), v, omega, r1, r2, saturated, end)
 
 
 SATURATION_ROOM = 1.0 - 1e-9

@@ -130,8 +130,8 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self.partner = self._world.partner
         self.last_step: StepTelemetry | None = None
         self._acting = np.zeros(2 * n, dtype=bool)
-        self._info_arrays: EnvInfoArrays | None = None
         self._all_rows = np.arange(2 * config.n_pairs)
+        self._info_arrays: EnvInfoArrays | None = None
         """What builds the last reset's or step's infos (wrappers extend it)."""
         self.np_random, self.np_random_seed = seeding.np_random()
         self._renderer: Any = None
@@ -172,7 +172,7 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     ]:
         self._check_running()
         return self._advance(stack_actions(actions, self.agents, self.agent_index,
-                                           self.config.n_pairs))
+                                           self.config.n_pairs, self.agent_rows))
 
     def step_arrays(
         self, uav: Array, ugv: Array, plan: UgvPlan | None = None
@@ -187,6 +187,14 @@ class AeroGroundEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
         self._check_running()
         return self._advance(array_actions(uav, ugv, self._acting.copy(), self.possible_agents),
                              plan)
+
+    @property
+    def agent_rows(self) -> Array:
+        """The rows (len(agents),) of ``agents`` in ``possible_agents`` (``agent_index``'s
+        values), ascending. Read-only."""
+        rows = self._all_rows if self._acting.all() else np.flatnonzero(self._acting)
+        rows.setflags(write=False)
+        return rows
 
     def _check_running(self) -> None:
         if self._world.tasks is None:

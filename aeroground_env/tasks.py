@@ -14,7 +14,8 @@ Desired positions and velocities are evaluated for all pairs at once at any time
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
@@ -32,6 +33,7 @@ class Tasks:
     rotation of the ellipse, ugv_rate (N,) signed angular rate, the loop starts at home
     (parameter phase pi). UAV loop: uav_waypoints (N, W, 3), uav_tangents (N, W, 3) velocities at
     the waypoints, uav_knots (N, W + 1) cumulative times (uav_knots[:, -1] is the period).
+    The arrays are read-only copies (a task set is never edited: a new episode draws a new one).
     """
 
     home: Array
@@ -42,6 +44,17 @@ class Tasks:
     uav_waypoints: Array
     uav_tangents: Array
     uav_knots: Array
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = np.array(getattr(self, f.name))
+            value.setflags(write=False)
+            object.__setattr__(self, f.name, value)
+
+    @cached_property
+    def ugv_lean_heading(self) -> tuple[Array, Array]:
+        """(cos, sin) (N,) each of ``ugv_lean``, computed once per task set."""
+        return np.cos(self.ugv_lean), np.sin(self.ugv_lean)
 
 
 def cell_centres(config: EnvConfig) -> Array:
@@ -150,9 +163,10 @@ def ugv_setpoint(tasks: Tasks, t: float) -> tuple[Array, Array]:
     """Desired offset-point position and velocity of every UGV at time t. -> (N, 2), (N, 2)."""
     phase = np.pi + tasks.ugv_rate * t
     a, b = tasks.ugv_axes.T
-    c, s = np.cos(tasks.ugv_lean), np.sin(tasks.ugv_lean)
-    ex, ey = a * np.cos(phase), b * np.sin(phase)
-    dx, dy = -a * np.sin(phase) * tasks.ugv_rate, b * np.cos(phase) * tasks.ugv_rate
+    c, s = tasks.ugv_lean_heading
+    cos, sin = np.cos(phase), np.sin(phase)
+    ex, ey = a * cos, b * sin
+    dx, dy = -a * sin * tasks.ugv_rate, b * cos * tasks.ugv_rate
     pos = tasks.ugv_centre + np.column_stack([c * ex - s * ey, s * ex + c * ey])
     vel = np.column_stack([c * dx - s * dy, s * dx + c * dy])
     return pos, vel

@@ -110,6 +110,7 @@ class World:
         self.tasks: tasks.Tasks | None = None
         self.ugv_pose = np.zeros((p, 3))
         self.ugv_v, self.ugv_omega = np.zeros(p), np.zeros(p)
+        self._heading: Array | None = None  # (cos, sin) (P, 2) of ugv_pose's headings, once
         self.quad = dynamics.QuadState.hover(np.zeros((p, 3)))
         self.landed = np.zeros(p, dtype=bool)
         self.dock_offset = np.zeros((p, 3))
@@ -147,6 +148,7 @@ class World:
         heading = np.arctan2(ugv_vel[:, 1], ugv_vel[:, 0])
         centre = ugv_pos - cfg.offset * np.column_stack([np.cos(heading), np.sin(heading)])
         self.ugv_pose[rows] = np.column_stack([centre, heading])
+        self._heading = None
         self.ugv_v[rows] = 0.0
         self.ugv_omega[rows] = 0.0
         uav_pos, _ = tasks.uav_setpoint(new, 0.0)
@@ -198,8 +200,9 @@ class World:
         if plan is not None and plan.matches(self.ugv_pose, u):
             ugv = plan.step
         else:
-            ugv = ugv_step(self.ugv_pose, u, cfg)
+            ugv = ugv_step(self.ugv_pose, u, cfg, self.ugv_heading())
         self.ugv_pose, self.ugv_v, self.ugv_omega = ugv.pose, ugv.v, ugv.omega
+        self._heading = ugv.heading
         self._move_uavs(batch.uav)
         self.steps += 1
         self.t = self.steps * cfg.dt
@@ -271,8 +274,9 @@ class World:
             return self._snapshot
         cfg = self.config
         pose, v, omega = self.ugv_pose[rows], self.ugv_v[rows], self.ugv_omega[rows]
-        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-        centre_vel = v[:, None] * np.column_stack([c, s])
+        heading = self.ugv_heading()[rows]
+        c, s = heading[:, 0], heading[:, 1]
+        centre_vel = v[:, None] * heading
         offset_vel = centre_vel + cfg.offset * omega[:, None] * np.column_stack([-s, c])
         copy = self.copy_of_pair[rows]
         several = self.n_copies > 1 and (whole or len(np.unique(copy)) > 1)
@@ -286,13 +290,22 @@ class World:
         state = WorldState(
             uav_pos=q.pos[rows], uav_vel=q.vel[rows], uav_att=q.att[rows], ugv_pose=pose,
             ugv_vel=centre_vel, ugv_omega=omega,
-            ugv_offset_pos=dynamics.offset_point(pose, cfg.offset), ugv_offset_vel=offset_vel,
+            ugv_offset_pos=dynamics.offset_point(pose, cfg.offset, heading),
+            ugv_offset_vel=offset_vel,
             landed=self.landed[rows], landing_signal=signal, t=t, step=step,
             platform_height=cfg.platform_height, copy_index=index,
         )
         if whole:
             self._snapshot = state
         return state
+
+    def ugv_heading(self) -> Array:
+        """(cos theta, sin theta) (P, 2) of the UGVs' headings (``dynamics.headings``), computed
+        once per state: the step's own, or after a reset at first use. Read-only."""
+        if self._heading is None:
+            self._heading = dynamics.headings(self.ugv_pose[:, 2])
+        self._heading.setflags(write=False)
+        return self._heading
 
     def setpoints(self, rows: Rows = ALL) -> tuple[Array, Array]:
         """Setpoint of every agent's controlled point of the pairs ``rows`` (2Q, 3) and its
@@ -311,7 +324,7 @@ class World:
         if signal.any():  # the landing point gamma above the moving platform
             land = (np.column_stack([pose[:, :2], np.full(q, cfg.platform_height)])
                     + np.array([0.0, 0.0, cfg.gamma]))
-            land_v = np.column_stack([_centre_velocity(pose, v), np.zeros(q)])
+            land_v = np.column_stack([v[:, None] * self.ugv_heading()[rows], np.zeros(q)])
         if signal.all():
             uav_sp, uav_sv = land, land_v
         else:
@@ -319,10 +332,8 @@ class World:
             if signal.any():
                 uav_sp = np.where(signal[:, None], land, uav_sp)
                 uav_sv = np.where(signal[:, None], land_v, uav_sv)
-        h = np.full((q, 1), cfg.platform_height)
-        pos = np.concatenate([uav_sp, np.hstack([ugv_sp, h])])
-        vel = np.concatenate([uav_sv, np.hstack([ugv_sv, np.zeros((q, 1))])])
-        return pos, vel
+        return (_agent_rows(uav_sp, ugv_sp, cfg.platform_height),
+                _agent_rows(uav_sv, ugv_sv, 0.0))
 
     def state_vector(self, copy: int) -> Array:
         """Global state (16N + 2,) of one copy: UAV pos, vel, att; UGV pose, centre velocity,
@@ -330,7 +341,7 @@ class World:
         rows = slice(copy * self.n, (copy + 1) * self.n)
         q = self.quad
         parts = [q.pos[rows], q.vel[rows], q.att[rows], self.ugv_pose[rows],
-                 _centre_velocity(self.ugv_pose[rows], self.ugv_v[rows]),
+                 self.ugv_v[rows, None] * self.ugv_heading()[rows],
                  self.ugv_omega[rows, None], self.landed[rows, None].astype(float)]
         flat = np.concatenate([p.ravel() for p in parts])
         progress = self.steps[copy] / self.config.max_cycles
@@ -363,9 +374,11 @@ class World:
 
     def _move_uavs(self, uav: Array) -> None:
         cfg = self.config
-        flying = ~self.landed
+        flying: Array | slice = ~self.landed
         if not flying.any():
             return
+        if flying.all():  # most steps: the whole arrays, without the masks' gathers
+            flying = ALL
         u = uav[flying] * cfg.v_max
         q = self.quad
         if cfg.uav_model == "kinematic":
@@ -382,10 +395,11 @@ class World:
         """Raise at once if the physics produced a non-finite state (naming the agents and the
         step), instead of letting NaN reach the observations, the k-d trees or a policy."""
         q = self.quad
-        uav = np.isfinite(np.hstack([q.pos, q.vel, q.att, q.att_rate])).all(axis=1)
-        ugv = np.isfinite(self.ugv_pose).all(axis=1)
-        if uav.all() and ugv.all():
+        parts = (q.pos, q.vel, q.att, q.att_rate, self.ugv_pose)
+        if all(np.isfinite(x).all() for x in parts):  # most steps: no row to name
             return
+        uav = np.isfinite(np.hstack(parts[:4])).all(axis=1)
+        ugv = np.isfinite(self.ugv_pose).all(axis=1)
         bad_agents = np.concatenate([np.flatnonzero(~uav), np.flatnonzero(~ugv) + self.n_total])
         bad = [self.agent_name(int(a)) for a in bad_agents[:7]]
         c = int(self.copy_of_agent[bad_agents[0]])
@@ -403,7 +417,7 @@ class World:
             return np.zeros(self.n_total, dtype=bool)
         rel = self.quad.pos - np.column_stack([self.ugv_pose[:, :2],
                                                np.full(self.n_total, cfg.platform_height)])
-        rel_vel = self.quad.vel - np.column_stack([_centre_velocity(self.ugv_pose, self.ugv_v),
+        rel_vel = self.quad.vel - np.column_stack([self.ugv_v[:, None] * self.ugv_heading(),
                                                    np.zeros(self.n_total)])
         ok = (
             signal & ~self.landed
@@ -429,13 +443,13 @@ class World:
         if not docked.any():
             return
         pose = self.ugv_pose[docked]
-        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        c, s = self.ugv_heading()[docked].T
         off = self.dock_offset[docked]
         wx, wy = c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]
         self.quad.pos[docked] = np.column_stack(
             [pose[:, 0] + wx, pose[:, 1] + wy, self.config.platform_height + off[:, 2]]
         )
-        vel = _centre_velocity(pose, self.ugv_v[docked])
+        vel = self.ugv_v[docked, None] * self.ugv_heading()[docked]
         omega = self.ugv_omega[docked]
         self.quad.vel[docked] = np.column_stack(
             [vel[:, 0] - omega * wy, vel[:, 1] + omega * wx, np.zeros(len(omega))]
@@ -447,12 +461,11 @@ class World:
         cfg = self.config
         q = ws.n_pairs
         points = ws.body_points
-        h = np.full((q, 1), cfg.platform_height)
-        control_pos = np.concatenate([ws.uav_pos, np.hstack([ws.ugv_offset_pos, h])])
-        control_vel = np.concatenate([ws.uav_vel, np.hstack([ws.ugv_offset_vel, 0 * h])])
-        body_vel = np.concatenate([ws.uav_vel, np.hstack([ws.ugv_vel, 0 * h])])
-        yaw = np.concatenate([ws.uav_att[:, 2], ws.ugv_pose[:, 2]])
-        heading = np.column_stack([np.cos(yaw), np.sin(yaw)])
+        zero = 0.0 * cfg.platform_height
+        control_pos = _agent_rows(ws.uav_pos, ws.ugv_offset_pos, cfg.platform_height)
+        control_vel = _agent_rows(ws.uav_vel, ws.ugv_offset_vel, zero)
+        body_vel = _agent_rows(ws.uav_vel, ws.ugv_vel, zero)
+        heading = np.concatenate([dynamics.headings(ws.uav_att[:, 2]), self.ugv_heading()[rows]])
         setpoint_pos, setpoint_vel = self.setpoints(rows)
         box = np.zeros((2 * q, 5))
         ub, gb = cfg.uav_box, cfg.ugv_box
@@ -480,10 +493,14 @@ class World:
         return observations.build_observations(inp, neighbours), error
 
 
-def _centre_velocity(pose: Array, v: Array) -> Array:
-    """World-frame velocity (Q, 2) of UGV centres from pose (Q, 3) and speed v (Q,)."""
-    th = pose[:, 2]
-    return v[:, None] * np.column_stack([np.cos(th), np.sin(th)])
+def _agent_rows(uav: Array, ugv: Array, z: float) -> Array:
+    """(2Q, 3) the UAVs' rows ``uav`` (Q, 3), then the UGVs' ``ugv`` (Q, 2) with z ``z``."""
+    q = len(uav)
+    out = np.empty((2 * q, 3))
+    out[:q] = uav
+    out[q:, :2] = ugv
+    out[q:, 2] = z
+    return out
 
 
 def _pair_keys(pairs: Array, n_agents: int) -> Array:
@@ -520,9 +537,11 @@ def _replace_rows(old: tasks.Tasks | None, rows: Array, new: tasks.Tasks,
     return tasks.Tasks(**fields)
 
 
-def ugv_step(pose: Array, u: Array, config: EnvConfig) -> dynamics.UgvStep:
-    """The env's unicycle step of UGVs at ``pose`` (P, 3) under commands u (P, 2) m/s."""
+def ugv_step(pose: Array, u: Array, config: EnvConfig,
+             heading: Array | None = None) -> dynamics.UgvStep:
+    """The env's unicycle step of UGVs at ``pose`` (P, 3) under commands u (P, 2) m/s
+    (``heading``: ``dynamics.headings(pose[:, 2])`` if known)."""
     return dynamics.step_ugv(pose, u, offset=config.offset, half_track=config.half_track,
                              wheel_speed_max=config.wheel_speed_max,
                              omega_max=config.omega_max, dt=config.dt,
-                             n_substeps=config.ugv_substeps)
+                             n_substeps=config.ugv_substeps, heading=heading)

@@ -132,7 +132,7 @@ class CBFShield(AeroGroundWrapper):
         if not base.agents:
             raise RuntimeError("the episode is over (no active agents): call reset()")
         n = base.config.n_pairs
-        batch = stack_actions(actions, base.agents, base.agent_index, n)
+        batch = stack_actions(actions, base.agents, base.agent_index, n, base.agent_rows)
         t0 = time.perf_counter()
         self._refresh()
         filtered = self.shield.filter_actions(batch.uav, batch.ugv)
@@ -233,7 +233,8 @@ class CBFShield(AeroGroundWrapper):
         if self.shield.selection is None:
             raise RuntimeError("call reset() first")
         base = self._base
-        batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs)
+        batch = stack_actions(actions, base.agents, base.agent_index, base.config.n_pairs,
+                              base.agent_rows)
         self._refresh()
         sel, age = self.shield.rows_in_use(deliver=False)
         u_nominal = self.filter.nominal(batch.uav, batch.ugv)

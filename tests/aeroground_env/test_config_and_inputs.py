@@ -208,16 +208,18 @@ def test_the_live_order_fast_path_stacks_as_the_general_one(value) -> None:
     live["uav_1"] = value
     shuffled = dict(reversed(list(live.items())))
     n = env.config.n_pairs
-    assert _live_groups(live, list(live), env.agent_index, n) is not None
-    assert _live_groups(shuffled, list(shuffled), env.agent_index, n) is None
+    assert _live_groups(list(live), env.agent_index, n, None) is not None
+    assert _live_groups(list(shuffled), env.agent_index, n, None) is None
     outcomes = []
-    for actions in (live, shuffled):
+    for actions, rows in ((live, None), (live, env.agent_rows), (shuffled, None),
+                          (shuffled, env.agent_rows)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the complex value's cast, alike on both paths
             try:
-                batch = stack_actions(actions, env.agents, env.agent_index, env.config.n_pairs)
+                batch = stack_actions(actions, env.agents, env.agent_index, env.config.n_pairs,
+                                      rows)
                 outcomes.append((batch.uav.tobytes(), batch.ugv.tobytes(),
                                  batch.clipped.tobytes(), batch.given.tobytes()))
             except ValueError as err:
                 outcomes.append(str(err))
-    assert outcomes[0] == outcomes[1]
+    assert len(set(outcomes)) == 1

@@ -30,6 +30,22 @@ def test_task_paths_stay_in_the_room_and_start_at_home(n: int) -> None:
     np.testing.assert_allclose(p0, task.home, atol=1e-12)
 
 
+def test_a_task_set_is_read_only() -> None:
+    """A task set is never edited (its derived values, e.g. the leans' cos and sin, are kept):
+    its arrays refuse writes, and its caller's arrays stay the caller's."""
+    env = aeroground_env.parallel_env(n_pairs=3)
+    env.reset(seed=0)
+    t = env.unwrapped.tasks
+    with pytest.raises(ValueError, match="read-only"):
+        t.ugv_lean[0] = 1.0
+    lean = np.zeros(3)
+    copy = tasks.Tasks(t.home, t.ugv_centre, t.ugv_axes, lean, t.ugv_rate, t.uav_waypoints,
+                       t.uav_tangents, t.uav_knots)
+    lean[0] = 1.0  # the caller's own array
+    np.testing.assert_array_equal(copy.ugv_lean, np.zeros(3))
+    np.testing.assert_array_equal(copy.ugv_lean_heading, (np.ones(3), np.zeros(3)))
+
+
 def test_task_velocity_is_the_derivative_of_the_position() -> None:
     task = tasks.make_tasks(EnvConfig(n_pairs=9), np.random.default_rng(1))
     for fn in (tasks.ugv_setpoint, tasks.uav_setpoint):
@@ -205,6 +221,45 @@ def test_a_shields_ugv_forecast_is_the_envs_step_and_only_an_exact_one_is_reused
         world.advance(batch, wrong)
         assert world.ugv_pose is not wrong.step.pose
         np.testing.assert_array_equal(world.ugv_pose, ugv_step(pose, u, cfg).pose)
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_the_worlds_ugv_headings_and_agent_rows_are_those_of_its_state(model: str) -> None:
+    """The world computes its UGVs' (cos, sin) once per state (a step's own, or after a reset at
+    first use, shared by the step, the snapshot, the observations and the dockings): at every
+    step of an episode through the signal, dockings and a reset they are the values computed
+    afresh, and a step given them is the step computed without; ``env.agent_rows`` are the
+    agents' rows in ``possible_agents`` as agents finish."""
+    from aeroground_env.dynamics import headings, offset_point, step_ugv
+    from agents import NominalPolicy
+
+    env = aeroground_env.parallel_env(n_pairs=3, uav_model=model, landing_time=1.0,
+                                      max_cycles=120)
+    world, policy = env.unwrapped.world, NominalPolicy(env)
+    obs, _ = env.reset(seed=3)
+    cfg, seen_fewer, seen_docked = world.config, False, False
+    for t in range(200):
+        expected = headings(world.ugv_pose[:, 2])
+        np.testing.assert_array_equal(world.ugv_heading(), expected)
+        ws = world.world_state()
+        np.testing.assert_array_equal(ws.ugv_offset_pos, offset_point(ws.ugv_pose, cfg.offset))
+        np.testing.assert_array_equal(env.agent_rows,
+                                      [env.agent_index[a] for a in env.agents])
+        u = np.random.default_rng(t).uniform(-1, 1, (world.n, 2)) * cfg.v_ugv_max
+        limits = dict(offset=cfg.offset, half_track=cfg.half_track, omega_max=cfg.omega_max,
+                      wheel_speed_max=cfg.wheel_speed_max, dt=cfg.dt, n_substeps=3)
+        given, own = (step_ugv(world.ugv_pose, u, **limits, heading=h)
+                      for h in (world.ugv_heading(), None))
+        for name in ("pose", "v", "omega", "r1", "r2", "saturated", "heading"):
+            np.testing.assert_array_equal(getattr(given, name), getattr(own, name))
+        np.testing.assert_array_equal(own.heading, headings(own.pose[:, 2]))
+        if not env.agents or t == 150:
+            obs, _ = env.reset(seed=t)
+            continue
+        seen_fewer |= len(env.agents) < len(env.possible_agents)
+        seen_docked |= bool(world.landed.any())
+        obs, *_ = env.step(policy.act(obs))
+    assert seen_fewer and seen_docked
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 60])
