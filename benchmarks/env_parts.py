@@ -38,7 +38,7 @@ def main(argv: list[str]) -> None:
     for t in range(50):
         actions = policy.act(obs)
         marks = [time.perf_counter()]
-        batch = stack_actions(actions, env.agents, env.agent_index, n)
+        batch = stack_actions(actions, env.agents, env.agent_index, n, env.agent_rows)
         marks.append(time.perf_counter())
         moved = world.advance(batch)
         marks.append(time.perf_counter())
@@ -70,7 +70,7 @@ def main(argv: list[str]) -> None:
         t0 = time.perf_counter()
         if r % 2:
             acting = env.agents
-            stack_actions(actions, acting, env.agent_index, n)
+            stack_actions(actions, acting, env.agent_index, n, env.agent_rows)
             _ = (dict(zip(acting, matrix, strict=True)),
                  *(dict(zip(acting, zeros.tolist(), strict=True)) for _ in range(3)),
                  dict(zip(acting, env_infos(arrays, rows), strict=True)))

@@ -170,3 +170,20 @@ def test_wrap_angle_range() -> None:
     wrapped = dynamics.wrap_angle(angles)
     assert ((wrapped > -np.pi) & (wrapped <= np.pi)).all()
     np.testing.assert_allclose(np.exp(1j * wrapped), np.exp(1j * angles), atol=1e-12)
+
+
+def test_numpys_cos_and_sin_of_an_angle_do_not_depend_on_its_array() -> None:
+    """The premise of computing each heading's cos and sin once (``World.ugv_heading``,
+    ``dynamics.headings``) with the bits each part computed itself before: NumPy gives an
+    angle's cos and sin the same bits in a contiguous array, a strided column of a pose
+    array, or a short prefix (its SIMD loops' tails)."""
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 4.0, 100.0, 1e4):
+        pose = rng.uniform(-scale, scale, (50_000, 3))
+        column = np.ascontiguousarray(pose[:, 2])
+        for f in (np.cos, np.sin):
+            whole = f(column)
+            np.testing.assert_array_equal(f(pose[:, 2]).view(np.uint64), whole.view(np.uint64))
+            for k in (1, 3, 7, 9, 17):
+                np.testing.assert_array_equal(f(column[:k]).view(np.uint64),
+                                              whole[:k].view(np.uint64))
