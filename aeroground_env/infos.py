@@ -54,23 +54,32 @@ class EnvInfoArrays:
 _NO_CONTACT: dict[str, int] = {"AA": 0, "AG": 0, "GG": 0, "wall": 0}
 """The collision counts of an agent that touched nothing (copied into each info dict)."""
 
+_BLANK: dict[str, Any] = {"collisions": _NO_CONTACT, "cost": 0.0, "clipped": False,
+                          "tracking_error": 0.0, "landed": False, "landing_time": None}
+"""An info dict of an agent that touched nothing, was not clipped and has not landed (copied,
+then its own values written; the keys in :data:`ENV_INFO_KEYS` order)."""
+
 
 def env_infos(arrays: EnvInfoArrays, agents: Sequence[int] | Array) -> list[dict[str, Any]]:
     """The env's info dict of each of ``agents`` (K,) (world rows), built now: a new dict per
     agent (callers may write into them), values Python ``int``, ``float``, ``bool`` or None."""
     rows = np.asarray(agents, dtype=np.intp)
     pairs = rows % len(arrays.landed)
-    times = np.where(np.isnan(arrays.landed_at[pairs]), None, arrays.landed_at[pairs]).tolist()
-    # literals are 5x faster than dict(zip()); most agents touch nothing: their collision
-    # counts are copies of the zeros (a copy of a small dict is cheaper than its literal), the
-    # others' are written below (KINDS order)
-    untouched = _NO_CONTACT.copy
-    infos = [{"collisions": untouched(), "cost": 0.0,
-              "clipped": clipped, "tracking_error": error, "landed": landed,
-              "landing_time": time}
-             for clipped, error, landed, time in zip(
-                 arrays.clipped[rows].tolist(), arrays.tracking_error[rows].tolist(),
-                 arrays.landed[pairs].tolist(), times, strict=True)]
+    # copies of one blank dict share its key table: a quarter faster than 2 000 literals; the
+    # values most agents share stay the blank's, the others are written below
+    blank, untouched = _BLANK.copy, _NO_CONTACT.copy
+    infos = [blank() for _ in range(len(rows))]
+    for info, error in zip(infos, arrays.tracking_error[rows].tolist(), strict=True):
+        info["collisions"] = untouched()
+        info["tracking_error"] = error
+    for k in np.flatnonzero(arrays.clipped[rows]).tolist():
+        infos[k]["clipped"] = True
+    landed_at = arrays.landed_at[pairs]
+    for k in np.flatnonzero(arrays.landed[pairs]).tolist():
+        infos[k]["landed"] = True
+    at = np.flatnonzero(~np.isnan(landed_at))
+    for k, time in zip(at.tolist(), landed_at[at].tolist(), strict=True):
+        infos[k]["landing_time"] = time
     counts = arrays.counts[rows]
     hit = np.flatnonzero(counts.any(axis=1))
     for k, (aa, ag, gg, wall) in zip(hit.tolist(), counts[hit].tolist(), strict=True):

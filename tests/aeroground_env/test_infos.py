@@ -171,3 +171,35 @@ def test_constraint_sets_copy_and_pickle_with_their_uav_block() -> None:
             np.testing.assert_array_equal(clone.ugv.b, rows.ugv.b)
             assert clone.step == rows.step and clone.n_pairs == rows.n_pairs
     copy.deepcopy(shield)
+
+
+def test_env_infos_are_those_of_their_arrays_key_for_key() -> None:
+    """``env_infos`` (copies of one blank dict, then each agent's own values) gives every agent
+    the dict the table of aeroground_env.infos describes, in ENV_INFO_KEYS order, values of
+    the Python types, and dicts of their own (nested ones too): on random arrays with clipped,
+    landed, docked-at and touching agents, for every agent and for a subset in any order."""
+    from aeroground_env.collisions import KINDS
+    from aeroground_env.infos import EnvInfoArrays, env_infos
+
+    rng = np.random.default_rng(5)
+    for trial in range(30):
+        p = int(rng.integers(1, 9))
+        counts = rng.integers(0, 3, (2 * p, len(KINDS))) * (rng.random((2 * p, 1)) < 0.3)
+        landed = rng.random(p) < 0.5
+        landed_at = np.where(landed | (rng.random(p) < 0.1), rng.random(p) * 9, np.nan)
+        arrays = EnvInfoArrays(counts, rng.random(2 * p), rng.random(2 * p) < 0.3, landed,
+                               landed_at)
+        rows = np.arange(2 * p) if trial % 2 else rng.permutation(2 * p)[:max(1, p)]
+        got = env_infos(arrays, rows)
+        for info, r in zip(got, rows.tolist(), strict=True):
+            pair, c = r % p, counts[r].tolist()
+            expected = {"collisions": dict(zip(KINDS, c, strict=True)), "cost": float(sum(c)),
+                        "clipped": bool(arrays.clipped[r]),
+                        "tracking_error": float(arrays.tracking_error[r]),
+                        "landed": bool(landed[pair]),
+                        "landing_time": None if np.isnan(landed_at[pair])
+                        else float(landed_at[pair])}
+            assert list(info) == list(ENV_INFO_KEYS)
+            assert info == expected
+            assert [type(v) for v in info.values()] == [type(v) for v in expected.values()]
+        assert len({id(i) for i in got} | {id(i["collisions"]) for i in got}) == 2 * len(got)
