@@ -14,9 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from aeroground_env.config import EnvConfig
+from aeroground_env.pairs import TreeSource, tree_of
 
 Array = np.ndarray
 
@@ -51,21 +51,23 @@ def candidate_radius(config: EnvConfig) -> float:
 
 
 def detect_contacts(
-    tree: cKDTree, points: Array, docked: Array, config: EnvConfig,
+    tree: TreeSource, points: Array, docked: Array, config: EnvConfig,
     candidates: Array | None = None,
 ) -> Contacts:
     """Find all overlapping bodies.
 
     Parameters
     ----------
-    tree : k-d tree over ``points``.
+    tree : k-d tree over ``points`` (or the function that gives it), queried only without
+        ``candidates``.
     points : (2N, 3) from :func:`body_points`.
     docked : (N,) bool, UAV i sits on UGV i.
     candidates : (P, 2) the pairs i < j within :func:`candidate_radius` (and perhaps a few
         more), if already known (a :class:`~aeroground_env.pairs.PairList`'s): else the tree's.
     """
     n = len(points) // 2
-    pairs = (tree.query_pairs(candidate_radius(config), output_type="ndarray").reshape(-1, 2)
+    pairs = (tree_of(tree).query_pairs(candidate_radius(config),
+                                       output_type="ndarray").reshape(-1, 2)
              if candidates is None else candidates)
     i, j = pairs[:, 0], pairs[:, 1]
     both_uav, both_ugv = j < n, i >= n

@@ -44,11 +44,10 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from aeroground_env import kernels
 from aeroground_env.config import EnvConfig
-from aeroground_env.pairs import NearestList, sort_by_distance
+from aeroground_env.pairs import NearestList, TreeSource, sort_by_distance, tree_of
 from aeroground_env.state import COPY_SPACING
 
 Array = np.ndarray
@@ -256,10 +255,11 @@ class ObservationInputs:
     progress: float | Array
 
 
-def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int,
+def nearest_neighbours(tree: TreeSource, tree_points: Array, partner: Array, k: int,
                        kept: NearestList | None = None, copy_pairs: int | None = None) -> Array:
     """Indices (2N, k) of each agent's k nearest others (itself and its partner excluded), nearest
-    first, -1 where fewer exist. ``tree`` is built over ``tree_points`` (2N, 3) or, in a view of
+    first, -1 where fewer exist. ``tree`` (or the function that gives it, called only where
+    it is queried) is built over ``tree_points`` (2N, 3) or, in a view of
     several copies of a batched world, (2N, 4) (:attr:`WorldState.tree_points`): bodies of other
     copies are never neighbours. ``kept``: a list of candidates kept over steps that gives the
     tree's answer from fewer queries (:class:`~aeroground_env.pairs.NearestList`).
@@ -275,7 +275,7 @@ def nearest_neighbours(tree: cKDTree, tree_points: Array, partner: Array, k: int
         idx = _copy_mates_by_distance(tree_points[:, :3], copy_pairs)
         dist = None
     else:
-        dist, idx = (tree.query(tree_points, k=want) if kept is None
+        dist, idx = (tree_of(tree).query(tree_points, k=want) if kept is None
                      else kept.query(tree, tree_points, want))
         idx, dist = idx.reshape(n, want), dist.reshape(n, want)
     slots = kernels.call(n, "neighbour_slots", idx, dist, partner, k, COPY_SPACING / 2)

@@ -20,6 +20,7 @@ holds are queried again, alone.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,19 @@ Array = np.ndarray
 _TOL = 1e-9
 """Relative widening of the radius in the list's filter: the list answers a superset of what
 the tree's own ``query_pairs(r)`` finds, whatever either rounds at ``r``."""
+
+TreeSource = cKDTree | Callable[[], cKDTree]
+"""A k-d tree, or a function that gives it (e.g. ``lambda: state.body_tree``): the lists build
+it only when they query it (a list built again, points queried again)."""
+
+BRUTE_FORCE_MAX = 16
+"""At most this many points queried again are answered by their distances to every point
+(exact, the tree's distances bit for bit) instead of by the tree, which is then not built."""
+
+
+def tree_of(source: TreeSource) -> cKDTree:
+    """The tree of a :data:`TreeSource`."""
+    return source() if callable(source) else source
 
 
 @dataclass
@@ -66,13 +80,14 @@ class PairList:
         if isinstance(self.shapes, bool) or not isinstance(self.shapes, int) or self.shapes < 1:
             raise ValueError(f"PairList.shapes must be an integer >= 1, got {self.shapes!r}")
 
-    def within(self, tree: cKDTree, points: Array, radius: float) -> Array:
+    def within(self, tree: TreeSource, points: Array, radius: float) -> Array:
         """(K, 2) every pair ``i < j`` of ``points`` (P, k) (those ``tree`` is built over) at
         distance at most ``radius``, perhaps with a few just beyond it (a relative 1e-9): what
         ``tree.query_pairs(radius)`` finds, in the list's order."""
         kept = self._kept.pop(points.shape, None)
         if kept is None or not _covers(kept, points, radius):
-            pairs = tree.query_pairs(radius + self.skin, output_type="ndarray").reshape(-1, 2)
+            pairs = tree_of(tree).query_pairs(radius + self.skin,
+                                              output_type="ndarray").reshape(-1, 2)
             kept = _Kept(np.array(points, dtype=float), radius + self.skin, pairs)
             self.built += 1
         self._kept[points.shape] = kept  # the most recently used last
@@ -97,12 +112,13 @@ def _largest_motion(points: Array, before: Array) -> float:
 @dataclass
 class _Nearest:
     """One kept k-nearest list: the candidates (P, c) of each point (nearest first at the last
-    answer), the distance of the farthest when they were queried (P,) and the odometer then
-    (P,)."""
+    answer), the distance of the farthest when they were queried (P,), the odometer then (P,)
+    and the point then (P, d)."""
 
     candidates: Array
     bound: Array
     odometer: Array
+    at: Array
     last: Array
     """The points of the previous answer (P, d), from which the next step's motion is taken."""
     travelled: float = 0.0
@@ -117,14 +133,16 @@ class NearestList:
     Each point keeps its ``k + spare`` nearest of a tree query and the distance ``r`` of the
     farthest of them. Every step adds the largest motion of any point since the previous step
     to an odometer ``D``; a point ``j`` it did not keep was at least ``r`` away when its list was
-    queried, so it is now at least ``r - 2 (D - D_then)`` away (each of the two moved at most
-    ``D - D_then``). While the point's k-th candidate is nearer than that, its k nearest are
-    among its candidates, in the order of their current distances; the points for which that no
-    longer holds are queried again (only they). A teleport (a reset) is a large motion: every
-    point is queried again. Distances are computed in the tree's own order of operations
-    (squared differences summed coordinate by coordinate, then the square root), so they are the
-    query's bit for bit; among candidates at exactly the same distance the order may differ from
-    the tree's, which leaves it unspecified as well.
+    queried, so it is now at least ``r - m - (D - D_then)`` away, ``m`` the point's own
+    displacement since (``j`` moved at most ``D - D_then``). While the point's k-th candidate is
+    nearer than that, its k nearest are among its candidates, in the order of their current
+    distances; the points for which that no longer holds are queried again (only they: up to
+    :data:`BRUTE_FORCE_MAX` of them by their distances to every point, without the tree, more by
+    the tree). A teleport (a reset) is a large motion: every point is queried again. Distances
+    are computed in the tree's own order of operations (squared differences summed coordinate by
+    coordinate, then the square root), so they are the query's bit for bit; among candidates at
+    exactly the same distance the order may differ from the tree's, which leaves it unspecified
+    as well.
 
     spare : candidates kept beyond k (>= 1): more make each step's sort longer and the queries
         again rarer.
@@ -143,16 +161,17 @@ class NearestList:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"NearestList.{name} must be an integer >= 1, got {value!r}")
 
-    def query(self, tree: cKDTree, points: Array, k: int) -> tuple[Array, Array]:
+    def query(self, tree: TreeSource, points: Array, k: int) -> tuple[Array, Array]:
         """Distances (P, k) and indices (P, k) of the k nearest of each of ``points`` (P, d),
         those ``tree`` is built over (1 <= k <= P), nearest first: ``tree.query(points, k)``."""
         n = len(points)
         c = min(k + self.spare, n)
         kept = self._kept.pop(points.shape, None)
         if kept is None or kept.candidates.shape[1] != c:
-            dist, idx = tree.query(points, k=c)
+            dist, idx = tree_of(tree).query(points, k=c)
+            now = np.array(points, dtype=float)
             kept = _Nearest(idx.reshape(n, c), _bound(dist.reshape(n, c), c, n),
-                            np.zeros(n), np.array(points, dtype=float))
+                            np.zeros(n), now, now)
             self.queried += n
         else:
             kept.travelled += _largest_motion(points, kept.last)
@@ -162,17 +181,45 @@ class NearestList:
             del self._kept[next(iter(self._kept))]
         squared, kept.candidates = sort_by_distance(points, kept.candidates)  # nearly sorted next
         dist = np.sqrt(squared[:, :k])
-        reach = kept.bound - 2.0 * (kept.travelled - kept.odometer)
+        moved = points - kept.at
+        reach = kept.bound - np.sqrt(np.einsum("pd,pd->p", moved, moved)) - (
+            kept.travelled - kept.odometer)
         stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
         if len(stale):
-            again, idx = tree.query(points[stale], k=c)
+            if (len(stale) <= BRUTE_FORCE_MAX and points.shape[1] <= 4
+                    and np.isfinite(points).all()):
+                again, idx = nearest_by_distance(points, stale, c)
+            else:
+                again, idx = tree_of(tree).query(points[stale], k=c)
             again, idx = again.reshape(len(stale), c), idx.reshape(len(stale), c)
             kept.candidates[stale] = idx
             kept.bound[stale] = _bound(again, c, n)
             kept.odometer[stale] = kept.travelled
+            kept.at[stale] = points[stale]
             dist[stale] = again[:, :k]
             self.queried += len(stale)
         return dist, kept.candidates[:, :k].copy()
+
+
+def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Array]:
+    """Distances (R, c) and indices (R, c) of the c nearest of ``points`` (P, d) (finite,
+    d <= 4) to each of ``points[rows]`` (R,), nearest first, from the distances to every
+    point: ``cKDTree(points).query(points[rows], k=c)``'s, the distances bit for bit (squared
+    differences summed coordinate by coordinate, as the tree sums up to four, then the square
+    root). Equal distances come by index; which of several points at the c-th distance are
+    among the c is open, as the tree leaves it."""
+    squared = np.zeros((len(rows), len(points)))
+    for column in points.T:
+        x = np.ascontiguousarray(column, dtype=float)
+        rel = x[None, :] - x[rows, None]
+        rel *= rel
+        squared += rel
+    near = np.argpartition(squared, c - 1, axis=1)[:, :c] if c < len(points) else np.broadcast_to(
+        np.arange(len(points)), squared.shape)
+    near_sq = np.take_along_axis(squared, near, axis=1)
+    order = np.lexsort((near, near_sq), axis=-1)
+    return (np.sqrt(np.take_along_axis(near_sq, order, axis=1)),
+            np.take_along_axis(near, order, axis=1).astype(np.intp))
 
 
 def _bound(dist: Array, c: int, n: int) -> Array:

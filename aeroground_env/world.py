@@ -26,6 +26,7 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from aeroground_env import dynamics, observations, tasks
 from aeroground_env.actions import ActionBatch
@@ -222,7 +223,11 @@ class World:
         cfg = self.config
         rows = ALL if copies is None else self.pair_rows(np.asarray(copies, dtype=np.intp))
         ws = self.world_state(rows)
-        points, tree = ws.body_points, ws.body_tree
+        points = ws.body_points
+
+        def tree() -> cKDTree:  # built only where a list asks for it
+            return ws.body_tree
+
         q = len(points) // 2
         agents = np.arange(2 * q) if copies is None else np.concatenate([rows, rows
                                                                          + self.n_total])
@@ -486,7 +491,7 @@ class World:
             landing_signal=np.tile(ws.landing_signal, 2) if several else ws.landing_signal,
             progress=np.tile(progress, 2) if several else float(progress[0]),
         )
-        neighbours = observations.nearest_neighbours(ws.body_tree, ws.tree_points, partner,
+        neighbours = observations.nearest_neighbours(lambda: ws.body_tree, ws.tree_points, partner,
                                                      cfg.n_neighbors, self._nearest, cfg.n_pairs)
         error = np.linalg.norm(setpoint_pos - control_pos, axis=1)
         error[:q][ws.landed] = 0.0

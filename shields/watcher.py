@@ -664,7 +664,7 @@ class Watcher:
                 i, j = i[same], j[same]
             return i, j
         reach = max(radius[AA], radius[AGO], radius[GG] + 2 * self.env_config.offset)
-        pairs = self._neighbours.within(state.body_tree, state.tree_points, reach)
+        pairs = self._neighbours.within(lambda: state.body_tree, state.tree_points, reach)
         return (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                 np.concatenate([pairs[:, 1], pairs[:, 0]]))
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from aeroground_env.pairs import NearestList, PairList
+from aeroground_env import pairs as pairs_module
+from aeroground_env.pairs import NearestList, PairList, nearest_by_distance
 
 
 def _set(pairs: np.ndarray) -> set[tuple[int, int]]:
@@ -129,3 +130,69 @@ def test_nearest_list_keeps_one_list_per_shape_and_refuses_bad_settings() -> Non
         for bad in (0, -1, 1.5, True):
             with pytest.raises(ValueError, match=name):
                 NearestList(**{name: bad})
+
+
+@pytest.mark.parametrize("dims", [3, 4])
+@pytest.mark.parametrize(("n", "c"), [(1, 1), (5, 5), (40, 12), (300, 12)])
+def test_nearest_by_distance_is_the_trees_query_bit_for_bit(dims: int, n: int, c: int) -> None:
+    """The points queried again without the tree get the tree's answer: the same indices and
+    the same distances bit for bit (3-D points and a batched world's 4-D ones), any rows."""
+    rng = np.random.default_rng(n * dims + c)
+    for trial in range(5):
+        points = rng.uniform(0.0, 15.0, size=(n, dims)) * 10.0 ** rng.integers(-3, 3)
+        if dims == 4:
+            points[:, 3] = rng.integers(0, 3, n) * 1e6
+        rows = rng.choice(n, size=min(n, 1 + trial * 3), replace=False)
+        want_d, want_i = (a.reshape(len(rows), c) for a in cKDTree(points).query(points[rows],
+                                                                                 k=c))
+        got_d, got_i = nearest_by_distance(points, rows, c)
+        np.testing.assert_array_equal(got_i, want_i)
+        np.testing.assert_array_equal(got_d.view(np.uint64), want_d.view(np.uint64))
+
+
+def test_the_lists_build_the_tree_only_when_they_query_it() -> None:
+    """Given the function that gives the tree, the lists call it only to build a list or to
+    query more points again than they answer by distance; a step in which few points may
+    have met a stranger builds no tree, and the answers are still the tree's."""
+    rng = np.random.default_rng(11)
+    points = rng.uniform(0.0, 20.0, size=(400, 3))
+    near, close, built = NearestList(), PairList(skin=0.5), []
+
+    def source(pts: np.ndarray):
+        def tree() -> cKDTree:
+            built.append(len(pts))
+            return cKDTree(pts)
+        return tree
+
+    few_again = 0
+    for step in range(40):
+        points = points + rng.normal(scale=0.01, size=points.shape)
+        before, queried = len(built), near.queried
+        got_d, got_i = near.query(source(points), points, 6)
+        got_pairs = close.within(source(points), points, 1.0)
+        tree = cKDTree(points)
+        want_d, want_i = tree.query(points, k=6)
+        np.testing.assert_array_equal(got_i, want_i)
+        np.testing.assert_array_equal(got_d, want_d)
+        assert _set(got_pairs) >= _set(tree.query_pairs(1.0, output_type="ndarray"))
+        again = near.queried - queried
+        if step and 0 < again <= pairs_module.BRUTE_FORCE_MAX:
+            few_again += 1
+        if step and again <= pairs_module.BRUTE_FORCE_MAX and close.built == 1:
+            assert len(built) == before  # no tree this step
+    assert few_again > 0 and len(built) < 40  # a tree in some steps, not in every one
+
+
+def test_nearest_by_distance_breaks_ties_by_index() -> None:
+    """On a lattice (many exactly equal distances) each row's c nearest are the c smallest
+    distances, ordered by distance, then by index (the tree leaves that order open; this one
+    is fixed); which of the points at the c-th distance are chosen stays open."""
+    grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    rows = np.array([0, 21, 63, 5])
+    dist, idx = nearest_by_distance(grid, rows, 9)
+    for r, d, i in zip(rows, dist, idx, strict=True):
+        squared = ((grid - grid[r]) ** 2).sum(axis=1)
+        np.testing.assert_array_equal(d, np.sqrt(np.sort(squared)[:9]))
+        np.testing.assert_array_equal(d, np.sqrt(squared[i]))
+        assert len(set(i.tolist())) == 9
+        assert all((a, x) < (b, y) for a, b, x, y in zip(d, d[1:], i, i[1:], strict=False))
