@@ -21,7 +21,9 @@ may keep either).
   ``hypot`` stay NumPy's);
 - :func:`candidate_rows` and :func:`urgency`: the rest of ``Watcher.select_data`` between its
   candidate pairs and the packing (the pairs within reach that need a row, the funnel rows,
-  their points; the urgency each is packed by).
+  their points; the urgency each is packed by);
+- :func:`stage_bounds`: :func:`shields.filter.stage_bounds`, a QP stage's hard bounds on u
+  from its box rows, the speed box and the speed cap, and the backup held in them.
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
@@ -801,6 +803,62 @@ def _urgency(own, point, kind, shared, escape, radius, other_speed, docked_speed
     return True
 
 
+def stage_bounds(block: RowBlock, n_box: int, speed: float, cap: Array,
+                 backup: Array) -> tuple[Array, Array, Array]:
+    """:func:`shields.filter.stage_bounds`: a stage's hard bounds on u (M, 3) from the block's
+    ``n_box`` box rows, the speed box and the speed cap (M,), and the backup (M, 3) held in
+    the speed box, in one pass over the agents. -> (lo, hi, held)."""
+    a, b = block.A, block.b
+    _require(_exactly((a, np.float64), (b, np.float64), (cap, np.float64),
+                      (backup, np.float64)) and a.ndim == 3 and a.shape[2] in (2, 3))
+    m, c, d = a.shape
+    _require(b.shape == (m, c) and cap.shape == (m,) and backup.shape == (m, 3)
+             and isinstance(n_box, int) and 0 <= n_box <= c and (m or not n_box)
+             and isinstance(speed, float | int) and not isinstance(speed, bool))
+    grad = a[0, :n_box] if n_box else np.zeros((0, d))
+    axis = np.abs(grad).argmax(axis=1) if n_box else np.zeros(0, dtype=np.intp)
+    sign = grad[np.arange(n_box), axis]
+    lo, hi, held = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    _stage_bounds(_ro(b), _ro(axis.astype(np.intp), np.intp), _ro(sign), d, float(speed),
+                  float(np.sqrt(d)), _ro(cap), _ro(backup), lo, hi, held)
+    return lo, hi, held
+
+
+@_jit
+def _stage_bounds(b, axis, sign, d, speed, sqrt_d, cap, backup, lo, hi,
+                  held):  # pragma: no cover - compiled
+    m, n_box = len(cap), len(axis)
+    for i in range(m):
+        for k in range(3):
+            lo[i, k], hi[i, k] = (-np.inf, np.inf) if k < d else (0.0, 0.0)
+        for j in range(n_box):  # box_bounds: each wall's bound, the tightest per axis and side
+            bound = (-b[i, j]) / sign[j]
+            if sign[j] > 0:
+                lo[i, axis[j]] = _maximum(lo[i, axis[j]], bound)
+            elif sign[j] < 0:
+                hi[i, axis[j]] = _minimum(hi[i, axis[j]], bound)
+        inner = _minimum(speed, cap[i] / sqrt_d)
+        out = False
+        for k in range(3):
+            if k < d:
+                lo_c, hi_c = _maximum(lo[i, k], -inner), _minimum(hi[i, k], inner)
+                if lo_c > hi_c:  # the cap would keep the agent outside a wall's rate
+                    lo_c, hi_c = lo[i, k], hi[i, k]
+                lo[i, k] = _minimum(_maximum(lo_c, -speed), speed)
+                hi[i, k] = _minimum(_maximum(hi_c, -speed), speed)
+                held[i, k] = _minimum(_maximum(backup[i, k], -speed), speed)
+            else:
+                held[i, k] = 0.0
+            if _maximum(lo[i, k] - held[i, k], held[i, k] - hi[i, k]) > 1e-12:
+                out = True
+        if out and np.isfinite(cap[i]):  # bounds that exclude the backup collapse to it
+            for k in range(3):
+                lo[i, k], hi[i, k] = held[i, k], held[i, k]
+        for k in range(3):
+            lo[i, k] = _minimum(lo[i, k], held[i, k])
+            hi[i, k] = _maximum(hi[i, k], held[i, k])
+
+
 def _warm_args() -> tuple:
     """The arguments of :func:`_first_order_rows` for one row: its only signature (the
     quadrotor's kernel takes its agents' velocities after them)."""
@@ -819,7 +877,7 @@ def _warm_args() -> tuple:
 
 def _kernels() -> tuple:
     return (_first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds,
-            _candidate_rows, _urgency)
+            _candidate_rows, _urgency, _stage_bounds)
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -840,7 +898,9 @@ def _all_warm_args() -> tuple[tuple, ...]:
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.int8),
              np.zeros(1, dtype=bool), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))),
             (f3, f3, _ro(np.zeros(1, dtype=np.int8), np.int8), _ro(np.zeros(1, dtype=bool), bool),
-             f3, _ro(np.zeros(6)), _ro(np.zeros(6)), 1.0, 1.0, 1.0, True, True, np.zeros(1)))
+             f3, _ro(np.zeros(6)), _ro(np.zeros(6)), 1.0, 1.0, 1.0, True, True, np.zeros(1)),
+            (_ro(np.zeros((1, 1))), one, _ro(np.ones(1)), 3, 1.0, 1.0, _ro(np.zeros(1)), f3,
+             np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))))
 
 
 def load_cached() -> bool:

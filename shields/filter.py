@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroground_env import kernels
 from aeroground_env.config import EnvConfig
 from aeroground_env.dynamics import UgvPlan
 from aeroground_env.rowwise import row_any, row_count, row_max
@@ -126,7 +127,7 @@ class ShieldFilter:
         cap = sel.data.speed_cap
         ugv_cap = np.minimum(cap, self.platform_caps(state, sel, age))
         ugv = self._stage(sel.ugv, target, fallback, cfg.v_ugv_max, ugv_cap,
-                          np.zeros((n, 3)))
+                          np.zeros((n, 3)), kernel_rows=self.watcher.kernel_rows(2 * n))
         ugv_sol = self._solve(ugv)
         forecast = None
         link = self.config.link
@@ -138,7 +139,8 @@ class ShieldFilter:
         uav_block = self.watcher.uav_rows(state, sel.data, age, link.age_margin, forecast)
         uav = self._stage(uav_block, target, fallback, cfg.v_max, cap,
                           self.backup(state, uav_block.agents),
-                          soft_funnel=not self.watcher.platform_yields(link.age_margin))
+                          soft_funnel=not self.watcher.platform_yields(link.age_margin),
+                          kernel_rows=self.watcher.kernel_rows(2 * n))
         # the rows used, with the speed caps applied (reported as info["shield"]["speed_cap"])
         data = dataclasses.replace(sel.data, speed_cap=ugv_cap) if np.isfinite(
             ugv_cap).any() else sel.data
@@ -247,33 +249,23 @@ class ShieldFilter:
 
     @staticmethod
     def _stage(block: RowBlock, target: Array, fallback: Array, speed: float,
-               cap: Array, backup: Array, soft_funnel: bool = True) -> _Stage:
+               cap: Array, backup: Array, soft_funnel: bool = True,
+               kernel_rows: int = 0) -> _Stage:
         """One kind's batched QP: its box rows become hard bounds on u (with the speed box and
         the speed cap (2P,): capacity's, and for UGVs the platform caps), the other rows
         (pairs, funnel) rows of the QP; columns that are padding for every agent are left out.
         target, fallback (2P, 3); backup (M, 3) the command that meets the block's hard rows
-        (:meth:`_solve`); ``soft_funnel`` False: the funnel's rows are hard too (lemma 6)."""
+        (:meth:`_solve`); ``soft_funnel`` False: the funnel's rows are hard too (lemma 6).
+        ``kernel_rows``: the world size the compiled bounds are asked for
+        (:meth:`Watcher.kernel_rows`; 0: NumPy's)."""
         rows = block.agents
         m, _, d = block.A.shape
         n_box = _n_box(block)
         keep = slice(n_box, max(_last_real_column(block.kind) + 1, n_box))
-        if d == 3:
-            lo, hi = box_bounds(block, speed, cap[rows])
-            held = np.minimum(np.maximum(backup, -speed), speed)
-        else:  # a UGV's plane: the third entry stays 0
-            lo, hi, held = np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3))
-            lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap[rows])
-            held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
-        out = row_any(np.maximum(lo - held, held - hi) > 1e-12)
-        # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
-        # neighbours than its capacity: the backup meets every row, dropped ones included,
-        # lemmas 2, 3, so the agent takes it), or a wall or ceiling whose set the state has
-        # already left (the quadrotor's tube: the bound widens to the backup, so that the pair
-        # rows stay hard; the wall is restored from inside the backup's reach)
-        collapse = np.flatnonzero(out & np.isfinite(cap[rows]))
-        lo[collapse], hi[collapse] = held[collapse], held[collapse]
-        np.minimum(lo, held, out=lo)
-        np.maximum(hi, held, out=hi)
+        bounds = kernels.call(kernel_rows, "stage_bounds", block, n_box, speed, cap[rows],
+                              backup, module="shields.compiled") if kernel_rows else None
+        lo, hi, held = stage_bounds(block, n_box, speed, cap[rows], backup) \
+            if bounds is None else bounds
         if d == 3:
             A = np.ascontiguousarray(block.A[:, keep])
         else:
@@ -389,6 +381,33 @@ class _Stages:
     ugv_sol: QPSolution
     used: ConstraintSet
     plan: UgvPlan | None
+
+
+def stage_bounds(block: RowBlock, n_box: int, speed: float, cap: Array,
+                 backup: Array) -> tuple[Array, Array, Array]:
+    """A stage's hard bounds on u: lo, hi (M, 3) from the block's ``n_box`` box rows, the speed
+    box and the speed cap (M,) (:func:`box_bounds`), and the backup (M, 3) held in the speed
+    box (M, 3); the bounds that exclude it collapse to it where the cap is finite, and all
+    widen to hold it. A UGV block's (d = 2) third entries are 0. -> (lo, hi, held)."""
+    m, _, d = block.A.shape
+    if d == 3:
+        lo, hi = box_bounds(block, speed, cap)
+        held = np.minimum(np.maximum(backup, -speed), speed)
+    else:  # a UGV's plane: the third entry stays 0
+        lo, hi, held = np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3))
+        lo[:, :d], hi[:, :d] = box_bounds(block, speed, cap)
+        held[:, :d] = np.minimum(np.maximum(backup[:, :d], -speed), speed)
+    out = row_any(np.maximum(lo - held, held - hi) > 1e-12)
+    # bounds that exclude the backup: a capacity cap (a fast quadrotor in a crowd of more
+    # neighbours than its capacity: the backup meets every row, dropped ones included,
+    # lemmas 2, 3, so the agent takes it), or a wall or ceiling whose set the state has
+    # already left (the quadrotor's tube: the bound widens to the backup, so that the pair
+    # rows stay hard; the wall is restored from inside the backup's reach)
+    collapse = np.flatnonzero(out & np.isfinite(cap))
+    lo[collapse], hi[collapse] = held[collapse], held[collapse]
+    np.minimum(lo, held, out=lo)
+    np.maximum(hi, held, out=hi)
+    return lo, hi, held
 
 
 def box_bounds(block: RowBlock, speed: float, cap: Array) -> tuple[Array, Array]:

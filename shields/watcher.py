@@ -279,7 +279,7 @@ class Watcher:
         i, j = self._candidates(state, radius, prune)
         reach = np.array([0.0, 0.0, 0.0, radius[AA], radius[AGO], radius[GG]]) if prune \
             else None
-        done = kernels.call(self._kernel_rows(2 * n), "candidate_rows", i, j, landed,
+        done = kernels.call(self.kernel_rows(2 * n), "candidate_rows", i, j, landed,
                             points.point, points.vel, reach, module="shields.compiled")
         agent, other, kind, shared, point, vel, own = (
             done if done is not None else self._candidate_rows(points, i, j, landed, reach))
@@ -289,7 +289,7 @@ class Watcher:
                                                 own[shared], point[shared])
         # most urgent first: the speed up to which a row holds for any command (the funnel: always)
         urgency = None if self.config.class_k is not None else kernels.call(
-            self._kernel_rows(2 * n), "urgency", own, point, kind, shared, escape,
+            self.kernel_rows(2 * n), "urgency", own, point, kind, shared, escape,
             module="shields.compiled", radius=self.radius, other_speed=self.other_speed,
             docked_speed=self.docked_speed, kappa=self.config.kappa, rate=self.rate,
             dynamic=self.dynamic, shared_mode=self.config.pairwise == "shared")
@@ -439,7 +439,7 @@ class Watcher:
         out = np.empty((len(agent), 3))
         args = (self.escape_limits, state, agent[compute], other[compute], own[compute],
                 point[compute])
-        done = kernels.call(self._kernel_rows(n2), "escape_speeds", *args,
+        done = kernels.call(self.kernel_rows(n2), "escape_speeds", *args,
                             module="shields.compiled")
         out[compute] = done if done is not None else split.escape_speeds(*args)
         out[mirrored] = out[found[mirrored]][:, [1, 0, 2]]
@@ -547,11 +547,11 @@ class Watcher:
         is the compiled one (numba is loaded then). False: NumPy's turn (nothing written)."""
         if self.config.class_k is not None or age.take(agents).any():
             return False
-        done = kernels.call(self._kernel_rows(len(data.count)), "pair_rows", self, agents, own,
+        done = kernels.call(self.kernel_rows(len(data.count)), "pair_rows", self, agents, own,
                             own_vel, data, forecast, out, funnel, module="shields.compiled")
         return done is not None
 
-    def _kernel_rows(self, rows: int) -> int:
+    def kernel_rows(self, rows: int) -> int:
         """The world size (agent rows) the shield's compiled kernels are asked for
         (:func:`aeroground_env.kernels.companion_for`): its own, or at least the env kernels'
         smallest where the shield's QP is the compiled one (numba is loaded then)."""
@@ -565,7 +565,7 @@ class Watcher:
         """:func:`shields.constraints.pack`, by the compiled kernel where the rows' kernels
         run (:func:`shields.compiled.pack`, the same arrays)."""
         args = (agent, other, kind, shared, point, vel, escape, urgency, limit, stamp)
-        done = kernels.call(self._kernel_rows(len(limit)), "pack", *args,
+        done = kernels.call(self.kernel_rows(len(limit)), "pack", *args,
                             module="shields.compiled")
         return done if done is not None else constraints.pack(*args)
 
