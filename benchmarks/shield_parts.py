@@ -43,6 +43,7 @@ PARTS: tuple[tuple[str, str, str], ...] = (
     ("filter", "shields.watcher", "Watcher.uav_rows"),
     ("filter", "shields.watcher", "quadrotor_pair_rows"),
     ("filter", "shields.watcher", "first_order_pair_rows"),
+    ("filter", "shields.filter", "ShieldFilter._stage"),
     ("filter", "shields.filter", "ShieldFilter._solve"),
     ("select", "shields.watcher", "Watcher.select_data"),
     ("select", "shields.watcher", "Watcher.escape_speeds"),
