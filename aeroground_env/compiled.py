@@ -7,6 +7,8 @@
   coordinate by coordinate, as the k-d tree sums them);
 - :func:`neighbour_slots`: :func:`aeroground_env.observations.nearest_neighbours`' choice of
   each agent's K neighbours among the nearest it was given;
+- :func:`pairs_within`: the filter of :meth:`aeroground_env.pairs.PairList.within`, the kept
+  pairs within the distance asked (squares summed coordinate by coordinate);
 - :func:`uav_loop`: :func:`aeroground_env.tasks.uav_setpoint`'s Hermite loop after its
   ``np.mod`` (which stays NumPy's);
 - :func:`quadrotor_substeps`: the sub-steps of
@@ -44,6 +46,7 @@ __all__ = [
     "load_cached",
     "neighbour_slots",
     "observations",
+    "pairs_within",
     "quadrotor_substeps",
     "sort_by_distance",
     "uav_loop",
@@ -150,6 +153,19 @@ def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
     _neighbour_slots(_ro(idx, np.intp), _ro(dist if given else np.zeros((1, 1))), given,
                      _ro(partner, np.intp), float(limit), out)
     return out
+
+
+def pairs_within(points: Array, pairs: Array, limit: float) -> Array:
+    """The ``pairs`` (K, 2) of ``points`` (P, d) whose squared distance (summed coordinate by
+    coordinate: :func:`aeroground_env.pairs.pair_squared_distances`) is at most ``limit``, in
+    their order (K', 2)."""
+    _require(isinstance(points, np.ndarray) and points.ndim == 2
+             and points.dtype == np.float64 and isinstance(pairs, np.ndarray)
+             and pairs.ndim == 2 and pairs.shape[1] == 2 and pairs.dtype == np.intp
+             and _indices_below(pairs, len(points)))
+    keep = np.empty(len(pairs), dtype=np.intp)
+    count = _pairs_within(_ro(points), _ro(pairs, np.intp), float(limit), keep)
+    return pairs[keep[:count]]
 
 
 def uav_loop(tau: Array, knots: Array, waypoints: Array, tangents: Array) -> tuple[Array, Array]:
@@ -369,6 +385,21 @@ def _integrate(pos, vel, att, rate, cos, sin, phi_des, th_des, yaw, thrust,
             att[i, d] = att[i, d] + h * rate[i, d]
 
 
+@_jit
+def _pairs_within(points, pairs, limit, keep):  # pragma: no cover - compiled
+    count, d = 0, points.shape[1]
+    for p in range(len(pairs)):
+        i, j = pairs[p, 0], pairs[p, 1]
+        squared = 0.0
+        for k in range(d):
+            rel = points[i, k] - points[j, k]
+            squared += rel * rel
+        if squared <= limit:
+            keep[count] = p
+            count += 1
+    return count
+
+
 @numba.njit(inline="always")
 def _maximum(a, b):  # pragma: no cover - compiled
     """``np.maximum``: NaN from either side, the second on a tie (-0.0 against 0.0)."""
@@ -405,12 +436,14 @@ def _warm_args() -> tuple[tuple, ...]:
             (_ro(one), _ro(np.ones((1, 3))), _ro(np.zeros((1, 2, 3))), _ro(np.zeros((1, 2, 3))),
              f2.copy(), f2.copy()),
             (_ro(rows, np.intp), _ro(np.zeros((1, 1))), True, _ro(np.zeros(1), np.intp), 1.0,
-             rows.copy()))
+             rows.copy()),
+            (_ro(f2), _ro(np.zeros((1, 2), dtype=np.intp), np.intp), 1.0,
+             np.zeros(1, dtype=np.intp)))
 
 
 def _kernels() -> tuple:
     return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop,
-            _neighbour_slots)
+            _neighbour_slots, _pairs_within)
 
 
 def load_cached() -> bool:

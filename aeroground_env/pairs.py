@@ -93,9 +93,23 @@ class PairList:
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:
             del self._kept[next(iter(self._kept))]
-        rel = points.take(kept.pairs[:, 0], axis=0) - points.take(kept.pairs[:, 1], axis=0)
-        near = np.einsum("pd,pd->p", rel, rel) <= (radius * (1.0 + _TOL)) ** 2
-        return kept.pairs[near]
+        limit = (radius * (1.0 + _TOL)) ** 2
+        done = kernels.call(len(points), "pairs_within", points, kept.pairs, limit)
+        if done is not None:  # the same pairs
+            return done
+        return kept.pairs[pair_squared_distances(points, kept.pairs) <= limit]
+
+
+def pair_squared_distances(points: Array, pairs: Array) -> Array:
+    """|points[i] - points[j]|^2 (K,) of ``pairs`` (K, 2) of ``points`` (P, d), summed
+    coordinate by coordinate (the compiled filter's order: the same bits)."""
+    out = np.zeros(len(pairs))
+    for column in points.T:
+        x = np.ascontiguousarray(column, dtype=float)
+        rel = x.take(pairs[:, 0]) - x.take(pairs[:, 1])
+        rel *= rel
+        out += rel
+    return out
 
 
 def _covers(kept: _Kept, points: Array, radius: float) -> bool:

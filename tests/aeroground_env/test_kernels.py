@@ -189,6 +189,46 @@ def test_the_kernels_max_and_min_are_numpys_on_ties_and_nan() -> None:
 
 
 @needs_numba
+@pytest.mark.parametrize(("p", "d"), [(1, 3), (60, 3), (800, 3), (300, 4), (40, 2)])
+def test_pair_filter_kernel_is_numpy_bit_for_bit(monkeypatch, p, d) -> None:
+    """The kept pairs within the distance asked (``PairList.within``'s filter): the same pairs
+    in the same order, on points with signed zeros and every magnitude, pairs exactly at the
+    limit, NaN points, coincident points; and the squared distances summed coordinate by
+    coordinate, as the kernel sums them."""
+    rng = np.random.default_rng(p * d)
+    points = rng.normal(size=(p, d)) * rng.choice([1e-6, 1.0, 1e3], size=(p, 1))
+    points[rng.random((p, d)) < 0.1] = -0.0
+    if p > 3:
+        points[1] = points[0]
+        points[2, 0] = np.nan
+    i, j = np.triu_indices(p, 1)
+    chosen = rng.permutation(len(i))[:4000]
+    kept = np.column_stack([i[chosen], j[chosen]]).astype(np.intp)
+    squared = pairs.pair_squared_distances(points, kept)
+    limits = [0.0, 1.0, float(np.nanmedian(squared)) if len(squared) else 1.0, np.inf]
+    limits += [float(x) for x in rng.choice(squared[np.isfinite(squared)], 3)] \
+        if np.isfinite(squared).any() else []  # pairs exactly at the limit
+    for limit in limits:
+        _use(monkeypatch, "numpy")
+        want = kept[squared <= limit]
+        from aeroground_env import compiled
+
+        got = compiled.pairs_within(points, kept, limit)
+        assert got.dtype == want.dtype
+        np.testing.assert_array_equal(got, want)
+    rel = points[kept[:, 0]] - points[kept[:, 1]]
+    by_hand = np.zeros(len(kept))
+    for k in range(d):
+        by_hand = by_hand + rel[:, k] * rel[:, k]
+    _same(squared, by_hand)
+    finite, kept_list, answers = np.nan_to_num(points), pairs.PairList(skin=0.5), []
+    for which in ("numpy", "compiled"):  # the list's own answer, built once, filtered by each
+        _use(monkeypatch, which)
+        answers.append(kept_list.within(cKDTree(finite), finite, 1.0))
+    np.testing.assert_array_equal(answers[0], answers[1])
+
+
+@needs_numba
 def test_inputs_the_kernels_do_not_take_are_numpys(monkeypatch) -> None:
     """Shapes NumPy broadcasts, indices it refuses, layouts and dtypes it keeps: NumPy answers
     the call (or raises what it raises) and the kernels stay chosen, with no new signature."""
@@ -218,6 +258,7 @@ def test_inputs_the_kernels_do_not_take_are_numpys(monkeypatch) -> None:
             pairs.sort_by_distance(points.astype(np.float32), cand)[0],
             pairs.sort_by_distance(points, cand.astype(np.int32))[1],
             pairs.sort_by_distance(points, np.asfortranarray(cand))[1],
+            pairs.PairList(skin=0.1).within(cKDTree(points), points.astype(np.float32), 1.0),
         ]
         with pytest.raises(IndexError):  # a neighbour that is not there
             observations.build_observations(inp, np.full((n, 2), n, dtype=np.intp))
@@ -354,4 +395,6 @@ def test_the_cache_is_filled_in_the_background_and_loaded_without_compiling(
         "[len(f.signatures) for f in c._kernels()])")
     assert first == ["True"]
     assert second[:3] == ["True", "0", "0"], second
-    assert "".join(second[3:]) == str([1] * 7).replace(" ", "")
+    from aeroground_env import compiled
+
+    assert "".join(second[3:]) == str([1] * len(compiled._kernels())).replace(" ", "")
