@@ -49,10 +49,13 @@ PARTS: tuple[tuple[str, str, str], ...] = (
     ("select", "shields.watcher", "Watcher.escape_speeds"),
     ("select", "shields.constraints", "pack"),
     ("select", "shields.watcher", "Watcher.fresh_rows"),
+    ("pairs", "aeroground_env.pairs", "PairList.within"),
 )
 """(group, module, function or Class.method) of each timed part: the world's two parts, the
 shield's four (what both faces call, :class:`shields.step.ShieldStep`), and parts within the
-filtering and the selection. A module function is timed in the module it is looked up from."""
+filtering and the selection, and the kept pair lists' answers (the env's contacts and the
+Watcher's candidates, summed). A module function is timed in the module it is looked up
+from."""
 
 
 def _wrap(owner: Any, name: str, label: str, times: dict[str, list[float]]) -> Callable[[], None]:
