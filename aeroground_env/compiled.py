@@ -157,7 +157,7 @@ def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
 
 def pairs_within(points: Array, pairs: Array, limit: float) -> Array:
     """The ``pairs`` (K, 2) of ``points`` (P, d) whose squared distance (summed coordinate by
-    coordinate: :func:`aeroground_env.pairs.pair_squared_distances`) is at most ``limit``, in
+    coordinate: :func:`aeroground_env.pairs.squared_distances`) is at most ``limit``, in
     their order (K', 2)."""
     _require(isinstance(points, np.ndarray) and points.ndim == 2
              and points.dtype == np.float64 and isinstance(pairs, np.ndarray)

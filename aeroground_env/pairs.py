@@ -97,19 +97,8 @@ class PairList:
         done = kernels.call(len(points), "pairs_within", points, kept.pairs, limit)
         if done is not None:  # the same pairs
             return done
-        return kept.pairs[pair_squared_distances(points, kept.pairs) <= limit]
-
-
-def pair_squared_distances(points: Array, pairs: Array) -> Array:
-    """|points[i] - points[j]|^2 (K,) of ``pairs`` (K, 2) of ``points`` (P, d), summed
-    coordinate by coordinate (the compiled filter's order: the same bits)."""
-    out = np.zeros(len(pairs))
-    for column in points.T:
-        x = np.ascontiguousarray(column, dtype=float)
-        rel = x.take(pairs[:, 0]) - x.take(pairs[:, 1])
-        rel *= rel
-        out += rel
-    return out
+        squared = squared_distances(points, kept.pairs[:, 1], kept.pairs[:, 0])
+        return kept.pairs[squared <= limit]
 
 
 def _covers(kept: _Kept, points: Array, radius: float) -> bool:
@@ -222,12 +211,7 @@ def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Arra
     differences summed coordinate by coordinate, as the tree sums up to four, then the square
     root). Equal distances come by index; which of several points at the c-th distance are
     among the c is open, as the tree leaves it."""
-    squared = np.zeros((len(rows), len(points)))
-    for column in points.T:
-        x = np.ascontiguousarray(column, dtype=float)
-        rel = x[None, :] - x[rows, None]
-        rel *= rel
-        squared += rel
+    squared = squared_distances(points, np.arange(len(points))[None, :], rows[:, None])
     near = np.argpartition(squared, c - 1, axis=1)[:, :c] if c < len(points) else np.broadcast_to(
         np.arange(len(points)), squared.shape)
     near_sq = np.take_along_axis(squared, near, axis=1)
@@ -255,16 +239,19 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     return row_take(squared, order), row_take(candidates, order)
 
 
-def squared_distances(points: Array, candidates: Array) -> Array:
-    """|points[candidates[i, j]] - points[i]|^2 (P, c), summed coordinate by coordinate as the
-    k-d tree sums them (so that the square roots are its distances, bit for bit)."""
-    # a coordinate at a time, one (P, c) gather each: 1.5-7x faster than one (P, c, d) gather
-    # at P = 2000, c = 12 (the same operations in the same order)
-    out = np.zeros(candidates.shape, dtype=points.dtype)
+def squared_distances(points: Array, candidates: Array, own: Array | None = None) -> Array:
+    """|points[candidates] - points[own]|^2, summed coordinate by coordinate as the k-d tree
+    sums them (so that the square roots are its distances, bit for bit; the compiled filters
+    sum so too), in the points' dtype. ``own`` (broadcast with ``candidates``; None: each row's
+    own point, ``candidates`` (P, c) then): e.g. a pair list's first column against its
+    second."""
+    # a coordinate at a time, one gather each: 1.5-7x faster than one (P, c, d) gather at
+    # P = 2000, c = 12 (the same operations in the same order)
+    own_shape = (len(points), 1) if own is None else np.shape(own)
+    out = np.zeros(np.broadcast_shapes(np.shape(candidates), own_shape), dtype=points.dtype)
     for column in points.T:
         x = np.ascontiguousarray(column)
-        rel = x.take(candidates)
-        rel -= x[:, None]
+        rel = x.take(candidates) - (x[:, None] if own is None else x.take(own))
         rel *= rel
         out += rel
     return out

@@ -204,7 +204,7 @@ def test_pair_filter_kernel_is_numpy_bit_for_bit(monkeypatch, p, d) -> None:
     i, j = np.triu_indices(p, 1)
     chosen = rng.permutation(len(i))[:4000]
     kept = np.column_stack([i[chosen], j[chosen]]).astype(np.intp)
-    squared = pairs.pair_squared_distances(points, kept)
+    squared = pairs.squared_distances(points, kept[:, 1], kept[:, 0])
     limits = [0.0, 1.0, float(np.nanmedian(squared)) if len(squared) else 1.0, np.inf]
     limits += [float(x) for x in rng.choice(squared[np.isfinite(squared)], 3)] \
         if np.isfinite(squared).any() else []  # pairs exactly at the limit
