@@ -23,7 +23,9 @@ may keep either).
   candidate pairs and the packing (the pairs within reach that need a row, the funnel rows,
   their points; the urgency each is packed by);
 - :func:`stage_bounds`: :func:`shields.filter.stage_bounds`, a QP stage's hard bounds on u
-  from its box rows, the speed box and the speed cap, and the backup held in them.
+  from its box rows, the speed box and the speed cap, and the backup held in them;
+- :func:`box_rows`: ``Watcher.write_box_rows``, a block's box rows (the walls' values and
+  gradients, the first-order or the quadrotor's second-order rows).
 
 Only exact operations (+, -, *, /, sqrt, comparisons) in NumPy's order: ``np.einsum``'s
 ``"pd,pd->p"`` over three coordinates sums ``(x0 + x2) + x1`` (its SIMD lanes) and over two
@@ -55,6 +57,7 @@ from shields.constraints import (
     AGC,
     AGC_ROWS,
     AGO,
+    BOX,
     GG,
     RELAX_FUNNEL,
     RELAX_UNSHARED,
@@ -71,7 +74,7 @@ if TYPE_CHECKING:
     from aeroground_env.state import WorldState
     from shields.watcher import Watcher
 
-__all__ = ["Decline", "candidate_rows", "compile_in_background", "einsum_order_holds",
+__all__ = ["Decline", "box_rows", "candidate_rows", "compile_in_background", "einsum_order_holds",
            "escape_speeds", "load_cached", "pack", "pair_rows", "urgency"]
 
 Array = np.ndarray
@@ -859,6 +862,59 @@ def _stage_bounds(b, axis, sign, d, speed, sqrt_d, cap, backup, lo, hi,
             hi[i, k] = _maximum(hi[i, k], held[i, k])
 
 
+def box_rows(watcher: Watcher, own: Array, own_vel: Array, is_uav: bool, second_order: bool,
+             out: RowBlock) -> RowBlock:
+    """``Watcher.write_box_rows``: the box rows of the agents at ``own`` (M, d) moving at
+    ``own_vel`` (M, d) written into the first columns of ``out`` (A, b, h, h_true, kind), the
+    first-order rows of the linear class-K function or (``second_order``) the quadrotor's, in
+    one pass over the agents. -> ``out``. Raises :class:`Decline` for inputs it does not take
+    as they are (then nothing is written)."""
+    walls = watcher.uav_box if is_uav else watcher.ugv_box
+    true = watcher._uav_box_true if is_uav else watcher._ugv_box_true
+    _require(watcher.config.class_k is None and np.ndim(own) == 2 and np.ndim(out.A) == 3)
+    (m, d), n_box = np.shape(own), len(walls.keep)
+    _require(np.shape(own_vel) == (m, d) and np.shape(out.A)[::2] == (m, d)
+             and np.shape(out.A)[1] >= n_box and np.shape(walls.grad) == (n_box, d)
+             and np.shape(true) == (n_box,) and np.shape(walls.lower) == (d,)
+             and np.shape(walls.upper) == (d,) and _indices_below(walls.keep, 2 * d)
+             and _exactly((own, np.float64), (own_vel, np.float64), (out.A, np.float64),
+                          (out.b, np.float64), (out.h, np.float64), (out.h_true, np.float64),
+                          (out.kind, np.int8), (walls.grad, np.float64), (true, np.float64),
+                          (walls.lower, np.float64), (walls.upper, np.float64))
+             and all(x.flags.c_contiguous and x.shape == np.shape(out.A)[:2]
+                     for x in (out.b, out.h, out.h_true, out.kind))
+             and out.A.flags.c_contiguous)
+    _box_rows(_ro(own), _ro(own_vel), _ro(walls.lower), _ro(walls.upper),
+              _ro(walls.keep, np.intp), _ro(walls.grad), _ro(true), bool(second_order),
+              _constants(watcher), out.A, out.b, out.h, out.h_true, out.kind)
+    return out
+
+
+@_jit
+def _box_rows(own, own_vel, lower, upper, keep, grad, true, second_order, c, A, b, h, h_true,
+              kind):  # pragma: no cover - compiled
+    """:func:`box_rows` into the block's arrays: each box row ``j`` is ``upper_k - x_k``
+    (``keep[j] < d``) or ``x_k - lower_k`` of axis ``k = keep[j] % d``; ``h_dot`` sums its
+    gradient's products from +0.0 (``np.einsum``'s: one of them is not a zero)."""
+    m, d = own.shape
+    kappa, two_rate, rate_sq, k_vel = c[_K_KAPPA], c[_K_TWO_RATE], c[_K_RATE_SQUARED], c[_K_KVEL]
+    for i in range(m):
+        for j in range(len(keep)):
+            k = keep[j] % d
+            hv = upper[k] - own[i, k] if keep[j] < d else own[i, k] - lower[k]
+            h_dot = 0.0
+            for e in range(d):
+                A[i, j, e] = grad[j, e]
+                h_dot = h_dot + grad[j, e] * own_vel[i, e]
+            h[i, j] = hv
+            if second_order:
+                b[i, j] = -h_dot + (two_rate * h_dot + rate_sq * hv) / k_vel
+            else:
+                b[i, j] = kappa * hv + 0.0
+            h_true[i, j] = hv + true[j]
+            kind[i, j] = BOX
+
+
 def _warm_args() -> tuple:
     """The arguments of :func:`_first_order_rows` for one row: its only signature (the
     quadrotor's kernel takes its agents' velocities after them)."""
@@ -877,7 +933,7 @@ def _warm_args() -> tuple:
 
 def _kernels() -> tuple:
     return (_first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds,
-            _candidate_rows, _urgency, _stage_bounds)
+            _candidate_rows, _urgency, _stage_bounds, _box_rows)
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -900,7 +956,11 @@ def _all_warm_args() -> tuple[tuple, ...]:
             (f3, f3, _ro(np.zeros(1, dtype=np.int8), np.int8), _ro(np.zeros(1, dtype=bool), bool),
              f3, _ro(np.zeros(6)), _ro(np.zeros(6)), 1.0, 1.0, 1.0, True, True, np.zeros(1)),
             (_ro(np.zeros((1, 1))), one, _ro(np.ones(1)), 3, 1.0, 1.0, _ro(np.zeros(1)), f3,
-             np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))))
+             np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))),
+            (f3, f3, _ro(np.zeros(3)), _ro(np.zeros(3)), one, _ro(np.zeros((1, 3))),
+             _ro(np.zeros(1)), True, _ro(np.zeros(_N_CONSTS)), np.zeros((1, 1, 3)),
+             np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
+             np.zeros((1, 1), dtype=np.int8)))
 
 
 def load_cached() -> bool:

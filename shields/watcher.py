@@ -512,7 +512,7 @@ class Watcher:
         spread = 2**d if (robust and not second_order) else 1
         slots = int(data.count[agents].max(initial=0))  # the most rows any agent has
         out, funnel_columns = self._box_rows(agents, data.overflow[agents], own, own_vel, is_uav,
-                                             second_order, slots * spread)
+                                             second_order, slots * spread, len(data.count))
         if slots == 0:  # box rows only (e.g. UGVs with no UGV near)
             return out
         cfg = self.env_config
@@ -570,19 +570,39 @@ class Watcher:
         return done if done is not None else constraints.pack(*args)
 
     def _box_rows(self, agents: Array, overflow: Array, own: Array, own_vel: Array,
-                  is_uav: bool, second_order: bool, pair_columns: int) -> tuple[RowBlock, slice]:
+                  is_uav: bool, second_order: bool, pair_columns: int,
+                  kernel_rows: int = 0) -> tuple[RowBlock, slice]:
         """The block of ``agents`` (M,) with its box rows written (the first columns), room for
         the funnel's extra rows (UAVs: the columns of the returned slice, then padding) and
-        ``pair_columns`` rows from the data, filled in place. own, own_vel (M, d)."""
+        ``pair_columns`` rows from the data, filled in place. own, own_vel (M, d). The box rows
+        are written by the compiled kernel (:func:`shields.compiled.box_rows`, the same bits)
+        for a world of ``kernel_rows`` agent rows where it runs, else by
+        :meth:`write_box_rows`."""
         m, d = own.shape
-        walls = self.uav_box if is_uav else self.ugv_box
-        box = walls.of(own)
-        n_box = box.h.shape[1]
+        n_box = len((self.uav_box if is_uav else self.ugv_box).keep)
         n_fun = AGC_ROWS - 1 if is_uav else 0  # the funnel's extra columns
         c = n_box + n_fun + pair_columns
         out = RowBlock(agents, np.zeros((m, c, d)), np.zeros((m, c)), np.zeros((m, c)),
                        np.zeros((m, c)), np.zeros((m, c), dtype=np.int8),
                        np.full((m, c), -1, dtype=np.int64), overflow, np.ones((m, c)))
+        if kernels.call(self.kernel_rows(kernel_rows), "box_rows", self, own, own_vel, is_uav,
+                        second_order, out, module="shields.compiled") is None:
+            self.write_box_rows(own, own_vel, is_uav, second_order, out)
+        out.relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
+        return out, slice(n_box, n_box + n_fun)
+
+    def write_box_rows(self, own: Array, own_vel: Array, is_uav: bool, second_order: bool,
+                       out: RowBlock) -> None:
+        """Write the box rows of the agents at ``own`` (M, d) moving at ``own_vel`` (M, d) into
+        the first columns of ``out`` (A, b, h, h_true, kind): the walls' values and gradients
+        (:class:`shields.barriers.BoxBarrier`), the paper's first-order rows ``xi(h) + 0`` or
+        (``second_order``: the quadrotor's UAVs) the second-order rows of a barrier with no
+        curvature, and the values at the env's radii. The NumPy reference of
+        :func:`shields.compiled.box_rows`."""
+        m, d = own.shape
+        walls = self.uav_box if is_uav else self.ugv_box
+        box = walls.of(own)
+        n_box = box.h.shape[1]
         out.A[:, :n_box] = box.grad
         out.h[:, :n_box] = box.h
         if second_order:  # hocbf_offset with no curvature, written out to keep its float order
@@ -594,8 +614,6 @@ class Watcher:
             out.b[:, :n_box] = box.rows(self.xi)[1]
         out.h_true[:, :n_box] = box.h + (self._uav_box_true if is_uav else self._ugv_box_true)
         out.kind[:, :n_box] = BOX
-        out.relax[:, n_box:n_box + n_fun] = RELAX_FUNNEL
-        return out, slice(n_box, n_box + n_fun)
 
     def _pairs(self, agents: Array, own: Array, data: ConstraintData, age: Array,
                age_margin: bool, forecast: StepForecast | None) -> PairSlots:
