@@ -18,7 +18,8 @@ may keep either).
   an insertion sort of each owner's few rows), and the scatter into the slots;
 - :func:`escape_speeds`: :func:`shields.split.escape_speeds`, how fast each agent of a shared
   pair can move apart (its speed box, walls and the funnel's least climb, whose ``exp`` and
-  ``hypot`` stay NumPy's);
+  ``hypot`` stay NumPy's); :func:`pair_escape_speeds`: ``Watcher.escape_speeds``, each pair's
+  once and its reversed row's mirrored;
 - :func:`candidate_rows` and :func:`urgency`: the rest of ``Watcher.select_data`` between its
   candidate pairs and the packing (the pairs within reach that need a row, the funnel rows,
   their points; the urgency each is packed by);
@@ -75,7 +76,7 @@ if TYPE_CHECKING:
     from shields.watcher import Watcher
 
 __all__ = ["Decline", "box_rows", "candidate_rows", "compile_in_background", "einsum_order_holds",
-           "escape_speeds", "load_cached", "pack", "pair_rows", "urgency"]
+           "escape_speeds", "load_cached", "pack", "pair_escape_speeds", "pair_rows", "urgency"]
 
 Array = np.ndarray
 
@@ -608,6 +609,22 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     """:func:`shields.split.escape_speeds` (P, 3), the same bits: the funnel's least climb
     (its ``exp`` and ``hypot``) from NumPy, the rest in one pass over the pairs. Raises
     :class:`Decline` for inputs it does not take as they are."""
+    return _escapes(limits, state, agent, other, own, point, mirror=False)
+
+
+def pair_escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
+                       own: Array, point: Array) -> Array:
+    """``Watcher.escape_speeds`` (P, 3), the same bits: :func:`escape_speeds` of each pair's
+    first order (``agent < other``), and a reversed row of the same kind whose pair has its
+    first order among the rows reads that row's speeds with the two agents' swapped (the
+    first such row by index: NumPy's stable sort). Raises :class:`Decline` for inputs it does
+    not take as they are."""
+    return _escapes(limits, state, agent, other, own, point, mirror=True)
+
+
+def _escapes(limits: EscapeLimits, state: WorldState, agent: Array, other: Array, own: Array,
+             point: Array, mirror: bool) -> Array:
+    """:func:`escape_speeds` (``mirror`` False) or :func:`pair_escape_speeds`."""
     p, n = _vector(agent), state.n_pairs
     _require(einsum_order_holds() and p >= 0 and np.shape(other) == (p,)
              and np.shape(own) == (p, 3) and np.shape(point) == (p, 3)
@@ -622,11 +639,42 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     climb = least_climb(limits, state, limits.kappa)
     bounds = np.array([*limits.uav_box.lower, *limits.uav_box.upper, *limits.ugv_box.lower,
                        -np.inf, *limits.ugv_box.upper, np.inf], dtype=float)
+    agent, other = _ro(agent, np.intp), _ro(other, np.intp)
+    found = np.full(p, -1, dtype=np.intp)
+    if mirror:
+        _mirrors(agent, other, n, found)
     out = np.empty((p, 3))
-    _escape_speeds(_ro(agent, np.intp), _ro(other, np.intp), _ro(own), _ro(point), _ro(climb),
-                   _ro(bounds), n, float(limits.v_max), float(limits.v_ugv_max),
-                   float(limits.kappa), float(CORNER_RATE), out)
+    _escape_speeds(agent, other, _ro(own), _ro(point), _ro(climb), _ro(bounds), n,
+                   float(limits.v_max), float(limits.v_ugv_max), float(limits.kappa),
+                   float(CORNER_RATE), _ro(found, np.intp), out)
     return out
+
+
+@_jit
+def _mirrors(agent, other, n, found):  # pragma: no cover - compiled
+    """Into ``found`` (P,): for each reversed row (``agent > other``, both UAVs or both UGVs)
+    the first row by index of its pair's first order (``agent < other``), -1 for the others:
+    a counting sort of the first orders by agent, then a look through the other's few."""
+    n2 = 2 * n
+    start = np.zeros(n2 + 1, dtype=np.intp)
+    for i in range(len(agent)):
+        if agent[i] < other[i]:
+            start[agent[i] + 1] += 1
+    for a in range(n2):
+        start[a + 1] += start[a]
+    fill = start[:n2].copy()
+    first = np.empty(start[n2], dtype=np.intp)
+    for i in range(len(agent)):
+        if agent[i] < other[i]:
+            first[fill[agent[i]]] = i
+            fill[agent[i]] += 1
+    for i in range(len(agent)):
+        a, o = agent[i], other[i]
+        if a > o and (a < n) == (o < n):
+            for r in range(start[o], start[o + 1]):
+                if other[first[r]] == a:
+                    found[i] = first[r]
+                    break
 
 
 @numba.njit(inline="always")
@@ -663,11 +711,14 @@ def _escape(uav, x0, x1, x2, d0, d1, d2, climb, kappa, floor, b, v_max,
 
 @_jit
 def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max, kappa,
-                   corner, out):  # pragma: no cover - compiled
-    """:func:`escape_speeds` into ``out`` (P, 3)."""
+                   corner, found, out):  # pragma: no cover - compiled
+    """:func:`escape_speeds` into ``out`` (P, 3): each row with ``found`` -1 computed, then
+    each other row the swap of its ``found`` row's (one with ``found`` -1)."""
     b = (bounds[0], bounds[1], bounds[2], bounds[3], bounds[4], bounds[5], bounds[6],
          bounds[7], bounds[8], bounds[9], bounds[10], bounds[11])
     for i in range(len(agent)):
+        if found[i] >= 0:
+            continue
         a0, a1, a2 = own[i, 0] - point[i, 0], own[i, 1] - point[i, 1], own[i, 2] - point[i, 2]
         norm = _maximum(np.sqrt(_dot(a0, a1, a2, a0, a1, a2, 3)), 1e-12)
         a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm
@@ -686,6 +737,10 @@ def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max,
             _escape(uav_j, xj0, xj1, xj2, -a0, -a1, -a2, 0.0, corner, False, b, v_max,
                     v_ugv_max))
         out[i, 2] = _clip_to(1.0 - walls / (v_max if uav_i else v_ugv_max), 0.0, 1.0)
+    for i in range(len(agent)):
+        f = found[i]
+        if f >= 0:
+            out[i, 0], out[i, 1], out[i, 2] = out[f, 1], out[f, 0], out[f, 2]
 
 
 def candidate_rows(i: Array, j: Array, landed: Array, point_table: Array, vel_table: Array,
@@ -933,7 +988,7 @@ def _warm_args() -> tuple:
 
 def _kernels() -> tuple:
     return (_first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds,
-            _candidate_rows, _urgency, _stage_bounds, _box_rows)
+            _candidate_rows, _urgency, _stage_bounds, _box_rows, _mirrors)
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -948,7 +1003,7 @@ def _all_warm_args() -> tuple[tuple, ...]:
     return (args, (*args, _ro(np.zeros((1, 3)))),
             (one, _ro(np.zeros(1)), _ro(np.zeros(1, dtype=np.int64), np.int64), one,
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order,
-            (one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0,
+            (one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0, one,
              np.zeros((1, 3))),
             (one, one, _ro(np.zeros(1, dtype=bool), bool), f3, f3, _ro(np.zeros(6)), True,
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.int8),
@@ -960,7 +1015,8 @@ def _all_warm_args() -> tuple[tuple, ...]:
             (f3, f3, _ro(np.zeros(3)), _ro(np.zeros(3)), one, _ro(np.zeros((1, 3))),
              _ro(np.zeros(1)), True, _ro(np.zeros(_N_CONSTS)), np.zeros((1, 1, 3)),
              np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
-             np.zeros((1, 1), dtype=np.int8)))
+             np.zeros((1, 1), dtype=np.int8)),
+            (one, one, 1, np.zeros(1, dtype=np.intp)))
 
 
 def load_cached() -> bool:

@@ -424,24 +424,25 @@ class Watcher:
         :func:`shields.split.escape_speeds`. Each unordered pair is computed once: where both
         orders are rows (a shared barrier's two agents), the reversed one reads the same speeds
         with the two agents' swapped (what it would compute itself, but for a zero's sign at
-        zero distance). The compiled kernel (:func:`shields.compiled.escape_speeds`) computes
-        the rows where it runs."""
+        zero distance; of a pair's first order given twice, the first row). The compiled
+        kernel (:func:`shields.compiled.pair_escape_speeds`) computes them where it runs."""
         n2 = 2 * state.n_pairs
+        done = kernels.call(self.kernel_rows(n2), "pair_escape_speeds", self.escape_limits,
+                            state, agent, other, own, point, module="shields.compiled")
+        if done is not None:
+            return done
         first = agent < other
         key = np.minimum(agent, other) * n2 + np.maximum(agent, other)
         mine = np.flatnonzero(first)
-        order = mine[np.argsort(key[mine])]
+        order = mine[np.argsort(key[mine], kind="stable")]
         at = np.minimum(np.searchsorted(key[order], key), max(len(order) - 1, 0))
         found = order[at] if len(order) else np.zeros(len(key), dtype=np.intp)
         same_kind = (agent < state.n_pairs) == (other < state.n_pairs)
         mirrored = ~first & same_kind & (key[found] == key) if len(order) else np.zeros_like(first)
         compute = ~mirrored
         out = np.empty((len(agent), 3))
-        args = (self.escape_limits, state, agent[compute], other[compute], own[compute],
-                point[compute])
-        done = kernels.call(self.kernel_rows(n2), "escape_speeds", *args,
-                            module="shields.compiled")
-        out[compute] = done if done is not None else split.escape_speeds(*args)
+        out[compute] = split.escape_speeds(self.escape_limits, state, agent[compute],
+                                           other[compute], own[compute], point[compute])
         out[mirrored] = out[found[mirrored]][:, [1, 0, 2]]
         return out
 

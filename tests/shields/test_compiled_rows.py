@@ -484,6 +484,40 @@ def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> 
     np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
 
 
+def test_the_mirror_is_the_first_row_of_its_pair_with_the_kernel_as_with_numpy(
+        monkeypatch) -> None:
+    """A pair's first order given several times with other points (no Watcher sends that,
+    but the reference says which row a reversed one mirrors: the first by index), reversed
+    rows without their pair, a UAV-UGV pair both ways (no mirror: two kinds), a row against
+    itself and no rows at all: the kernel's bits are NumPy's, and each reversed row is the
+    swap of its pair's first row."""
+    from shields import compiled
+
+    rng = np.random.default_rng(21)
+    cfg = EnvConfig(n_pairs=6, uav_model="dynamic")
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.5)
+    agent = np.array([0, 0, 1, 2, 1, 7, 8, 0, 6, 3, 3, 11, 9], dtype=np.intp)
+    other = np.array([1, 1, 0, 1, 2, 8, 7, 6, 0, 3, 4, 9, 11], dtype=np.intp)
+    own, point = rng.uniform(0.5, 4.0, (2, len(agent), 3))
+    own[agent >= 6, 2] = point[other >= 6, 2] = 0.0
+    out = {}
+    for which in ("numpy", "compiled"):
+        _use(monkeypatch, which)
+        out[which] = watcher.escape_speeds(state, agent, other, own, point)
+    np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
+    got = out["compiled"]
+    for reversed_row, first in ((2, 0), (4, 3), (6, 5), (12, 11)):
+        np.testing.assert_array_equal(got[reversed_row], got[first][[1, 0, 2]])
+    assert not np.array_equal(got[0], got[1])  # other points: the second is its own
+    alone = compiled.escape_speeds(watcher.escape_limits, state, agent, other, own, point)
+    for row in (1, 7, 8, 9, 10):  # a first order, two kinds both ways, itself, no reverse
+        np.testing.assert_array_equal(_bits(got[row]), _bits(alone[row]))
+    empty = np.zeros(0, dtype=np.intp)
+    assert compiled.pair_escape_speeds(watcher.escape_limits, state, empty, empty,
+                                       np.zeros((0, 3)), np.zeros((0, 3))).shape == (0, 3)
+
+
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 @pytest.mark.parametrize("prune", [True, False])
 def test_the_selection_is_numpys_bit_for_bit(monkeypatch, model, prune) -> None:
