@@ -152,7 +152,7 @@ class NearestList:
     shapes : how many point sets of different shapes keep a list each (:class:`PairList`).
     """
 
-    spare: int = 6
+    spare: int = 14
     shapes: int = 2
     queried: int = field(default=0, init=False)
     """How many points were queried so far (for tests and benchmarks)."""
