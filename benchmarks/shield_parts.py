@@ -11,10 +11,12 @@ passes would land in whichever part allocates). Each part is timed by wrapping i
 (:data:`PARTS`; a part inside another is counted in both), the step as a whole too. Prints one
 JSON line: the median ms per step of each part (a part called twice a step, e.g. the QP of
 each agent kind, is summed per step), and the shield's four parts' sum, per step and per
-agent (us). ``--rows-ab``: the steps alternate between the shield's compiled pair rows
-(:mod:`shields.compiled`, where the env's kernels run) and NumPy's, which give the same bits, so
-both see the same episode: the figures of each side by side (``"numpy"``, ``"compiled"``) and
-the ratio of their shields' sums.
+agent (us). ``--rows-ab``: the steps take the shield's compiled pair rows
+(:mod:`shields.compiled`, where the env's kernels run) or NumPy's, which give the same bits, so
+both see the same episode, 50 steps each in a seeded random order (not alternately: taking the
+two step by step in turn gave one side another mix of steps in this release's runs): the
+figures of each side by side (``"numpy"``, ``"compiled"``) and the ratio of their shields'
+sums.
 """
 
 from __future__ import annotations
@@ -137,7 +139,7 @@ def _use_rows(rows: str | None) -> None:
 def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]],
          modes: tuple[str | None, ...]) -> dict[str | None, dict[str, float]]:
     """50 steps (per mode) of the env :func:`main` describes, the parts timed into ``times``:
-    for each of the ``modes`` (:func:`_use_rows`, taken in turn step by step), the median ms per
+    for each of the ``modes`` (:func:`_use_rows`, in a seeded random order), the median ms per
     step of each part that was called."""
     import aeroground_env
     from agents import NominalPolicy
@@ -170,11 +172,13 @@ def _run(n: int, model: str, copies: int | None, times: dict[str, list[float]],
     labels = ["step", *(path for _, _, path in PARTS)]
     # each mode's seconds per step of each part
     per_step: dict[str | None, dict[str, list[float]]] = {m: defaultdict(list) for m in modes}
+    # each mode's 50 steps in a seeded random order (the first 10 x len(modes) steps warm up)
+    order = np.random.default_rng(0).permutation(np.repeat(np.arange(len(modes)), 50))
     enabled = gc.isenabled()
     gc.disable()
     try:
-        for t in range(50 * len(modes)):
-            mode = modes[t % len(modes)]
+        for t, pick in enumerate(order):
+            mode = modes[pick]
             _use_rows(mode)
             before = {k: len(v) for k, v in times.items()}
             step()

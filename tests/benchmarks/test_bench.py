@@ -238,7 +238,7 @@ def test_shield_parts_script_times_the_shields_parts_within_its_step(capsys, cop
 
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
 def test_shield_parts_rows_ab_times_both_rows_on_one_episode(capsys, monkeypatch) -> None:
-    """``--rows-ab``: the steps alternate between NumPy's pair rows and the compiled ones."""
+    """``--rows-ab``: the steps take NumPy's pair rows or the compiled ones, 50 each."""
     import json
 
     from aeroground_env import compiled, kernels
