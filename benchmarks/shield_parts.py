@@ -13,10 +13,9 @@ JSON line: the median ms per step of each part (a part called twice a step, e.g.
 each agent kind, is summed per step), and the shield's four parts' sum, per step and per
 agent (us). ``--rows-ab``: the steps take the shield's compiled pair rows
 (:mod:`shields.compiled`, where the env's kernels run) or NumPy's, which give the same bits, so
-both see the same episode, 50 steps each in a seeded random order (not alternately: taking the
-two step by step in turn gave one side another mix of steps in this release's runs): the
-figures of each side by side (``"numpy"``, ``"compiled"``) and the ratio of their shields'
-sums.
+both see the same episode, 50 steps each in a seeded random order (not alternately: an
+episode's steps are not alike, and alternation gives each side one parity's): the figures of
+each side by side (``"numpy"``, ``"compiled"``) and the ratio of their shields' sums.
 """
 
 from __future__ import annotations
