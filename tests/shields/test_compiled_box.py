@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from aeroground_env import EnvConfig
-from shields import CBFShield, ShieldConfig
+from shields import ShieldConfig
 from shields.barriers import BoxBarrier
 from shields.constraints import RowBlock
 from shields.watcher import Watcher
 from tests.shields.conftest import random_state
-from tests.shields.test_compiled_rows import _bits, _kernels_run_here, _use
+from tests.shields.test_compiled_rows import _bits, _kernels_run_here, nominal_commands
 
 pytestmark = pytest.mark.skipif(not _kernels_run_here(),
                                 reason="numba not installed, or einsum sums in another order")
@@ -127,8 +127,6 @@ def test_the_watcher_takes_the_box_kernel_where_the_rows_kernels_run(monkeypatch
                                                                      model) -> None:
     """The blocks' box rows are the kernel's where the shield's kernels run (both kinds, every
     step), NumPy's where they do not; the episodes' commands are the same bits."""
-    import aeroground_env
-    from agents import NominalPolicy
     from shields import compiled
 
     calls, real = [], compiled.box_rows
@@ -140,17 +138,8 @@ def test_the_watcher_takes_the_box_kernel_where_the_rows_kernels_run(monkeypatch
     monkeypatch.setattr(compiled, "box_rows", counted)
     commands = {}
     for which in ("numpy", "compiled"):
-        _use(monkeypatch, which)
         calls.clear()
-        env = CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model=model,
-                                                    landing_time=1.0, cell_size=2.05,
-                                                    home_jitter=0.0))
-        obs, _ = env.reset(seed=4)
-        policy, out = NominalPolicy(env), []
-        for _ in range(30):
-            obs, *_ = env.step(policy.act(obs))
-            out.append(env.last_report.result.u_safe.copy())
-        commands[which] = np.stack(out)
+        commands[which] = nominal_commands(monkeypatch, model, which)
         if which == "numpy":
             assert not calls
         else:  # each step: the filter's UAV block and the Watcher's UGV block at least

@@ -222,6 +222,22 @@ CROWD = {"landing_time": 1.0, "cell_size": 2.05, "home_jitter": 0.0}
 """The densest start the env accepts, about (docs/safety.md's crowd campaign)."""
 
 
+def nominal_commands(monkeypatch: pytest.MonkeyPatch, model: str, which: str,
+                     steps: int = 30) -> np.ndarray:
+    """The shield's commands (steps, 2N, 3) over a crowded episode of the nominal policy (N = 9,
+    :data:`CROWD`) with ``which`` rows ("numpy" or "compiled", :func:`_use`)."""
+    from agents import NominalPolicy
+
+    _use(monkeypatch, which)
+    env = CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model=model, **CROWD))
+    obs, _ = env.reset(seed=4)
+    policy, out = NominalPolicy(env), []
+    for _ in range(steps):
+        obs, *_ = env.step(policy.act(obs))
+        out.append(env.last_report.result.u_safe.copy())
+    return np.stack(out)
+
+
 def _episode(make, steps: int) -> list[np.ndarray]:
     env = make()
     obs, _ = env.reset(seed=2)

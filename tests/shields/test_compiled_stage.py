@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from aeroground_env import EnvConfig, kernels
-from shields import CBFShield, ShieldConfig
+from shields import ShieldConfig
 from shields.constraints import BOX, PAD, RowBlock
 from shields.filter import _n_box, stage_bounds
 from shields.watcher import Watcher
 from tests.shields.conftest import random_state
-from tests.shields.test_compiled_rows import _bits, _kernels_run_here, _use
+from tests.shields.test_compiled_rows import _bits, _kernels_run_here, nominal_commands
 
 pytestmark = pytest.mark.skipif(not _kernels_run_here(),
                                 reason="numba not installed, or einsum sums in another order")
@@ -124,8 +124,6 @@ def test_the_filter_takes_the_kernel_where_the_rows_kernels_run(monkeypatch, mod
     """The shield's stages use the compiled bounds where the shield's kernels run (every
     stage of an episode: both kinds, each step), NumPy's where they do not; the episodes'
     commands are the same bits."""
-    import aeroground_env
-    from agents import NominalPolicy
     from shields import compiled
 
     calls, real = [], compiled.stage_bounds
@@ -137,17 +135,8 @@ def test_the_filter_takes_the_kernel_where_the_rows_kernels_run(monkeypatch, mod
     monkeypatch.setattr(compiled, "stage_bounds", counted)
     commands = {}
     for which in ("numpy", "compiled"):
-        _use(monkeypatch, which)
         calls.clear()
-        env = CBFShield(aeroground_env.parallel_env(n_pairs=9, uav_model=model,
-                                                    landing_time=1.0, cell_size=2.05,
-                                                    home_jitter=0.0))
-        obs, _ = env.reset(seed=4)
-        policy, out = NominalPolicy(env), []
-        for _ in range(30):
-            obs, *_ = env.step(policy.act(obs))
-            out.append(env.last_report.result.u_safe.copy())
-        commands[which] = np.stack(out)
+        commands[which] = nominal_commands(monkeypatch, model, which)
         assert len(calls) == (0 if which == "numpy" else 60)
     np.testing.assert_array_equal(_bits(commands["numpy"]), _bits(commands["compiled"]))
     assert kernels.MIN_ROWS == 0
