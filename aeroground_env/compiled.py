@@ -5,6 +5,9 @@
 - :func:`sort_by_distance`: each point's candidates by their squared distance, what
   :func:`aeroground_env.pairs.sort_by_distance` gives (a stable sort; the squares summed
   coordinate by coordinate, as the k-d tree sums them);
+- :func:`nearest_by_distance`: :func:`aeroground_env.pairs.nearest_by_distance`, the c nearest
+  of a few points from their distances to every point (the points a kept nearest list queries
+  again, without building the k-d tree);
 - :func:`neighbour_slots`: :func:`aeroground_env.observations.nearest_neighbours`' choice of
   each agent's K neighbours among the nearest it was given;
 - :func:`pairs_within`: the filter of :meth:`aeroground_env.pairs.PairList.within`, the kept
@@ -44,6 +47,7 @@ __all__ = [
     "Decline",
     "compile_in_background",
     "load_cached",
+    "nearest_by_distance",
     "neighbour_slots",
     "observations",
     "pairs_within",
@@ -108,6 +112,21 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     order = np.array(candidates, dtype=np.intp, order="C")
     _sort_by_distance(_ro(points), order, squared)
     return squared, order
+
+
+def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Array]:
+    """:func:`aeroground_env.pairs.nearest_by_distance`: distances (R, c) and indices (R, c) of
+    the c nearest of ``points`` (P, d) (finite) to each of ``points[rows]`` (R,), nearest
+    first, equal distances by index; where several points lie at the c-th distance, the
+    kernel keeps those of the lowest indices (NumPy's ``argpartition`` leaves it open)."""
+    n = len(points)
+    _require(isinstance(points, np.ndarray) and points.ndim == 2
+             and points.dtype == np.float64 and 1 <= c <= n and np.ndim(rows) == 1
+             and _indices_below(rows, n) and bool(np.isfinite(points).all()))
+    squared = np.empty((len(rows), c))
+    found = np.empty((len(rows), c), dtype=np.intp)
+    _nearest_by_distance(_ro(points), _ro(rows, np.intp), squared, found)
+    return squared, found
 
 
 def quadrotor_substeps(state: QuadState, u_cmd: Array, params: QuadrotorParams,
@@ -284,6 +303,46 @@ def _sort_by_distance(points, order, squared):  # pragma: no cover - compiled
 
 
 @_jit
+def _nearest_by_distance(points, rows, dist, found):  # pragma: no cover - compiled
+    """Each row's c nearest (``dist``, ``found`` (R, c)): the squared distances to every point
+    (a coordinate at a time, as the reference sums them), then one pass keeping the c smallest
+    by (distance, index) in order (a point joins only if nearer than the c-th so far: on a tie
+    the lower index, met first, stays), then the square roots."""
+    r_n, c = found.shape
+    p, dims = points.shape
+    columns = np.empty((dims, p))  # each coordinate contiguous, for the distance loop
+    for j in range(p):
+        for d in range(dims):
+            columns[d, j] = points[j, d]
+    squared = np.empty(p)
+    for r in range(r_n):
+        i = rows[r]
+        for d in range(dims):
+            x, column = points[i, d], columns[d]
+            for j in range(p):
+                rel = column[j] - x
+                squared[j] = rel * rel if d == 0 else squared[j] + rel * rel
+        kept, farthest = 0, np.inf
+        for j in range(p):
+            total = squared[j]
+            if kept == c and not total < farthest:
+                continue
+            t = kept if kept < c else c - 1  # full: the c-th makes room
+            while t > 0 and dist[r, t - 1] > total:
+                dist[r, t] = dist[r, t - 1]
+                found[r, t] = found[r, t - 1]
+                t -= 1
+            dist[r, t] = total
+            found[r, t] = j
+            if kept < c:
+                kept += 1
+            if kept == c:
+                farthest = dist[r, c - 1]
+        for s in range(c):
+            dist[r, s] = math.sqrt(dist[r, s])
+
+
+@_jit
 def _neighbour_slots(idx, dist, given, partner, limit, out):  # pragma: no cover - compiled
     n, c = idx.shape
     k = out.shape[1]
@@ -438,12 +497,14 @@ def _warm_args() -> tuple[tuple, ...]:
             (_ro(rows, np.intp), _ro(np.zeros((1, 1))), True, _ro(np.zeros(1), np.intp), 1.0,
              rows.copy()),
             (_ro(f2), _ro(np.zeros((1, 2), dtype=np.intp), np.intp), 1.0,
-             np.zeros(1, dtype=np.intp)))
+             np.zeros(1, dtype=np.intp)),
+            (_ro(f2), _ro(np.zeros(1, dtype=np.intp), np.intp), np.zeros((1, 1)),
+             rows.copy()))
 
 
 def _kernels() -> tuple:
     return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop,
-            _neighbour_slots, _pairs_within)
+            _neighbour_slots, _pairs_within, _nearest_by_distance)
 
 
 def load_cached() -> bool:

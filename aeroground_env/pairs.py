@@ -43,6 +43,11 @@ BRUTE_FORCE_MAX = 16
 """At most this many points queried again are answered by their distances to every point
 (exact, the tree's distances bit for bit) instead of by the tree, which is then not built."""
 
+COMPILED_BRUTE_FORCE_MAX = 64
+""":data:`BRUTE_FORCE_MAX` where the compiled kernels answer (:mod:`aeroground_env.kernels`):
+their pass over every point costs less than building the tree up to about 100 points at
+2 000 points, and more at larger sets (docs/speed.md)."""
+
 
 def tree_of(source: TreeSource) -> cKDTree:
     """The tree of a :data:`TreeSource`."""
@@ -140,12 +145,12 @@ class NearestList:
     displacement since (``j`` moved at most ``D - D_then``). While the point's k-th candidate is
     nearer than that, its k nearest are among its candidates, in the order of their current
     distances; the points for which that no longer holds are queried again (only they: up to
-    :data:`BRUTE_FORCE_MAX` of them by their distances to every point, without the tree, more by
-    the tree). A teleport (a reset) is a large motion: every point is queried again. Distances
-    are computed in the tree's own order of operations (squared differences summed coordinate by
-    coordinate, then the square root), so they are the query's bit for bit; among candidates at
-    exactly the same distance the order may differ from the tree's, which leaves it unspecified
-    as well.
+    :data:`BRUTE_FORCE_MAX` of them, :data:`COMPILED_BRUTE_FORCE_MAX` with the compiled kernels,
+    by their distances to every point, without the tree, more by the tree). A teleport (a
+    reset) is a large motion: every point is queried again. Distances are computed in the
+    tree's own order of operations (squared differences summed coordinate by coordinate, then
+    the square root), so they are the query's bit for bit; among candidates at exactly the same
+    distance the order may differ from the tree's, which leaves it unspecified as well.
 
     spare : candidates kept beyond k (>= 1): more make each step's sort longer and the queries
         again rarer.
@@ -189,8 +194,9 @@ class NearestList:
             kept.travelled - kept.odometer)
         stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
         if len(stale):
-            if (len(stale) <= BRUTE_FORCE_MAX and points.shape[1] <= 4
-                    and np.isfinite(points).all()):
+            most = BRUTE_FORCE_MAX if kernels.compiled_for(n) is None \
+                else COMPILED_BRUTE_FORCE_MAX
+            if len(stale) <= most and points.shape[1] <= 4 and np.isfinite(points).all():
                 again, idx = nearest_by_distance(points, stale, c)
             else:
                 again, idx = tree_of(tree).query(points[stale], k=c)
@@ -210,7 +216,11 @@ def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Arra
     point: ``cKDTree(points).query(points[rows], k=c)``'s, the distances bit for bit (squared
     differences summed coordinate by coordinate, as the tree sums up to four, then the square
     root). Equal distances come by index; which of several points at the c-th distance are
-    among the c is open, as the tree leaves it."""
+    among the c is open, as the tree leaves it (the compiled kernel, which large sets take
+    where :mod:`aeroground_env.kernels` chose it, keeps the lowest indices)."""
+    done = kernels.call(len(points), "nearest_by_distance", points, rows, c)
+    if done is not None:
+        return done
     squared = squared_distances(points, np.arange(len(points))[None, :], rows[:, None])
     near = np.argpartition(squared, c - 1, axis=1)[:, :c] if c < len(points) else np.broadcast_to(
         np.arange(len(points)), squared.shape)

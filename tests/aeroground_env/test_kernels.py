@@ -229,6 +229,98 @@ def test_pair_filter_kernel_is_numpy_bit_for_bit(monkeypatch, p, d) -> None:
 
 
 @needs_numba
+@pytest.mark.parametrize(("p", "d"), [(1, 3), (9, 2), (300, 3), (500, 4)])
+def test_brute_force_kernel_is_numpy_but_for_which_tie_at_the_last_place(monkeypatch, p,
+                                                                           d) -> None:
+    """The c nearest of a few points from their distances to every point
+    (``pairs.nearest_by_distance``): NumPy's distances bit for bit and its indices, on every
+    magnitude, coincident points, a batched world's 4-D points (other copies a million metres
+    off, so many distances tie), every c up to all the points; indices may differ only among
+    points exactly at the c-th distance, which NumPy's ``argpartition`` leaves open."""
+    from aeroground_env import compiled
+
+    rng = np.random.default_rng(p * d)
+    for trial in range(6):
+        points = rng.uniform(0.0, 15.0, size=(p, d)) * 10.0 ** rng.integers(-3, 3)
+        if d == 4:
+            points[:, 3] = rng.integers(0, 3, p) * 1e6
+        if p > 3:
+            points[1] = points[0]
+        rows = rng.choice(p, size=min(p, 1 + 13 * trial), replace=False)
+        c = int(rng.integers(1, p + 1)) if trial else p
+        _use(monkeypatch, "numpy")
+        want_d, want_i = pairs.nearest_by_distance(points, rows, c)
+        got_d, got_i = compiled.nearest_by_distance(points, rows, c)
+        _same(got_d, want_d)
+        assert got_i.dtype == want_i.dtype == np.intp
+        differ = got_i != want_i
+        np.testing.assert_array_equal(want_d[differ], np.broadcast_to(want_d[:, -1:],
+                                                                      want_d.shape)[differ])
+        assert all(len(set(row)) == c for row in got_i.tolist())
+
+
+@needs_numba
+def test_brute_force_kernel_keeps_the_lowest_indices_on_a_lattice() -> None:
+    """On a lattice (many exactly equal distances) the kernel's c nearest are the first c of
+    every point by (distance, index), the c-th place's tie included; and it declines points
+    that are not finite (the lists take the tree then) and a c beyond the points."""
+    from aeroground_env import compiled
+
+    grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    rows = np.array([0, 21, 63, 5, 21])
+    for c in (1, 2, 7, 9, 27, 64):
+        dist, idx = compiled.nearest_by_distance(grid, rows, c)
+        for r, d, i in zip(rows, dist, idx, strict=True):
+            squared = pairs.squared_distances(grid, np.arange(64)[None, :], np.array([[r]]))[0]
+            first = np.lexsort((np.arange(64), squared))[:c]
+            np.testing.assert_array_equal(i, first)
+            _same(d, np.sqrt(squared[first]))
+    bad = grid.copy()
+    bad[3, 1] = np.nan
+    for args in ((bad, rows, 4), (grid, rows, 65), (grid, rows, 0), (grid, rows + 64, 4)):
+        with pytest.raises(compiled.Decline):
+            compiled.nearest_by_distance(*args)
+
+
+@needs_numba
+def test_nearest_list_with_the_kernels_queries_more_points_without_the_tree(
+        monkeypatch) -> None:
+    """With the compiled kernels a kept nearest list answers up to
+    ``COMPILED_BRUTE_FORCE_MAX`` points queried again without building the tree (NumPy's
+    answer, BRUTE_FORCE_MAX), and its answers stay the tree's."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(0.0, 20.0, size=(600, 3))
+    built: list[int] = []
+
+    def source(pts: np.ndarray):
+        def tree() -> cKDTree:
+            built.append(len(pts))
+            return cKDTree(pts)
+        return tree
+
+    seen = {"numpy": set(), "compiled": set()}
+    for which in ("numpy", "compiled"):
+        _use(monkeypatch, which)
+        near, walk = pairs.NearestList(), np.random.default_rng(6)
+        moved = points
+        for step in range(40):
+            moved = moved + walk.normal(scale=0.02, size=points.shape)
+            before, queried = len(built), near.queried
+            got_d, got_i = near.query(source(moved), moved, 6)
+            want_d, want_i = cKDTree(moved).query(moved, k=6)
+            np.testing.assert_array_equal(got_i, want_i)
+            _same(got_d, want_d)
+            again = near.queried - queried
+            if step:
+                seen[which].add((again, len(built) > before))
+    assert any(pairs.BRUTE_FORCE_MAX < a <= pairs.COMPILED_BRUTE_FORCE_MAX and not tree
+               for a, tree in seen["compiled"])
+    assert all(tree == (a > pairs.BRUTE_FORCE_MAX) for a, tree in seen["numpy"] if a)
+    assert all(tree == (a > pairs.COMPILED_BRUTE_FORCE_MAX) for a, tree in seen["compiled"]
+               if a)
+
+
+@needs_numba
 def test_inputs_the_kernels_do_not_take_are_numpys(monkeypatch) -> None:
     """Shapes NumPy broadcasts, indices it refuses, layouts and dtypes it keeps: NumPy answers
     the call (or raises what it raises) and the kernels stay chosen, with no new signature."""
