@@ -5,6 +5,9 @@
 - :func:`sort_by_distance`: each point's candidates by their squared distance, what
   :func:`aeroground_env.pairs.sort_by_distance` gives (a stable sort; the squares summed
   coordinate by coordinate, as the k-d tree sums them);
+- :func:`nearest_step`: :func:`aeroground_env.pairs.nearest_step`, a kept nearest list's step
+  (the odometer, the sort of :func:`sort_by_distance`, the distances, the points to query
+  again) in one pass;
 - :func:`nearest_by_distance`: :func:`aeroground_env.pairs.nearest_by_distance`, the c nearest
   of a few points from their distances to every point (the points a kept nearest list queries
   again, without building the k-d tree);
@@ -42,12 +45,14 @@ from aeroground_env.config import QuadrotorParams
 from aeroground_env.dynamics import QuadState
 from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
+from aeroground_env.pairs import _TOL as _NEAREST_TOL
 
 __all__ = [
     "Decline",
     "compile_in_background",
     "load_cached",
     "nearest_by_distance",
+    "nearest_step",
     "neighbour_slots",
     "observations",
     "pairs_within",
@@ -112,6 +117,25 @@ def sort_by_distance(points: Array, candidates: Array) -> tuple[Array, Array]:
     order = np.array(candidates, dtype=np.intp, order="C")
     _sort_by_distance(_ro(points), order, squared)
     return squared, order
+
+
+def nearest_step(points: Array, last: Array | None, at: Array, bound: Array, odometer: Array,
+                 travelled: float, candidates: Array, k: int) -> tuple[float, Array, Array, Array]:
+    """:func:`aeroground_env.pairs.nearest_step`: -> (travelled, the candidates (P, c) by
+    distance, the distances (P, k) of the first k, the points (S,) to query again)."""
+    n, c = np.shape(candidates)
+    moved = last is not None
+    _require(isinstance(points, np.ndarray) and points.ndim == 2
+             and points.dtype == np.float64 and 1 <= k <= c
+             and all(_rows_of(n, x, points.shape[1]) for x in (at, *((last,) if moved else ())))
+             and _rows_of(n, bound) and _rows_of(n, odometer)
+             and np.asarray(candidates).dtype == np.intp and _indices_below(candidates, n))
+    order = np.array(candidates, dtype=np.intp, order="C")
+    dist, stale = np.empty((n, k)), np.empty(n, dtype=np.intp)
+    travelled, count = _nearest_step(_ro(points), _ro(last if moved else points), moved,
+                                     _ro(at), _ro(bound), _ro(odometer), float(travelled),
+                                     1.0 - _NEAREST_TOL, order, dist, stale)
+    return travelled, order, dist, stale[:count]
 
 
 def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Array]:
@@ -300,6 +324,40 @@ def _sort_by_distance(points, order, squared):  # pragma: no cover - compiled
                 t -= 1
             squared[i, t] = total
             order[i, t] = j
+
+
+@_jit
+def _nearest_step(points, last, moved, at, bound, odometer, travelled, shrink, order, dist,
+                  stale):  # pragma: no cover - compiled
+    """The odometer's new reading (plus the largest motion since ``last`` where ``moved``),
+    each row's candidates sorted (:func:`_sort_by_distance`), the square roots of the first k,
+    and the rows not nearer than their reach times ``shrink``. -> (travelled, stale rows)."""
+    p, dims = points.shape
+    k = dist.shape[1]
+    if moved:
+        largest = 0.0
+        for i in range(p):
+            total = 0.0
+            for d in range(dims):
+                r = points[i, d] - last[i, d]
+                total = r * r if d == 0 else total + r * r
+            largest = _maximum(total, largest)  # NaN from either side, as NumPy's max
+        travelled = travelled + math.sqrt(largest)
+    squared = np.empty(order.shape)
+    _sort_by_distance(points, order, squared)
+    count = 0
+    for i in range(p):
+        for s in range(k):
+            dist[i, s] = math.sqrt(squared[i, s])
+        total = 0.0
+        for d in range(dims):
+            r = points[i, d] - at[i, d]
+            total = r * r if d == 0 else total + r * r
+        reach = bound[i] - math.sqrt(total) - (travelled - odometer[i])
+        if not dist[i, k - 1] < reach * shrink:
+            stale[count] = i
+            count += 1
+    return travelled, count
 
 
 @_jit
@@ -499,12 +557,14 @@ def _warm_args() -> tuple[tuple, ...]:
             (_ro(f2), _ro(np.zeros((1, 2), dtype=np.intp), np.intp), 1.0,
              np.zeros(1, dtype=np.intp)),
             (_ro(f2), _ro(np.zeros(1, dtype=np.intp), np.intp), np.zeros((1, 1)),
-             rows.copy()))
+             rows.copy()),
+            (_ro(f2), _ro(f2), True, _ro(f2), _ro(one), _ro(one), 0.0, 1.0, rows.copy(),
+             np.zeros((1, 1)), np.zeros(1, dtype=np.intp)))
 
 
 def _kernels() -> tuple:
     return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop,
-            _neighbour_slots, _pairs_within, _nearest_by_distance)
+            _neighbour_slots, _pairs_within, _nearest_by_distance, _nearest_step)
 
 
 def load_cached() -> bool:

@@ -113,8 +113,18 @@ def _covers(kept: _Kept, points: Array, radius: float) -> bool:
 
 def _largest_motion(points: Array, before: Array) -> float:
     """The largest distance any of ``points`` (P, d) moved from ``before`` (P, d)."""
+    return float(np.sqrt(_squared_motion(points, before).max(initial=0.0)))
+
+
+def _squared_motion(points: Array, before: Array) -> Array:
+    """|points - before|^2 (P,) of ``points`` and ``before`` (P, d), summed coordinate by
+    coordinate (as the compiled kernel sums it; ``einsum``'s order depends on the machine's
+    vector width)."""
     moved = points - before
-    return float(np.sqrt(np.einsum("pd,pd->p", moved, moved).max(initial=0.0)))
+    out = moved[:, 0] * moved[:, 0]
+    for k in range(1, moved.shape[1]):
+        out += moved[:, k] * moved[:, k]
+    return out
 
 
 @dataclass
@@ -181,18 +191,14 @@ class NearestList:
             kept = _Nearest(idx.reshape(n, c), _bound(dist.reshape(n, c), c, n),
                             np.zeros(n), now, now)
             self.queried += n
+            last = None
         else:
-            kept.travelled += _largest_motion(points, kept.last)
-            kept.last = np.array(points, dtype=float)
+            last, kept.last = kept.last, np.array(points, dtype=float)
         self._kept[points.shape] = kept  # the most recently used last
         while len(self._kept) > self.shapes:
             del self._kept[next(iter(self._kept))]
-        squared, kept.candidates = sort_by_distance(points, kept.candidates)  # nearly sorted next
-        dist = np.sqrt(squared[:, :k])
-        moved = points - kept.at
-        reach = kept.bound - np.sqrt(np.einsum("pd,pd->p", moved, moved)) - (
-            kept.travelled - kept.odometer)
-        stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
+        kept.travelled, kept.candidates, dist, stale = nearest_step(
+            points, last, kept.at, kept.bound, kept.odometer, kept.travelled, kept.candidates, k)
         if len(stale):
             most = BRUTE_FORCE_MAX if kernels.compiled_for(n) is None \
                 else COMPILED_BRUTE_FORCE_MAX
@@ -208,6 +214,30 @@ class NearestList:
             dist[stale] = again[:, :k]
             self.queried += len(stale)
         return dist, kept.candidates[:, :k].copy()
+
+
+def nearest_step(points: Array, last: Array | None, at: Array, bound: Array, odometer: Array,
+                 travelled: float, candidates: Array, k: int) -> tuple[float, Array, Array, Array]:
+    """One step of a kept nearest list (:class:`NearestList`) at ``points`` (P, d): the odometer
+    ``travelled`` plus the largest motion of any point since ``last`` (P, d) (None: the list
+    was just queried), each point's ``candidates`` (P, c) by distance (a stable sort), the
+    distances (P, k) of the first k, and the points (S,) whose k nearest may no longer be
+    among their candidates: not nearer than their reach ``bound - |point - at| - (travelled -
+    odometer)`` (bound, odometer (P,), at (P, d): the farthest candidate, the odometer and the
+    point at each one's query), shrunk by the list's tolerance. -> (travelled, candidates,
+    distances, stale). Large sets take the compiled kernel where :mod:`aeroground_env.kernels`
+    chose it (the same values)."""
+    done = kernels.call(len(points), "nearest_step", points, last, at, bound, odometer,
+                        travelled, candidates, k)
+    if done is not None:
+        return done
+    if last is not None:
+        travelled += _largest_motion(points, last)
+    squared, candidates = sort_by_distance(points, candidates)  # nearly sorted the next step
+    dist = np.sqrt(squared[:, :k])
+    reach = bound - np.sqrt(_squared_motion(points, at)) - (travelled - odometer)
+    stale = np.flatnonzero(~(dist[:, -1] < reach * (1.0 - _TOL)))
+    return travelled, candidates, dist, stale
 
 
 def nearest_by_distance(points: Array, rows: Array, c: int) -> tuple[Array, Array]:

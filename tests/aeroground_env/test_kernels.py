@@ -260,6 +260,41 @@ def test_brute_force_kernel_is_numpy_but_for_which_tie_at_the_last_place(monkeyp
 
 
 @needs_numba
+@pytest.mark.parametrize(("p", "c", "d"), [(1, 1, 3), (40, 12, 3), (300, 20, 4), (9, 9, 2)])
+def test_nearest_step_kernel_is_numpy_bit_for_bit(monkeypatch, p, c, d) -> None:
+    """A kept nearest list's step (``pairs.nearest_step``): the odometer's reading, the sorted
+    candidates, the distances and the points to query again, NumPy's bit for bit: with and
+    without the motion since the last step, reaches near the tolerance, every magnitude, a
+    NaN point (the odometer NaN, every point stale, as NumPy's max propagates it)."""
+    from aeroground_env import compiled
+
+    rng = np.random.default_rng(p * c + d)
+    for trial in range(6):
+        points = rng.normal(size=(p, d)) * 10.0 ** rng.integers(-3, 3)
+        at = points + rng.normal(size=(p, d)) * 1e-2
+        last = None if trial % 3 == 0 else points + rng.normal(size=(p, d)) * 1e-2
+        candidates = rng.integers(0, p, size=(p, c)).astype(np.intp)
+        squared = pairs.squared_distances(points, candidates)
+        bound = np.sqrt(squared.max(axis=1)) + rng.choice([-1e-9, 0.0, 1e-3, 1.0], size=p)
+        odometer = rng.uniform(0.0, 1e-2, p)
+        if trial == 5 and p > 1:
+            points[p // 2, 0] = np.nan
+        k = int(rng.integers(1, c + 1))
+        _use(monkeypatch, "numpy")
+        want = pairs.nearest_step(points, last, at, bound, odometer, 0.01 * trial,
+                                  candidates.copy(), k)
+        got = compiled.nearest_step(points, last, at, bound, odometer, 0.01 * trial,
+                                    candidates.copy(), k)
+        _same(np.array([got[0]]), np.array([want[0]]), "travelled")
+        np.testing.assert_array_equal(got[1], want[1])
+        _same(got[2], want[2], "distances")
+        np.testing.assert_array_equal(got[3], want[3])
+        assert got[3].dtype == want[3].dtype == np.intp
+        if trial == 5 and p > 1 and last is not None:
+            assert np.isnan(got[0]) and len(got[3]) == p
+
+
+@needs_numba
 def test_brute_force_kernel_keeps_the_lowest_indices_on_a_lattice() -> None:
     """On a lattice (many exactly equal distances) the kernel's c nearest are the first c of
     every point by (distance, index), the c-th place's tie included; and it declines points
