@@ -76,7 +76,8 @@ if TYPE_CHECKING:
     from shields.watcher import Watcher
 
 __all__ = ["Decline", "box_rows", "candidate_rows", "compile_in_background", "einsum_order_holds",
-           "escape_speeds", "load_cached", "pack", "pair_escape_speeds", "pair_rows", "urgency"]
+           "escape_speeds", "load_cached", "pack", "pair_escape_speeds", "pair_rows",
+           "shared_escape_speeds", "urgency"]
 
 Array = np.ndarray
 
@@ -612,6 +613,16 @@ def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: 
     return _escapes(limits, state, agent, other, own, point, mirror=False)
 
 
+def shared_escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
+                         own: Array, point: Array, shared: Array) -> Array:
+    """``Watcher.shared_escape_speeds`` (P, 3), the same bits: :func:`pair_escape_speeds` of the
+    rows ``shared`` (P,) bool marks, read where they lie, and zeros at the others. Raises
+    :class:`Decline` for inputs it does not take as they are."""
+    _require(isinstance(shared, np.ndarray) and shared.dtype == np.bool_
+             and shared.shape == np.shape(agent))
+    return _escapes(limits, state, agent, other, own, point, mirror=True, shared=shared)
+
+
 def pair_escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
                        own: Array, point: Array) -> Array:
     """``Watcher.escape_speeds`` (P, 3), the same bits: :func:`escape_speeds` of each pair's
@@ -623,56 +634,64 @@ def pair_escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, ot
 
 
 def _escapes(limits: EscapeLimits, state: WorldState, agent: Array, other: Array, own: Array,
-             point: Array, mirror: bool) -> Array:
-    """:func:`escape_speeds` (``mirror`` False) or :func:`pair_escape_speeds`."""
+             point: Array, mirror: bool, shared: Array | None = None) -> Array:
+    """:func:`escape_speeds` (``mirror`` False), :func:`pair_escape_speeds` or, of the rows
+    ``shared`` marks, :func:`shared_escape_speeds`."""
     p, n = _vector(agent), state.n_pairs
     _require(einsum_order_holds() and p >= 0 and np.shape(other) == (p,)
              and np.shape(own) == (p, 3) and np.shape(point) == (p, 3)
              and _exactly((agent, np.intp), (other, np.intp), (own, np.float64),
                           (point, np.float64))
-             # einsum sums a Fortran-ordered difference in another order
-             and own.flags.c_contiguous and point.flags.c_contiguous
+             # einsum sums a Fortran-ordered difference in another order (NumPy's reference
+             # of the shared rows takes them gathered, in C order, whatever these are)
+             and (shared is not None or (own.flags.c_contiguous and point.flags.c_contiguous))
              and _indices_below(agent, 2 * n) and _indices_below(other, 2 * n)
              and np.shape(limits.uav_box.lower) == (3,) and np.shape(limits.ugv_box.lower) == (2,)
              # np.clip's bounds (the speed box) tie with a zero only at a zero speed
              and limits.v_max > 0.0 and limits.v_ugv_max > 0.0)
+    if shared is None:
+        rows, out = np.arange(p), np.empty((p, 3))
+    else:
+        rows, out = np.flatnonzero(shared), np.zeros((p, 3))
+        if not len(rows):  # NumPy's reference computes nothing then
+            return out
     climb = least_climb(limits, state, limits.kappa)
     bounds = np.array([*limits.uav_box.lower, *limits.uav_box.upper, *limits.ugv_box.lower,
                        -np.inf, *limits.ugv_box.upper, np.inf], dtype=float)
-    agent, other = _ro(agent, np.intp), _ro(other, np.intp)
-    found = np.full(p, -1, dtype=np.intp)
+    agent, other, rows = _ro(agent, np.intp), _ro(other, np.intp), _ro(rows, np.intp)
+    found = np.full(len(rows), -1, dtype=np.intp)
     if mirror:
-        _mirrors(agent, other, n, found)
-    out = np.empty((p, 3))
-    _escape_speeds(agent, other, _ro(own), _ro(point), _ro(climb), _ro(bounds), n,
+        _mirrors(agent, other, rows, n, found)
+    _escape_speeds(agent, other, rows, _ro(own), _ro(point), _ro(climb), _ro(bounds), n,
                    float(limits.v_max), float(limits.v_ugv_max), float(limits.kappa),
                    float(CORNER_RATE), _ro(found, np.intp), out)
     return out
 
 
 @_jit
-def _mirrors(agent, other, n, found):  # pragma: no cover - compiled
-    """Into ``found`` (P,): for each reversed row (``agent > other``, both UAVs or both UGVs)
-    the first row by index of its pair's first order (``agent < other``), -1 for the others:
-    a counting sort of the first orders by agent, then a look through the other's few."""
+def _mirrors(agent, other, rows, n, found):  # pragma: no cover - compiled
+    """Into ``found`` (R,), of the rows ``rows`` (R,) of ``agent``, ``other``: for each reversed
+    row (``agent > other``, both UAVs or both UGVs) the first by index (in ``rows``) of its
+    pair's first order (``agent < other``), -1 for the others: a counting sort of the first
+    orders by agent, then a look through the other's few."""
     n2 = 2 * n
     start = np.zeros(n2 + 1, dtype=np.intp)
-    for i in range(len(agent)):
-        if agent[i] < other[i]:
-            start[agent[i] + 1] += 1
+    for i in range(len(rows)):
+        if agent[rows[i]] < other[rows[i]]:
+            start[agent[rows[i]] + 1] += 1
     for a in range(n2):
         start[a + 1] += start[a]
     fill = start[:n2].copy()
     first = np.empty(start[n2], dtype=np.intp)
-    for i in range(len(agent)):
-        if agent[i] < other[i]:
-            first[fill[agent[i]]] = i
-            fill[agent[i]] += 1
-    for i in range(len(agent)):
-        a, o = agent[i], other[i]
+    for i in range(len(rows)):
+        if agent[rows[i]] < other[rows[i]]:
+            first[fill[agent[rows[i]]]] = i
+            fill[agent[rows[i]]] += 1
+    for i in range(len(rows)):
+        a, o = agent[rows[i]], other[rows[i]]
         if a > o and (a < n) == (o < n):
             for r in range(start[o], start[o + 1]):
-                if other[first[r]] == a:
+                if other[rows[first[r]]] == a:
                     found[i] = first[r]
                     break
 
@@ -710,15 +729,17 @@ def _escape(uav, x0, x1, x2, d0, d1, d2, climb, kappa, floor, b, v_max,
 
 
 @_jit
-def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max, kappa,
+def _escape_speeds(agent, other, rows, own, point, climb, bounds, n, v_max, v_ugv_max, kappa,
                    corner, found, out):  # pragma: no cover - compiled
-    """:func:`escape_speeds` into ``out`` (P, 3): each row with ``found`` -1 computed, then
-    each other row the swap of its ``found`` row's (one with ``found`` -1)."""
+    """:func:`escape_speeds` of the rows ``rows`` (R,) into ``out`` (P, 3): each row with
+    ``found`` (R,) -1 computed, then each other row the swap of its ``found`` row's (one with
+    ``found`` -1)."""
     b = (bounds[0], bounds[1], bounds[2], bounds[3], bounds[4], bounds[5], bounds[6],
          bounds[7], bounds[8], bounds[9], bounds[10], bounds[11])
-    for i in range(len(agent)):
-        if found[i] >= 0:
+    for k in range(len(rows)):
+        if found[k] >= 0:
             continue
+        i = rows[k]
         a0, a1, a2 = own[i, 0] - point[i, 0], own[i, 1] - point[i, 1], own[i, 2] - point[i, 2]
         norm = _maximum(np.sqrt(_dot(a0, a1, a2, a0, a1, a2, 3)), 1e-12)
         a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm
@@ -737,9 +758,9 @@ def _escape_speeds(agent, other, own, point, climb, bounds, n, v_max, v_ugv_max,
             _escape(uav_j, xj0, xj1, xj2, -a0, -a1, -a2, 0.0, corner, False, b, v_max,
                     v_ugv_max))
         out[i, 2] = _clip_to(1.0 - walls / (v_max if uav_i else v_ugv_max), 0.0, 1.0)
-    for i in range(len(agent)):
-        f = found[i]
-        if f >= 0:
+    for k in range(len(rows)):
+        if found[k] >= 0:
+            i, f = rows[k], rows[found[k]]
             out[i, 0], out[i, 1], out[i, 2] = out[f, 1], out[f, 0], out[f, 2]
 
 
@@ -1003,8 +1024,8 @@ def _all_warm_args() -> tuple[tuple, ...]:
     return (args, (*args, _ro(np.zeros((1, 3)))),
             (one, _ro(np.zeros(1)), _ro(np.zeros(1, dtype=np.int64), np.int64), one,
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)), order,
-            (one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0, one,
-             np.zeros((1, 3))),
+            (one, one, one, f3, f3, _ro(np.zeros(1)), _ro(np.zeros(12)), 1, 1.0, 1.0, 1.0, 1.0,
+             one, np.zeros((1, 3))),
             (one, one, _ro(np.zeros(1, dtype=bool), bool), f3, f3, _ro(np.zeros(6)), True,
              np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.int8),
              np.zeros(1, dtype=bool), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))),
@@ -1016,7 +1037,7 @@ def _all_warm_args() -> tuple[tuple, ...]:
              _ro(np.zeros(1)), True, _ro(np.zeros(_N_CONSTS)), np.zeros((1, 1, 3)),
              np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
              np.zeros((1, 1), dtype=np.int8)),
-            (one, one, 1, np.zeros(1, dtype=np.intp)))
+            (one, one, one, 1, np.zeros(1, dtype=np.intp)))
 
 
 def load_cached() -> bool:

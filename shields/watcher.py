@@ -283,10 +283,7 @@ class Watcher:
                             points.point, points.vel, reach, module="shields.compiled")
         agent, other, kind, shared, point, vel, own = (
             done if done is not None else self._candidate_rows(points, i, j, landed, reach))
-        escape = np.zeros((len(agent), 3))
-        if shared.any():
-            escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
-                                                own[shared], point[shared])
+        escape = self.shared_escape_speeds(state, agent, other, own, point, shared)
         # most urgent first: the speed up to which a row holds for any command (the funnel: always)
         urgency = None if self.config.class_k is not None else kernels.call(
             self.kernel_rows(2 * n), "urgency", own, point, kind, shared, escape,
@@ -417,6 +414,22 @@ class Watcher:
         else:
             q = np.where(shared_row, split.first_order_part(escape, d)(xi), xi - 2.0 * d * other)
         return np.maximum(0.0, q / (2.0 * reach_d))
+
+    def shared_escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
+                             point: Array, shared: Array) -> Array:
+        """(P, 3) the escape speeds (:meth:`escape_speeds`) of the rows ``shared`` (P,) bool
+        marks, zeros at the others. The compiled kernel
+        (:func:`shields.compiled.shared_escape_speeds`) reads the rows where they lie."""
+        done = kernels.call(self.kernel_rows(2 * state.n_pairs), "shared_escape_speeds",
+                            self.escape_limits, state, agent, other, own, point, shared,
+                            module="shields.compiled")
+        if done is not None:
+            return done
+        escape = np.zeros((len(agent), 3))
+        if shared.any():
+            escape[shared] = self.escape_speeds(state, agent[shared], other[shared],
+                                                own[shared], point[shared])
+        return escape
 
     def escape_speeds(self, state: WorldState, agent: Array, other: Array, own: Array,
                       point: Array) -> Array:

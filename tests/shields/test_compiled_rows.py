@@ -500,6 +500,46 @@ def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> 
     np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
 
 
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_the_shared_rows_escape_speeds_are_numpys_bits_where_they_lie(monkeypatch,
+                                                                      model) -> None:
+    """``Watcher.shared_escape_speeds`` (the kernel reads the rows a mask marks where they lie,
+    the reference gathers them): the bits of :meth:`Watcher.escape_speeds` of the gathered
+    rows at the marked rows, zeros elsewhere, with the kernel as with NumPy; both orders of
+    pairs split by the mask (a reversed row marked, its first order not), Fortran-ordered
+    points, no row marked, every row marked."""
+    from shields import compiled
+
+    rng = np.random.default_rng(31)
+    cfg = EnvConfig(n_pairs=40, uav_model=model)
+    watcher = Watcher(cfg, ShieldConfig())
+    state = random_state(cfg, rng, spread=0.2, landed_share=0.2)
+    n = cfg.n_pairs
+    agent = rng.integers(0, 2 * n, 500)
+    other = np.where(agent < n, rng.integers(0, n, 500), rng.integers(n, 2 * n, 500))
+    agent, other = np.concatenate([agent, other]), np.concatenate([other, agent])
+    points = np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
+                                                             np.zeros(n)])])
+    own, point = points[agent], points[other]
+    p = len(agent)
+    for shared in (rng.random(p) < 0.6, np.zeros(p, dtype=bool), np.ones(p, dtype=bool)):
+        for layout in (np.ascontiguousarray, np.asfortranarray):
+            o, q = layout(own), layout(point)
+            out = {}
+            for which in ("numpy", "compiled"):
+                _use(monkeypatch, which)
+                out[which] = watcher.shared_escape_speeds(state, agent, other, o, q, shared)
+            np.testing.assert_array_equal(_bits(out["compiled"]), _bits(out["numpy"]))
+            want = np.zeros((p, 3))
+            if shared.any():
+                want[shared] = watcher.escape_speeds(state, agent[shared], other[shared],
+                                                     own[shared], point[shared])
+            np.testing.assert_array_equal(_bits(out["compiled"]), _bits(want))
+    with pytest.raises(compiled.Decline):
+        compiled.shared_escape_speeds(watcher.escape_limits, state, agent, other, own, point,
+                                      shared.astype(np.int8))
+
+
 def test_the_mirror_is_the_first_row_of_its_pair_with_the_kernel_as_with_numpy(
         monkeypatch) -> None:
     """A pair's first order given several times with other points (no Watcher sends that,
