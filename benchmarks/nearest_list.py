@@ -99,6 +99,10 @@ def _side_by_side(n: int, steps: int, model: str) -> dict[str, Any]:
     return out
 
 
+TABLE: tuple[tuple[int, ...], tuple[int, ...]] = ((256, 2000, 20000), (16, 32, 64, 128))
+"""The points P and the points queried again R of the second part."""
+
+
 def _brute_force_against_the_tree() -> list[dict[str, Any]]:
     from scipy.spatial import cKDTree
 
@@ -106,9 +110,9 @@ def _brute_force_against_the_tree() -> list[dict[str, Any]]:
 
     rng = np.random.default_rng(0)
     rows_out = []
-    for p in (256, 2000, 20000):
+    for p in TABLE[0]:
         points = rng.uniform(0.0, 100.0, size=(p, 3)) * (1.0, 1.0, 0.05)
-        for r in (16, 32, 64, 128):
+        for r in TABLE[1]:
             rows = rng.choice(p, size=r, replace=False)
             brute = _best(lambda x=points, i=rows: compiled.nearest_by_distance(x, i, 20))
             tree = _best(lambda x=points, i=rows: cKDTree(x).query(x[i], k=20))

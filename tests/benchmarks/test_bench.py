@@ -254,3 +254,48 @@ def test_shield_parts_rows_ab_times_both_rows_on_one_episode(capsys, monkeypatch
     assert numpy_ms["Watcher.uav_rows"] > 0 and compiled_ms["Watcher.uav_rows"] > 0
     assert out["shield_ratio"] == pytest.approx(
         out["numpy"]["shield_ms"] / out["compiled"]["shield_ms"], abs=2e-3)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
+def test_nearest_list_script_times_the_kernels_beside_numpys_reference(capsys,
+                                                                       monkeypatch) -> None:
+    """Both sides step, each builds its trees, and every function it replaced is put back."""
+    import json
+
+    from aeroground_env import compiled, kernels, pairs, state
+    from benchmarks import nearest_list
+
+    monkeypatch.setattr(kernels, "MIN_ROWS", 0)
+    monkeypatch.setattr(kernels, "_decided", [compiled])
+    monkeypatch.setattr(nearest_list, "TABLE", ((300,), (16, 40)))
+    before = (compiled.nearest_step, compiled.nearest_by_distance, pairs.NearestList.query,
+              state.cKDTree, pairs.COMPILED_BRUTE_FORCE_MAX)
+    nearest_list.main(["4", "6"])
+    assert before == (compiled.nearest_step, compiled.nearest_by_distance,
+                      pairs.NearestList.query, state.cKDTree, pairs.COMPILED_BRUTE_FORCE_MAX)
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["model"] for line in lines[:2]] == ["kinematic", "dynamic"]
+    for line in lines[:2]:
+        for side in ("numpy", "compiled"):
+            assert line[side]["query_ms_median"] > 0 and line[side]["trees"] >= 0
+    assert [(r["points"], r["rows"]) for r in lines[2:]] == [(300, 16), (300, 40)]
+    assert all(r["kernel_us"] > 0 and r["tree_build_and_query_us"] > 0 for r in lines[2:])
+
+
+def test_decline_ab_script_times_a_kernel_beside_the_path_it_replaces(capsys) -> None:
+    """Both sides step, the part is timed on each, and the kernel and the part are put back."""
+    import json
+
+    from benchmarks import decline_ab
+    from shields import compiled
+    from shields.watcher import Watcher
+
+    kernel, part = compiled.shared_escape_speeds, Watcher.__dict__["select_data"]
+    decline_ab.main(["shields.compiled:shared_escape_speeds",
+                     "shields.watcher:Watcher.select_data", "--pairs", "3", "--steps", "3",
+                     "--room", "crowd"])
+    assert compiled.shared_escape_speeds is kernel and Watcher.__dict__["select_data"] is part
+    out = json.loads(capsys.readouterr().out)
+    assert out["room"] == "crowd" and out["shielded"]
+    for side in ("declined", "kernel"):
+        assert out["ms"][side]["step"] > 0 and out["ms"][side]["part"] > 0
