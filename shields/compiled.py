@@ -77,7 +77,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Decline", "box_rows", "candidate_rows", "compile_in_background", "einsum_order_holds",
            "escape_speeds", "load_cached", "pack", "pair_escape_speeds", "pair_rows",
-           "shared_escape_speeds", "urgency"]
+           "shared_escape_speeds", "slot_values", "urgency"]
 
 Array = np.ndarray
 
@@ -605,6 +605,65 @@ def _scatter(order, agent, limit, kind, other, shared, point, vel, escape, out_k
     return n_dropped
 
 
+def slot_values(watcher: Watcher, flying: Array, own: Array, data: ConstraintData,
+                h_min: Array, violations: Array) -> tuple[Array, Array]:
+    """The data slots' part of ``Watcher.uav_values``: each of the ``flying`` UAVs' (M,) (at
+    ``own`` (M, 3)) lowest barrier value at the env's radii and its violations, from the box
+    rows' ``h_min`` and ``violations`` (M,) and one value per slot of its ``data``; the same
+    bits (the funnel's ``exp`` from NumPy, on the reference's values). -> (h_min,
+    violations), new arrays. Raises :class:`Decline` for inputs it does not take as they
+    are."""
+    m, kind = _vector(flying), data.kind
+    _require(einsum_order_holds() and m >= 0 and np.ndim(kind) == 2
+             and np.shape(own) == (m, 3) and np.shape(h_min) == (m,)
+             and np.shape(violations) == (m,))
+    n2, slots = np.shape(kind)
+    _require(slots > 0 and np.shape(data.count) == (n2,)
+             and np.shape(data.point) == (n2, slots, 3)
+             and _exactly((flying, np.intp), (own, np.float64), (kind, np.int8),
+                          (data.count, np.intp), (data.point, np.float64),
+                          (h_min, np.float64), (violations, np.intp))
+             and _indices_below(flying, n2) and int(data.count.max(initial=0)) <= slots)
+    cfg = watcher.env_config
+    funnel = np.zeros(m)  # exp(-alpha l) of each UAV's funnel row, its slot 0: NumPy's
+    at = np.flatnonzero((kind[flying, 0] == AGC) & (data.count[flying] > 0))
+    rel = own[at] - data.point[flying[at], 0]
+    funnel[at] = np.exp(-cfg.alpha * (rel[:, 0] ** 2 + rel[:, 1] ** 2))
+    h_min, violations = h_min.copy(), violations.copy()
+    _require(_slot_values(_ro(flying, np.intp), _ro(own), _ro(data.count, np.intp),
+                          _ro(kind, np.int8), _ro(data.point), _ro(funnel),
+                          _ro(watcher.radius), _ro(watcher.true_radius), cfg.beta * cfg.alpha,
+                          float(watcher.gamma), float(watcher.config.landing_margin), h_min,
+                          violations))
+    return h_min, violations
+
+
+@_jit
+def _slot_values(flying, own, count, kind, point, funnel, radius, true_radius, beta_alpha,
+                 gamma, landing_margin, h_min, violations):  # pragma: no cover - compiled
+    """:func:`slot_values` into ``h_min`` and ``violations``; False (nothing to trust) where a
+    funnel row is not a UAV's first slot or a kind has no radius."""
+    for r in range(len(flying)):
+        a = flying[r]
+        for c in range(count[a]):
+            k = kind[a, c]
+            if k < 0 or k >= len(radius) or (k == AGC and c != 0):
+                return False
+            r0, r1, r2 = own[r, 0] - point[a, c, 0], own[r, 1] - point[a, c, 1], \
+                own[r, 2] - point[a, c, 2]
+            if k == AGC:  # barriers.funnel_value, plus the landing margin
+                l = r0 ** 2 + r1 ** 2
+                h = (r2 - beta_alpha * l * funnel[r] - gamma) + landing_margin
+            else:  # barriers.sphere_value, plus the margin of the true radius
+                s = radius[k]
+                h = (_dot(r0, r1, r2, r0, r1, r2, 3) - s * s) + (
+                    s ** 2 - true_radius[k] ** 2)
+            h_min[r] = _minimum(h_min[r], h)  # np.minimum.at's order and NaN
+            if h < 0:
+                violations[r] += 1
+    return True
+
+
 def escape_speeds(limits: EscapeLimits, state: WorldState, agent: Array, other: Array,
                   own: Array, point: Array) -> Array:
     """:func:`shields.split.escape_speeds` (P, 3), the same bits: the funnel's least climb
@@ -1009,7 +1068,7 @@ def _warm_args() -> tuple:
 
 def _kernels() -> tuple:
     return (_first_order_rows, _quadrotor_rows, _urgency_order, _scatter, _escape_speeds,
-            _candidate_rows, _urgency, _stage_bounds, _box_rows, _mirrors)
+            _candidate_rows, _urgency, _stage_bounds, _box_rows, _mirrors, _slot_values)
 
 
 def _all_warm_args() -> tuple[tuple, ...]:
@@ -1037,7 +1096,10 @@ def _all_warm_args() -> tuple[tuple, ...]:
              _ro(np.zeros(1)), True, _ro(np.zeros(_N_CONSTS)), np.zeros((1, 1, 3)),
              np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
              np.zeros((1, 1), dtype=np.int8)),
-            (one, one, one, 1, np.zeros(1, dtype=np.intp)))
+            (one, one, one, 1, np.zeros(1, dtype=np.intp)),
+            (one, f3, one, _ro(np.zeros((1, 1), dtype=np.int8), np.int8),
+             _ro(np.zeros((1, 1, 3))), _ro(np.zeros(1)), _ro(np.zeros(6)), _ro(np.zeros(6)), 1.0,
+             1.0, 1.0, np.zeros(1), np.zeros(1, dtype=np.intp)))
 
 
 def load_cached() -> bool:

@@ -356,6 +356,10 @@ class Watcher:
         count = data.count[flying]
         if count.sum() == 0:
             return flying, h_min, violations
+        done = kernels.call(self.kernel_rows(2 * state.n_pairs), "slot_values", self, flying,
+                            own, data, h_min, violations, module="shields.compiled")
+        if done is not None:  # the same values, the slots in one pass
+            return flying, *done
         row = np.repeat(np.arange(len(flying)), count)
         col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
         slot = flying[row] * data.kind.shape[1] + col

@@ -604,6 +604,58 @@ def test_the_selection_is_numpys_bit_for_bit(monkeypatch, model, prune) -> None:
     assert len(calls) == 6 and not done
 
 
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_the_flying_uavs_values_are_numpys_bit_for_bit(monkeypatch, model) -> None:
+    """``Watcher.uav_values`` (what the infos report after a step; its slots' part compiled,
+    ``shields.compiled.slot_values``) on sampled selections, dense to sparse, docked UAVs
+    among them, a capacity that drops rows, points on and beyond the radii, NaN points: the
+    agents, values and violations of NumPy's; a funnel row out of its first slot declines."""
+    from shields import compiled
+
+    rng = np.random.default_rng(41 if model == "dynamic" else 42)
+    cfg = EnvConfig(n_pairs=40, uav_model=model)
+    calls = []
+    real = compiled.slot_values
+    monkeypatch.setattr(compiled, "slot_values",
+                        lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    for capacity in (None, 11):
+        watcher = Watcher(cfg, ShieldConfig(capacity=capacity))
+        for spread, landed in ((1.0, 0.0), (0.2, 0.3), (0.05, 0.6)):
+            state = random_state(cfg, rng, spread=spread, landed_share=landed)
+            data = watcher.select_data(state)
+            if landed > 0.5:  # a slot's point exactly on its row's true radius (h = 0),
+                # another on the shield's radius, a NaN one
+                flying = np.flatnonzero(~state.landed)
+                a, b = flying[np.argsort(data.count[flying])[-2:]]
+                point, pos = data.point.copy(), state.uav_pos.copy()
+                pos[a, 0] = 0.0  # so that the difference is the radius exactly
+                point[a, 1] = pos[a] + [watcher.true_radius[data.kind[a, 1]], 0.0, 0.0]
+                point[b, 1] = pos[b] + [watcher.radius[data.kind[b, 1]], 0.0, 0.0]
+                point[flying[0], 0, 2] = np.nan
+                data = dataclasses.replace(data, point=point)
+                state = dataclasses.replace(state, uav_pos=pos)
+            out = {}
+            for which in ("numpy", "compiled"):
+                _use(monkeypatch, which)
+                with np.errstate(invalid="ignore"):  # NumPy's minimum of the NaN
+                    out[which] = watcher.uav_values(state, data)
+            for g, w, name in zip(out["compiled"], out["numpy"], ("agents", "h", "v"),
+                                  strict=True):
+                assert g.dtype == w.dtype and g.shape == w.shape, name
+                np.testing.assert_array_equal(_bits(g), _bits(w), err_msg=name)
+    assert len(calls) == 6
+    state = random_state(cfg, rng, spread=0.3)
+    data = watcher.select_data(state)
+    kind = data.kind.copy()
+    flying = np.flatnonzero(~state.landed)
+    a = flying[np.argmax(data.count[flying])]
+    kind[a, 0], kind[a, 1] = kind[a, 1], kind[a, 0]
+    moved = dataclasses.replace(data, kind=kind)
+    with pytest.raises(compiled.Decline):
+        real(watcher, flying, state.uav_pos[flying], moved, np.zeros(len(flying)),
+             np.zeros(len(flying), dtype=np.intp))
+
+
 def test_the_kernels_decline_inputs_they_would_not_take_exactly(monkeypatch) -> None:
     """What an independent review sent the kernels: a funnel slice the block does not have,
     dtypes NumPy would compute in or refuse (float32 points, float counts, integer
