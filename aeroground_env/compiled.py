@@ -127,7 +127,8 @@ def nearest_step(points: Array, last: Array | None, at: Array, bound: Array, odo
     moved = last is not None
     _require(isinstance(points, np.ndarray) and points.ndim == 2
              and points.dtype == np.float64 and 1 <= k <= c
-             and all(_rows_of(n, x, points.shape[1]) for x in (at, *((last,) if moved else ())))
+             and all(_rows_of(n, x, points.shape[1])
+                     for x in (points, at, *((last,) if moved else ())))
              and _rows_of(n, bound) and _rows_of(n, odometer)
              and np.asarray(candidates).dtype == np.intp and _indices_below(candidates, n))
     order = np.array(candidates, dtype=np.intp, order="C")

@@ -45,8 +45,8 @@ BRUTE_FORCE_MAX = 16
 
 COMPILED_BRUTE_FORCE_MAX = 64
 """:data:`BRUTE_FORCE_MAX` where the compiled kernels answer (:mod:`aeroground_env.kernels`):
-their pass over every point costs less than building the tree up to about 100 points at
-2 000 points, and more at larger sets (docs/speed.md)."""
+their pass over every point cost less than building and querying the tree for up to about
+100 points among 2 000, and for all 128 tried among 256 or 20 000 (docs/speed.md)."""
 
 
 def tree_of(source: TreeSource) -> cKDTree:

@@ -623,7 +623,8 @@ def slot_values(watcher: Watcher, flying: Array, own: Array, data: ConstraintDat
              and _exactly((flying, np.intp), (own, np.float64), (kind, np.int8),
                           (data.count, np.intp), (data.point, np.float64),
                           (h_min, np.float64), (violations, np.intp))
-             and _indices_below(flying, n2) and int(data.count.max(initial=0)) <= slots)
+             and _indices_below(flying, n2) and int(data.count.max(initial=0)) <= slots
+             and np.shape(watcher.true_radius) == np.shape(watcher.radius))
     cfg = watcher.env_config
     funnel = np.zeros(m)  # exp(-alpha l) of each UAV's funnel row, its slot 0: NumPy's
     at = np.flatnonzero((kind[flying, 0] == AGC) & (data.count[flying] > 0))

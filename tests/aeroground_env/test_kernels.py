@@ -292,6 +292,9 @@ def test_nearest_step_kernel_is_numpy_bit_for_bit(monkeypatch, p, c, d) -> None:
         assert got[3].dtype == want[3].dtype == np.intp
         if trial == 5 and p > 1 and last is not None:
             assert np.isnan(got[0]) and len(got[3]) == p
+    for wrong in (points[:-1], np.concatenate([points, points])):  # not one row per list
+        with pytest.raises(compiled.Decline):
+            compiled.nearest_step(wrong, None, at, bound, odometer, 0.0, candidates, 1)
 
 
 @needs_numba
