@@ -60,18 +60,19 @@ def _same_block(got, want) -> None:
         np.testing.assert_array_equal(_bits(g), _bits(w), err_msg=name)
 
 
-def _counting(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """The kernel's calls that wrote rows, counted."""
+def _counting(monkeypatch: pytest.MonkeyPatch, name: str = "pair_rows") -> list[int]:
+    """The calls of the kernel ``name`` of ``shields.compiled`` that answered (did not
+    decline), counted."""
     from shields import compiled
 
-    done, real = [], compiled.pair_rows
+    done, real = [], getattr(compiled, name)
 
     def counted(*args, **kwargs):
         out = real(*args, **kwargs)
         done.append(1)
         return out
 
-    monkeypatch.setattr(compiled, "pair_rows", counted)
+    monkeypatch.setattr(compiled, name, counted)
     return done
 
 
@@ -583,12 +584,7 @@ def test_the_selection_is_numpys_bit_for_bit(monkeypatch, model, prune) -> None:
     rng = np.random.default_rng(zlib.crc32(f"{model}{prune}".encode()))
     cfg = EnvConfig(n_pairs=40 if prune else 12, uav_model=model)
     done = _counting(monkeypatch)
-    from shields import compiled
-
-    calls = []
-    real = compiled.candidate_rows
-    monkeypatch.setattr(compiled, "candidate_rows",
-                        lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    calls = _counting(monkeypatch, "candidate_rows")
     for capacity in (None, 11):
         watcher = Watcher(cfg, ShieldConfig(capacity=capacity))
         for spread, landed in ((1.0, 0.0), (0.2, 0.3), (0.1, 0.6)):
@@ -614,10 +610,8 @@ def test_the_flying_uavs_values_are_numpys_bit_for_bit(monkeypatch, model) -> No
 
     rng = np.random.default_rng(41 if model == "dynamic" else 42)
     cfg = EnvConfig(n_pairs=40, uav_model=model)
-    calls = []
     real = compiled.slot_values
-    monkeypatch.setattr(compiled, "slot_values",
-                        lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    calls = _counting(monkeypatch, "slot_values")
     for capacity in (None, 11):
         watcher = Watcher(cfg, ShieldConfig(capacity=capacity))
         for spread, landed in ((1.0, 0.0), (0.2, 0.3), (0.05, 0.6)):
