@@ -17,6 +17,9 @@
   pairs within the distance asked (squares summed coordinate by coordinate);
 - :func:`uav_loop`: :func:`aeroground_env.tasks.uav_setpoint`'s Hermite loop after its
   ``np.mod`` (which stays NumPy's);
+- :func:`unicycle_step`: :func:`aeroground_env.dynamics.step_ugv` where no wheel saturates
+  (the default configuration's every step), its arithmetic and the angles' wrap in three
+  kernels; the arctangents, sines, cosines and ``exp`` between them stay NumPy's calls;
 - :func:`quadrotor_substeps`: the sub-steps of
   :func:`aeroground_env.dynamics.step_quadrotor`, their arithmetic in three kernels per
   sub-step; the cosines, sines, ``hypot``, ``arcsin`` and ``arctan2`` between them stay
@@ -42,7 +45,7 @@ import numpy as np
 
 from aeroground_env import kernels
 from aeroground_env.config import QuadrotorParams
-from aeroground_env.dynamics import QuadState
+from aeroground_env.dynamics import SATURATION_ROOM, QuadState, UgvStep, headings
 from aeroground_env.observations import LAYOUT, ObservationInputs
 from aeroground_env.observations import _span as _field_span
 from aeroground_env.pairs import _TOL as _NEAREST_TOL
@@ -59,6 +62,7 @@ __all__ = [
     "quadrotor_substeps",
     "sort_by_distance",
     "uav_loop",
+    "unicycle_step",
 ]
 
 Array = np.ndarray
@@ -75,6 +79,12 @@ class Decline(Exception):
 def _require(ok: bool) -> None:
     if not ok:
         raise Decline
+
+
+def _exactly(*pairs: tuple[Array, type]) -> bool:
+    """Whether each is an array of its dtype: the kernels take no other (NumPy would compute
+    in it, overflow in it or refuse it, where a conversion would not)."""
+    return all(isinstance(x, np.ndarray) and x.dtype == dtype for x, dtype in pairs)
 
 
 def _rows_of(n: int, x: Array | float | bool, *tail: int) -> bool:
@@ -182,6 +192,39 @@ def quadrotor_substeps(state: QuadState, u_cmd: Array, params: QuadrotorParams,
         yaw = np.arctan2(sin[2], cos[2])
         _integrate(pos, vel, att, rate, cos.T, sin.T, phi_des, th_des, yaw, thrust, consts)
     return QuadState(pos, vel, att, rate)
+
+
+def unicycle_step(pose: Array, u: Array, *, offset: float, half_track: float,
+                  wheel_speed_max: float, omega_max: float, dt: float,
+                  heading: Array | None = None) -> UgvStep:
+    """:func:`aeroground_env.dynamics.step_ugv` of N unicycles at ``pose`` (N, 3) under the
+    offset-point commands u (N, 2) m/s where every one is below the wheel and yaw limits (its
+    closed form; otherwise :class:`Decline`: the sub-steps are NumPy's). ``heading``: the
+    pose's (cos, sin) (N, 2) if known. NumPy's own calls on the reference's arrays: the
+    commands' and the heading's ``arctan2``, ``exp``, ``sin``, ``cos``."""
+    n = len(pose)
+    _require(_exactly((pose, np.float64), (u, np.float64)) and _rows_of(n, pose, 3)
+             and _rows_of(n, u, 2) and (heading is None or (
+                 _exactly((heading, np.float64)) and _rows_of(n, heading, 2))))
+    if heading is None:
+        heading = headings(pose[:, 2])
+    heading_u = np.arctan2(u[:, 1], u[:, 0])
+    consts = np.array([offset, half_track, wheel_speed_max, omega_max, dt,
+                       math.hypot(1.0, half_track / offset), SATURATION_ROOM * wheel_speed_max,
+                       SATURATION_ROOM * omega_max * offset])
+    rho, half, rate = np.empty((n, 2)), np.empty(n), np.empty(n)
+    u_ro = _ro(u)
+    _require(_unicycle_free(_ro(pose), _ro(heading), u_ro, _ro(heading_u), consts, rho, half,
+                            rate))
+    turned = np.arctan2(np.sin(half) * np.exp(rate), np.cos(half))
+    theta = np.empty(n)
+    _unicycle_heading(_ro(heading_u), _ro(turned), theta)
+    end = np.empty((n, 2))
+    end[:, 0], end[:, 1] = np.cos(theta), np.sin(theta)
+    pose_out, v, omega, r1, r2 = np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n), \
+        np.empty(n)
+    _unicycle_end(rho, _ro(theta), _ro(end), u_ro, consts, pose_out, v, omega, r1, r2)
+    return UgvStep(pose_out, v, omega, r1, r2, np.zeros(n, dtype=bool), end)
 
 
 def neighbour_slots(idx: Array, dist: Array | None, partner: Array, k: int,
@@ -499,6 +542,63 @@ def _integrate(pos, vel, att, rate, cos, sin, phi_des, th_des, yaw, thrust,
             att[i, d] = att[i, d] + h * rate[i, d]
 
 
+_O, _L, _WHEEL, _OMEGA, _DT, _SPREAD, _WHEEL_ROOM, _OMEGA_ROOM = range(8)
+"""The unicycle kernels' constants (``consts``): offset, half track, wheel and yaw limits, dt,
+``hypot(1, L / o)`` and the two limits' shares below which no wheel saturates."""
+
+
+@numba.njit(inline="always")
+def _wrap(angle):  # pragma: no cover - compiled
+    """:func:`aeroground_env.dynamics.wrap_angle`: ``pi - np.remainder(pi - angle, 2 pi)``.
+    NumPy's remainder is ``fmod`` moved up by the divisor where it is negative, and a zero
+    signed as the divisor: a -0.0 here, which ``pi - `` takes as 0.0 (NaN stays NaN)."""
+    mod = np.fmod(np.pi - angle, 2.0 * np.pi)
+    return np.pi - (mod + 2.0 * np.pi if mod < 0.0 else mod)
+
+
+@_jit
+def _unicycle_free(pose, heading, u, heading_u, c, rho, half, rate):  # pragma: no cover
+    """The closed form's first part: the offset points moved by ``dt u`` (``rho``), half the
+    heading's wrapped turn to the command (``half``) and the decay's exponent (``rate``).
+    -> whether no command may saturate a wheel or the yaw rate (else the caller declines)."""
+    free = True
+    for i in range(len(pose)):
+        ux, uy = u[i, 0], u[i, 1]
+        speed = math.sqrt(ux * ux + uy * uy)
+        free = free and speed * c[_SPREAD] <= c[_WHEEL_ROOM] and speed <= c[_OMEGA_ROOM]
+        rho[i, 0] = (pose[i, 0] + c[_O] * heading[i, 0]) + c[_DT] * ux
+        rho[i, 1] = (pose[i, 1] + c[_O] * heading[i, 1]) + c[_DT] * uy
+        half[i] = 0.5 * _wrap(heading_u[i] - pose[i, 2])
+        rate[i] = -speed * c[_DT] / c[_O]
+    return free
+
+
+@_jit
+def _unicycle_heading(heading_u, turned, theta):  # pragma: no cover - compiled
+    """The end headings, wrapped: ``heading_u - 2 turned``."""
+    for i in range(len(theta)):
+        theta[i] = _wrap(heading_u[i] - 2.0 * turned[i])
+
+
+@_jit
+def _unicycle_end(rho, theta, end, u, c, pose, v, omega, r1, r2):  # pragma: no cover
+    """The end pose (centre from the offset point), the body command the onboard controller
+    holds there (``eq:NID_inv``, scaled into the limits) and its wheel speeds."""
+    for i in range(len(theta)):
+        cs, sn, ux, uy = end[i, 0], end[i, 1], u[i, 0], u[i, 1]
+        pose[i, 0] = rho[i, 0] - c[_O] * cs
+        pose[i, 1] = rho[i, 1] - c[_O] * sn
+        pose[i, 2] = theta[i]
+        body = cs * ux + sn * uy
+        turn = (-sn * ux + cs * uy) / c[_O]
+        peak = _maximum(abs(body + c[_L] * turn), abs(body - c[_L] * turn))
+        scale = _minimum(1.0, _minimum(c[_WHEEL] / _maximum(peak, 1e-12),
+                                       c[_OMEGA] / _maximum(abs(turn), 1e-12)))
+        body, turn = scale * body, scale * turn
+        v[i], omega[i] = body, turn
+        r1[i], r2[i] = body + c[_L] * turn, body - c[_L] * turn
+
+
 @_jit
 def _pairs_within(points, pairs, limit, kept):  # pragma: no cover - compiled
     """The pairs within ``limit`` into ``kept``, in order: each pair written, and kept (the
@@ -596,12 +696,18 @@ def _warm_args() -> tuple[tuple, ...]:
             (_ro(f2), _ro(np.zeros(1, dtype=np.intp), np.intp), np.zeros((1, 1)),
              rows.copy()),
             (_ro(f2), _ro(f2), True, _ro(f2), _ro(one), _ro(one), 0.0, 1.0, rows.copy(),
-             np.zeros((1, 1)), np.zeros(1, dtype=np.intp)))
+             np.zeros((1, 1)), np.zeros(1, dtype=np.intp)),
+            (_ro(f2), _ro(np.zeros((1, 2))), _ro(np.zeros((1, 2))), _ro(one), np.ones(8),
+             np.zeros((1, 2)), one.copy(), one.copy()),
+            (_ro(one), _ro(one), one.copy()),
+            (np.zeros((1, 2)), _ro(one), _ro(np.zeros((1, 2))), _ro(np.zeros((1, 2))),
+             np.ones(8), f2.copy(), one.copy(), one.copy(), one.copy(), one.copy()))
 
 
 def _kernels() -> tuple:
     return (_observations, _sort_by_distance, _force, _thrust, _integrate, _uav_loop,
-            _neighbour_slots, _pairs_within, _nearest_by_distance, _nearest_step)
+            _neighbour_slots, _pairs_within, _nearest_by_distance, _nearest_step,
+            _unicycle_free, _unicycle_heading, _unicycle_end)
 
 
 def load_cached() -> bool:

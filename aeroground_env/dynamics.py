@@ -382,6 +382,10 @@ def step_ugv(
     """
     limits = dict(offset=offset, half_track=half_track, wheel_speed_max=wheel_speed_max,
                   omega_max=omega_max)
+    done = kernels.call(2 * len(pose), "unicycle_step", pose, u, **limits, dt=dt,
+                        heading=heading)
+    if done is not None:  # the closed form compiled, bit for bit (every command unsaturated)
+        return done
     rho = offset_point(pose, offset, heading)
     theta = pose[:, 2].astype(float)
     speed = np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1])

@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from aeroground_env import kernels
-from aeroground_env.compiled import Decline, _indices_below, _maximum, _minimum, _ro
+from aeroground_env.compiled import Decline, _exactly, _indices_below, _maximum, _minimum, _ro
 from shields.constraints import (
     AA,
     AGC,
@@ -216,12 +216,6 @@ def _make_constants(watcher: Watcher) -> Array:
 def _require(ok: bool) -> None:
     if not ok:
         raise Decline
-
-
-def _exactly(*pairs: tuple[Array, type]) -> bool:
-    """Whether each is an array of its dtype: the kernels take no other (NumPy would compute
-    in it, overflow in it or refuse it, where a conversion would not)."""
-    return all(isinstance(x, np.ndarray) and x.dtype == dtype for x, dtype in pairs)
 
 
 def _vector(x: object) -> int:

@@ -135,6 +135,57 @@ def test_quadrotor_kernels_are_numpy_bit_for_bit(monkeypatch, case) -> None:
         _same(getattr(got, name), getattr(want, name), name)
 
 
+_UGV = EnvConfig(n_pairs=1)
+_UGV_LIMITS = dict(offset=_UGV.offset, half_track=_UGV.half_track,
+                   wheel_speed_max=_UGV.wheel_speed_max, omega_max=_UGV.omega_max, dt=_UGV.dt)
+
+
+@needs_numba
+@pytest.mark.parametrize("case", ["random", "wrap", "given-heading", "fortran", "saturated",
+                                  "non-finite"])
+def test_unicycle_kernels_are_numpy_bit_for_bit(monkeypatch, case) -> None:
+    """The closed form's kernels (every command below the limits) and, where one may
+    saturate, NumPy's sub-steps: the same step either way, every output bit."""
+    from aeroground_env import compiled
+
+    rng = np.random.default_rng(len(case))
+    n = 700
+    pose = np.column_stack([rng.uniform(-10, 10, (n, 2)), rng.uniform(-7, 7, n)])
+    u = rng.uniform(-1, 1, (n, 2)) * _UGV.v_ugv_max * 0.55  # never saturates (|u| < 0.8)
+    u[: n // 5] = 0.0
+    u[n // 5: n // 4, 1] = -0.0
+    heading = None
+    if case == "wrap":  # the turn's and the end heading's wrap at and across +-pi, huge angles
+        pose[:, 2] = rng.choice([np.pi, -np.pi, 0.0, -0.0, 2 * np.pi, 3 * np.pi, -3 * np.pi,
+                                 np.nextafter(np.pi, 0), 1e6, -1e9], n)
+        u[n // 2:] = np.column_stack([np.cos(pose[n // 2:, 2] + np.pi),
+                                      np.sin(pose[n // 2:, 2] + np.pi)]) * 0.5
+    elif case == "given-heading":
+        heading = dynamics.headings(pose[:, 2])
+    elif case == "fortran":  # arctan2 on the reference's own views of the commands
+        u = np.asfortranarray(u)
+    elif case == "saturated":
+        u[::9] *= 3.0
+    elif case == "non-finite":
+        pose[::31, 2] = np.nan
+        pose[::37, 0] = np.inf
+    step = dict(**_UGV_LIMITS, n_substeps=_UGV.ugv_substeps, heading=heading)
+    _use(monkeypatch, "numpy")
+    with np.errstate(all="ignore"):
+        want = dynamics.step_ugv(pose, u, **step)
+        _use(monkeypatch, "compiled")
+        got = dynamics.step_ugv(pose, u, **step)
+        if case == "saturated":  # declined: the sub-steps are NumPy's
+            with pytest.raises(compiled.Decline):
+                compiled.unicycle_step(pose, u, **_UGV_LIMITS, heading=heading)
+        else:
+            direct = compiled.unicycle_step(pose, u, **_UGV_LIMITS, heading=heading)
+            _same(direct.pose, want.pose, "direct pose")
+    for name in ("pose", "v", "omega", "r1", "r2", "heading"):
+        _same(getattr(got, name), getattr(want, name), name)
+    np.testing.assert_array_equal(got.saturated, want.saturated)
+
+
 @needs_numba
 def test_uav_loop_kernel_is_numpy_bit_for_bit(monkeypatch) -> None:
     rng = np.random.default_rng(8)
@@ -384,6 +435,10 @@ def test_inputs_the_kernels_do_not_take_are_numpys(monkeypatch) -> None:
         cand = np.random.default_rng(5).integers(0, n, size=(n, 4))
         answers[which] = [
             dynamics.step_quadrotor(state, np.ones((1, 3)), params, 0.1).pos,
+            dynamics.step_ugv(state.pos.astype(np.float32), np.ones((n, 2)), **_UGV_LIMITS,
+                              n_substeps=2).pose,
+            dynamics.step_ugv(state.pos, np.ones((1, 2)) * 0.1, **_UGV_LIMITS,
+                              n_substeps=2).pose,
             observations.build_observations(broadcast, np.zeros((n, 2), dtype=np.intp)),
             pairs.sort_by_distance(points.astype(np.float32), cand)[0],
             pairs.sort_by_distance(points, cand.astype(np.int32))[1],
