@@ -319,8 +319,10 @@ class BatchedVecEnv(CopySlotsVecEnv):
     def _after_step(self, last: LastStep | None) -> None:
         """Called after the world stepped and the ended copies were reset (``last``)."""
 
-    def _extend_infos(self, infos: list[dict[str, Any]], outcome: StepOutcome | None) -> None:
-        """Add keys to the env's info dicts of every agent (2P,) in place (None: a reset's)."""
+    def _extend_infos(self, infos: list[dict[str, Any]], agents: Array,
+                      outcome: StepOutcome | None) -> None:
+        """Add keys to the env's info dicts of ``agents`` (K,) (world rows) in place (``outcome``
+        None: a reset's)."""
 
     def _copy_keys(self, outcome: StepOutcome) -> list[dict[str, Any]] | None:
         """Keys every slot of each copy (B,) gets this step (None: none)."""
@@ -357,13 +359,15 @@ class BatchedVecEnv(CopySlotsVecEnv):
                         world.world_state(pairs), world.landed_at[pairs].copy(),
                         world.steps[ending].copy())
 
-    def _agent_infos(self, arrays: EnvInfoArrays, outcome: StepOutcome | None) -> list[dict]:
-        """Every agent's (2P,) info dict: the env's, extended by :meth:`_extend_infos` (empty
-        dicts when :meth:`_builds_infos` says so)."""
+    def _agent_infos(self, arrays: EnvInfoArrays, outcome: StepOutcome | None,
+                     agents: Array | None = None) -> list[dict]:
+        """The info dicts of ``agents`` (K,) (world rows; None: every agent, 2P): the env's,
+        extended by :meth:`_extend_infos` (empty dicts when :meth:`_builds_infos` says so)."""
+        agents = self._all_agents if agents is None else agents
         if not self._builds_infos():
-            return [{} for _ in range(len(self._acting))]
-        infos = env_infos(arrays, self._all_agents)
-        self._extend_infos(infos, outcome)
+            return [{} for _ in range(len(agents))]
+        infos = env_infos(arrays, agents)
+        self._extend_infos(infos, agents, outcome)
         return infos
 
     def _set_reset_infos(self, copies: Array, counts: Array, error: Array) -> None:
@@ -373,10 +377,12 @@ class BatchedVecEnv(CopySlotsVecEnv):
         arrays = EnvInfoArrays(counts, error, no, self.world.landed.copy(),
                                self.world.landed_at.copy())
         self.reset_arrays = arrays
-        infos = self._agent_infos(arrays, None)
-        m, agents = self.slots_per_copy, self._slot_agent_list
-        for c in copies.tolist():
-            self.reset_infos[c * m:(c + 1) * m] = [infos[a] for a in agents[c * m:(c + 1) * m]]
+        m = self.slots_per_copy
+        slots = (copies[:, None] * m + np.arange(m)).ravel()  # only theirs: a few copies a step
+        for slot, info in zip(slots.tolist(), self._agent_infos(arrays, None,
+                                                                self._slot_agent[slots]),
+                              strict=True):
+            self.reset_infos[slot] = info
 
     def _slot_infos(self, outcome: StepOutcome, acting: Array, term: Array,
                     trunc: Array) -> list[dict[str, Any]]:

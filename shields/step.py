@@ -80,6 +80,8 @@ class ShieldStep:
         self.state: WorldState | None = None
         self.selection: ConstraintSet | None = None
         """The Watcher's rows at :attr:`state` (the next step's)."""
+        self._values: tuple[ConstraintSet, AgentValues] | None = None
+        """The set :meth:`values` last measured, and its values."""
 
     def select(self, state: WorldState, send: bool = True) -> ConstraintSet:
         """The Watcher's rows at ``state``, kept for the next step; ``send`` puts them on the
@@ -134,8 +136,14 @@ class ShieldStep:
         return Filtered(self.filter.normalized(applied), result, used)
 
     def values(self, rows: ConstraintSet) -> AgentValues:
-        """The barrier values (2P,) of ``rows`` (:func:`shields.telemetry.agent_values`)."""
-        return agent_values(rows, self.n_agents)
+        """The barrier values (2P,) of ``rows`` (:func:`shields.telemetry.agent_values`); the
+        same object again for the same set (a batched world's step and the report of the
+        copies it reset measure one selection: the values are not computed twice)."""
+        if self._values is not None and self._values[0] is rows:
+            return self._values[1]
+        values = agent_values(rows, self.n_agents)
+        self._values = (rows, values)
+        return values
 
     def report(self, result: FilterResult, used: ConstraintSet, policy_clipped: Array | None,
                values_after: AgentValues | None = None) -> ShieldReport:

@@ -102,10 +102,11 @@ class ShieldedVecEnv(BatchedVecEnv):
         self.last_report = self.shield.report(self._filtered.result, self._filtered.used,
                                               self._policy_clipped, values)
 
-    def _extend_infos(self, infos: list[dict[str, Any]], outcome: StepOutcome | None) -> None:
+    def _extend_infos(self, infos: list[dict[str, Any]], agents: Array,
+                      outcome: StepOutcome | None) -> None:
         report = self.shield.idle_report() if outcome is None else self.last_report
         assert report is not None
-        self.shield.extend_infos(infos, self._all_agents, report)
+        self.shield.extend_infos(infos, agents, report)
 
     def _builds_infos(self) -> bool:
         return self.shield_config.infos != "none"

@@ -282,6 +282,22 @@ def test_nearest_list_script_times_the_kernels_beside_numpys_reference(capsys,
     assert all(r["kernel_us"] > 0 and r["tree_build_and_query_us"] > 0 for r in lines[2:])
 
 
+def test_staggered_resets_script_times_the_reset_copies_infos(capsys) -> None:
+    import json
+    from pathlib import Path
+
+    from aeroground_env.batched import BatchedVecEnv
+    from benchmarks import staggered_resets
+
+    method = BatchedVecEnv.__dict__["_set_reset_infos"]
+    staggered_resets.main([str(Path(staggered_resets.__file__).resolve().parents[1]), "2", "4"])
+    assert BatchedVecEnv.__dict__["_set_reset_infos"] is method
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [(r["model"], r["B"], r["steps"]) for r in rows] == [("kinematic", 2, 4),
+                                                                ("dynamic", 2, 4)]
+    assert all(r["mean_ms"] > 0 and r["reset_infos_ms_per_step"] >= 0 for r in rows)
+
+
 def test_decline_ab_script_times_a_kernel_beside_the_path_it_replaces(capsys) -> None:
     """Both sides step, the part is timed on each, and the kernel and the part are put back."""
     import json

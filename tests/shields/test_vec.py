@@ -62,6 +62,9 @@ def test_every_copy_reproduces_the_shielded_parallel_env(model: str) -> None:
         np.testing.assert_array_equal(dones, ref_dones, err_msg=f"step {t}")
         for slot, (info, ref) in enumerate(zip(infos, ref_infos, strict=True)):
             same(info, ref, f"step {t} slot {slot}")
+        for slot, (info, ref) in enumerate(zip(batched.reset_infos, reference.reset_infos,
+                                               strict=True)):  # the reset copies' new ones
+            same(info, ref, f"step {t} reset slot {slot}")
         for c, copy in enumerate(reference.envs):
             if dones[c * m]:  # the copy was reset (its filter idle); its infos were compared
                 continue
@@ -75,6 +78,44 @@ def test_every_copy_reproduces_the_shielded_parallel_env(model: str) -> None:
         ended += int(dones.reshape(-1, m)[:, 0].sum())
         docked += sum(1 for i in infos if i["landed"])
     assert ended >= 3 and docked > 0  # the test went through resets and dockings
+
+
+def test_a_step_measures_the_selection_once_and_builds_only_the_reset_copies_infos(
+        monkeypatch) -> None:
+    """Copies that end at different steps: each step (and the reset) measures the Watcher's
+    new selection once, the reset copies' report reusing the step's values, and builds the
+    info dicts of the slots it returns and of the reset copies' slots, not of every agent
+    again."""
+    import aeroground_env.batched as batched
+    import shields.step as step
+
+    measured, built = [0], [0]
+    agent_values, env_infos = step.agent_values, batched.env_infos
+
+    def counted_values(*args):
+        measured[0] += 1
+        return agent_values(*args)
+
+    def counted_infos(arrays, agents):
+        built[0] += len(agents)
+        return env_infos(arrays, agents)
+
+    monkeypatch.setattr(step, "agent_values", counted_values)
+    monkeypatch.setattr(batched, "env_infos", counted_infos)
+    config, venv, _ = _pair("kinematic", ShieldConfig(infos="summary"), copies=4)
+    policy = NominalPolicy(AeroGroundEnv(config))
+    rng = np.random.default_rng(2)
+    obs = venv.reset()
+    m = venv.slots_per_copy
+    assert (measured[0], built[0]) == (1, 4 * m)
+    reset_slots, steps = 0, 160
+    for t in range(steps):
+        noise = rng.normal(0.0, 0.3 if t < 40 else 0.0, (len(obs), 3))
+        obs, _, dones, _ = venv.step(policy.act_matrix(obs.astype(float)) + noise)
+        reset_slots += int(dones.sum())
+    assert 0 < reset_slots < steps * 4 * m // 4  # some copies ended, not all at once
+    assert measured[0] == 1 + steps
+    assert built[0] == 4 * m * (1 + steps) + reset_slots
 
 
 @pytest.mark.parametrize(("level", "link"), [("full", None), ("summary", None), ("off", None),
