@@ -164,7 +164,6 @@ class BatchedVecEnv(CopySlotsVecEnv):
         p = self.world.n_total
         c, k = np.arange(b)[:, None], np.arange(m)[None, :]
         self._slot_agent = np.where(k < n, c * n + k, p + c * n + k - n).ravel()
-        self._slot_agent_list: list[int] = self._slot_agent.tolist()
         self._used = np.arange(3)[None, :] < np.where(self.world.is_uav, 3, 2)[:, None]
         self._names = [self.world.agent_name(a) for a in range(2 * p)]
         self._all_agents = np.arange(2 * p)
@@ -388,11 +387,7 @@ class BatchedVecEnv(CopySlotsVecEnv):
                     trunc: Array) -> list[dict[str, Any]]:
         """The infos (B * M,) of a step (module docstring)."""
         m = self.slots_per_copy
-        if self._builds_infos():
-            agent_infos = self._agent_infos(outcome.arrays, outcome)
-            infos = [agent_infos[a] for a in self._slot_agent_list]
-        else:  # empty dicts, in no particular order
-            infos = [{} for _ in range(self.num_envs)]
+        infos = self._agent_infos(outcome.arrays, outcome, self._slot_agent)  # in slot order
         copy_keys = self._copy_keys(outcome)
         if copy_keys is not None:
             for c, keys in enumerate(copy_keys):
