@@ -304,9 +304,8 @@ class Watcher:
                                    limit, stamp)
         if dropped.size:
             speed_cap = np.full(2 * n, np.inf)
-            cap = self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
-                                  escape[dropped])  # for as long as the data may be used
-            np.minimum.at(speed_cap, agent[dropped], cap)
+            np.minimum.at(speed_cap, agent[dropped],
+                          self.dropped_caps(dropped, own, point, kind, shared, escape, urgency))
             data = dataclasses.replace(data, speed_cap=speed_cap)
             if self.age_robust(self.config.link.age_margin):  # platforms yield to them still
                 data = constraints.with_yield_rows(data, agent[dropped], other[dropped],
@@ -377,6 +376,18 @@ class Watcher:
         np.minimum.at(h_min, row, h_true)
         violations += np.bincount(row[h_true < 0], minlength=len(flying))
         return flying, h_min, violations
+
+    def dropped_caps(self, dropped: Array, own: Array, point: Array, kind: Array, shared: Array,
+                     escape: Array, urgency: Array) -> Array:
+        """The speed caps (D,) of the candidate rows (P,) that capacity ``dropped`` (D,): the
+        speeds up to which they hold for as long as the data may be used (:meth:`_speed_cap`).
+        Without the late link's margin that is the ``urgency`` (P,) the rows were packed by
+        (:meth:`_speed_cap` not for a lifetime, the same values), read instead of computed
+        again; the funnel's rows (urgency -inf) are never dropped before the others."""
+        if self.age_robust(self.config.link.age_margin) or (kind.take(dropped) == AGC).any():
+            return self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
+                                   escape[dropped])
+        return urgency.take(dropped)
 
     def _speed_cap(self, own: Array, point: Array, kind: Array, shared: Array,
                    escape: Array, lifetime: bool = True) -> Array:

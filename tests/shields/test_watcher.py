@@ -248,6 +248,30 @@ def test_speed_cap_keeps_every_dropped_row(make_state) -> None:
     assert checked > 20
 
 
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("shield", [
+    ShieldConfig(capacity=12), ShieldConfig(capacity=12, pairwise="paper"),
+    ShieldConfig(capacity=12, class_k=lambda h: np.where(h < 1.0, 5.0 * h, 4.0 + h),
+                 class_k_slope=5.0),
+    ShieldConfig(capacity=12, link=LinkConfig(latency=1, loss=0.2))],
+    ids=["shared", "paper", "class-k", "late-link"])
+def test_the_dropped_rows_caps_are_their_speed_caps_bit_for_bit(model, shield, make_state,
+                                                                monkeypatch) -> None:
+    """Where the rows' urgency is read for the caps of those capacity dropped (no late link's
+    margin), the caps are what computing them again gives, bit for bit."""
+    cfg = EnvConfig(n_pairs=30, uav_model=model)
+    ws = make_state(cfg, np.random.default_rng(1), spread=0.15)
+    watcher = Watcher(cfg, shield)
+    got = watcher.select(ws).data.speed_cap
+    monkeypatch.setattr(watcher, "dropped_caps", lambda dropped, own, point, kind, shared,
+                        escape, urgency: watcher._speed_cap(own[dropped], point[dropped],
+                                                            kind[dropped], shared[dropped],
+                                                            escape[dropped]))
+    want = watcher.select(ws).data.speed_cap
+    assert np.isfinite(want).sum() > 5
+    np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
+
+
 def test_pruning_is_exact_with_neighbours_at_rest(make_state) -> None:
     """Shared rows need no neighbour velocity: a slow snapshot must not shrink the bound."""
     import dataclasses as dc
