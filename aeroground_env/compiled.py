@@ -221,8 +221,8 @@ def unicycle_step(pose: Array, u: Array, *, offset: float, half_track: float,
     _unicycle_heading(_ro(heading_u), _ro(turned), theta)
     end = np.empty((n, 2))
     end[:, 0], end[:, 1] = np.cos(theta), np.sin(theta)
-    pose_out, v, omega, r1, r2 = np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n), \
-        np.empty(n)
+    pose_out = np.empty((n, 3))
+    v, omega, r1, r2 = (np.empty(n) for _ in range(4))
     _unicycle_end(rho, _ro(theta), _ro(end), u_ro, consts, pose_out, v, omega, r1, r2)
     return UgvStep(pose_out, v, omega, r1, r2, np.zeros(n, dtype=bool), end)
 
