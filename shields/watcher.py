@@ -383,7 +383,8 @@ class Watcher:
         speeds up to which they hold for as long as the data may be used (:meth:`_speed_cap`).
         Without the late link's margin that is the ``urgency`` (P,) the rows were packed by
         (:meth:`_speed_cap` not for a lifetime, the same values), read instead of computed
-        again; the funnel's rows (urgency -inf) are never dropped before the others."""
+        again; but for a funnel row's (urgency -inf: it is each UAV's first, so it is dropped
+        only where nothing else is kept), which is computed."""
         if self.age_robust(self.config.link.age_margin) or (kind.take(dropped) == AGC).any():
             return self._speed_cap(own[dropped], point[dropped], kind[dropped], shared[dropped],
                                    escape[dropped])
