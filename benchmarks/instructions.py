@@ -9,7 +9,9 @@ episode twice under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``), 2 and 
 3 warm-up steps, and prints one JSON line with the instructions per step (the difference over
 6 steps: start-up and imports cancel). Needs valgrind (``apt install valgrind``); about a minute
 per run at N = 1000. Instructions are not time (cache misses and the k-d tree's branches are
-not counted alike), but two commits' counts differ only by what their code does. The garbage
+not counted alike), but two commits' counts differ only by what their code does. They count
+NumPy's path: numba's on-disk cache does not load for valgrind's CPU, so the compiled kernels
+(:mod:`aeroground_env.kernels`) are not chosen in the counted runs. The garbage
 collector is off in the counted steps: its collections come wherever the allocation count
 says, which moved a count by up to 2M between two commits with the same hot path.
 """
