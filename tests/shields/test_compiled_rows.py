@@ -476,22 +476,33 @@ def test_escape_speeds_are_numpys_bit_for_bit(model) -> None:
         np.testing.assert_array_equal(_bits(got), _bits(want))
 
 
+def _random_pairs(model: str, seed: int, count: int):
+    """A Watcher of 40 pairs, a random state and ``count`` random rows (agent, other) of it,
+    each a UAV against a UAV or a UGV against a UGV; and the generator, for more draws."""
+    rng = np.random.default_rng(seed)
+    cfg = EnvConfig(n_pairs=40, uav_model=model)
+    state = random_state(cfg, rng, spread=0.2, landed_share=0.2)
+    n = cfg.n_pairs
+    agent = rng.integers(0, 2 * n, count)
+    other = np.where(agent < n, rng.integers(0, n, count), rng.integers(n, 2 * n, count))
+    return Watcher(cfg, ShieldConfig()), state, agent, other, rng
+
+
+def _agent_points(state) -> np.ndarray:
+    """(2N, 3) each agent's own point: UAV centres, then UGV offset points at height 0."""
+    return np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
+                                                           np.zeros(state.n_pairs)])])
+
+
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 def test_the_watchers_escape_speeds_are_the_mirrors_bits(monkeypatch, model) -> None:
     """``Watcher.escape_speeds`` computes one order of each shared pair and mirrors it, with
     the compiled kernel as with NumPy: the same bits, two UAVs at one point among them (where
     computing both orders would give the other order's zeros another sign)."""
-    rng = np.random.default_rng(9)
-    cfg = EnvConfig(n_pairs=40, uav_model=model)
-    watcher = Watcher(cfg, ShieldConfig())
-    state = random_state(cfg, rng, spread=0.2, landed_share=0.2)
-    n = cfg.n_pairs
-    agent = rng.integers(0, 2 * n, 600)
-    other = np.where(agent < n, rng.integers(0, n, 600), rng.integers(n, 2 * n, 600))
+    watcher, state, agent, other, _ = _random_pairs(model, 9, 600)
     agent, other = np.append(agent, 0), np.append(other, 1)  # two UAVs at one point
     agent, other = np.concatenate([agent, other]), np.concatenate([other, agent])  # both orders
-    points = np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
-                                                             np.zeros(n)])])
+    points = _agent_points(state)
     points[1] = points[0]
     own, point = points[agent], points[other]
     out = {}
@@ -511,16 +522,9 @@ def test_the_shared_rows_escape_speeds_are_numpys_bits_where_they_lie(monkeypatc
     points, no row marked, every row marked."""
     from shields import compiled
 
-    rng = np.random.default_rng(31)
-    cfg = EnvConfig(n_pairs=40, uav_model=model)
-    watcher = Watcher(cfg, ShieldConfig())
-    state = random_state(cfg, rng, spread=0.2, landed_share=0.2)
-    n = cfg.n_pairs
-    agent = rng.integers(0, 2 * n, 500)
-    other = np.where(agent < n, rng.integers(0, n, 500), rng.integers(n, 2 * n, 500))
+    watcher, state, agent, other, rng = _random_pairs(model, 31, 500)
     agent, other = np.concatenate([agent, other]), np.concatenate([other, agent])
-    points = np.concatenate([state.uav_pos, np.column_stack([state.ugv_offset_pos,
-                                                             np.zeros(n)])])
+    points = _agent_points(state)
     own, point = points[agent], points[other]
     p = len(agent)
     for shared in (rng.random(p) < 0.6, np.zeros(p, dtype=bool), np.ones(p, dtype=bool)):
